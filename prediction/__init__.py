@@ -1,0 +1,2 @@
+"""HPNet in plain PyTorch: scene tensors and batching, the model, losses, metrics, baselines and
+the streaming state. Reads scenes from :mod:`envs`."""

@@ -1,0 +1,1 @@
+"""Runnable entry points (``joint.py``, ``marl.py``) and their shared utilities."""
