@@ -1,0 +1,250 @@
+"""The trainer's configuration: a frozen dataclass, loaded from YAML, with ``key=value`` overrides.
+
+A config file is a YAML mapping whose keys are the fields of :class:`TrainConfig`. ``model`` is a
+mapping of :class:`prediction.HPNetConfig` fields that override the model YAML named by
+``model_config``. On the command line every field can be overridden as ``key=value`` (the value
+parsed by the field's type) and every model field as ``model.key=value`` (the value parsed as YAML,
+then checked by ``HPNetConfig``). An unknown key is a :class:`ValueError` that lists the valid ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+DATA_SOURCES = ("auto", "cases", "recordings", "quickstart")
+AMP_MODES = ("bf16", "fp16", "none")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Every setting of a supervised HPNet run.
+
+    Attributes:
+        model_config: path of the model YAML (:meth:`prediction.HPNetConfig.from_yaml`), relative
+            paths resolved against the current folder, then against the project root.
+        model: model fields overriding the model YAML (e.g. ``{"use_hp_attention": False}``).
+        data_source: ``"auto"`` / ``"cases"`` / ``"recordings"`` (passed to
+            :class:`envs.datasets.InteractionDataset`), or ``"quickstart"``: data generated into
+            ``<output>/data`` on the first run and reused afterwards.
+        data_root: the INTERACTION root (``--data-root``); unused by the quickstart.
+        output: the run folder (checkpoints, ``metrics.csv``, tables, plots, submission).
+        cache_dir: the preprocessing cache; None means ``<output>/cache``.
+        train_fraction: recordings only: the leading fraction of each recording used for training.
+        stride: recordings only: frames between the starts of successive 40-frame cases.
+        max_train_scenes: use at most this many training scenes (0: all), the first ones.
+        max_val_scenes: use at most this many validation scenes (0: all).
+        epochs: training epochs.
+        batch_size: scenes per optimiser step and process.
+        eval_batch_size: scenes per evaluation batch.
+        lr: peak learning rate (reached after warm-up).
+        min_lr_ratio: the cosine decay's final learning rate as a fraction of ``lr``.
+        weight_decay: AdamW decoupled weight decay, not applied to biases, norms and embeddings.
+        warmup_epochs: epochs (may be fractional) of linear warm-up from 0 to ``lr``.
+        grad_clip: maximum global gradient L2 norm (0 disables clipping).
+        flip_prob: probability of the horizontal-flip augmentation per training scene.
+        lane_occlusion: fraction of lanes dropped per training scene.
+        seed: seed of every random choice (model init, data order, augmentation, dropout).
+        num_workers: DataLoader worker processes.
+        device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
+        amp: autocast dtype on CUDA (``"bf16"``, ``"fp16"`` with a gradient scaler, or
+            ``"none"``); CPU runs always use float32.
+        time_budget_min: stop training after this many minutes of wall time (0: no limit); the
+            epoch in progress ends early and the run is evaluated as usual.
+        num_plots: validation scenes plotted at the end of a run.
+        quickstart_scenario: the simulator scenario the quickstart records.
+        quickstart_episodes: simulator episodes the quickstart records.
+        quickstart_seed: seed of the quickstart's data generation.
+    """
+
+    model_config: str = "configs/model/interaction.yaml"
+    model: dict[str, Any] = field(default_factory=dict)
+    data_source: str = "auto"
+    data_root: str | None = None
+    output: str = "runs/interaction"
+    cache_dir: str | None = None
+    train_fraction: float = 0.8
+    stride: int = 10
+    max_train_scenes: int = 0
+    max_val_scenes: int = 0
+    epochs: int = 64
+    batch_size: int = 16
+    eval_batch_size: int = 32
+    lr: float = 3e-4
+    min_lr_ratio: float = 0.0
+    weight_decay: float = 1e-4
+    warmup_epochs: float = 1.0
+    grad_clip: float = 5.0
+    flip_prob: float = 0.5
+    lane_occlusion: float = 0.2
+    seed: int = 0
+    num_workers: int = 0
+    device: str = "auto"
+    amp: str = "bf16"
+    time_budget_min: float = 0.0
+    num_plots: int = 4
+    quickstart_scenario: str = "intersection"
+    quickstart_episodes: int = 40
+    quickstart_seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.data_source not in DATA_SOURCES:
+            raise ValueError(
+                f"data_source: expected one of {DATA_SOURCES}, got {self.data_source!r}"
+            )
+        if self.amp not in AMP_MODES:
+            raise ValueError(f"amp: expected one of {AMP_MODES}, got {self.amp!r}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda', got {self.device!r}")
+        for name in ("epochs", "batch_size", "eval_batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected an integer >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.train_fraction < 1.0:
+            raise ValueError(
+                f"train_fraction: expected a value in (0, 1), got {self.train_fraction}"
+            )
+        if not isinstance(self.model, dict):
+            raise ValueError(f"model: expected a mapping of model fields, got {self.model!r}")
+
+    @classmethod
+    def valid_keys(cls) -> list[str]:
+        """The field names a config file or override may set."""
+        return [f.name for f in dataclasses.fields(cls)]
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, where: str = "config") -> TrainConfig:
+        """Build a config from a mapping; unknown keys raise a ValueError listing the valid ones."""
+        if not isinstance(data, dict):
+            raise ValueError(
+                f"{where}: expected a mapping of config keys, got {type(data).__name__}"
+            )
+        unknown = sorted(set(data) - set(cls.valid_keys()))
+        if unknown:
+            raise ValueError(
+                f"{where}: unknown key(s) {unknown}; valid keys are: {', '.join(cls.valid_keys())}"
+            )
+        values = {}
+        hints = typing.get_type_hints(cls)
+        for key, value in data.items():
+            values[key] = _check_type(key, value, hints[key], where)
+        return cls(**values)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> TrainConfig:
+        """Read a YAML config file (a mapping of :class:`TrainConfig` fields)."""
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except OSError as error:
+            raise ValueError(f"{path}: cannot read the config file: {error}") from error
+        except yaml.YAMLError as error:
+            raise ValueError(f"{path}: not valid YAML: {error}") from error
+        return cls.from_dict(data or {}, where=str(path))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (str, int, float, bool, None, dict) that :meth:`from_dict` reads back."""
+        data = dataclasses.asdict(self)
+        data["model"] = dict(self.model)
+        return data
+
+    def with_overrides(self, overrides: list[str]) -> TrainConfig:
+        """Apply ``key=value`` / ``model.key=value`` strings; the value is parsed by the key's type.
+
+        Raises:
+            ValueError: a string without ``=``, an unknown key (the message lists the valid keys),
+                or a value that does not parse as the field's type.
+        """
+        data = self.to_dict()
+        hints = typing.get_type_hints(TrainConfig)
+        for item in overrides:
+            key, sep, text = item.partition("=")
+            key = key.strip()
+            if not sep or not key:
+                raise ValueError(f"override {item!r}: expected key=value")
+            if key.startswith("model."):
+                data["model"] = {**data["model"], key[len("model.") :]: _parse_yaml_scalar(text)}
+                continue
+            if key not in hints:
+                raise ValueError(
+                    f"override {item!r}: unknown key {key!r}; valid keys are: "
+                    f"{', '.join(TrainConfig.valid_keys())} (and model.<field> for model fields)"
+                )
+            data[key] = parse_value(text, hints[key], what=f"override {item!r}")
+        return TrainConfig.from_dict(data, where="overrides")
+
+
+def _parse_yaml_scalar(text: str) -> Any:
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def _optional_inner(annotation: Any) -> tuple[Any, bool]:
+    """``X | None`` -> ``(X, True)``; anything else -> ``(annotation, False)``."""
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if len(args) == 1:
+            return args[0], True
+    return annotation, False
+
+
+def parse_value(text: str, annotation: Any, *, what: str) -> Any:
+    """Parse the command-line text of one value by its field's type annotation.
+
+    ``bool`` accepts true/false/yes/no/1/0 (any case); ``int`` only integers; ``float`` any number;
+    an optional field also accepts ``none`` / ``null``; ``dict`` fields take YAML flow mappings.
+    """
+    inner, optional = _optional_inner(annotation)
+    stripped = text.strip()
+    if optional and stripped.lower() in ("none", "null", "~", ""):
+        return None
+    if inner is bool:
+        lowered = stripped.lower()
+        if lowered in ("true", "yes", "1", "on"):
+            return True
+        if lowered in ("false", "no", "0", "off"):
+            return False
+        raise ValueError(f"{what}: expected a boolean (true/false), got {text!r}")
+    if inner is int:
+        try:
+            return int(stripped)
+        except ValueError:
+            raise ValueError(f"{what}: expected an integer, got {text!r}") from None
+    if inner is float:
+        try:
+            return float(stripped)
+        except ValueError:
+            raise ValueError(f"{what}: expected a number, got {text!r}") from None
+    if inner is str:
+        return text
+    if typing.get_origin(inner) is dict:
+        value = _parse_yaml_scalar(text)
+        if not isinstance(value, dict):
+            raise ValueError(f"{what}: expected a mapping such as {{a: 1}}, got {text!r}")
+        return value
+    raise TypeError(f"{what}: no parser for type {annotation}")
+
+
+def _check_type(key: str, value: Any, annotation: Any, where: str) -> Any:
+    """Check a YAML value against the field type (ints are accepted for floats)."""
+    inner, optional = _optional_inner(annotation)
+    if value is None:
+        if optional:
+            return None
+        raise ValueError(f"{where}: {key}: expected a value of type {inner.__name__}, got null")
+    origin = typing.get_origin(inner) or inner
+    if inner is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if inner is int and isinstance(value, bool):
+        raise ValueError(f"{where}: {key}: expected an integer, got {value!r}")
+    if not isinstance(value, origin):
+        raise ValueError(f"{where}: {key}: expected {origin.__name__}, got {value!r}")
+    return value
