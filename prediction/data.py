@@ -290,24 +290,20 @@ def collate_scenes(samples: list[TensorDict]) -> TensorDict:
     frames = {int(s["agent", "valid"].shape[-1]) for s in samples}
     if len(frames) > 1:
         raise ValueError(f"collate_scenes: samples have different frame counts {sorted(frames)}")
-    agent_keys = set(samples[0]["agent"].keys())
+    agent_keys = sorted(samples[0]["agent"].keys())
+    lane_keys = sorted(set(samples[0]["lane"].keys()) - {"relation"})
     for i, sample in enumerate(samples):
-        if set(sample["agent"].keys()) != agent_keys:
+        if sorted(sample["agent"].keys()) != agent_keys:
             raise ValueError(
                 f"collate_scenes: sample {i} has agent keys {sorted(sample['agent'].keys())}, "
-                f"sample 0 has {sorted(agent_keys)} (mixing samples with and without targets?)"
+                f"sample 0 has {agent_keys} (mixing samples with and without targets?)"
             )
     num_agents = max(s["agent"].batch_size[0] for s in samples)
     num_lanes = max(s["lane"].batch_size[0] for s in samples)
     agent = {
-        key: _pad_stack([s["agent", key] for s in samples], (num_agents,))
-        for key in samples[0]["agent"]
+        key: _pad_stack([s["agent", key] for s in samples], (num_agents,)) for key in agent_keys
     }
-    lane = {
-        key: _pad_stack([s["lane", key] for s in samples], (num_lanes,))
-        for key in samples[0]["lane"]
-        if key != "relation"
-    }
+    lane = {key: _pad_stack([s["lane", key] for s in samples], (num_lanes,)) for key in lane_keys}
     lane["relation"] = _pad_stack([s["lane", "relation"] for s in samples], (num_lanes, num_lanes))
     batch_size = len(samples)
     batch = TensorDict(

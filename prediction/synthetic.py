@@ -12,7 +12,7 @@ a seed reproduces a scene exactly.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from tensordict import TensorDict
@@ -79,7 +79,7 @@ class Road:
 class SyntheticLaneGraph(LaneGraph):
     """A :class:`LaneGraph` that also knows its synthetic :class:`Road`, so agents can follow it."""
 
-    road: Road
+    road: Road = field(kw_only=True)
 
 
 def _lanelet_id(lane: int, segment: int) -> int:
