@@ -1,0 +1,75 @@
+"""The bridge from a live simulator to forecast observations, shared by the torchrl transform and
+the PettingZoo wrapper.
+
+A :class:`ForecastProvider` owns one :class:`~hpnet_marl.streams.ForecastStream` (one per
+environment) and reads the simulator through the scene interface of :mod:`envs` environments:
+``env.unwrapped.current_scene(num_frames=...) -> envs.Scene``, ``env.unwrapped.agents`` (live
+agent names) and ``env.unwrapped.agent_track_id(agent) -> str``. Any PettingZoo ``ParallelEnv``
+that offers these three works.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from hpnet_marl.observation import ForecastFeatures, neighbour_forecasts
+from hpnet_marl.streams import ForecastStream
+
+
+def scene_env(env: Any) -> Any:
+    """The simulator under PettingZoo wrappers: ``env.unwrapped``, checked for the scene API.
+
+    Raises:
+        TypeError: the environment has no ``current_scene`` / ``agent_track_id``.
+    """
+    raw = getattr(env, "unwrapped", env)
+    missing = [name for name in ("current_scene", "agent_track_id") if not hasattr(raw, name)]
+    if missing:
+        raise TypeError(
+            f"{type(raw).__name__} has no {', '.join(missing)}: forecast observations need an "
+            "envs.* environment (or one offering current_scene(num_frames) and "
+            "agent_track_id(agent))"
+        )
+    return raw
+
+
+class ForecastProvider:
+    """Forecast observations of one environment, one frame of forecaster work per call.
+
+    Args:
+        stream: the environment's forecast stream (made by a forecaster's ``stream()``).
+        num_neighbors: ``M``, neighbours per controlled agent.
+    """
+
+    def __init__(self, stream: ForecastStream, num_neighbors: int) -> None:
+        if num_neighbors < 1:
+            raise ValueError(f"num_neighbors must be >= 1, got {num_neighbors}")
+        self.stream = stream
+        self.num_neighbors = num_neighbors
+
+    @property
+    def num_modes(self) -> int:
+        return self.stream.num_modes
+
+    @property
+    def horizon(self) -> int:
+        return self.stream.horizon
+
+    def observe(self, env: Any, agents: Sequence[str], *, reset: bool) -> ForecastFeatures:
+        """Advance the stream by the environment's newest frame; features for ``agents``.
+
+        Args:
+            env: the PettingZoo environment (wrapped or not) just reset or stepped.
+            agents: agent names, in the order of the output rows; agents no longer alive get
+                zero rows.
+            reset: the environment was just reset: the stream's cache is cleared first.
+        """
+        raw = scene_env(env)
+        if reset:
+            self.stream.reset()
+        scene = raw.current_scene(num_frames=self.stream.num_frames)
+        forecast = self.stream.step(scene)
+        alive = set(raw.agents)
+        controlled = [raw.agent_track_id(a) if a in alive else None for a in agents]
+        return neighbour_forecasts(forecast, scene, controlled, self.num_neighbors)

@@ -1,0 +1,129 @@
+"""``ForecastObservation``: a torchrl transform that adds joint forecasts to every agent's
+observation.
+
+Use it directly on a :class:`torchrl.envs.PettingZooWrapper` around an :mod:`envs` environment::
+
+    env = TransformedEnv(
+        PettingZooWrapper(env=envs.intersection_v0.parallel_env(), group_map=ALL_IN_ONE_GROUP),
+        ForecastObservation(HPNetForecaster.default(), num_neighbors=4),
+    )
+
+How it reaches the simulator: ``self.parent.base_env`` is the ``PettingZooWrapper``; its ``_env``
+attribute is the PettingZoo environment, whose ``unwrapped`` offers ``current_scene`` and
+``agent_track_id`` (:mod:`hpnet_marl.provider`). So the transform must sit on the wrapper itself,
+not on a batched env: for batched environments put it inside each worker's env factory,
+``ParallelEnv(2, lambda: TransformedEnv(PettingZooWrapper(...), ForecastObservation(...)))``; every
+worker then holds its own stream (one cache per sub-environment).
+
+Keys written after reset and every step, for group ``g`` of ``A`` agents (``M`` neighbours,
+``K`` modes, ``F`` frames):
+
+=============================== =================== =========================================
+key                             shape               meaning
+=============================== =================== =========================================
+``(g, "forecast")``             ``[A, K, M, F, 2]`` float32 metres, agent's own frame (x ahead,
+                                                    y left): the ``M`` nearest other vehicles'
+                                                    joint futures, modes most probable first
+``(g, "forecast_mask")``        ``[A, M]`` bool     neighbour slot ``m`` is a real vehicle
+``(g, "forecast_probs")``       ``[A, K]`` float32  scene mode probabilities, descending
+=============================== =================== =========================================
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase, Transform
+from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+from hpnet_marl.provider import ForecastProvider
+
+FORECAST_KEY = "forecast"
+MASK_KEY = "forecast_mask"
+PROBS_KEY = "forecast_probs"
+
+
+class ForecastObservation(Transform):
+    """Writes each controlled agent's neighbour forecasts (module docstring) after reset and
+    every step, one frame of forecaster work per step, the stream's cache cleared on reset.
+
+    Args:
+        forecaster: an :mod:`hpnet_marl.forecaster` forecaster (anything with
+            ``stream(streaming) -> ForecastStream``).
+        num_neighbors: ``M``.
+        group: the agent group of the ``PettingZooWrapper`` to extend (``"agents"`` for
+            ``MarlGroupMapType.ALL_IN_ONE_GROUP``).
+        streaming: feed the forecaster one frame per step, reusing its cache (True), or
+            recompute its whole window at every step (False).
+    """
+
+    def __init__(
+        self,
+        forecaster: Any,
+        num_neighbors: int = 4,
+        group: str = "agents",
+        streaming: bool = True,
+    ) -> None:
+        super().__init__(in_keys=[], out_keys=[(group, k) for k in (FORECAST_KEY, MASK_KEY,
+                                                                     PROBS_KEY)])
+        self.group = group
+        self.provider = ForecastProvider(forecaster.stream(streaming), num_neighbors)
+
+    @property
+    def num_neighbors(self) -> int:
+        return self.provider.num_neighbors
+
+    def _wrapper(self) -> PettingZooWrapper:
+        parent = self.parent
+        base: EnvBase | None = None if parent is None else parent.base_env
+        if not isinstance(base, PettingZooWrapper):
+            raise TypeError(
+                "ForecastObservation must be applied to a TransformedEnv around a "
+                f"PettingZooWrapper (got base env {type(base).__name__}); for batched envs put it "
+                "inside each worker: ParallelEnv(n, lambda: TransformedEnv(PettingZooWrapper(...),"
+                " ForecastObservation(...)))"
+            )
+        if self.group not in base.group_map:
+            raise KeyError(
+                f"ForecastObservation: group {self.group!r} is not one of the env's groups "
+                f"{list(base.group_map)}"
+            )
+        return base
+
+    def _write(self, out: TensorDictBase, *, reset: bool) -> TensorDictBase:
+        wrapper = self._wrapper()
+        features = self.provider.observe(
+            wrapper._env, wrapper.group_map[self.group], reset=reset
+        )
+        device = out.device
+        out.set((self.group, FORECAST_KEY), torch.as_tensor(features.forecast, device=device))
+        out.set((self.group, MASK_KEY), torch.as_tensor(features.mask, device=device))
+        out.set((self.group, PROBS_KEY), torch.as_tensor(features.probs, device=device))
+        return out
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._write(tensordict_reset, reset=True)
+
+    def _step(
+        self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
+    ) -> TensorDictBase:
+        return self._write(next_tensordict, reset=False)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        group_spec = observation_spec[self.group]
+        agents = group_spec.shape[0]
+        k, m, f = self.provider.num_modes, self.num_neighbors, self.provider.horizon
+        device = group_spec.device
+        group_spec[FORECAST_KEY] = Unbounded(
+            shape=(agents, k, m, f, 2), dtype=torch.float32, device=device
+        )
+        group_spec[MASK_KEY] = Categorical(n=2, shape=(agents, m), dtype=torch.bool, device=device)
+        group_spec[PROBS_KEY] = Bounded(
+            low=0.0, high=1.0, shape=(agents, k), dtype=torch.float32, device=device
+        )
+        return observation_spec
