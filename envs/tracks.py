@@ -1,0 +1,451 @@
+"""INTERACTION recorded track files (``vehicle_tracks_*.csv``, ``pedestrian_tracks_*.csv``).
+
+A track file has one row per agent and frame. :func:`read_tracks` reads one into a
+:class:`TrackTable` of columnar numpy arrays, in the file's row order, after checking every
+value: bad input raises :class:`~envs.errors.InteractionDataError` naming the file, the line and
+the column, and nothing half-read is returned.
+
+The CSV helpers here (:func:`read_csv_columns`, :class:`CsvColumns`, :func:`build_track_table`)
+are shared with :mod:`envs.cases`, whose case files carry the same columns plus ``case_id``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from envs.errors import InteractionDataError
+from envs.scene import AgentType
+
+TRACK_COLUMNS = (
+    "track_id", "frame_id", "timestamp_ms", "agent_type", "x", "y", "vx", "vy",
+    "psi_rad", "length", "width",
+)  # fmt: skip
+"""Columns of ``vehicle_tracks_*.csv``, in the files' order."""
+
+PEDESTRIAN_COLUMNS = TRACK_COLUMNS[:8]
+"""Columns of ``pedestrian_tracks_*.csv``: no heading and no size."""
+
+SHAPE_COLUMNS = ("psi_rad", "length", "width")
+"""The columns pedestrians/bicycles leave out (or empty)."""
+
+AGENT_TYPE_NAMES = {"car": AgentType.CAR, "pedestrian/bicycle": AgentType.PEDESTRIAN_BICYCLE}
+"""``agent_type`` strings of the files and their :class:`~envs.scene.AgentType`."""
+
+PEDESTRIAN_SIZE = 1.0
+"""Length and width, metres, given to pedestrians/bicycles (the files give none)."""
+
+HEADING_MIN_SPEED = 0.5
+"""m/s: below this speed a pedestrian's heading is held (direction of travel is noise)."""
+
+_MAX_EXACT_INT = 2**53
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped into (-pi, pi]; values already inside are returned unchanged (bit-exact).
+
+    Args:
+        angle: ``[...]`` radians.
+    Returns:
+        ``[...]`` float64 radians in (-pi, pi].
+    """
+    angle = np.asarray(angle, dtype=np.float64)
+    inside = (angle > -math.pi) & (angle <= math.pi)
+    wrapped = angle - 2.0 * math.pi * np.ceil((angle - math.pi) / (2.0 * math.pi))
+    return np.where(inside, angle, wrapped)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackTable:
+    """``R`` rows of a track file as columns, in the file's row order.
+
+    Attributes:
+        track_id: ``[R]`` str, the ids as written (``"12"``, ``"P4"``).
+        frame_id: ``[R]`` int64.
+        timestamp_ms: ``[R]`` int64, milliseconds.
+        agent_type: ``[R]`` int8, values of :class:`~envs.scene.AgentType`.
+        x, y: ``[R]`` float64, metres, map frame.
+        vx, vy: ``[R]`` float64, m/s, map frame.
+        psi_rad: ``[R]`` float64, heading in (-pi, pi]. Pedestrians/bicycles: the direction of
+            travel, held while slower than :data:`HEADING_MIN_SPEED` (before a track's first
+            fast frame its first fast heading; 0 for a track that is never that fast).
+        length, width: ``[R]`` float64, metres (:data:`PEDESTRIAN_SIZE` for pedestrians).
+    """
+
+    track_id: np.ndarray
+    frame_id: np.ndarray
+    timestamp_ms: np.ndarray
+    agent_type: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    psi_rad: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.frame_id.shape[0])
+
+    def take(self, index: np.ndarray) -> TrackTable:
+        """The rows ``index`` (``[S]`` int positions or ``[R]`` bool mask), as a new table."""
+        return TrackTable(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+    def track_ids(self) -> tuple[str, ...]:
+        """The distinct track ids, in order of first appearance."""
+        _, first = np.unique(self.track_id, return_index=True)
+        return tuple(str(t) for t in self.track_id[np.sort(first)])
+
+    @staticmethod
+    def concat(tables: Sequence[TrackTable]) -> TrackTable:
+        """The rows of ``tables`` one after another (e.g. a recording's vehicles and pedestrians).
+
+        Raises:
+            ValueError: if ``tables`` is empty or two tables share a track id.
+        """
+        if not tables:
+            raise ValueError("TrackTable.concat needs at least one table")
+        seen: set[str] = set()
+        for table in tables:
+            ids = set(table.track_ids())
+            if ids & seen:
+                raise ValueError(
+                    f"TrackTable.concat: track ids in two tables: {sorted(ids & seen)}"
+                )
+            seen |= ids
+        return TrackTable(
+            **{
+                f.name: np.concatenate([getattr(t, f.name) for t in tables])
+                for f in fields(TrackTable)
+            }
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class CsvColumns:
+    """The raw text of a CSV file's columns, with each row's line number, for checked parsing.
+
+    Attributes:
+        path: the file.
+        columns: column name -> ``R`` stripped field strings.
+        lines: ``[R]`` int64, the 1-based line of each row (the header is line 1).
+    """
+
+    path: Path
+    columns: dict[str, list[str]]
+    lines: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.lines.shape[0])
+
+    def error(
+        self, problem: str, row: int | None = None, field: str | None = None
+    ) -> InteractionDataError:
+        """An :class:`InteractionDataError` for row ``row`` (0-based) and column ``field``."""
+        line = None if row is None else int(self.lines[row])
+        return InteractionDataError(self.path, problem, line=line, field=field)
+
+    def text(self, name: str) -> np.ndarray:
+        """``[R]`` str: column ``name``, which must be non-empty on every row."""
+        values = self.columns[name]
+        for row, value in enumerate(values):
+            if not value:
+                raise self.error("expected a value, got an empty field", row, name)
+        return np.array(values, dtype=str) if values else np.zeros(0, dtype=str)
+
+    def floats(
+        self, name: str, rows: np.ndarray | None = None, *, finite: bool = True
+    ) -> np.ndarray:
+        """``[R]`` float64: column ``name`` parsed at ``rows`` (``[R]`` bool; all when None).
+
+        Other rows are NaN. With ``finite`` NaN and inf are rejected.
+        """
+        values = self.columns[name]
+        picked = np.arange(len(values)) if rows is None else np.flatnonzero(rows)
+        out = np.full(len(values), np.nan)
+        texts = [values[i] for i in picked]
+        try:
+            parsed = np.array(texts, dtype=np.float64) if texts else np.zeros(0)
+        except ValueError:
+            parsed = np.array([self._float(values[i], int(i), name) for i in picked])
+        out[picked] = parsed
+        if finite:
+            bad = picked[~np.isfinite(parsed)]
+            if bad.size:
+                raise self.error(
+                    f"expected a finite number, got {values[bad[0]]!r}", int(bad[0]), name
+                )
+        return out
+
+    def ints(self, name: str, *, minimum: int | None = 0) -> np.ndarray:
+        """``[R]`` int64: column ``name``; integral values such as ``12`` or ``12.0``, at least
+        ``minimum`` (no bound when None)."""
+        values = self.floats(name)
+        bad = np.flatnonzero((values != np.round(values)) | (np.abs(values) >= _MAX_EXACT_INT))
+        if bad.size:
+            raise self.error(
+                f"expected an integer, got {self.columns[name][bad[0]]!r}", int(bad[0]), name
+            )
+        if minimum is not None:
+            low = np.flatnonzero(values < minimum)
+            if low.size:
+                raise self.error(
+                    f"expected an integer >= {minimum}, got {self.columns[name][low[0]]!r}",
+                    int(low[0]),
+                    name,
+                )
+        return values.astype(np.int64)
+
+    def flags(self, name: str) -> np.ndarray:
+        """``[R]`` bool: column ``name`` of 0/1 values (``0``, ``1``, ``0.0``, ``1.0``)."""
+        values = self.floats(name)
+        bad = np.flatnonzero((values != 0.0) & (values != 1.0))
+        if bad.size:
+            raise self.error(
+                f"expected 0 or 1, got {self.columns[name][bad[0]]!r}", int(bad[0]), name
+            )
+        return values == 1.0
+
+    def agent_types(self) -> np.ndarray:
+        """``[R]`` int8: ``agent_type`` as :class:`~envs.scene.AgentType` values."""
+        out = np.empty(len(self), dtype=np.int8)
+        for row, name in enumerate(self.columns["agent_type"]):
+            kind = AGENT_TYPE_NAMES.get(name)
+            if kind is None:
+                expected = " or ".join(repr(k) for k in AGENT_TYPE_NAMES)
+                raise self.error(f"expected agent type {expected}, got {name!r}", row, "agent_type")
+            out[row] = kind
+        return out
+
+    def _float(self, text: str, row: int, name: str) -> float:
+        try:
+            return float(text)
+        except ValueError:
+            raise self.error(f"expected a number, got {text!r}", row, name) from None
+
+
+def read_csv_columns(
+    path: str | Path, required: Sequence[str], optional: Sequence[str] = ()
+) -> CsvColumns:
+    """Read a CSV file's ``required`` and (when present) ``optional`` columns as text.
+
+    Columns are found by header name; other columns are ignored. Blank lines are skipped.
+
+    Raises:
+        InteractionDataError: unreadable or non-UTF-8 file, no header, a missing required column,
+            a repeated header name, or a row whose field count differs from the header's.
+    """
+    path = Path(path)
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as file:
+            return _parse_csv(path, csv.reader(file, strict=True), required, optional)
+    except OSError as exc:
+        raise InteractionDataError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise InteractionDataError(
+            path, f"expected UTF-8 text ({exc.reason} at byte {exc.start})"
+        ) from None
+
+
+def _parse_csv(
+    path: Path, reader: csv.reader, required: Sequence[str], optional: Sequence[str]
+) -> CsvColumns:
+    try:
+        header = next((row for row in reader if row), None)
+        if header is None:
+            raise InteractionDataError(
+                path, f"empty file: expected a header {','.join(required)}", line=1
+            )
+        header_line = reader.line_num
+        names = [name.strip() for name in header]
+        for name in names:
+            if names.count(name) > 1:
+                raise InteractionDataError(
+                    path, "column named twice in the header", line=header_line, field=name
+                )
+        for name in required:
+            if name not in names:
+                raise InteractionDataError(
+                    path,
+                    f"missing column (the header has {','.join(names)})",
+                    line=header_line,
+                    field=name,
+                )
+        wanted = [name for name in (*required, *optional) if name in names]
+        index = [names.index(name) for name in wanted]
+        columns: dict[str, list[str]] = {name: [] for name in wanted}
+        lines: list[int] = []
+        for row in reader:
+            if not row or (len(row) == 1 and not row[0].strip()):
+                continue
+            if len(row) != len(names):
+                raise InteractionDataError(
+                    path,
+                    f"expected {len(names)} fields as in the header, got {len(row)}",
+                    line=reader.line_num,
+                )
+            for name, i in zip(wanted, index, strict=True):
+                columns[name].append(row[i].strip())
+            lines.append(reader.line_num)
+    except csv.Error as exc:
+        raise InteractionDataError(path, f"malformed CSV ({exc})", line=reader.line_num) from None
+    return CsvColumns(path, columns, np.array(lines, dtype=np.int64))
+
+
+def build_track_table(
+    data: CsvColumns, group: np.ndarray, key_name: str, key_text: np.ndarray
+) -> TrackTable:
+    """Parse and check the track columns of ``data`` into a :class:`TrackTable`.
+
+    Args:
+        data: the file's columns; needs :data:`PEDESTRIAN_COLUMNS`, and :data:`SHAPE_COLUMNS`
+            unless every row is a pedestrian/bicycle.
+        group: ``[R]`` int64, the track each row belongs to (a track per file, or per case).
+        key_name: how error messages name a track, e.g. ``"track_id"`` or ``"(case_id, track_id)"``.
+        key_text: ``[R]`` str, the track's name per row for error messages.
+
+    Raises:
+        InteractionDataError: a bad value, a car without heading or size, a (track, frame) given
+            twice, frames not increasing within a track, or a track whose type or size changes.
+    """
+    track_id = data.text("track_id")
+    frame_id = data.ints("frame_id")
+    timestamp = data.ints("timestamp_ms")
+    agent_type = data.agent_types()
+    x, y, vx, vy = (data.floats(name) for name in ("x", "y", "vx", "vy"))
+    cars = agent_type == AgentType.CAR
+    if cars.any() and not all(name in data.columns for name in SHAPE_COLUMNS):
+        missing = next(name for name in SHAPE_COLUMNS if name not in data.columns)
+        row = int(np.flatnonzero(cars)[0])
+        raise data.error(
+            "a car row needs psi_rad, length and width, and the file has no such column",
+            row,
+            missing,
+        )
+    shape = {}
+    for name in SHAPE_COLUMNS:
+        shape[name] = (
+            data.floats(name, cars) if name in data.columns else np.full(len(data), np.nan)
+        )
+    for name in ("length", "width"):
+        small = np.flatnonzero(cars & (shape[name] <= 0.0))
+        if small.size:
+            raise data.error(
+                f"expected a positive size in metres, got {shape[name][small[0]]!r}",
+                int(small[0]),
+                name,
+            )
+    _check_frames(data, group, frame_id, key_name, key_text)
+    check_constant(data, group, agent_type, "agent_type", key_name, key_text)
+    for name in ("length", "width"):
+        check_constant(data, group, np.where(cars, shape[name], 0.0), name, key_name, key_text)
+    heading = np.where(
+        cars, wrap_angle(np.where(cars, shape["psi_rad"], 0.0)), travel_heading(vx, vy, group)
+    )
+    size = {name: np.where(cars, shape[name], PEDESTRIAN_SIZE) for name in ("length", "width")}
+    return TrackTable(
+        track_id=track_id, frame_id=frame_id, timestamp_ms=timestamp, agent_type=agent_type,
+        x=x, y=y, vx=vx, vy=vy, psi_rad=heading, length=size["length"], width=size["width"],
+    )  # fmt: skip
+
+
+def _check_frames(
+    data: CsvColumns, group: np.ndarray, frame: np.ndarray, key_name: str, key_text: np.ndarray
+) -> None:
+    """Raise on a (track, frame) given twice, then on frames not increasing within a track."""
+    if len(data) < 2:
+        return
+    order = np.lexsort((np.arange(len(data)), frame, group))
+    same = (group[order[1:]] == group[order[:-1]]) & (frame[order[1:]] == frame[order[:-1]])
+    if same.any():
+        dup = order[1:][same]
+        row = int(dup.min())
+        first = int(order[:-1][same][np.argmin(dup)])
+        raise data.error(
+            f"duplicated ({key_name}, frame_id) = ({key_text[row]}, {frame[row]}), "
+            f"first given on line {data.lines[first]}",
+            row,
+            "frame_id",
+        )
+    order = np.argsort(group, kind="stable")
+    back = (group[order[1:]] == group[order[:-1]]) & (frame[order[1:]] < frame[order[:-1]])
+    if back.any():
+        row = int(order[1:][back].min())
+        raise data.error(
+            f"frames out of order within {key_name} {key_text[row]}: expected increasing "
+            f"frame_id, got {frame[row]} after a later frame",
+            row,
+            "frame_id",
+        )
+
+
+def check_constant(
+    data: CsvColumns,
+    group: np.ndarray,
+    values: np.ndarray,
+    name: str,
+    key_name: str,
+    key_text: np.ndarray,
+) -> None:
+    """Raise if ``values`` (``[R]``) changes between rows of one track."""
+    order = np.argsort(group, kind="stable")
+    changed = (group[order[1:]] == group[order[:-1]]) & (values[order[1:]] != values[order[:-1]])
+    if changed.any():
+        row = int(order[1:][changed].min())
+        raise data.error(
+            f"expected the same {name} on every row of {key_name} {key_text[row]}", row, name
+        )
+
+
+def travel_heading(vx: np.ndarray, vy: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """Heading from the direction of travel, held while slower than :data:`HEADING_MIN_SPEED`.
+
+    Args:
+        vx, vy: ``[R]`` m/s.
+        group: ``[R]`` int, the track of each row; within a track rows are in time order.
+    Returns:
+        ``[R]`` float64 radians in (-pi, pi]: per row the direction of the track's latest
+        velocity at or above the threshold; before its first such row the first one's; 0 for a
+        track never that fast.
+    """
+    count = len(group)
+    order = np.argsort(group, kind="stable")
+    sorted_group = group[order]
+    angle = wrap_angle(np.arctan2(vy[order], vx[order]))
+    fast = np.hypot(vx[order], vy[order]) >= HEADING_MIN_SPEED
+    position = np.arange(count)
+    starts = np.r_[True, sorted_group[1:] != sorted_group[:-1]] if count else np.zeros(0, bool)
+    ends = np.r_[sorted_group[1:] != sorted_group[:-1], True] if count else np.zeros(0, bool)
+    group_start = np.maximum.accumulate(np.where(starts, position, 0))
+    group_end = np.minimum.accumulate(np.where(ends, position, count)[::-1])[::-1]
+    last_fast = np.maximum.accumulate(np.where(fast, position, -1))
+    next_fast = np.minimum.accumulate(np.where(fast, position, count)[::-1])[::-1]
+    source = np.where(
+        last_fast >= group_start, last_fast, np.where(next_fast <= group_end, next_fast, -1)
+    )
+    heading = np.where(source >= 0, angle[np.clip(source, 0, None)], 0.0)
+    out = np.empty(count)
+    out[order] = heading
+    return out
+
+
+def read_tracks(path: str | Path) -> TrackTable:
+    """Read a ``vehicle_tracks_*.csv`` or ``pedestrian_tracks_*.csv`` file.
+
+    Vehicle files have the columns :data:`TRACK_COLUMNS`; pedestrian files
+    :data:`PEDESTRIAN_COLUMNS` (ids like ``P4``; no heading or size: see :class:`TrackTable`).
+    Columns are found by name.
+
+    Raises:
+        InteractionDataError: any bad input (see :func:`read_csv_columns` and
+            :func:`build_track_table`); nothing half-read is returned.
+    """
+    data = read_csv_columns(path, PEDESTRIAN_COLUMNS, SHAPE_COLUMNS)
+    track_id = data.text("track_id")
+    _, group = np.unique(track_id, return_inverse=True)
+    return build_track_table(data, group.astype(np.int64), "track_id", track_id)
