@@ -3,9 +3,9 @@ the PettingZoo wrapper.
 
 A :class:`ForecastProvider` owns one :class:`~hpnet_marl.streams.ForecastStream` (one per
 environment) and reads the simulator through the scene interface of :mod:`envs` environments:
-``env.unwrapped.current_scene(num_frames=...) -> envs.Scene``, ``env.unwrapped.agents`` (live
-agent names) and ``env.unwrapped.agent_track_id(agent) -> str``. Any PettingZoo ``ParallelEnv``
-that offers these three works.
+``env.unwrapped.current_scene(num_frames=...) -> envs.Scene`` and
+``env.unwrapped.agent_track_id(agent) -> str``. Any PettingZoo ``ParallelEnv`` that offers these
+two works. An agent whose vehicle is not in the scene's newest frame gets a zero row.
 """
 
 from __future__ import annotations
@@ -61,8 +61,8 @@ class ForecastProvider:
 
         Args:
             env: the PettingZoo environment (wrapped or not) just reset or stepped.
-            agents: agent names, in the order of the output rows; agents no longer alive get
-                zero rows.
+            agents: agent names, in the order of the output rows; an agent whose vehicle is not
+                in the newest frame any more gets a zero row.
             reset: the environment was just reset: the stream's cache is cleared first.
         """
         raw = scene_env(env)
@@ -70,6 +70,5 @@ class ForecastProvider:
             self.stream.reset()
         scene = raw.current_scene(num_frames=self.stream.num_frames)
         forecast = self.stream.step(scene)
-        alive = set(raw.agents)
-        controlled = [raw.agent_track_id(a) if a in alive else None for a in agents]
+        controlled = [raw.agent_track_id(a) for a in agents]
         return neighbour_forecasts(forecast, scene, controlled, self.num_neighbors)

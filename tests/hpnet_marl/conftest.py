@@ -36,12 +36,18 @@ class StraightTrafficEnv(ParallelEnv):
         self.lane_graph = LaneGraph("straight", {})
         self._history: list[np.ndarray] = []
         self._rng = np.random.default_rng(0)
+        self._observation_spaces = {
+            a: gymnasium.spaces.Box(-np.inf, np.inf, (4,), np.float32) for a in self.possible_agents
+        }
+        self._action_spaces = {
+            a: gymnasium.spaces.Box(-1.0, 1.0, (1,), np.float32) for a in self.possible_agents
+        }
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
-        return gymnasium.spaces.Box(-np.inf, np.inf, (4,), np.float32)
+        return self._observation_spaces[agent]
 
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
-        return gymnasium.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        return self._action_spaces[agent]
 
     def _observations(self) -> dict[str, np.ndarray]:
         state = self._history[-1]
