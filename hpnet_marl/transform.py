@@ -67,8 +67,9 @@ class ForecastObservation(Transform):
         group: str = "agents",
         streaming: bool = True,
     ) -> None:
-        super().__init__(in_keys=[], out_keys=[(group, k) for k in (FORECAST_KEY, MASK_KEY,
-                                                                     PROBS_KEY)])
+        super().__init__(
+            in_keys=[], out_keys=[(group, k) for k in (FORECAST_KEY, MASK_KEY, PROBS_KEY)]
+        )
         self.group = group
         self.provider = ForecastProvider(forecaster.stream(streaming), num_neighbors)
 
@@ -95,9 +96,7 @@ class ForecastObservation(Transform):
 
     def _write(self, out: TensorDictBase, *, reset: bool) -> TensorDictBase:
         wrapper = self._wrapper()
-        features = self.provider.observe(
-            wrapper._env, wrapper.group_map[self.group], reset=reset
-        )
+        features = self.provider.observe(wrapper._env, wrapper.group_map[self.group], reset=reset)
         device = out.device
         out.set((self.group, FORECAST_KEY), torch.as_tensor(features.forecast, device=device))
         out.set((self.group, MASK_KEY), torch.as_tensor(features.mask, device=device))
@@ -109,9 +108,7 @@ class ForecastObservation(Transform):
     ) -> TensorDictBase:
         return self._write(tensordict_reset, reset=True)
 
-    def _step(
-        self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
-    ) -> TensorDictBase:
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         return self._write(next_tensordict, reset=False)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
