@@ -1,9 +1,9 @@
-"""Per-epoch metrics: appended to ``metrics.csv`` in the run folder, and to TensorBoard if present.
+"""Run logs: per-epoch metrics in ``metrics.csv``, per-step losses in ``train_steps.csv``, and
+TensorBoard scalars when the optional ``tensorboard`` package is installed.
 
-``metrics.csv`` has one row per epoch with an ``epoch`` column first; the header is the union of
-the keys seen (the file is rewritten when a later row brings a new key, earlier rows left blank
-there). TensorBoard logging happens only when ``torch.utils.tensorboard`` imports (the
-``tensorboard`` package is optional).
+A log is a CSV file with its key column (``epoch`` or ``step``) first; the header is the union of
+the keys seen (the file is rewritten when a later row brings a new key, earlier rows blank
+there). Rows are kept in memory after the first read, so appending costs one line.
 """
 
 from __future__ import annotations
@@ -16,67 +16,77 @@ from typing import Any
 
 
 class MetricsLogger:
-    """Appends epoch rows to ``<output>/metrics.csv`` (and TensorBoard scalars when installed).
+    """Appends rows to ``<output>/<filename>`` (and TensorBoard scalars when installed).
 
     Args:
         output: the run folder.
-        tensorboard: try to open a TensorBoard writer in ``<output>/tensorboard``.
+        tensorboard: also write TensorBoard scalars to ``<output>/tensorboard`` if
+            ``torch.utils.tensorboard`` imports.
+        filename: the CSV file's name.
+        key: the first column, the row's index (an int).
     """
 
-    def __init__(self, output: str | Path, *, tensorboard: bool = True) -> None:
-        self.path = Path(output) / "metrics.csv"
+    def __init__(
+        self,
+        output: str | Path,
+        *,
+        tensorboard: bool = True,
+        filename: str = "metrics.csv",
+        key: str = "epoch",
+    ) -> None:
+        self.path = Path(output) / filename
+        self.key = key
+        self._rows: list[dict[str, Any]] | None = None
+        self._header: list[str] = []
         self._writer = _tensorboard_writer(Path(output) / "tensorboard") if tensorboard else None
 
-    def rows(self) -> list[dict[str, str]]:
-        """The rows written so far, as strings keyed by column."""
-        if not self.path.is_file():
-            return []
-        with self.path.open(newline="") as file:
-            return list(csv.DictReader(file))
+    def rows(self) -> list[dict[str, Any]]:
+        """The rows written so far (values as text when read back from an existing file)."""
+        if self._rows is None:
+            self._rows, self._header = [], []
+            if self.path.is_file():
+                with self.path.open(newline="") as file:
+                    reader = csv.DictReader(file)
+                    self._rows = list(reader)
+                    self._header = list(reader.fieldnames or [])
+        return self._rows
 
-    def truncate_after(self, epoch: int) -> None:
-        """Drop rows of epochs after ``epoch`` (a resumed run repeats those epochs)."""
-        rows = [r for r in self.rows() if int(float(r["epoch"])) <= epoch]
-        self._write_all(rows, self._header(rows))
+    def truncate_after(self, index: int) -> None:
+        """Drop rows whose key is above ``index`` (a resumed run repeats them)."""
+        kept = [r for r in self.rows() if int(float(r[self.key])) <= index]
+        if len(kept) != len(self.rows()):
+            self._rows = kept
+            self._write_all()
 
-    def log(self, epoch: int, values: dict[str, Any]) -> None:
-        """Append the row ``{"epoch": epoch, **values}``; floats written with full precision."""
-        row = {"epoch": epoch, **{k: _format(v) for k, v in values.items()}}
-        existing = self.rows()
-        header = self._header(existing)
-        new_keys = [k for k in row if k not in header]
-        if existing and new_keys:
-            self._write_all([*existing, row], header + new_keys)
-        elif not existing:
-            self._write_all([row], list(row))
+    def log(self, index: int, values: dict[str, Any]) -> None:
+        """Append the row ``{key: index, **values}``; floats written with full precision."""
+        rows = self.rows()
+        row = {self.key: index, **{k: _format(v) for k, v in values.items()}}
+        rows.append(row)
+        new_keys = [k for k in row if k not in self._header]
+        if new_keys:
+            self._header += new_keys
+            self._write_all()
         else:
             with self.path.open("a", newline="") as file:
-                csv.DictWriter(file, fieldnames=header).writerow(row)
+                csv.DictWriter(file, fieldnames=self._header, restval="").writerow(row)
         if self._writer is not None:
-            for key, value in values.items():
+            for name, value in values.items():
                 if isinstance(value, (int, float)) and math.isfinite(value):
-                    self._writer.add_scalar(key, value, epoch)
+                    self._writer.add_scalar(name, value, index)
             self._writer.flush()
 
     def close(self) -> None:
         if self._writer is not None:
             self._writer.close()
 
-    def _header(self, rows: list[dict[str, Any]]) -> list[str]:
-        if rows:
-            return list(rows[0])
-        if self.path.is_file():
-            with self.path.open(newline="") as file:
-                return next(csv.reader(file), [])
-        return []
-
-    def _write_all(self, rows: list[dict[str, Any]], header: list[str]) -> None:
+    def _write_all(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
         with tmp.open("w", newline="") as file:
-            writer = csv.DictWriter(file, fieldnames=header, restval="")
+            writer = csv.DictWriter(file, fieldnames=self._header, restval="")
             writer.writeheader()
-            writer.writerows(rows)
+            writer.writerows(self.rows())
         os.replace(tmp, self.path)
 
 
@@ -88,7 +98,7 @@ def _format(value: Any) -> Any:
     return value
 
 
-def _tensorboard_writer(folder: Path):  # returns a SummaryWriter or None
+def _tensorboard_writer(folder: Path):  # returns a SummaryWriter, or None without tensorboard
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:
