@@ -11,11 +11,12 @@ definition: ``track_to_predict``, fully observed, the ``interesting_agent`` excl
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 
 import torch
 from tensordict import TensorDict
 from torch import Tensor
+from tqdm import tqdm
 
 from prediction import metrics
 
@@ -30,7 +31,7 @@ JOINT_METRICS: tuple[str, ...] = (
     "miss_rate",
     "brier_min_fde",
 )
-"""The keys of :func:`joint_metrics`, in order."""
+"""The keys of :func:`joint_metrics`, in order; :func:`evaluate` adds ``"stability"``."""
 
 
 def _check_output(trajectory: Tensor, logits: Tensor, batch: TensorDict) -> tuple[int, int]:
@@ -208,3 +209,35 @@ class MetricAccumulator:
         """Forget every value."""
         self._sums.clear()
         self._counts.clear()
+
+
+def evaluate(
+    forecast: Callable[[TensorDict], TensorDict],
+    batches: Iterable[TensorDict],
+    *,
+    step: int = -1,
+    reduce: Callable[[Tensor], Tensor] | None = None,
+    progress: bool = True,
+) -> dict[str, float]:
+    """Mean metrics of a forecaster over scene batches (with targets).
+
+    Args:
+        forecast: batch -> TensorDict with ``"trajectory"`` and ``"logits"`` (the model, or
+            :func:`prediction.baselines.constant_velocity`); called under ``torch.no_grad``.
+        batches: scene batches (:mod:`prediction.batch`), e.g. a DataLoader.
+        step: the history step scored by :func:`joint_metrics`.
+        reduce: passed to :class:`MetricAccumulator` (distributed evaluation).
+        progress: show a tqdm progress bar.
+
+    Returns:
+        :data:`JOINT_METRICS` and ``"stability"`` (:func:`stability`) -> mean over the scenes
+        that have scored agents.
+    """
+    accumulator = MetricAccumulator(reduce)
+    with torch.no_grad():
+        for batch in tqdm(batches, desc="evaluate", unit="batch", disable=not progress):
+            out = forecast(batch)
+            values = joint_metrics(out["trajectory"], out["logits"], batch, step)
+            values["stability"] = stability(out["trajectory"], batch)
+            accumulator.update(values)
+    return accumulator.compute()

@@ -13,6 +13,7 @@ from prediction.baselines import constant_velocity
 from prediction.evaluation import (
     JOINT_METRICS,
     MetricAccumulator,
+    evaluate,
     joint_metrics,
     scored_agents,
     stability,
@@ -170,6 +171,24 @@ def test_constant_velocity_on_synthetic_scenes_matches_a_direct_computation() ->
         assert errors  # agent 0 of every synthetic scene is predicted
         assert math.isclose(float(values["min_joint_fde"][b]), float(np.mean(errors)),
                             rel_tol=1e-4)
+
+
+def test_evaluate_averages_over_scored_scenes() -> None:
+    batch = _batch()
+    means = evaluate(constant_velocity, [batch, batch[:1]], step=0, progress=False)
+    assert set(means) == {*JOINT_METRICS, "stability"}
+    # scenes 0 and 1 of the first batch, scene 0 again; scene 2 has no scored agent
+    assert math.isclose(means["min_joint_ade"], (0.0 + 55 / 60 + 0.0) / 3, rel_tol=1e-5)
+    # scene 1: agent 0's best endpoint is mode 1's (1 m, prior 0.15): (1 + 0.85² + 0.36) / 2
+    brier_scene_1 = (1.0 + 0.85**2 + 0.36) / 2
+    assert math.isclose(means["brier_min_fde"], (0.36 + brier_scene_1 + 0.36) / 3, rel_tol=1e-5)
+
+
+def test_stability_of_the_speed_factor_modes() -> None:
+    # From one step to the next the 0.7 and 1.3 modes of a 10 m/s car move 0.3 x 1 m apart,
+    # the factor-1 mode not at all: 0 + 0.3 + 0.3 per pair.
+    means = evaluate(lambda b: constant_velocity(b, num_modes=3), [_batch()], progress=False)
+    assert math.isclose(means["stability"], 0.6, rel_tol=1e-4)
 
 
 def test_accumulator_skips_nan_and_reduces() -> None:
