@@ -31,6 +31,30 @@ from prediction.batch import (
 
 _OTHER_SUBTYPE = LANE_SUBTYPES.index("other")
 
+SAMPLE_VERSION = 1
+"""Version of what :func:`scene_to_sample` computes; bump it when its output changes, so that
+preprocessing caches (:mod:`prediction.dataset`) are rebuilt."""
+
+_TARGET_FRAMES = (
+    torch.arange(HISTORY_STEPS)[:, None] + 1 + torch.arange(FUTURE_STEPS)[None, :]
+)  # [T, F]: frame index of future step f of history step t
+
+
+def future_targets(
+    position: torch.Tensor, valid: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The targets of every history step: frames ``t+1 .. t+FUTURE_STEPS`` of step ``t``.
+
+    Args:
+        position: ``[N, T_all, 2]`` scene-frame positions, ``T_all >= HISTORY_STEPS +
+            FUTURE_STEPS``.
+        valid: ``[N, T_all]`` bool.
+
+    Returns:
+        ``([N, HISTORY_STEPS, FUTURE_STEPS, 2] target, [N, HISTORY_STEPS, FUTURE_STEPS] valid)``.
+    """
+    return position[:, _TARGET_FRAMES], valid[:, _TARGET_FRAMES]
+
 
 @dataclass(frozen=True)
 class _LaneTable:
@@ -237,9 +261,7 @@ def scene_to_sample(
         "interest": torch.from_numpy(np.asarray(agents.interest, bool).copy()),
     }
     if with_future:
-        frames = np.arange(HISTORY_STEPS)[:, None] + 1 + np.arange(FUTURE_STEPS)[None, :]  # [T, F]
-        agent["target"] = torch.from_numpy(position[:, frames])
-        agent["target_valid"] = torch.from_numpy(valid[:, frames])
+        agent["target"], agent["target_valid"] = future_targets(agent["position"], agent["valid"])
 
     table = _lane_table(scene.lane_graph)
     history_valid = valid[:, : last_history + 1]
