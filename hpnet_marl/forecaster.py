@@ -23,6 +23,7 @@ wrapper use (:meth:`SceneForecaster.stream`).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -31,7 +32,9 @@ from tensordict.nn import TensorDictModule
 from torch import Tensor, nn
 
 from envs.scene import Scene
+from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT, load_hpnet
 from hpnet_marl.streams import ConstantVelocityStream, ForecastStream, JointForecast
+from prediction import HPNet
 from prediction.baselines import CV_MODES, constant_velocity
 from prediction.batch import FUTURE_STEPS
 from prediction.data import collate_scenes, scene_to_sample
@@ -171,3 +174,75 @@ class ConstantVelocityForecaster(SceneForecaster):
         if streaming:
             return ConstantVelocityStream(self.num_modes, self.horizon)
         return WindowStream(self, num_frames=1)
+
+
+HPNET_IN_KEYS: tuple[Key, ...] = (
+    ("agent", "position"),
+    ("agent", "velocity"),
+    ("agent", "heading"),
+    ("agent", "valid"),
+    ("agent", "mask"),
+    ("agent", "length"),
+    ("agent", "width"),
+    ("agent", "type"),
+    ("lane", "position"),
+    ("lane", "heading"),
+    ("lane", "length"),
+    ("lane", "type"),
+    ("lane", "points"),
+    ("lane", "mask"),
+    ("lane", "relation"),
+)
+"""The scene-batch keys :class:`prediction.HPNet` reads."""
+
+
+class HPNetForecaster(SceneForecaster):
+    """:class:`prediction.HPNet` (joint mode) as a forecaster.
+
+    In keys: :data:`HPNET_IN_KEYS`. Runs the model on the history steps ``0 .. T-1``,
+    ``T = min(T_all, history_steps)``, and keeps the forecast made at step ``T - 1``.
+
+    Args:
+        model: a joint-mode HPNet; put in eval mode.
+    """
+
+    def __init__(self, model: HPNet) -> None:
+        if model.config.output_mode != "joint":
+            raise ValueError(
+                f"HPNetForecaster needs a joint-mode HPNet, got output_mode="
+                f"{model.config.output_mode!r}"
+            )
+        model.eval()
+        window = model.config.history_steps
+
+        def predict(batch: TensorDict) -> TensorDict:
+            return model(batch, num_steps=min(batch["agent", "valid"].shape[-1], window))
+
+        super().__init__(
+            predict, in_keys=HPNET_IN_KEYS, num_modes=model.config.num_modes, model=model
+        )
+        self.horizon = model.config.future_steps
+        self.window = window
+
+    @property
+    def model(self) -> HPNet:
+        return self.module.model
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | Path, map_location: str | torch.device = "cpu"
+    ) -> HPNetForecaster:
+        """The forecaster of a ``training/joint.py`` checkpoint (:func:`load_hpnet`)."""
+        return cls(load_hpnet(path, map_location))
+
+    @classmethod
+    def default(cls) -> HPNetForecaster:
+        """The small HPNet shipped with the package (:data:`DEFAULT_CHECKPOINT`)."""
+        return cls.from_checkpoint(DEFAULT_CHECKPOINT)
+
+    def stream(self, streaming: bool = True) -> ForecastStream:
+        """One frame of work per step with the model's cached embeddings (``streaming``), or
+        the whole ``window`` recomputed at every step."""
+        if streaming:
+            raise NotImplementedError("HPNet streaming lands with prediction.streaming")
+        return WindowStream(self, num_frames=self.window)

@@ -70,5 +70,13 @@ class ForecastProvider:
             self.stream.reset()
         scene = raw.current_scene(num_frames=self.stream.num_frames)
         forecast = self.stream.step(scene)
-        controlled = [raw.agent_track_id(a) for a in agents]
+        controlled = [_track_id(raw, a) for a in agents]
         return neighbour_forecasts(forecast, scene, controlled, self.num_neighbors)
+
+
+def _track_id(raw: Any, agent: str) -> str | None:
+    """The agent's track id, or None for an agent not in this episode (``KeyError``)."""
+    try:
+        return raw.agent_track_id(agent)
+    except KeyError:
+        return None

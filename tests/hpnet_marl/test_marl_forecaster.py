@@ -1,0 +1,91 @@
+"""Scene forecasters as TensorDictModules: keys, shapes, values, checkpoints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+
+from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
+from hpnet_marl.streams import ConstantVelocityStream
+from prediction import HPNet, HPNetConfig
+from prediction.baselines import constant_velocity
+from prediction.data import collate_scenes, scene_to_sample
+from prediction.synthetic import random_batch, random_scene
+
+TINY = HPNetConfig(hidden_dim=16, num_heads=2, num_tfa_layers=1, ff_multiplier=1, dropout=0.0)
+
+
+@pytest.fixture(scope="module")
+def tiny_model() -> HPNet:
+    torch.manual_seed(0)
+    return HPNet(TINY).eval()
+
+
+def test_cv_forecaster_is_a_module_writing_the_last_step() -> None:
+    batch = random_batch(np.random.default_rng(0), batch_size=2, num_agents=5, num_frames=10)
+    forecaster = ConstantVelocityForecaster()
+    assert isinstance(forecaster, TensorDictModule)
+    out = forecaster(batch.clone())
+    assert out["forecast", "trajectory"].shape == (2, 6, 5, 30, 2)
+    assert out["forecast", "probs"].shape == (2, 6)
+    reference = constant_velocity(batch)
+    torch.testing.assert_close(out["forecast", "trajectory"], reference["trajectory"][:, 9])
+    torch.testing.assert_close(out["forecast", "probs"].sum(-1), torch.ones(2))
+
+
+def test_cv_stream_equals_the_batch_module_in_map_metres() -> None:
+    scene = random_scene(np.random.default_rng(1), num_agents=4, num_frames=2, partial_fraction=0)
+    streamed = ConstantVelocityStream().step(scene)
+    batched = ConstantVelocityForecaster().forecast_scene(scene)
+    np.testing.assert_allclose(streamed.trajectory, batched.trajectory, atol=1e-3)
+    np.testing.assert_allclose(streamed.probs, batched.probs, atol=1e-6)
+    assert streamed.track_ids == batched.track_ids
+    # mode 0 keeps the velocity: 1 s ahead = position + velocity
+    expected = scene.agents.position[:, -1] + 1.0 * scene.agents.velocity[:, -1]
+    np.testing.assert_allclose(streamed.trajectory[0, :, 9], expected, atol=1e-4)
+
+
+def test_hpnet_forecaster_keeps_the_models_last_step(tiny_model: HPNet) -> None:
+    batch = random_batch(np.random.default_rng(2), batch_size=2, num_agents=4, num_frames=10)
+    forecaster = HPNetForecaster(tiny_model)
+    with torch.no_grad():
+        out = forecaster(batch.clone())
+        direct = tiny_model(batch, num_steps=10)
+    torch.testing.assert_close(out["forecast", "trajectory"], direct["trajectory"][:, -1])
+    torch.testing.assert_close(
+        out["forecast", "probs"], torch.softmax(direct["logits"][:, -1], dim=-1)
+    )
+
+
+def test_forecast_scene_is_in_map_metres(tiny_model: HPNet) -> None:
+    scene = random_scene(np.random.default_rng(3), num_agents=3, num_frames=10)
+    batch = collate_scenes([scene_to_sample(scene, with_future=False)])
+    with torch.no_grad():
+        direct = tiny_model(batch)["trajectory"][0, -1].double() + batch["origin"][0]
+    got = HPNetForecaster(tiny_model).forecast_scene(scene)
+    valid = scene.agents.valid[:, -1]
+    np.testing.assert_allclose(got.trajectory[:, valid], direct[:, valid].numpy(), atol=1e-3)
+    np.testing.assert_array_equal(got.valid, valid)
+
+
+def test_from_checkpoint_round_trip_and_errors(tmp_path, tiny_model: HPNet) -> None:
+    path = tmp_path / "model.pt"
+    torch.save(
+        {"format": 1, "model": tiny_model.state_dict(), "model_config": TINY.to_dict(), "epoch": 3},
+        path,
+    )
+    loaded = HPNetForecaster.from_checkpoint(path)
+    assert loaded.model.config == TINY
+    for name, value in tiny_model.state_dict().items():
+        torch.testing.assert_close(loaded.model.state_dict()[name], value)
+    torch.save({"model": tiny_model.state_dict()}, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match=r"bad\.pt: checkpoint has no model_config"):
+        HPNetForecaster.from_checkpoint(tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="no such checkpoint"):
+        HPNetForecaster.from_checkpoint(tmp_path / "missing.pt")
+    other = HPNetConfig(hidden_dim=8, num_heads=2, num_tfa_layers=1).to_dict()
+    torch.save({"model": tiny_model.state_dict(), "model_config": other}, tmp_path / "mix.pt")
+    with pytest.raises(ValueError, match="weights do not fit"):
+        HPNetForecaster.from_checkpoint(tmp_path / "mix.pt")
