@@ -292,7 +292,7 @@ def _nodes_xy_to_latlon(root: ET.Element) -> None:
         node.set("lon", repr(gps.lon))
 
 
-_ID_IN_MESSAGE = re.compile(r"(?:id|ID) (-?\d+)")
+_ID_IN_MESSAGE = re.compile(r"(?:primitive|id|ID) (-?\d+)")
 
 
 def _load_with_lanelet2(osm: Path, reported: Path) -> LaneletMap:
@@ -301,11 +301,14 @@ def _load_with_lanelet2(osm: Path, reported: Path) -> LaneletMap:
         lanelet_map, errors = lanelet2.io.loadRobust(str(osm), projector())
     except RuntimeError as err:
         raise InteractionDataError(reported, f"lanelet2 cannot load the map: {err}") from None
+    # lanelet2 lists a header line, then one "\t- ..." line per problem.
+    problems = [e.strip(" \t-") for e in errors if not e.startswith("Errors ocurred")]
     if errors:
-        found = _ID_IN_MESSAGE.search(errors[0])
+        problems = problems or [errors[0]]
+        found = _ID_IN_MESSAGE.search(problems[0])
         element = f"element {found.group(1)}" if found else None
-        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         raise InteractionDataError(
-            reported, f"lanelet2 reports: {errors[0]}{more}; expected a valid lanelet2 map",
+            reported, f"lanelet2 reports: {problems[0]}{more}; expected a valid lanelet2 map",
             element=element)
     return lanelet_map
