@@ -226,7 +226,8 @@ class CsvColumns:
         try:
             return float(text)
         except ValueError:
-            raise self.error(f"expected a number, got {text!r}", row, name) from None
+            got = repr(text) if text else "an empty field"
+            raise self.error(f"expected a number, got {got}", row, name) from None
 
 
 def read_csv_columns(
