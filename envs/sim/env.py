@@ -1,0 +1,230 @@
+"""The PettingZoo ``ParallelEnv`` shared by every driving environment of :mod:`envs`.
+
+A :class:`DrivingEnv` owns a :class:`~envs.sim.world.World` and a *scenario* that populates it
+(where controlled agents start, where background traffic comes from, which vehicles replay a
+log). The environment modules (``envs.intersection_v0`` ...) pair it with a scenario and a
+frozen config dataclass.
+
+Episode rules: ``possible_agents`` are ``agent_0 .. agent_{N-1}``; an agent terminates on a
+collision, on leaving the drivable area or on reaching its route's end, and is then removed from
+the world (it is no obstacle afterwards); all agents truncate after ``max_cycles`` steps.
+``infos[agent]`` holds ``collision``, ``offroad`` and ``goal`` flags and its ``track_id``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from envs.lanegraph import LaneGraph
+from envs.scene import Scene
+from envs.sim.history import History
+from envs.sim.observation import ObservationLayout, build_observations
+from envs.sim.reward import RewardWeights, rewards
+from envs.sim.world import Kind, World, WorldConfig
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Settings every driving environment has.
+
+    Attributes:
+        num_agents: controlled agents (``possible_agents``).
+        max_cycles: steps before every agent is truncated (10 steps = 1 s).
+        history_frames: frames kept for :meth:`DrivingEnv.current_scene` (bounded memory).
+        world: physics and action bounds.
+        reward: reward weights.
+        observation: observation sizes.
+    """
+
+    num_agents: int = 8
+    max_cycles: int = 300
+    history_frames: int = 10
+    world: WorldConfig = field(default_factory=WorldConfig)
+    reward: RewardWeights = field(default_factory=RewardWeights)
+    observation: ObservationLayout = field(default_factory=ObservationLayout)
+
+
+class Scenario(Protocol):
+    """What populates a world. ``name`` and ``lane_graph`` describe the map."""
+
+    name: str
+    lane_graph: LaneGraph
+
+    def make_world(self) -> World:
+        """A new, empty world for this scenario."""
+        ...
+
+    def reset(self, world: World, rng: np.random.Generator) -> np.ndarray:
+        """Populate an empty world; return the ``[N]`` slots of the controlled agents."""
+        ...
+
+    def replay(self, world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """States of replayed vehicles for the coming frame (see :meth:`World.step`)."""
+        ...
+
+    def maintain(self, world: World, rng: np.random.Generator) -> None:
+        """After a step: spawn or remove background vehicles."""
+        ...
+
+
+Overlay = Callable[[Any, "DrivingEnv"], None]
+
+
+class DrivingEnv(ParallelEnv):
+    """A multi-agent driving environment (PettingZoo parallel API).
+
+    Args:
+        scenario: populates the world.
+        config: settings.
+        render_mode: None or ``"rgb_array"``.
+        overlay: called as ``overlay(axes, env)`` after each rendered frame is drawn, e.g. to
+            draw forecasts (matplotlib axes in map metres).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"name": "driving", "render_modes": ["rgb_array"],
+                                "render_fps": 10, "is_parallelizable": True}
+
+    def __init__(self, scenario: Scenario, config: EnvConfig, render_mode: str | None = None,
+                 overlay: Overlay | None = None) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if config.num_agents < 1:
+            raise ValueError(f"num_agents must be at least 1, got {config.num_agents}")
+        self.scenario = scenario
+        self.config = config
+        self.render_mode = render_mode
+        self.overlay = overlay
+        self.max_cycles = config.max_cycles
+        self.possible_agents = [f"agent_{i}" for i in range(config.num_agents)]
+        self.agents: list[str] = []
+        self.world = scenario.make_world()
+        self.history = History(self.world.capacity, config.history_frames)
+        self._rng = np.random.default_rng()
+        self._slot: dict[str, int] = {}
+        self._track: dict[str, str] = {}
+        self.num_steps = 0
+        wc = config.world
+        self._action_space = spaces.Box(
+            low=np.array([-wc.max_accel, -wc.max_steer], dtype=np.float32),
+            high=np.array([wc.max_accel, wc.max_steer], dtype=np.float32), dtype=np.float32)
+        size = config.observation.size
+        self._observation_space = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
+
+    # -------------------------------------------------------------- spaces
+    def observation_space(self, agent: str) -> spaces.Box:
+        """Flat float32 observation (the same object for every agent and call); layout in
+        :mod:`envs.sim.observation`."""
+        return self._observation_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """``[acceleration m/s², steering angle rad]``, bounded by ``config.world``."""
+        return self._action_space
+
+    # -------------------------------------------------------------- episode
+    def reset(self, seed: int | None = None, options: dict | None = None
+              ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        """Start an episode; ``seed`` makes it reproducible."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self.world = self.scenario.make_world()
+        self.history = History(self.world.capacity, self.config.history_frames)
+        slots = self.scenario.reset(self.world, self._rng)
+        self.agents = self.possible_agents[: len(slots)]
+        self._slot = dict(zip(self.agents, (int(s) for s in slots), strict=True))
+        self._track = {a: str(self.world.track_id[s]) for a, s in self._slot.items()}
+        self.num_steps = 0
+        self.history.record(self.world)
+        obs = build_observations(self.world, slots, self.config.observation)
+        flags = {"collision": False, "offroad": False, "goal": False}
+        return ({a: obs[i] for i, a in enumerate(self.agents)},
+                {a: {**flags, "track_id": self._track[a]} for a in self.agents})
+
+    def _actions(self, actions: dict[str, Any]) -> np.ndarray:
+        out = np.zeros((len(self.agents), 2))
+        for i, agent in enumerate(self.agents):
+            if agent not in actions:
+                raise ValueError(f"no action given for live agent {agent!r}")
+            a = np.asarray(actions[agent], dtype=np.float64).reshape(-1)
+            if a.shape != (2,):
+                raise ValueError(f"action of {agent!r} must have 2 values, got shape {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"action of {agent!r} is not finite: {a.tolist()}")
+            out[i] = a
+        return out
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """One 0.1 s step. Actions outside the Box are clipped to it; NaN or inf raise
+        ``ValueError`` naming the agent."""
+        if not self.agents:
+            raise RuntimeError("step() called with no live agents; call reset()")
+        act = self._actions(actions)
+        world, cfg = self.world, self.config
+        slots = np.array([self._slot[a] for a in self.agents], dtype=np.int64)
+        previous = world.action[slots].copy()
+        ev = world.step(slots, act, self.scenario.replay(world))
+        self.num_steps += 1
+        col, off, goal = ev.collided[slots], ev.offroad[slots], ev.goal[slots]
+        rew = rewards(cfg.reward, ev.progress[slots], goal, col, off, world.action[slots],
+                      previous, cfg.world.max_accel, cfg.world.max_steer)
+        obs = build_observations(world, slots, cfg.observation)
+        term = col | off | goal
+        trunc = self.num_steps >= self.max_cycles
+        agents = self.agents
+        observations = {a: obs[i] for i, a in enumerate(agents)}
+        reward = {a: float(rew[i]) for i, a in enumerate(agents)}
+        terminations = {a: bool(term[i]) for i, a in enumerate(agents)}
+        truncations = {a: bool(trunc and not term[i]) for i, a in enumerate(agents)}
+        infos = {a: {"collision": bool(col[i]), "offroad": bool(off[i]), "goal": bool(goal[i]),
+                     "track_id": self._track[a]} for i, a in enumerate(agents)}
+        gone = slots[term] if not trunc else slots
+        crashed = np.flatnonzero(ev.collided & world.active & (world.kind == Kind.IDM))
+        world.remove(np.concatenate([gone, crashed]))
+        self.agents = [] if trunc else [a for i, a in enumerate(agents) if not term[i]]
+        self.scenario.maintain(world, self._rng)
+        self.history.record(world)
+        return observations, reward, terminations, truncations, infos
+
+    # -------------------------------------------------------------- scene access
+    def current_scene(self, num_frames: int = 10) -> Scene:
+        """The last ``num_frames`` frames of every vehicle on the map now (controlled and
+        background), with the map, as an :class:`envs.Scene`; see :meth:`History.scene`."""
+        return self.history.scene(self.world, self.scenario.lane_graph, num_frames,
+                                  self.scenario.name)
+
+    def agent_track_id(self, agent: str) -> str:
+        """The track id of a (possible) agent in :meth:`current_scene`'s Scene."""
+        if agent not in self._track:
+            raise KeyError(f"unknown agent {agent!r}; agents of this episode: {list(self._track)}")
+        return self._track[agent]
+
+    def vehicle_states(self) -> dict[str, np.ndarray]:
+        """The vehicles on the map now, cheaply: ``position [V, 2]`` m, ``heading [V]`` rad,
+        ``velocity [V, 2]`` m/s, ``length [V]``, ``width [V]`` m, ``track_id [V]`` (str),
+        ``controlled [V]`` bool; in the same order as :meth:`current_scene`'s agents."""
+        w = self.world
+        idx = np.flatnonzero(w.active)
+        return {"position": w.position[idx].copy(), "heading": w.heading[idx].copy(),
+                "velocity": w.velocity[idx].copy(), "length": w.length[idx].copy(),
+                "width": w.width[idx].copy(), "track_id": w.track_id[idx].astype(str),
+                "controlled": w.kind[idx] == Kind.CONTROLLED}
+
+    # -------------------------------------------------------------- rendering
+    def render(self) -> np.ndarray | None:
+        """An ``[H, W, 3]`` uint8 frame when ``render_mode == "rgb_array"``, else None."""
+        if self.render_mode is None:
+            return None
+        from envs.render import render_frame
+
+        return render_frame(self, overlay=self.overlay)
+
+    def close(self) -> None:
+        """Release the renderer's figure, if any."""
+        from envs.render import close_figure
+
+        close_figure(self)

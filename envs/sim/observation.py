@@ -1,0 +1,134 @@
+"""Per-agent observations: one flat float32 vector, every quantity in the agent's own frame.
+
+The ego frame has its origin at the agent's centre, ``x`` along its heading, ``y`` to its left.
+With ``K`` lane points and ``M`` neighbours (defaults 10 and 8) the vector holds, in order:
+
+====================  =========  =====================================================
+field                 size       meaning
+====================  =========  =====================================================
+``speed``             1          ego speed, m/s
+``heading_cos``       1          cos of (ego heading - route direction at the ego)
+``heading_sin``       1          sin of the same angle
+``lateral``           1          signed offset from the route centerline, m (left +)
+``length``            1          ego length, m
+``width``             1          ego width, m
+``progress``          1          arc length driven along the route / route length, 0..1
+``remaining``         1          metres left to the route's end
+``lane_points``       K * 2      route centerline points ``spacing, 2*spacing, ...`` m
+                                 ahead of the ego's projection, (x, y) in the ego frame, m
+``neighbours``        M * 9      the ``M`` nearest other vehicles within ``radius``,
+                                 nearest first, each ``valid`` (1/0), ``x``, ``y`` (m),
+                                 ``vx``, ``vy`` (m/s), ``heading_cos``, ``heading_sin`` (of
+                                 the relative heading), ``length``, ``width`` (m); all
+                                 zero where ``valid`` is 0
+====================  =========  =====================================================
+
+:meth:`ObservationLayout.split` cuts a flat observation (or a batch of them) into these fields.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.sim.world import World
+
+EGO_FIELDS = ("speed", "heading_cos", "heading_sin", "lateral", "length", "width",
+              "progress", "remaining")
+NEIGHBOUR_FIELDS = ("valid", "x", "y", "vx", "vy", "heading_cos", "heading_sin", "length",
+                    "width")
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Sizes of the observation.
+
+    Attributes:
+        num_lane_points: ``K``.
+        lane_spacing: metres between lane points.
+        num_neighbours: ``M``.
+        radius: metres; vehicles further away are not observed.
+    """
+
+    num_lane_points: int = 10
+    lane_spacing: float = 2.0
+    num_neighbours: int = 8
+    radius: float = 60.0
+
+    @property
+    def size(self) -> int:
+        """Length of the flat vector."""
+        lanes = 2 * self.num_lane_points
+        return len(EGO_FIELDS) + lanes + len(NEIGHBOUR_FIELDS) * self.num_neighbours
+
+    def split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """Named views of ``obs`` (``[..., size]``).
+
+        Returns:
+            ``EGO_FIELDS`` names -> ``[...]``; ``"lane_points"`` -> ``[..., K, 2]``;
+            ``"neighbours_<field>"`` for ``NEIGHBOUR_FIELDS`` -> ``[..., M]``.
+
+        Raises:
+            ValueError: the last axis is not ``size`` long.
+        """
+        obs = np.asarray(obs)
+        if obs.shape[-1] != self.size:
+            raise ValueError(f"observation has {obs.shape[-1]} values, layout expects {self.size}")
+        out = {name: obs[..., i] for i, name in enumerate(EGO_FIELDS)}
+        k0 = len(EGO_FIELDS)
+        k1 = k0 + 2 * self.num_lane_points
+        out["lane_points"] = obs[..., k0:k1].reshape(*obs.shape[:-1], self.num_lane_points, 2)
+        nb = obs[..., k1:].reshape(*obs.shape[:-1], self.num_neighbours, len(NEIGHBOUR_FIELDS))
+        for i, name in enumerate(NEIGHBOUR_FIELDS):
+            out[f"neighbours_{name}"] = nb[..., i]
+        return out
+
+
+def _to_ego(vec: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """Rotate ``[C, ..., 2]`` vectors by ``-heading`` (``cos``/``sin`` ``[C]``)."""
+    shape = (-1,) + (1,) * (vec.ndim - 2)
+    c, s = cos.reshape(shape), sin.reshape(shape)
+    return np.stack([c * vec[..., 0] + s * vec[..., 1], -s * vec[..., 0] + c * vec[..., 1]], -1)
+
+
+def build_observations(world: World, slots: np.ndarray, layout: ObservationLayout) -> np.ndarray:
+    """Observations of the vehicles in ``slots`` (``[C]``), ``[C, layout.size]`` float32."""
+    paths = world.paths
+    c = np.asarray(slots, dtype=np.int64)
+    n = len(c)
+    pos, hdg, p, s = world.position[c], world.heading[c], world.path[c], world.s[c]
+    cos, sin = np.cos(hdg), np.sin(hdg)
+    route_hdg = paths.heading[p, paths.index(p, s)]
+    total = paths.length[p]
+    ego = np.stack([
+        world.speed[c], np.cos(hdg - route_hdg), np.sin(hdg - route_hdg), world.lateral[c],
+        world.length[c], world.width[c], np.clip(s / total, 0.0, 1.0), np.maximum(total - s, 0.0),
+    ], -1)
+    k = layout.num_lane_points
+    s_pts = s[:, None] + layout.lane_spacing * np.arange(1, k + 1)[None, :]
+    pts, _ = paths.interpolate(np.repeat(p, k), s_pts.ravel())
+    lane = _to_ego(pts.reshape(n, k, 2) - pos[:, None], cos, sin).reshape(n, 2 * k)
+
+    m = layout.num_neighbours
+    rel = world.position[None, :, :] - pos[:, None, :]  # [C, V, 2]
+    dist = np.linalg.norm(rel, axis=-1)
+    ok = world.active[None, :] & (dist < layout.radius)
+    ok[np.arange(n), c] = False
+    dist = np.where(ok, dist, np.inf)
+    order = np.argsort(dist, axis=1, kind="stable")[:, :m]  # [C, m']
+    if order.shape[1] < m:
+        order = np.concatenate([order, np.zeros((n, m - order.shape[1]), dtype=np.int64)], 1)
+        valid = np.zeros((n, m), dtype=bool)
+        valid[:, : world.capacity] = np.take_along_axis(ok, order[:, : world.capacity], 1)
+    else:
+        valid = np.take_along_axis(ok, order, 1)
+    rows = np.arange(n)[:, None]
+    nrel = _to_ego(rel[rows, order], cos, sin)
+    nvel = _to_ego(world.velocity[order], cos, sin)
+    dh = world.heading[order] - hdg[:, None]
+    nb = np.concatenate([
+        np.ones((n, m, 1)), nrel, nvel, np.cos(dh)[..., None], np.sin(dh)[..., None],
+        world.length[order][..., None], world.width[order][..., None],
+    ], -1) * valid[..., None]
+    return np.concatenate([ego, lane, nb.reshape(n, -1)], -1).astype(np.float32)

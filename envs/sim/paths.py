@@ -1,0 +1,197 @@
+"""Dense driving paths: polylines resampled at a fixed arc-length spacing, stacked and padded.
+
+Every vehicle of the simulator drives along one path (its route through the lane graph, or, for
+logged vehicles of a recording, its own logged trajectory). Resampling every path at the same
+spacing ``DS`` makes "the point at arc length s" an index computation, so projection, lookahead
+and interpolation are vectorised gathers over all vehicles at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.lanegraph import LaneGraph
+
+DS = 0.5
+"""Arc-length spacing of path points, metres."""
+
+
+def resample_polyline(points: np.ndarray, spacing: float = DS) -> np.ndarray:
+    """Resample a polyline at equal arc-length steps.
+
+    Args:
+        points: ``[P, 2]`` metres, at least one point; repeated points are dropped.
+        spacing: metres between output points.
+
+    Returns:
+        ``[Q, 2]`` points from the first to (within ``spacing`` of) the last, ``Q >= 2``.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=-1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    points = points[keep]
+    if len(points) < 2:
+        raise ValueError(f"a path needs two distinct points, got {len(points)}")
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=-1))])
+    samples = np.arange(0.0, arc[-1] + 1e-9, spacing)
+    if len(samples) < 2:
+        samples = np.array([0.0, arc[-1]])
+    return np.stack([np.interp(samples, arc, points[:, 0]), np.interp(samples, arc, points[:, 1])],
+                    axis=-1)
+
+
+@dataclass(frozen=True, eq=False)
+class PathSet:
+    """``R`` paths padded to ``P`` points.
+
+    Attributes:
+        points: ``[R, P, 2]`` metres, point ``k`` at arc length ``k * DS``; padded by repeating
+            the last point.
+        heading: ``[R, P]`` radians, direction of the segment leaving each point (the last
+            segment's direction for the last point and the padding).
+        curvature_speed: ``[R, P]`` m/s, the speed that keeps lateral acceleration under the
+            limit given to :meth:`from_polylines` over the next ``lookahead`` metres.
+        num_points: ``[R]`` int, real points per path.
+        length: ``[R]`` metres, ``(num_points - 1) * DS``.
+        lanelets: per path the lanelet ids it was built from (empty for logged paths).
+    """
+
+    points: np.ndarray
+    heading: np.ndarray
+    curvature_speed: np.ndarray
+    num_points: np.ndarray
+    length: np.ndarray
+    lanelets: tuple[tuple[int, ...], ...]
+
+    @property
+    def num_paths(self) -> int:
+        return int(self.points.shape[0])
+
+    @classmethod
+    def from_polylines(
+        cls,
+        polylines: list[np.ndarray],
+        lanelets: list[tuple[int, ...]] | None = None,
+        lateral_accel: float = 2.5,
+        lookahead: float = 20.0,
+    ) -> PathSet:
+        """Build from polylines (each ``[P_i, 2]`` metres); ``lateral_accel`` in m/s²."""
+        dense = [resample_polyline(p) for p in polylines]
+        num = np.array([len(d) for d in dense])
+        width = int(num.max())
+        points = np.stack([np.concatenate([d, np.repeat(d[-1:], width - len(d), 0)])
+                           for d in dense])
+        diff = np.diff(points, axis=1)
+        heading = np.arctan2(diff[..., 1], diff[..., 0])
+        # padding repeats points: give them the last real segment's heading
+        last = np.clip(num - 2, 0, None)
+        idx = np.minimum(np.arange(width - 1)[None, :], last[:, None])
+        heading = np.take_along_axis(heading, idx, axis=1)
+        heading = np.concatenate([heading, heading[:, -1:]], axis=1)
+        turn = np.abs((np.diff(heading, axis=1) + np.pi) % (2 * np.pi) - np.pi) / DS
+        kappa = np.concatenate([turn, np.zeros((len(dense), 1))], axis=1)
+        window = max(1, round(lookahead / DS))
+        padded = np.concatenate([kappa, np.zeros((len(dense), window))], axis=1)
+        ahead = np.lib.stride_tricks.sliding_window_view(padded, window, axis=1)[:, :width].max(-1)
+        curvature_speed = np.sqrt(lateral_accel / np.maximum(ahead, 1e-6))
+        return cls(
+            points=points,
+            heading=heading,
+            curvature_speed=curvature_speed,
+            num_points=num,
+            length=(num - 1) * DS,
+            lanelets=tuple(lanelets) if lanelets is not None else tuple(() for _ in dense),
+        )
+
+    def index(self, path: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Nearest point index at arc length ``s`` (metres, ``[N]``) on paths ``path`` ``[N]``."""
+        return np.clip(np.rint(s / DS).astype(np.int64), 0, self.num_points[path] - 1)
+
+    def interpolate(self, path: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Position ``[N, 2]`` and heading ``[N]`` at arc lengths ``s`` ``[N]`` (clipped to the
+        path)."""
+        s = np.clip(s, 0.0, self.length[path])
+        i0 = np.clip(np.floor(s / DS).astype(np.int64), 0, np.maximum(self.num_points[path] - 2, 0))
+        frac = (s - i0 * DS) / DS
+        p0 = self.points[path, i0]
+        p1 = self.points[path, np.minimum(i0 + 1, self.points.shape[1] - 1)]
+        return p0 + (p1 - p0) * frac[:, None], self.heading[path, i0]
+
+    def project(
+        self, path: np.ndarray, position: np.ndarray, s_guess: np.ndarray,
+        behind: float = 4.0, ahead: float = 16.0,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Project positions onto their paths, searching near a previous arc length.
+
+        Args:
+            path: ``[N]`` path indices.
+            position: ``[N, 2]`` metres.
+            s_guess: ``[N]`` metres, the previous arc length; the search spans
+                ``[s_guess - behind, s_guess + ahead]``.
+
+        Returns:
+            ``(s [N], lateral [N])``: arc length in metres and signed lateral offset in metres
+            (positive to the left of the path).
+        """
+        offsets = np.arange(-int(behind / DS), int(ahead / DS) + 1)
+        centre = np.rint(s_guess / DS).astype(np.int64)
+        last = np.maximum(self.num_points[path] - 2, 0)
+        idx = np.clip(centre[:, None] + offsets[None, :], 0, last[:, None])  # [N, W]
+        rows = path[:, None]
+        p0 = self.points[rows, idx]
+        seg = self.points[rows, idx + 1] - p0
+        rel = position[:, None, :] - p0
+        t = np.clip(np.einsum("nwc,nwc->nw", rel, seg) / (DS * DS), 0.0, 1.0)
+        foot = p0 + seg * t[..., None]
+        dist = np.linalg.norm(position[:, None, :] - foot, axis=-1)
+        best = np.argmin(dist, axis=1)
+        n = np.arange(len(path))
+        k = idx[n, best]
+        s = (k + t[n, best]) * DS
+        segb = seg[n, best]
+        relb = rel[n, best]
+        cross = segb[:, 0] * relb[:, 1] - segb[:, 1] * relb[:, 0]
+        lateral = np.sign(cross) * dist[n, best]
+        return s, lateral
+
+
+def lane_routes(graph: LaneGraph, max_lanelets: int = 30) -> list[tuple[int, ...]]:
+    """All simple vehicle routes from an entry lanelet (no predecessor) to an exit (no successor).
+
+    Args:
+        graph: the map.
+        max_lanelets: routes longer than this are cut there.
+
+    Returns:
+        Routes as tuples of lanelet ids, in a deterministic order.
+    """
+    lanelets = graph.lanelets
+    usable = set(graph.vehicle_ids if graph.vehicle_ids is not None else lanelets)
+    entries = graph.entry_lanelets()
+    routes: list[tuple[int, ...]] = []
+    stack: list[tuple[int, ...]] = [(e,) for e in reversed(entries)]
+    while stack:
+        route = stack.pop()
+        succ = [s for s in lanelets[route[-1]].successors if s in usable and s not in route]
+        if not succ or len(route) >= max_lanelets:
+            routes.append(route)
+            continue
+        stack.extend((*route, s) for s in reversed(succ))
+    return routes
+
+
+def route_polyline(graph: LaneGraph, route: tuple[int, ...]) -> np.ndarray:
+    """The centerlines of a lanelet route joined into one ``[P, 2]`` polyline (metres)."""
+    parts = [graph.lanelets[route[0]].centerline]
+    parts += [graph.lanelets[i].centerline[1:] for i in route[1:]]
+    return np.concatenate(parts, axis=0)
+
+
+def path_set_from_graph(graph: LaneGraph, **kwargs: float) -> PathSet:
+    """A :class:`PathSet` of every entry-to-exit route of ``graph`` (see :func:`lane_routes`)."""
+    routes = lane_routes(graph)
+    if not routes:
+        raise ValueError(f"map {graph.name!r} has no entry-to-exit lanelet route")
+    return PathSet.from_polylines([route_polyline(graph, r) for r in routes], routes, **kwargs)

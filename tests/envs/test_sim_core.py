@@ -1,0 +1,175 @@
+"""Paths, conflicts, boxes, IDM and the world step on hand-made geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envs.lanegraph import LaneGraph, Lanelet
+from envs.sim.collision import box_overlaps
+from envs.sim.conflicts import conflict_table
+from envs.sim.drivable import DrivableArea
+from envs.sim.idm import idm_acceleration
+from envs.sim.paths import DS, PathSet, lane_routes, resample_polyline, route_polyline
+from envs.sim.world import IDMParams, Kind, World
+
+
+def straight(a: tuple[float, float], b: tuple[float, float]) -> np.ndarray:
+    return np.array([a, b], dtype=np.float64)
+
+
+def lanelet(lid: int, start: tuple[float, float], end: tuple[float, float],
+            succ: tuple[int, ...] = (), pred: tuple[int, ...] = ()) -> Lanelet:
+    c = np.array([start, end], dtype=np.float64)
+    d = (c[1] - c[0]) / np.linalg.norm(c[1] - c[0])
+    n = np.array([-d[1], d[0]]) * 1.75
+    return Lanelet(lid, c, c + n, c - n, float(np.linalg.norm(c[1] - c[0])), "lanelet", "road",
+                   succ, pred, None, None)
+
+
+def test_resample_spacing_and_ends() -> None:
+    out = resample_polyline(np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]]), 0.5)
+    steps = np.linalg.norm(np.diff(out, axis=0), axis=1)
+    assert len(out) == 15  # 7 m of polyline, 0.5 m apart, both ends
+    np.testing.assert_allclose(out[-1], [3.0, 4.0])
+    assert steps.max() <= 0.5 + 1e-12
+
+
+def test_project_and_interpolate_on_a_line() -> None:
+    ps = PathSet.from_polylines([straight((0, 0), (100, 0))])
+    s, lat = ps.project(np.array([0, 0]), np.array([[20.3, 1.5], [40.0, -2.0]]),
+                        np.array([18.0, 35.0]))
+    np.testing.assert_allclose(s, [20.3, 40.0], atol=1e-9)
+    np.testing.assert_allclose(lat, [1.5, -2.0], atol=1e-9)
+    pos, hdg = ps.interpolate(np.array([0]), np.array([12.25]))
+    np.testing.assert_allclose(pos[0], [12.25, 0.0])
+    assert hdg[0] == 0.0
+    assert ps.length[0] == pytest.approx(100.0)
+
+
+def test_curve_speed_limit_slows_for_a_turn() -> None:
+    arc = np.stack([10 * np.cos(np.linspace(0, np.pi / 2, 50)),
+                    10 * np.sin(np.linspace(0, np.pi / 2, 50))], -1)
+    ps = PathSet.from_polylines([arc, straight((0, 0), (50, 0))], lateral_accel=2.5)
+    # radius 10 m -> sqrt(2.5 * 10) = 5 m/s
+    assert ps.curvature_speed[0, 0] == pytest.approx(5.0, rel=0.05)
+    assert ps.curvature_speed[1, 0] > 100.0
+
+
+def test_conflicts_crossing_merge_and_diverge() -> None:
+    ps = PathSet.from_polylines([
+        straight((0, 0), (100, 0)),        # 0: east
+        straight((50, -40), (50, 40)),     # 1: north, crosses 0 at x=50 (s=50 on 0, 40 on 1)
+        np.array([[0.0, 0], [30, 0], [60, 20]]),  # 2: shares 0's start, then diverges
+        np.array([[20.0, -30], [70, 0], [100, 0]]),  # 3: merges into 0 at x=70
+    ])
+    table = conflict_table(ps)
+    assert table[0, 1] == pytest.approx(50.0, abs=1.5)
+    assert table[1, 0] == pytest.approx(40.0, abs=1.5)
+    assert np.isnan(table[0, 2]) and np.isnan(table[2, 0])
+    merge_s = np.hypot(50, 30)
+    assert table[3, 0] == pytest.approx(merge_s, abs=2.5)
+    assert table[0, 3] == pytest.approx(70.0, abs=2.5)
+    assert np.isnan(np.diag(table)).all()
+
+
+def test_lane_routes_follow_successors() -> None:
+    graph = LaneGraph("t", {
+        1: lanelet(1, (0, 0), (10, 0), succ=(2, 3)),
+        2: lanelet(2, (10, 0), (20, 0), pred=(1,)),
+        3: lanelet(3, (10, 0), (20, 10), pred=(1,)),
+    })
+    assert lane_routes(graph) == [(1, 2), (1, 3)]
+    np.testing.assert_allclose(route_polyline(graph, (1, 3)), [[0, 0], [10, 0], [20, 10]])
+
+
+def test_drivable_raster() -> None:
+    graph = LaneGraph("t", {1: lanelet(1, (0, 0), (20, 0))})
+    area = DrivableArea.from_lane_graph(graph, resolution=0.25)
+    inside = area.contains(np.array([[5.0, 0.0], [5.0, 1.6], [5.0, 2.0], [-1.0, 0.0], [1e4, 0]]))
+    assert inside.tolist() == [True, True, False, False, False]
+
+
+def test_box_overlaps_hand_cases() -> None:
+    # boxes 4.5 x 1.8; box 3 axis-aligned at (20, 0) spans x 17.75..22.25, y -0.9..0.9.
+    # Boxes 4 and 5 are turned 45 deg; their rear corners lie at centre + (-0.955, -2.227)
+    # and centre + (-2.227, -0.955): for box 4 at (23.1, 3.1) the first is (22.145, 0.873),
+    # inside box 3; for box 5 at (23.2, 3.2) the rear edge lies on x + y = 23.218, beyond box
+    # 3's corner (22.25, 0.9) with x + y = 23.15: 0.05 m apart.
+    pos = np.array([[0.0, 0.0], [4.4, 0.0], [0.0, 2.5], [20.0, 0.0], [23.1, 3.1], [23.2, 3.2]])
+    hdg = np.array([0.0, 0.0, 0.0, 0.0, np.pi / 4, np.pi / 4])
+    length, width = np.full(6, 4.5), np.full(6, 1.8)
+    only = np.array([True, True, True, True, True, False])
+    out = box_overlaps(pos, hdg, length, width, only)
+    assert out[0, 1] and out[1, 0]          # 0.1 m overlap nose to tail
+    assert not out[0, 2]                     # side by side, 0.7 m apart
+    assert out[3, 4]
+    assert not out.diagonal().any()
+    without_4 = np.array([True, True, True, True, False, True])
+    assert not box_overlaps(pos, hdg, length, width, without_4)[3, 5]
+    inactive = np.array([True, False, True, True, True, True])
+    assert not box_overlaps(pos, hdg, length, width, inactive)[0, 1]
+
+
+def test_idm_free_road_and_standstill() -> None:
+    a = idm_acceleration(np.array([5.0, 10.0]), np.array([10.0, 10.0]), np.array([np.inf] * 2),
+                         np.zeros(2), max_accel=2.0, comfort_decel=3.0, time_headway=1.5,
+                         min_gap=2.0)
+    np.testing.assert_allclose(a, [2.0 * (1 - 0.5 ** 4), 0.0])
+    # at standstill exactly at the minimum gap: a * (1 - 0 - 1) = 0
+    b = idm_acceleration(np.array([0.0]), np.array([10.0]), np.array([2.0]), np.array([0.0]),
+                         max_accel=2.0, comfort_decel=3.0, time_headway=1.5, min_gap=2.0)
+    assert b[0] == pytest.approx(0.0)
+
+
+def test_idm_follower_behind_braking_leader_keeps_a_safe_gap() -> None:
+    ps = PathSet.from_polylines([straight((0, 0), (400, 0))])
+    world = World(ps, 3)
+    leader = world.add(Kind.CONTROLLED, np.array([0]), np.array([45.0]), np.array([15.0]),
+                       np.array([4.5]), np.array([1.8]))
+    follower = world.add(Kind.IDM, np.array([0]), np.array([20.0]), np.array([15.0]),
+                         np.array([4.5]), np.array([1.8]),
+                         idm=IDMParams(desired_speed=15.0, time_headway=1.5, min_gap=2.0))
+    gaps = []
+    for t in range(200):
+        accel = -4.0 if 10 <= t < 60 else (2.0 if t >= 120 else 0.0)
+        ev = world.step(leader, np.array([[accel, 0.0]]))
+        assert not ev.collided.any()
+        gaps.append(world.position[leader[0], 0] - world.position[follower[0], 0] - 4.5)
+    gaps = np.array(gaps)
+    assert gaps.min() >= 1.5  # never closer than most of the standstill gap
+    assert world.speed[leader[0]] > 0 and world.speed[follower[0]] > 0  # both drive on
+    stopped = np.argmin(gaps)
+    assert gaps[stopped] < 4.0  # the follower did close up behind the stopped leader
+
+
+def test_scripted_head_on_collision() -> None:
+    ps = PathSet.from_polylines([straight((0, 0), (100, 0)), straight((100, 0), (0, 0))])
+    world = World(ps, 2)
+    slots = world.add(Kind.CONTROLLED, np.array([0, 1]), np.array([40.0, 40.0]),
+                      np.array([10.0, 10.0]), np.full(2, 4.5), np.full(2, 1.8))
+    hit_at = None
+    for t in range(30):
+        ev = world.step(slots, np.zeros((2, 2)))
+        if ev.collided[slots].all():
+            hit_at = t
+            break
+        assert not ev.collided.any()
+    # centres 20 m apart closing at 20 m/s; boxes touch when 4.5 m apart: after 0.775 s
+    assert hit_at == 7
+
+
+def test_two_idm_vehicles_at_a_crossing_one_gives_way() -> None:
+    ps = PathSet.from_polylines([straight((0, 50), (100, 50)), straight((50, 0), (50, 100))])
+    world = World(ps, 2)
+    slots = world.add(Kind.IDM, np.array([0, 1]), np.array([27.0, 25.0]), np.array([8.0, 8.0]),
+                      np.full(2, 4.5), np.full(2, 1.8), idm=IDMParams(desired_speed=8.0))
+    min_speed = np.full(2, np.inf)
+    for _ in range(150):
+        ev = world.step(np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
+        assert not ev.collided.any()
+        min_speed = np.minimum(min_speed, np.where(world.active, world.speed, np.inf))
+    # vehicle 1 arrives later and waits; vehicle 0 never slows much; both leave the map
+    assert min_speed[0] > 6.0
+    assert min_speed[1] < 3.0
+    assert not world.active.any()
