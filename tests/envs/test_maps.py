@@ -364,17 +364,22 @@ def test_missing_file_and_wrong_suffix(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------- real maps
 
 
-def _real_maps(root: Path) -> list[Path]:
-    maps = sorted((root / "maps").glob("*.osm")) + sorted((root / "maps").glob("*.osm_xy"))
-    if not maps:
-        pytest.skip(f"no maps under {root / 'maps'}")
-    return maps
+@pytest.fixture(scope="module")
+def real_graphs(interaction_root: Path) -> dict[Path, LaneGraph]:
+    """Every map file under ``maps/`` of the real data, loaded once for this module."""
+    folder = interaction_root / "maps"
+    paths = sorted(folder.glob("*.osm")) + sorted(folder.glob("*.osm_xy"))
+    if not paths:
+        pytest.skip(f"no maps under {folder}")
+    return {path: load_lane_graph(path) for path in paths}  # raises on any lanelet2 error
 
 
 @pytest.mark.real_data
-def test_every_real_map_loads_into_a_consistent_graph(interaction_root: Path) -> None:
-    for path in _real_maps(interaction_root):
-        graph = load_lane_graph(path)  # raises on any lanelet2 error
+def test_every_real_map_loads_into_a_consistent_graph(
+    real_graphs: dict[Path, LaneGraph],
+) -> None:
+    assert len(real_graphs) >= 38  # 18 locations in both formats, ZS and the devkit's map
+    for path, graph in real_graphs.items():
         assert graph.lanelets, path
         for lane in graph.lanelets.values():
             related = [*lane.successors, *lane.predecessors, lane.left, lane.right]
@@ -388,14 +393,11 @@ def test_every_real_map_loads_into_a_consistent_graph(interaction_root: Path) ->
 
 
 @pytest.mark.real_data
-def test_real_osm_and_osm_xy_versions_agree(interaction_root: Path) -> None:
-    pairs = [
-        (p, p.with_suffix(".osm_xy"))
-        for p in _real_maps(interaction_root)
-        if p.suffix == ".osm" and p.with_suffix(".osm_xy").exists()
-    ]
+def test_real_osm_and_osm_xy_versions_agree(real_graphs: dict[Path, LaneGraph]) -> None:
+    pairs = [(p, p.with_suffix(".osm_xy")) for p in real_graphs
+             if p.suffix == ".osm" and p.with_suffix(".osm_xy") in real_graphs]
     assert len(pairs) >= 18
     for osm, osm_xy in pairs:
         # .osm_xy stores metres with 5 decimals (<= 5e-6 m rounding); interpolating the
         # centerline at nearby vertices can double that, so compare to 1e-4 m.
-        assert load_lane_graph(osm_xy).differences(load_lane_graph(osm), atol=1e-4) == [], osm
+        assert real_graphs[osm_xy].differences(real_graphs[osm], atol=1e-4) == [], osm
