@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 from tensordict import NonTensorStack, TensorDict
+from torch.nn.utils.rnn import pad_sequence
 
 from envs.lanegraph import LaneGraph
 from envs.scene import Scene
@@ -289,12 +290,12 @@ def scene_to_sample(
     return sample
 
 
-def _pad_stack(tensors: list[torch.Tensor], sizes: tuple[int, ...]) -> torch.Tensor:
-    """Zero-padded stack: ``[B, *sizes, ...]``, each tensor's leading dims padded to ``sizes``."""
-    first = tensors[0]
-    out = first.new_zeros((len(tensors), *sizes, *first.shape[len(sizes) :]))
-    for b, tensor in enumerate(tensors):
-        out[(b, *(slice(0, d) for d in tensor.shape[: len(sizes)]))] = tensor
+def _pad_relations(relations: list[torch.Tensor], size: int) -> torch.Tensor:
+    """Zero-padded stack ``[B, size, size]`` of square ``[m_b, m_b]`` relation matrices."""
+    out = relations[0].new_zeros((len(relations), size, size))
+    for b, relation in enumerate(relations):
+        m = relation.shape[0]
+        out[b, :m, :m] = relation
     return out
 
 
@@ -323,10 +324,13 @@ def collate_scenes(samples: list[TensorDict]) -> TensorDict:
     num_agents = max(s["agent"].batch_size[0] for s in samples)
     num_lanes = max(s["lane"].batch_size[0] for s in samples)
     agent = {
-        key: _pad_stack([s["agent", key] for s in samples], (num_agents,)) for key in agent_keys
+        key: pad_sequence([s["agent", key] for s in samples], batch_first=True)
+        for key in agent_keys
     }
-    lane = {key: _pad_stack([s["lane", key] for s in samples], (num_lanes,)) for key in lane_keys}
-    lane["relation"] = _pad_stack([s["lane", "relation"] for s in samples], (num_lanes, num_lanes))
+    lane = {
+        key: pad_sequence([s["lane", key] for s in samples], batch_first=True) for key in lane_keys
+    }
+    lane["relation"] = _pad_relations([s["lane", "relation"] for s in samples], num_lanes)
     batch_size = len(samples)
     batch = TensorDict(
         {

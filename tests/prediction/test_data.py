@@ -3,6 +3,7 @@ hand-built scene."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -297,3 +298,18 @@ def test_collate_as_dataloader_collate_fn() -> None:
     batches = list(DataLoader(samples, batch_size=2, collate_fn=collate_scenes))
     assert [b.batch_size[0] for b in batches] == [2, 1]
     assert batches[0]["agent", "mask"].sum(1).tolist() == [3, 6]
+
+
+def test_scene_far_from_every_lane_has_no_lanes_and_collates() -> None:
+    scene = hand_scene()
+    moved = dataclasses.replace(
+        scene.agents, position=scene.agents.position + np.array([0.0, 400.0])
+    )
+    far = scene_to_sample(dataclasses.replace(scene, agents=moved))  # >= 390 m from every lane
+    assert far["lane"].batch_size == torch.Size([0])
+    assert far["lane", "points"].shape == (0, LANE_POINTS, 2)
+    assert far["lane", "relation"].shape == (0, 0)
+    batch = collate_scenes([far, scene_to_sample(hand_scene())])
+    assert batch["lane", "mask"].tolist() == [[False] * 3, [True] * 3]
+    assert batch["lane", "relation"][0].abs().sum() == 0
+    assert collate_scenes([far, far])["lane"].batch_size == torch.Size([2, 0])
