@@ -230,17 +230,16 @@ def roundabout(
     origin = np.zeros(2)
     # Ring cross-sections, anticlockwise: exit of arm 0, entry of arm 0, exit of arm 1, ...
     cuts = [arm * math.pi / 2 + sign * beta for arm in range(4) for sign in (-1, 1)]
-    sections = [(b.points(_arc(origin, inner, a, a, 1.0)[:1]),
-                 b.points(_arc(origin, outer, a, a, 1.0)[:1])) for a in cuts]
-    ring = []
+    # (inner, outer) ring points of each cross-section, shared by the lanelets meeting there.
+    sections = [tuple(b.points(np.array([[r * math.cos(a), r * math.sin(a)]]))[0]
+                      for r in (inner, outer)) for a in cuts]
     for i, a0 in enumerate(cuts):
         a1 = cuts[(i + 1) % 8] + (2 * math.pi if i == 7 else 0.0)
-        (l0,), (r0,) = sections[i]
-        (l1,), (r1,) = sections[(i + 1) % 8]
+        (l0, r0), (l1, r1) = sections[i], sections[(i + 1) % 8]
         left = _arc(origin, inner, a0, a1, spacing)
         right = _arc(origin, outer, a0, a1, spacing)
-        ring.append(b.lanelet(b.line([l0, *b.points(left[1:-1]), l1], _VIRTUAL),
-                              b.line([r0, *b.points(right[1:-1]), r1], _SOLID)))
+        b.lanelet(b.line([l0, *b.points(left[1:-1]), l1], _VIRTUAL),
+                  b.line([r0, *b.points(right[1:-1]), r1], _SOLID))
     start = outer + flare
     for arm in range(4):
         rot = _rot(arm * math.pi / 2)
@@ -253,19 +252,18 @@ def roundabout(
         incoming = b.lanelet(lines[0].invert(), lines[1].invert())
         # Exit: from the ring cross-section at axis - beta onto the outgoing lane.
         exit_heading = axis - beta + math.pi / 2
-        (el,), (er,) = sections[2 * arm]
-        _link(b, (el, er), exit_heading, (outgoing.leftBound[0], outgoing.rightBound[0]), axis)
+        _link(b, sections[2 * arm], exit_heading,
+              (outgoing.leftBound[0], outgoing.rightBound[0]), axis)
         # Entry: from the incoming lane onto the ring cross-section at axis + beta.
         entry_heading = axis + beta + math.pi / 2
-        (nl,), (nr,) = sections[2 * arm + 1]
         n = len(incoming.leftBound)
         _link(b, (incoming.leftBound[n - 1], incoming.rightBound[n - 1]), axis + math.pi,
-              (nl, nr), entry_heading)
+              sections[2 * arm + 1], entry_heading)
     return b.map
 
 
 def _link(b: _Builder, start: tuple[Point3d, Point3d], h0: float,
-          end: tuple[Point3d, Point3d], h1: float, n: int = 10) -> Lanelet:
+          end: tuple[Point3d, Point3d], h1: float, n: int = 10) -> None:
     """A lanelet from the cross-section ``start`` (left, right points, heading ``h0``) to
     ``end`` (heading ``h1``) with Hermite-curve bounds; its bounds are ``virtual`` on the
     left and road borders on the right."""
@@ -273,7 +271,7 @@ def _link(b: _Builder, start: tuple[Point3d, Point3d], h0: float,
     for p0, p1, kind in ((start[0], end[0], _VIRTUAL), (start[1], end[1], _BORDER)):
         xy = _hermite(np.array([p0.x, p0.y]), h0, np.array([p1.x, p1.y]), h1, n)
         lines.append(b.line([p0, *b.points(xy[1:-1]), p1], kind))
-    return b.lanelet(*lines)
+    b.lanelet(*lines)
 
 
 def highway_merge(
