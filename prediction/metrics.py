@@ -286,25 +286,35 @@ def mode_collisions(
     _check_per_agent("length", length, mask)
     _check_per_agent("width", width, mask)
     length, width = length.to(pred.dtype), width.to(pred.dtype)
-    heading = travel_heading(pred, start_position, start_heading)  # [B, K, N, F]
-    direction = torch.stack([torch.cos(heading), torch.sin(heading)], dim=-1)  # [B, K, N, F, 2]
     fraction, circle_valid = vehicle_circles(length)
     offset = fraction * (length - width).unsqueeze(-1)  # [B, N, 5]
     threshold = (width.unsqueeze(-1) + width.unsqueeze(-2)) / COLLISION_DIVISOR  # [B, N, N]
+    # Candidates: frames where two vehicles' reference points are close enough for any of their
+    # circles to touch (triangle inequality), each unordered pair once.
+    reach = offset.abs().amax(-1)  # [B, N]
+    bound = threshold + reach.unsqueeze(-1) + reach.unsqueeze(-2)
     pair = mask.unsqueeze(-1) & mask.unsqueeze(-2)
-    pair &= ~torch.eye(n, dtype=torch.bool, device=mask.device)
+    pair &= torch.ones(n, n, dtype=torch.bool, device=mask.device).triu(1)
+    gap = torch.linalg.vector_norm(pred.unsqueeze(3) - pred.unsqueeze(2), dim=-1)  # [B,K,N,N,F]
+    near = (gap < bound[:, None, :, :, None]) & pair[:, None, :, :, None]
+    bi, ki, first, second, fi = near.nonzero(as_tuple=True)
     collides = torch.zeros(b, k, dtype=torch.bool, device=pred.device)
-    circles = int(circle_valid[mask].sum(-1).max()) if mask.any() else 0
-    for i in range(circles):
-        centre_i = pred + offset[:, None, :, None, i, None] * direction  # [B, K, N, F, 2]
-        for j in range(circles):
-            centre_j = pred + offset[:, None, :, None, j, None] * direction
-            gap = torch.linalg.vector_norm(
-                centre_i.unsqueeze(3) - centre_j.unsqueeze(2), dim=-1
-            )  # [B, K, N, N, F]
-            close = (gap < threshold[:, None, :, :, None]).any(-1)  # [B, K, N, N]
-            valid = pair & circle_valid[:, :, i, None] & circle_valid[:, None, :, j]
-            collides |= (close & valid.unsqueeze(1)).flatten(2).any(-1)
+    if bi.numel() == 0:
+        return collides
+    heading = travel_heading(pred, start_position, start_heading)  # [B, K, N, F]
+    direction = torch.stack([torch.cos(heading), torch.sin(heading)], dim=-1)  # [B, K, N, F, 2]
+
+    def centres(agent: Tensor) -> Tensor:
+        """Circle centres ``[P, 5, 2]`` of ``agent`` at the candidate frames."""
+        point = pred[bi, ki, agent, fi].unsqueeze(-2)
+        return point + offset[bi, agent].unsqueeze(-1) * direction[bi, ki, agent, fi].unsqueeze(-2)
+
+    distance = torch.linalg.vector_norm(
+        centres(first).unsqueeze(-2) - centres(second).unsqueeze(-3), dim=-1
+    )  # [P, 5, 5]
+    both = circle_valid[bi, first].unsqueeze(-1) & circle_valid[bi, second].unsqueeze(-2)
+    hit = ((distance < threshold[bi, first, second, None, None]) & both).flatten(1).any(-1)
+    collides[bi[hit], ki[hit]] = True
     return collides
 
 

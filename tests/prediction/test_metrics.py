@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -268,3 +269,46 @@ def test_stability_sums_over_matched_modes() -> None:
     cur = prev.clone()
     cur[..., 1] += 0.5  # every mode moved 0.5 m: the best matching is the identity
     _close(M.prediction_stability(prev, cur, torch.tensor([[True]])), [1.5])
+
+
+def _brute_force_collisions(
+    pred: torch.Tensor, length: torch.Tensor, width: torch.Tensor, mask: torch.Tensor
+) -> list[list[bool]]:
+    """Every circle of every pair of agents at every frame, one at a time."""
+    b, k, n, f, _ = pred.shape
+    heading, points = M.travel_heading(pred).tolist(), pred.tolist()
+    lengths, widths, scored = length.tolist(), width.tolist(), mask.tolist()
+
+    def circles(s: int, mode: int, a: int, frame: int) -> list[tuple[float, float]]:
+        count = 2 if lengths[s][a] < 4 else 3 if lengths[s][a] < 8 else 5
+        spread = lengths[s][a] - widths[s][a]
+        x, y = points[s][mode][a][frame]
+        angle = heading[s][mode][a][frame]
+        along = [spread * (m / (count - 1) - 0.5) for m in range(count)]
+        return [(x + d * math.cos(angle), y + d * math.sin(angle)) for d in along]
+
+    result = [[False] * k for _ in range(b)]
+    for s, mode, i, j, frame in itertools.product(range(b), range(k), range(n), range(n), range(f)):
+        if i == j or not (scored[s][i] and scored[s][j]):
+            continue
+        limit = (widths[s][i] + widths[s][j]) / math.sqrt(3.8)
+        first, second = circles(s, mode, i, frame), circles(s, mode, j, frame)
+        if any(math.dist(p, q) < limit for p in first for q in second):
+            result[s][mode] = True
+    return result
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_mode_collisions_match_a_brute_force_check(seed: int) -> None:
+    generator = torch.Generator().manual_seed(seed)
+    b, k, n, f = 3, 4, 5, 6
+    start = torch.rand(b, 1, n, 1, 2, generator=generator) * 40.0
+    velocity = torch.randn(b, k, n, 1, 2, generator=generator) * 8.0
+    pred = start + velocity * torch.arange(1, f + 1)[:, None] * 0.1
+    length = torch.rand(b, n, generator=generator) * 10.0 + 1.0
+    width = torch.rand(b, n, generator=generator) * 1.5 + 1.0
+    mask = torch.rand(b, n, generator=generator) < 0.8
+    expected = _brute_force_collisions(pred, length, width, mask)
+    assert M.mode_collisions(pred, length, width, mask).tolist() == expected
+    flat = [v for row in expected for v in row]
+    assert any(flat) and not all(flat)  # the case exercises both outcomes
