@@ -1,0 +1,197 @@
+"""The procedural PettingZoo environments: API conformance, seeding, rules and scene access."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+from envs import Scene, intersection_v0, merge_v0, roundabout_v0
+from envs.sim.observation import ObservationLayout
+from envs.sim.traffic import TrafficConfig
+from envs.sim.world import Kind
+
+MODULES = [intersection_v0, roundabout_v0, merge_v0]
+SMALL = {"num_agents": 3, "traffic": TrafficConfig(background_vehicles=6)}
+
+
+def small(module, **overrides):
+    traffic = module.raw_env().config.traffic  # the module's own speed ranges
+    cfg = {"num_agents": 3, "traffic": TrafficConfig(
+        background_vehicles=6, desired_speed=traffic.desired_speed,
+        agent_speed=traffic.agent_speed), **overrides}
+    return module.parallel_env(**cfg)
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
+def test_parallel_api(module) -> None:
+    parallel_api_test(small(module, max_cycles=40), num_cycles=40)
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
+def test_parallel_seed(module) -> None:
+    parallel_seed_test(lambda: small(module), num_cycles=20)
+
+
+def rollout(env, seed: int, steps: int) -> list[np.ndarray]:
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(123)
+    trace = [np.stack([obs[a] for a in sorted(obs)])]
+    for _ in range(steps):
+        if not env.agents:
+            break
+        acts = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents}
+        obs, *_ = env.step(acts)
+        trace.append(np.stack([obs[a] for a in sorted(obs)]))
+        trace.append(env.world.position[env.world.active].copy())
+    return trace
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
+def test_same_seed_same_episode_other_seed_other_episode(module) -> None:
+    a, b, c = (rollout(small(module), seed, 30) for seed in (5, 5, 6))
+    assert len(a) == len(b)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_metadata_and_spaces() -> None:
+    env = intersection_v0.parallel_env()
+    assert env.metadata == {"name": "intersection_v0", "render_modes": ["rgb_array"],
+                            "render_fps": 10, "is_parallelizable": True}
+    assert env.possible_agents == [f"agent_{i}" for i in range(8)]
+    space = env.action_space("agent_0")
+    np.testing.assert_allclose(space.low, [-4.0, -0.6])
+    np.testing.assert_allclose(space.high, [4.0, 0.6])
+    assert space.dtype == np.float32
+    assert env.observation_space("agent_3").shape == (ObservationLayout().size,) == (100,)
+    with pytest.raises(ValueError, match="unknown config field"):
+        intersection_v0.parallel_env(num_agent=3)
+
+
+def test_nan_action_names_the_agent_and_large_actions_are_clipped() -> None:
+    env = small(intersection_v0)
+    env.reset(seed=0)
+    acts = {a: np.zeros(2, np.float32) for a in env.agents}
+    acts["agent_1"] = np.array([np.nan, 0.0], np.float32)
+    with pytest.raises(ValueError, match="agent_1"):
+        env.step(acts)
+    acts["agent_1"] = np.array([0.0, np.inf], np.float32)
+    with pytest.raises(ValueError, match="agent_1"):
+        env.step(acts)
+    acts = {a: np.array([100.0, -5.0], np.float32) for a in env.agents}
+    env.step(acts)
+    slots = [env._slot[a] for a in env.agents]
+    np.testing.assert_allclose(env.world.action[slots], [[4.0, -0.6]] * len(slots))
+
+
+def test_observation_fields_match_the_world() -> None:
+    env = small(merge_v0)
+    obs, _ = env.reset(seed=1)
+    layout = env.config.observation
+    w = env.world
+    for agent, o in obs.items():
+        f = layout.split(o)
+        slot = env._slot[agent]
+        assert f["speed"] == pytest.approx(w.speed[slot], rel=1e-6)
+        assert f["length"] == pytest.approx(w.length[slot], rel=1e-6)
+        # agents start on the route centreline, aligned with it
+        assert f["heading_cos"] == pytest.approx(1.0, abs=1e-6)
+        assert abs(f["lateral"]) < 1e-4
+        # the first lane point lies 2 m straight ahead (the merge map's lanes start straight)
+        np.testing.assert_allclose(f["lane_points"][0], [2.0, 0.0], atol=0.05)
+        valid = f["neighbours_valid"] > 0
+        dist = np.hypot(f["neighbours_x"], f["neighbours_y"])[valid]
+        assert np.all(np.diff(dist) >= -1e-5)  # nearest first
+        others = np.flatnonzero(w.active)
+        others = others[others != slot]
+        true = np.sort(np.linalg.norm(w.position[others] - w.position[slot], axis=1))
+        true = true[true < layout.radius][: layout.num_neighbours]
+        np.testing.assert_allclose(dist, true, rtol=1e-5)
+
+
+def test_truncation_and_terminations_shrink_agents() -> None:
+    env = small(roundabout_v0, max_cycles=15)
+    env.reset(seed=3)
+    steps = 0
+    while env.agents:
+        before = list(env.agents)
+        _, rew, term, trunc, info = env.step({a: np.array([4.0, 0.6], np.float32)
+                                              for a in env.agents})
+        steps += 1
+        assert set(term) == set(before)
+        for a in before:
+            flags = info[a]
+            assert term[a] == (flags["collision"] or flags["offroad"] or flags["goal"])
+            assert (a in env.agents) == (not term[a] and not trunc[a])
+    assert steps <= 15
+    # full throttle and full steering on a roundabout leaves the road before 1.5 s
+    assert env.num_steps < 15
+
+
+def test_offroad_penalty_and_removal() -> None:
+    env = small(intersection_v0, num_agents=1, traffic=TrafficConfig(background_vehicles=0))
+    env.reset(seed=0)
+    seen_offroad = False
+    for _ in range(100):
+        if not env.agents:
+            break
+        _, rew, term, _, info = env.step({"agent_0": np.array([2.0, 0.6], np.float32)})
+        if info["agent_0"]["offroad"]:
+            seen_offroad = True
+            assert term["agent_0"] and rew["agent_0"] < -4.0
+    assert seen_offroad
+    assert not env.world.active.any()  # the terminated agent left the world
+
+
+def test_background_density_is_kept() -> None:
+    env = intersection_v0.parallel_env(num_agents=1, max_cycles=400,
+                                       traffic=TrafficConfig(background_vehicles=12))
+    env.reset(seed=2)
+    counts, speeds = [], []
+    for _ in range(300):
+        if not env.agents:
+            env.reset()
+        env.step({a: np.array([0.0, 0.0], np.float32) for a in env.agents})
+        bg = env.world.active & (env.world.kind == Kind.IDM)
+        counts.append(bg.sum())
+        speeds.append(env.world.speed[bg].mean())
+    assert np.mean(counts[100:]) >= 10
+    assert np.mean(speeds) > 3.0  # traffic flows: no gridlock
+
+
+def test_current_scene_and_vehicle_states() -> None:
+    env = small(intersection_v0, history_frames=10)
+    env.reset(seed=4)
+    for _ in range(4):
+        env.step({a: np.array([0.5, 0.0], np.float32) for a in env.agents})
+    scene = env.unwrapped.current_scene(num_frames=10)
+    assert isinstance(scene, Scene)
+    assert scene.agents.position.shape == (scene.agents.num_agents, 10, 2)
+    assert scene.lane_graph is env.scenario.lane_graph
+    assert scene.agents.predict.all() and not scene.agents.interest.any()
+    # 5 frames exist (reset + 4 steps): the first 5 of 10 are invalid for everyone
+    assert not scene.agents.valid[:, :5].any()
+    np.testing.assert_array_equal(scene.frame_ids, np.arange(-5, 5))
+    states = env.unwrapped.vehicle_states()
+    assert list(states["track_id"]) == list(scene.agents.track_ids)
+    np.testing.assert_allclose(scene.agents.position[:, -1], states["position"])
+    for agent in env.agents:
+        tid = env.unwrapped.agent_track_id(agent)
+        n = scene.agents.track_ids.index(tid)
+        assert states["controlled"][n]
+        np.testing.assert_allclose(scene.agents.position[n, -1],
+                                   env.world.position[env._slot[agent]])
+        # agents were there from the start: valid for the 5 recorded frames
+        assert scene.agents.valid[n, 5:].all()
+        # velocity is consistent with the displacement between frames (10 Hz)
+        disp = np.diff(scene.agents.position[n, 5:], axis=0) / 0.1
+        np.testing.assert_allclose(disp, scene.agents.velocity[n, 6:], atol=1e-6)
+    with pytest.raises(ValueError, match="num_frames"):
+        env.unwrapped.current_scene(num_frames=11)
+    # the ring buffer stays bounded over a long run
+    for _ in range(30):
+        if not env.agents:
+            break
+        env.step({a: np.array([0.0, 0.0], np.float32) for a in env.agents})
+    assert env.history.position.shape[0] == 10
