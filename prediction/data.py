@@ -58,7 +58,7 @@ def future_targets(
 
 
 @dataclass(frozen=True)
-class _LaneTable:
+class LaneTable:
     """Every lanelet of one map as arrays, in the map's lanelet order (``L`` lanelets).
 
     Attributes:
@@ -82,7 +82,7 @@ class _LaneTable:
     vertex_lane: np.ndarray
 
 
-_TABLES: weakref.WeakKeyDictionary[LaneGraph, _LaneTable] = weakref.WeakKeyDictionary()
+_TABLES: weakref.WeakKeyDictionary[LaneGraph, LaneTable] = weakref.WeakKeyDictionary()
 
 
 def resample_polyline(line: np.ndarray, fractions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -111,8 +111,9 @@ def resample_polyline(line: np.ndarray, fractions: np.ndarray) -> tuple[np.ndarr
     return points, np.arctan2(seg[idx, 1], seg[idx, 0])
 
 
-def _lane_table(graph: LaneGraph) -> _LaneTable:
-    """The :class:`_LaneTable` of a map, computed on first use and cached per graph object."""
+def lane_table(graph: LaneGraph) -> LaneTable:
+    """The :class:`LaneTable` of a map (map metres), computed on first use and cached per graph
+    object (weakly: it goes when the graph does)."""
     table = _TABLES.get(graph)
     if table is not None:
         return table
@@ -143,7 +144,7 @@ def _lane_table(graph: LaneGraph) -> _LaneTable:
             relation[i, index[lanelet.right]] = RELATION_RIGHT
     subtypes = {name: k for k, name in enumerate(LANE_SUBTYPES)}
     vertices = [np.asarray(lanelet.centerline, float).reshape(-1, 2) for lanelet in lanelets]
-    table = _LaneTable(
+    table = LaneTable(
         points=points,
         position=position,
         heading=heading,
@@ -155,6 +156,9 @@ def _lane_table(graph: LaneGraph) -> _LaneTable:
     )
     _TABLES[graph] = table
     return table
+
+
+_lane_table = lane_table  # the name prediction/streaming.py imports; use lane_table
 
 
 def _track_id_number(track_id: str, scene: Scene) -> int:
@@ -186,7 +190,7 @@ def _scene_origin(scene: Scene, last_history: int) -> np.ndarray:
 
 
 def _select_lanes(
-    table: _LaneTable, history_positions: np.ndarray, lane_radius: float | None
+    table: LaneTable, history_positions: np.ndarray, lane_radius: float | None
 ) -> np.ndarray:
     """Indices of the lanelets with a centerline vertex within ``lane_radius`` of a position.
 
@@ -264,7 +268,7 @@ def scene_to_sample(
     if with_future:
         agent["target"], agent["target_valid"] = future_targets(agent["position"], agent["valid"])
 
-    table = _lane_table(scene.lane_graph)
+    table = lane_table(scene.lane_graph)
     history_valid = valid[:, : last_history + 1]
     history_positions = np.asarray(agents.position)[:, : last_history + 1][history_valid]
     sel = _select_lanes(table, history_positions, lane_radius)

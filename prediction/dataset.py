@@ -230,6 +230,10 @@ class _CacheError(Exception):
     """Why a cache cannot be used (it leads to a rebuild)."""
 
 
+class _NoCache(_CacheError):
+    """There is no complete cache yet (it leads to a first build)."""
+
+
 class SceneDataset(Dataset[TensorDict]):
     """Preprocessed scene-batch samples of one split, cached on disk.
 
@@ -276,6 +280,10 @@ class SceneDataset(Dataset[TensorDict]):
         with _locked(self.folder):
             try:
                 manifest, shards = self._open(verify)
+            except _NoCache:
+                log.info("SceneDataset %r: building the cache in %s", split_name, self.folder)
+                self._build(scenes_source, shard_size)
+                manifest, shards = self._open(verify)
             except _CacheError as reason:
                 log.warning(
                     "SceneDataset %r: %s; rebuilding the cache in %s",
@@ -295,7 +303,7 @@ class SceneDataset(Dataset[TensorDict]):
         is wrong."""
         path = self.folder / "manifest.json"
         if not path.is_file():
-            raise _CacheError("no cache yet")
+            raise _NoCache(f"{path} does not exist")
         try:
             manifest = json.loads(path.read_text())
             key, shards = manifest["key"], manifest["shards"]

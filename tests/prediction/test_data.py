@@ -313,3 +313,21 @@ def test_scene_far_from_every_lane_has_no_lanes_and_collates() -> None:
     assert batch["lane", "mask"].tolist() == [[False] * 3, [True] * 3]
     assert batch["lane", "relation"][0].abs().sum() == 0
     assert collate_scenes([far, far])["lane"].batch_size == torch.Size([2, 0])
+
+
+def test_synthetic_relations_are_consistent() -> None:
+    from prediction.synthetic import random_lane_graph
+
+    graph = random_lane_graph(np.random.default_rng(2), num_lanes=3, num_segments=4)
+    sample = scene_to_sample(
+        random_scene(np.random.default_rng(2), 4, lane_graph=graph), lane_radius=None
+    )
+    rel = sample["lane", "relation"]
+    assert torch.equal(rel == RELATION_SUCCESSOR, (rel == RELATION_PREDECESSOR).T)
+    assert torch.equal(rel == RELATION_LEFT, (rel == RELATION_RIGHT).T)
+    # 3 lanes x 3 links of 4 segments; 2 neighbour pairs x 4 segments
+    assert int((rel == RELATION_SUCCESSOR).sum()) == 9
+    assert int((rel == RELATION_LEFT).sum()) == 8
+    # consecutive lanelets of one lane meet: last point of one is the first of the next
+    points = sample["lane", "points"]
+    torch.testing.assert_close(points[0, -1], points[1, 0])

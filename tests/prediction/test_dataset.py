@@ -165,3 +165,25 @@ def test_transform_dataloader_and_pickling(source: CountingSource, tmp_path: Pat
     clone = pickle.loads(pickle.dumps(dataset))
     assert clone._shards == [None] * 3
     assert _equal(clone[4], dataset[4])
+
+
+@pytest.mark.real_data
+def test_real_recording_cache(
+    interaction_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from envs.datasets import InteractionDataset
+
+    source = InteractionDataset(interaction_root, "val", scenarios=["DR_USA_Intersection_EP0"])
+    dataset = SceneDataset(source, tmp_path, split_name="val")
+    scenes = list(source)
+    assert len(dataset) == len(scenes) > 0
+    for i in (0, len(scenes) - 1):
+        assert _equal(dataset[i], scene_to_sample(scenes[i]))
+    assert dataset[0]["agent", "target"].shape[1:] == (10, 30, 2)
+
+    def no_reading(self: object) -> None:
+        raise AssertionError("the cached dataset read the source")
+
+    monkeypatch.setattr(InteractionDataset, "__iter__", no_reading)
+    monkeypatch.setattr(InteractionDataset, "scenes_of", no_reading)
+    assert len(SceneDataset(source, tmp_path, split_name="val")) == len(scenes)
