@@ -1,0 +1,19 @@
+# A small HPNet for CPU work: the quickstart and the tests. Same structure as
+# interaction.yaml, narrower (D = 32) and shallower (2 TFA layers).
+hidden_dim: 32
+num_heads: 4
+num_tfa_layers: 2
+num_lane_layers: 1
+ff_multiplier: 2
+spatial_radius: 80.0
+agent_radius: 80.0
+temporal_span: 10
+hp_span: 10
+num_modes: 6
+future_steps: 30
+history_steps: 10
+dropout: 0.1
+output_mode: joint
+use_agent_attention: true
+use_hp_attention: true
+use_mode_attention: true

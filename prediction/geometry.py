@@ -1,0 +1,73 @@
+"""Frame arithmetic and the relative spatio-temporal edge features of HPNet.
+
+Every node (an agent at a step, a lane, a lane segment) has a position (metres) and an
+orientation (radians). Edge features describe a source node in the frame of a target node, so
+they are unchanged when the whole scene is rotated and translated.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+_EPS = 1e-6
+"""Metres (or m/s) below which a vector counts as zero and has no direction."""
+
+EDGE_FEATURES = 5
+"""Features of a spatial edge: distance, unit direction (2), relative heading (cos, sin)."""
+
+TEMPORAL_EDGE_FEATURES = EDGE_FEATURES + 1
+"""Spatial edge features plus the time difference in seconds."""
+
+
+def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to ``[-pi, pi)``, same shape."""
+    return torch.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
+
+
+def rotate(vector: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Rotate ``[..., 2]`` vectors counter-clockwise by ``[...]`` angles (radians)."""
+    cos, sin = torch.cos(angle), torch.sin(angle)
+    x, y = vector[..., 0], vector[..., 1]
+    return torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)
+
+
+def unit_or_zero(vector: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The norm ``[...]`` and unit direction ``[..., 2]`` of ``[..., 2]`` vectors.
+
+    A vector shorter than 1e-6 gets direction ``(0, 0)``, so a zero vector has the same
+    features in every frame (``atan2(0, 0)`` would depend on the frame's orientation).
+    """
+    norm = torch.linalg.vector_norm(vector, dim=-1)
+    direction = vector / norm.clamp_min(_EPS).unsqueeze(-1)
+    return norm, torch.where((norm > _EPS).unsqueeze(-1), direction, torch.zeros_like(direction))
+
+
+def edge_features(
+    src_position: torch.Tensor,
+    src_heading: torch.Tensor,
+    dst_position: torch.Tensor,
+    dst_heading: torch.Tensor,
+    time_delta: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Relative position features of source nodes seen from target nodes.
+
+    All arguments broadcast against each other: positions ``[..., 2]`` metres, headings
+    ``[...]`` radians, ``time_delta`` ``[...]`` seconds (source time minus target time).
+
+    Returns:
+        ``[..., 5]`` (or ``[..., 6]`` with ``time_delta``): the distance ``d_e`` (metres); the
+        direction of the edge in the target's frame ``phi_e`` as a unit vector (zero when
+        ``d_e`` is 0); the relative heading ``psi_e`` as ``(cos, sin)``; then ``delta_e``.
+    """
+    offset = src_position - dst_position
+    local = rotate(offset, -dst_heading)
+    distance, direction = unit_or_zero(local)
+    relative = src_heading - dst_heading
+    parts = [distance.unsqueeze(-1), direction, torch.cos(relative).unsqueeze(-1)]
+    parts.append(torch.sin(relative).unsqueeze(-1))
+    if time_delta is not None:
+        parts.append(time_delta.expand(distance.shape).unsqueeze(-1))
+    shape = torch.broadcast_shapes(*(p.shape[:-1] for p in parts))
+    return torch.cat([p.expand(*shape, p.shape[-1]) for p in parts], dim=-1)

@@ -1,0 +1,195 @@
+"""Building blocks: a two-layer MLP and a dense, masked, edge-aware attention block.
+
+The attention block works on padded dense tensors whose layout is named by einsum letters, so
+one implementation serves every attention of HPNet (spatial, temporal, agent, historical
+prediction, mode, lane). Keys and values are projected once per *node*; the edge term is
+projected once per *edge* and added inside the attention (``q·(k_node + k_edge)``), which is the
+same as projecting the concatenation ``[node, edge]`` but never builds per-edge node copies.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+_MASKED = -1e9
+"""Score given to masked keys; its softmax weight is exactly 0 in float32."""
+
+
+class MLP(nn.Module):
+    """``Linear -> LayerNorm -> ReLU -> Linear``: ``[..., in_dim] -> [..., out_dim]``."""
+
+    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(in_dim, hidden_dim),
+            nn.LayerNorm(hidden_dim),
+            nn.ReLU(inplace=True),
+            nn.Linear(hidden_dim, out_dim),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+def align(tensor: torch.Tensor, pattern: str, target: str) -> torch.Tensor:
+    """View a tensor whose dims are named by ``pattern`` in the dim order of ``target``.
+
+    Letters of ``target`` that ``pattern`` lacks become size-1 dims (for broadcasting); every
+    letter of ``pattern`` must be in ``target``.
+    """
+    order = [pattern.index(letter) for letter in target if letter in pattern]
+    out = tensor.permute(order)
+    for i, letter in enumerate(target):
+        if letter not in pattern:
+            out = out.unsqueeze(i)
+    return out
+
+
+class Dropout(nn.Module):
+    """Inverted dropout with a boolean mask (several times faster on CPU than ``nn.Dropout``'s
+    float Bernoulli sampling); identity in eval mode or at rate 0."""
+
+    def __init__(self, rate: float) -> None:
+        super().__init__()
+        self.rate = rate
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.rate == 0.0:
+            return x
+        keep = torch.empty_like(x, dtype=torch.bool).bernoulli_(1.0 - self.rate)
+        return x * keep * (1.0 / (1.0 - self.rate))
+
+
+class AttentionBlock(nn.Module):
+    """Pre-norm multi-head attention with optional edge embeddings, then a feed-forward part.
+
+    ``x <- x + Dropout(Out(MHA(LN(x), [src, edge])))``, ``x <- x + Dropout(FF(LN(x)))``.
+
+    Layouts are einsum letters (never ``h`` or ``d``): queries ``x`` are ``[*query, D]`` with
+    the dims of ``query_pattern``; projected source keys/values ``[*source, H, d]`` with
+    ``source_pattern``; projected edge keys/values ``[*edge, H, d]`` with ``edge_pattern``;
+    the letter ``s`` names the source axis attended over. The mask (dims named by
+    ``mask_pattern``) says which (query, source) pairs attend; a query with no source gets a
+    zero attention term.
+
+    Args:
+        dim: D.
+        num_heads: H (``d = D / H``).
+        dropout: rate after the attention and feed-forward parts.
+        ff_multiplier: feed-forward hidden width in units of D.
+        edges: whether the block takes edge embeddings.
+        self_attention: sources are the queries' own kind (the source is normalised with the
+            query norm); otherwise a separate source norm.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        dropout: float,
+        ff_multiplier: int,
+        *,
+        edges: bool,
+        self_attention: bool,
+    ) -> None:
+        super().__init__()
+        self.num_heads = num_heads
+        self.head_dim = dim // num_heads
+        self.norm_query = nn.LayerNorm(dim)
+        self.norm_source = None if self_attention else nn.LayerNorm(dim)
+        self.to_q = nn.Linear(dim, dim)
+        self.to_k = nn.Linear(dim, dim, bias=False)
+        self.to_v = nn.Linear(dim, dim)
+        if edges:
+            self.norm_edge = nn.LayerNorm(dim)
+            self.to_k_edge = nn.Linear(dim, dim, bias=False)
+            self.to_v_edge = nn.Linear(dim, dim, bias=False)
+        self.edges = edges
+        self.to_out = nn.Linear(dim, dim)
+        self.norm_ff = nn.LayerNorm(dim)
+        self.ff = nn.Sequential(
+            nn.Linear(dim, ff_multiplier * dim),
+            nn.ReLU(inplace=True),
+            Dropout(dropout),
+            nn.Linear(ff_multiplier * dim, dim),
+        )
+        self.dropout = Dropout(dropout)
+
+    def _heads(self, x: torch.Tensor) -> torch.Tensor:
+        return x.unflatten(-1, (self.num_heads, self.head_dim))
+
+    def source(self, src: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Keys and values ``([..., H, d], [..., H, d])`` of source nodes ``[..., D]``."""
+        norm = self.norm_query if self.norm_source is None else self.norm_source
+        src = norm(src)
+        return self._heads(self.to_k(src)), self._heads(self.to_v(src))
+
+    def edge(self, edges: SparseEdges) -> tuple[torch.Tensor, torch.Tensor]:
+        """Dense key and value terms ``([*mask, H, d], [*mask, H, d])`` of sparse edges."""
+        rows = self.norm_edge(edges.values)
+        key = edges.dense(self._heads(self.to_k_edge(rows)))
+        return key, edges.dense(self._heads(self.to_v_edge(rows)))
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        source: tuple[torch.Tensor, torch.Tensor],
+        edge: tuple[torch.Tensor, torch.Tensor] | None,
+        mask: torch.Tensor | None,
+        *,
+        query_pattern: str,
+        source_pattern: str,
+        edge_pattern: str = "",
+        mask_pattern: str = "",
+    ) -> torch.Tensor:
+        """Updated queries, same shape as ``x`` ``[*query, D]``.
+
+        Args:
+            x: queries.
+            source: keys and values of :meth:`source`.
+            edge: key and value terms of :meth:`edge` (None for a block without edges).
+            mask: bool, True where a query attends a source; None: every pair attends.
+        """
+        qp, sp, ep = query_pattern, source_pattern, edge_pattern
+        scores_pattern = qp + "hs"
+        q = self._heads(self.to_q(self.norm_query(x))) * (1.0 / math.sqrt(self.head_dim))
+        key, value = source
+        scores = torch.einsum(f"{qp}hd,{sp}hd->{scores_pattern}", q, key)
+        if edge is not None:
+            scores = scores + torch.einsum(f"{qp}hd,{ep}hd->{scores_pattern}", q, edge[0])
+        if mask is not None:
+            mask = align(mask, mask_pattern, scores_pattern)
+            scores = scores.masked_fill(~mask, _MASKED)
+        weights = torch.softmax(scores, dim=-1)
+        if mask is not None:
+            weights = weights * mask
+        out = torch.einsum(f"{scores_pattern},{sp}hd->{qp}hd", weights, value)
+        if edge is not None:
+            out = out + torch.einsum(f"{scores_pattern},{ep}hd->{qp}hd", weights, edge[1])
+        x = x + self.dropout(self.to_out(out.flatten(-2)))
+        return x + self.dropout(self.ff(self.norm_ff(x)))
+
+
+class SparseEdges:
+    """Edge embeddings of the True entries of a dense mask, kept as rows ``[E, D]``.
+
+    Edge MLPs and per-block edge projections run on the ``E`` real edges only; :meth:`dense`
+    scatters rows into a zero tensor of the mask's shape for the dense attention.
+
+    Args:
+        mask: ``[*shape]`` bool, which (target, source) pairs are edges.
+        values: ``[E, D]`` one row per True entry of ``mask`` in row-major order.
+    """
+
+    def __init__(self, mask: torch.Tensor, values: torch.Tensor) -> None:
+        self.mask = mask
+        self.index = mask.nonzero(as_tuple=True)
+        self.values = values
+
+    def dense(self, rows: torch.Tensor) -> torch.Tensor:
+        """``[*mask.shape, *rows.shape[1:]]``: ``rows`` ``[E, ...]`` at the edges, 0 elsewhere."""
+        out = rows.new_zeros((*self.mask.shape, *rows.shape[1:]))
+        return out.index_put(self.index, rows)

@@ -1,0 +1,392 @@
+"""HPNet (CVPR 2024) for joint (or marginal) multi-agent trajectory forecasting.
+
+Layout names used in shapes: ``B`` scenes, ``T`` prediction steps (queries), ``S`` source steps
+(``S = T`` in the batched forward; the cached window plus now when streaming), ``N`` agents,
+``M`` lanes, ``K`` modes, ``F`` future steps, ``D`` hidden width, ``H`` heads, ``d = D / H``.
+
+Pipeline per step ``t`` (everything causal: nothing at step ``t`` reads a later step):
+
+1. agent embeddings ``E_a[t, n]``, lane embeddings ``E_m`` (segment → lane, lane → lane
+   attention), relative edge embeddings (lane → agent within R1, agent history within I1,
+   agent → agent within R2, own predictions within I2);
+2. stage 1: learnable mode queries; spatial + temporal cross-attention, summed; Triple
+   Factorized Attention (Agent → Historical Prediction → Mode) × ``num_tfa_layers``; MLP decoder
+   → proposal ``L¹`` in the agent's frame at ``t``;
+3. stage 2: the (detached) proposal re-encoded by an MLP as mode queries; the same pipeline
+   with its own weights → refinement ``ΔL``, ``L² = L¹ + ΔL``, and scores.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from envs.scene import DT
+from prediction.config import HPNetConfig
+from prediction.encoders import AgentEncoder, LaneEncoder
+from prediction.geometry import EDGE_FEATURES, TEMPORAL_EDGE_FEATURES, edge_features, rotate
+from prediction.layers import MLP, AttentionBlock, SparseEdges
+
+
+class SourceMemory(Protocol):
+    """Supplies the past part of the temporal / historical-prediction sources.
+
+    ``extend(name, key, value)`` gets the keys and values ``[B, T, N, ..., H, d]`` computed for
+    the query steps and returns them for all ``S`` source steps (``[B, S, N, ..., H, d]``).
+    The batched forward (``S = T``) uses them unchanged; the streaming state prepends its cache.
+    """
+
+    def extend(
+        self, name: str, key: torch.Tensor, value: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+class _NoMemory:
+    """The batched forward's memory: the query steps are all the source steps."""
+
+    def extend(
+        self, name: str, key: torch.Tensor, value: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        return key, value
+
+
+@dataclass
+class SceneContext:
+    """What both stages read, for ``T`` query steps and ``S`` source steps.
+
+    Attributes:
+        agent_embedding: ``[B, T, N, D]`` agent embeddings at the query steps.
+        lane_embedding: ``[B, M, D]``.
+        spatial: lane → agent edges ``[B, T, N, M]`` (lanes within R1).
+        temporal: own-history edges ``[B, T, N, S]`` (within I1, valid sources).
+        agent: agent → agent edges ``[B, T, N, N]`` (within R2, same step, no self edge).
+        history: own-prediction edges ``[B, T, N, S]`` (within I2, valid sources).
+        valid: ``[B, T, N]`` bool, agent observed at the query step.
+        position: ``[B, T, N, 2]`` metres, agent position at the query step.
+        heading: ``[B, T, N]`` radians, agent heading at the query step.
+    """
+
+    agent_embedding: torch.Tensor
+    lane_embedding: torch.Tensor
+    spatial: SparseEdges
+    temporal: SparseEdges
+    agent: SparseEdges
+    history: SparseEdges
+    valid: torch.Tensor
+    position: torch.Tensor
+    heading: torch.Tensor
+
+
+_BTNK = {"query_pattern": "btnk", "edge_pattern": "btns", "mask_pattern": "btns"}
+
+
+class TFALayer(nn.Module):
+    """One Triple Factorized Attention layer: Agent → Historical Prediction → Mode attention,
+    each present unless switched off."""
+
+    def __init__(self, config: HPNetConfig) -> None:
+        super().__init__()
+        args = (config.hidden_dim, config.num_heads, config.dropout, config.ff_multiplier)
+        self.agent = (
+            AttentionBlock(*args, edges=True, self_attention=True)
+            if config.use_agent_attention
+            else None
+        )
+        self.history = (
+            AttentionBlock(*args, edges=True, self_attention=True)
+            if config.use_hp_attention
+            else None
+        )
+        self.mode = (
+            AttentionBlock(*args, edges=False, self_attention=True)
+            if config.use_mode_attention
+            else None
+        )
+
+    def forward(
+        self, x: torch.Tensor, context: SceneContext, memory: SourceMemory, name: str
+    ) -> torch.Tensor:
+        """Prediction embeddings ``[B, T, N, K, D]`` -> the same shape."""
+        if self.agent is not None:
+            block = self.agent
+            x = block(
+                x,
+                block.source(x),
+                block.edge(context.agent),
+                context.agent.mask,
+                source_pattern="btsk",
+                **_BTNK,
+            )
+        if self.history is not None:
+            block = self.history
+            x = block(
+                x,
+                memory.extend(name, *block.source(x)),
+                block.edge(context.history),
+                context.history.mask,
+                source_pattern="bsnk",
+                **_BTNK,
+            )
+        if self.mode is not None:
+            x = self.mode(
+                x, self.mode.source(x), None, None, query_pattern="btnk", source_pattern="btns"
+            )
+        return x
+
+
+class Stage(nn.Module):
+    """Spatio-temporal context attention + Triple Factorized Attention + an MLP decoder.
+
+    Args:
+        config: the model's configuration.
+        out_dim: decoder output width (``F * 2``).
+    """
+
+    def __init__(self, config: HPNetConfig, out_dim: int) -> None:
+        super().__init__()
+        args = (config.hidden_dim, config.num_heads, config.dropout, config.ff_multiplier)
+        self.spatial = AttentionBlock(*args, edges=True, self_attention=False)
+        self.temporal = AttentionBlock(*args, edges=True, self_attention=False)
+        self.layers = nn.ModuleList(TFALayer(config) for _ in range(config.num_tfa_layers))
+        self.decoder = MLP(config.hidden_dim, config.hidden_dim, out_dim)
+
+    def forward(
+        self, query: torch.Tensor, context: SceneContext, memory: SourceMemory, name: str
+    ) -> torch.Tensor:
+        """Mode queries ``[B, T, N, K, D]`` -> prediction embeddings, the same shape."""
+        spatial = self.spatial(
+            query,
+            self.spatial.source(context.lane_embedding),
+            self.spatial.edge(context.spatial),
+            context.spatial.mask,
+            source_pattern="bs",
+            **_BTNK,
+        )
+        temporal = self.temporal(
+            query,
+            memory.extend(f"{name}.temporal", *self.temporal.source(context.agent_embedding)),
+            self.temporal.edge(context.temporal),
+            context.temporal.mask,
+            source_pattern="bsn",
+            **_BTNK,
+        )
+        x = spatial + temporal
+        for i, layer in enumerate(self.layers):
+            x = layer(x, context, memory, f"{name}.history{i}")
+        return x
+
+
+class HPNet(nn.Module):
+    """HPNet: :meth:`forward` maps a scene batch (:mod:`prediction.batch`) to forecasts.
+
+    Args:
+        config: hyper-parameters (:class:`prediction.HPNetConfig`).
+    """
+
+    def __init__(self, config: HPNetConfig) -> None:
+        super().__init__()
+        self.config = config
+        dim, future = config.hidden_dim, config.future_steps
+        self.agent_encoder = AgentEncoder(dim, config.num_agent_types)
+        self.lane_encoder = LaneEncoder(
+            dim,
+            config.num_heads,
+            config.num_lane_types,
+            config.num_lane_relations,
+            config.num_lane_layers,
+            config.dropout,
+            config.ff_multiplier,
+        )
+        self.spatial_edges = MLP(EDGE_FEATURES, dim, dim)
+        self.temporal_edges = MLP(TEMPORAL_EDGE_FEATURES, dim, dim)
+        self.agent_edges = MLP(EDGE_FEATURES, dim, dim) if config.use_agent_attention else None
+        self.history_edges = (
+            MLP(TEMPORAL_EDGE_FEATURES, dim, dim) if config.use_hp_attention else None
+        )
+        self.mode_queries = nn.Parameter(torch.randn(config.num_modes, dim) * 0.02)
+        self.proposal_stage = Stage(config, future * 2)
+        self.proposal_encoder = MLP(future * 2, dim, dim)
+        self.refine_stage = Stage(config, future * 2)
+        self.score_head = MLP(dim, dim, 1)
+
+    # ----------------------------------------------------------------------------- context
+    def encode_lanes(self, lane: TensorDict | dict[str, torch.Tensor]) -> torch.Tensor:
+        """Lane embeddings ``[B, M, D]`` of a ``lane`` sub-batch (:mod:`prediction.batch` keys)."""
+        return self.lane_encoder(
+            lane["position"],
+            lane["heading"],
+            lane["length"],
+            lane["type"],
+            lane["points"],
+            lane["mask"],
+            lane["relation"],
+        )
+
+    def context(
+        self,
+        track: dict[str, torch.Tensor],
+        times: torch.Tensor,
+        num_queries: int,
+        lane: TensorDict | dict[str, torch.Tensor],
+        lane_embedding: torch.Tensor,
+    ) -> SceneContext:
+        """The :class:`SceneContext` of the last ``num_queries`` of ``S`` source steps.
+
+        Args:
+            track: agent tensors over the source steps: ``position`` ``[B, S, N, 2]`` metres,
+                ``velocity`` ``[B, S, N, 2]`` m/s, ``heading`` ``[B, S, N]`` radians,
+                ``valid`` ``[B, S, N]`` bool; and per agent ``length``, ``width`` ``[B, N]``
+                metres, ``type`` ``[B, N]`` int64.
+            times: ``[S]`` int64 step index of each source step (increasing).
+            num_queries: T, the query steps (the last T source steps).
+            lane: ``position`` ``[B, M, 2]``, ``heading`` ``[B, M]``, ``mask`` ``[B, M]``.
+            lane_embedding: ``[B, M, D]`` from :meth:`encode_lanes`.
+        """
+        cfg = self.config
+        pos_s, head_s, valid_s = track["position"], track["heading"], track["valid"]
+        pos, head = pos_s[:, -num_queries:], head_s[:, -num_queries:]
+        vel, valid = track["velocity"][:, -num_queries:], valid_s[:, -num_queries:]
+        agent_embedding = self.agent_encoder(
+            vel,
+            head,
+            track["length"].unsqueeze(1),
+            track["width"].unsqueeze(1),
+            track["type"].unsqueeze(1),
+        )
+
+        # lane -> agent within R1: [B, T, N, M]
+        lane_pos, lane_head = lane["position"], lane["heading"]
+        near = (pos.unsqueeze(3) - lane_pos[:, None, None]).norm(dim=-1) <= cfg.spatial_radius
+        mask = near & valid.unsqueeze(-1) & lane["mask"][:, None, None]
+        b, t, n, m = mask.nonzero(as_tuple=True)
+        features = edge_features(lane_pos[b, m], lane_head[b, m], pos[b, t, n], head[b, t, n])
+        spatial = SparseEdges(mask, self.spatial_edges(features))
+
+        # own history (temporal) and own predictions (history): [B, T, N, S]
+        lag = times[-num_queries:].unsqueeze(1) - times.unsqueeze(0)  # [T, S] steps, >= 0 past
+        pair_valid = valid.unsqueeze(-1) & valid_s.permute(0, 2, 1).unsqueeze(1)  # [B, T, N, S]
+
+        def history_edges(span: int, mlp: nn.Module) -> SparseEdges:
+            window = (lag >= 0) & (lag <= span)
+            mask = pair_valid & window[None, :, None, :]
+            b, t, n, s = mask.nonzero(as_tuple=True)
+            features = edge_features(
+                pos_s[b, s, n],
+                head_s[b, s, n],
+                pos[b, t, n],
+                head[b, t, n],
+                -lag[t, s].to(pos.dtype) * DT,
+            )
+            return SparseEdges(mask, mlp(features))
+
+        temporal = history_edges(cfg.temporal_span, self.temporal_edges)
+        history = (
+            history_edges(cfg.hp_span, self.history_edges)
+            if self.history_edges is not None
+            else temporal
+        )
+
+        # agent -> agent within R2, same step, no self edge: [B, T, N(target), N(source)]
+        if self.agent_edges is not None:
+            count = pos.shape[2]
+            near = (pos.unsqueeze(3) - pos.unsqueeze(2)).norm(dim=-1) <= cfg.agent_radius
+            eye = torch.eye(count, dtype=torch.bool, device=pos.device)
+            mask = near & valid.unsqueeze(-1) & valid.unsqueeze(-2) & ~eye
+            b, t, n, j = mask.nonzero(as_tuple=True)
+            features = edge_features(pos[b, t, j], head[b, t, j], pos[b, t, n], head[b, t, n])
+            agent = SparseEdges(mask, self.agent_edges(features))
+        else:
+            agent = temporal
+        return SceneContext(
+            agent_embedding=agent_embedding,
+            lane_embedding=lane_embedding,
+            spatial=spatial,
+            temporal=temporal,
+            agent=agent,
+            history=history,
+            valid=valid,
+            position=pos,
+            heading=head,
+        )
+
+    # ----------------------------------------------------------------------------- decoding
+    def decode(self, context: SceneContext, memory: SourceMemory | None = None) -> TensorDict:
+        """Both stages on a context; outputs per query step in the scene frame.
+
+        Returns:
+            TensorDict (batch ``[B]``): ``proposal`` and ``trajectory`` ``[B, T, K, N, F, 2]``
+            metres (0 where the agent is not observed at the step); ``logits`` ``[B, T, K]``
+            (joint) or ``[B, T, N, K]`` (marginal); ``valid`` ``[B, T, N]`` bool.
+        """
+        memory = _NoMemory() if memory is None else memory
+        cfg = self.config
+        valid = context.valid
+        batch, steps, agents = valid.shape
+        query = self.mode_queries.expand(batch, steps, agents, cfg.num_modes, cfg.hidden_dim)
+        embedding = self.proposal_stage(query, context, memory, "proposal")
+        proposal = self.proposal_stage.decoder(embedding).unflatten(-1, (cfg.future_steps, 2))
+        fixed = proposal.detach()  # the refinement stage learns a correction of it
+        query = self.proposal_encoder(fixed.flatten(-2))
+        embedding = self.refine_stage(query, context, memory, "refine")
+        delta = self.refine_stage.decoder(embedding).unflatten(-1, (cfg.future_steps, 2))
+        if cfg.output_mode == "joint":
+            weight = valid.to(embedding.dtype)[..., None, None]  # [B, T, N, 1, 1]
+            pooled = (embedding * weight).sum(2) / weight.sum(2).clamp_min(1.0)
+            logits = self.score_head(pooled).squeeze(-1)  # [B, T, K]
+        else:
+            logits = self.score_head(embedding).squeeze(-1)  # [B, T, N, K]
+
+        def to_scene(local: torch.Tensor) -> torch.Tensor:
+            angle = context.heading[..., None, None]  # [B, T, N, 1, 1]
+            world = rotate(local, angle) + context.position[..., None, None, :]
+            world = world * valid[..., None, None, None]
+            return world.transpose(2, 3)  # [B, T, K, N, F, 2]
+
+        return TensorDict(
+            {
+                "proposal": to_scene(proposal),
+                "trajectory": to_scene(fixed + delta),
+                "logits": logits,
+                "valid": valid,
+            },
+            batch_size=[batch],
+        )
+
+    # ----------------------------------------------------------------------------- forward
+    def forward(self, batch: TensorDict, num_steps: int | None = None) -> TensorDict:
+        """Forecasts at every prediction step of a scene batch (:mod:`prediction.batch`).
+
+        Args:
+            batch: scene batch, ``batch_size=[B]``; ``agent.target`` is never read.
+            num_steps: T, the prediction steps (frames ``0 .. T-1``). None: the target's step
+                count when the batch has targets, else every frame.
+
+        Returns:
+            See :meth:`decode`: ``proposal`` / ``trajectory`` ``[B, T, K, N, F, 2]`` scene
+            frame, ``logits`` ``[B, T, K]`` (joint) or ``[B, T, N, K]`` (marginal), ``valid``.
+        """
+        agent = batch["agent"]
+        frames = agent["valid"].shape[-1]
+        if num_steps is None:
+            num_steps = agent["target"].shape[2] if "target" in agent else frames
+        if not 1 <= num_steps <= frames:
+            raise ValueError(f"HPNet.forward: num_steps={num_steps} must be in 1..{frames}")
+        track = {
+            "position": agent["position"][:, :, :num_steps].transpose(1, 2),
+            "velocity": agent["velocity"][:, :, :num_steps].transpose(1, 2),
+            "heading": agent["heading"][:, :, :num_steps].transpose(1, 2),
+            "valid": (agent["valid"][:, :, :num_steps] & agent["mask"].unsqueeze(-1)).transpose(
+                1, 2
+            ),
+            "length": agent["length"],
+            "width": agent["width"],
+            "type": agent["type"],
+        }
+        lane = batch["lane"]
+        times = torch.arange(num_steps, device=track["position"].device)
+        context = self.context(track, times, num_steps, lane, self.encode_lanes(lane))
+        return self.decode(context)
