@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from lanelet2.core import BasicPoint3d
 
 from envs.errors import InteractionDataError
@@ -401,3 +403,32 @@ def test_real_osm_and_osm_xy_versions_agree(real_graphs: dict[Path, LaneGraph]) 
         # .osm_xy stores metres with 5 decimals (<= 5e-6 m rounding); interpolating the
         # centerline at nearby vertices can double that, so compare to 1e-4 m.
         assert real_graphs[osm_xy].differences(real_graphs[osm], atol=1e-4) == [], osm
+
+
+_MANGLE_CHARS = '<>/"= -.0123456789abcdeflnotwxy\n'
+
+
+@settings(max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_mangled_osm_raises_only_interaction_data_error(
+    tmp_path: Path, data: st.DataObject
+) -> None:
+    xy = data.draw(st.booleans())
+    text = list(_osm_text(xy=xy))
+    for _ in range(data.draw(st.integers(1, 4))):
+        at = data.draw(st.integers(0, len(text) - 1))
+        action = data.draw(st.sampled_from(["delete", "replace", "insert"]))
+        if action == "delete":
+            del text[at:at + data.draw(st.integers(1, 30))]
+        elif action == "replace":
+            text[at] = data.draw(st.sampled_from(_MANGLE_CHARS))
+        else:
+            text.insert(at, data.draw(st.sampled_from(_MANGLE_CHARS)))
+    path = _write(tmp_path, "mangled.osm_xy" if xy else "mangled.osm", "".join(text))
+    try:
+        graph = load_lane_graph(path)
+    except InteractionDataError as err:
+        assert str(err).startswith(str(path))
+    else:  # what loads is a usable graph
+        assert all(lane.centerline.ndim == 2 for lane in graph.lanelets.values())
