@@ -15,8 +15,9 @@ key                        shape                meaning
                                                 the model's logits at that step)
 ========================== ==================== ==========================================
 
-The last history step is ``T - 1`` with ``T = min(T_all, 10)`` (``prediction.batch``). Each
-forecaster also makes the per-environment :mod:`hpnet_marl.streams` that the transform and the
+The forecast is the one made at the batch's last frame ``T_all - 1``: give history-only
+batches (cut a training batch to its history frames first; ``agent.target`` is never read).
+Each forecaster also makes the per-environment :mod:`hpnet_marl.streams` that the transform and the
 wrapper use (:meth:`SceneForecaster.stream`).
 """
 
@@ -33,11 +34,17 @@ from torch import Tensor, nn
 
 from envs.scene import Scene
 from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT, load_hpnet
-from hpnet_marl.streams import ConstantVelocityStream, ForecastStream, JointForecast
+from hpnet_marl.streams import (
+    ConstantVelocityStream,
+    ForecastStream,
+    HPNetStream,
+    JointForecast,
+)
 from prediction import HPNet
 from prediction.baselines import CV_MODES, constant_velocity
 from prediction.batch import FUTURE_STEPS
 from prediction.data import collate_scenes, scene_to_sample
+from prediction.streaming import StreamingHPNet
 
 Key = str | tuple[str, ...]
 
@@ -111,17 +118,16 @@ class SceneForecaster(TensorDictModule):
 
     @torch.no_grad()
     def forecast_scene(self, scene: Scene) -> JointForecast:
-        """The joint forecast at the scene's last history frame, map frame."""
+        """The joint forecast made at the scene's last frame from all its frames, map frame."""
         batch = collate_scenes([scene_to_sample(scene, with_future=False)])
         out = self(batch)
         origin = batch["origin"][0].numpy()
         trajectory = out["forecast", "trajectory"][0].double().numpy() + origin
-        last = min(scene.num_frames, 10) - 1
         return JointForecast(
             track_ids=tuple(scene.agents.track_ids),
             trajectory=trajectory.astype(np.float32),
             probs=out["forecast", "probs"][0].numpy().astype(np.float32),
-            valid=scene.agents.valid[:, last].copy(),
+            valid=scene.agents.valid[:, -1].copy(),
         )
 
 
@@ -130,7 +136,7 @@ class WindowStream:
 
     Args:
         forecaster: the scene forecaster.
-        num_frames: history frames fed at every step (10, the model's window).
+        num_frames: the frames fed at every step (the model's 10 history steps for HPNet).
     """
 
     def __init__(self, forecaster: SceneForecaster, num_frames: int = 10) -> None:
@@ -163,7 +169,7 @@ class ConstantVelocityForecaster(SceneForecaster):
         if not 1 <= num_modes <= len(CV_MODES):
             raise ValueError(f"num_modes: expected 1 .. {len(CV_MODES)}, got {num_modes}")
         super().__init__(
-            lambda batch: constant_velocity(batch, num_modes=num_modes),
+            lambda batch: constant_velocity(_last_frame(batch), num_modes=num_modes),
             in_keys=[("agent", "position"), ("agent", "velocity")],
             num_modes=num_modes,
         )
@@ -196,11 +202,19 @@ HPNET_IN_KEYS: tuple[Key, ...] = (
 """The scene-batch keys :class:`prediction.HPNet` reads."""
 
 
+def _last_frame(batch: TensorDict) -> TensorDict:
+    """The batch's agents at its last frame only (``T_all = 1``)."""
+    out = batch.clone(recurse=False)
+    agent = batch["agent"]
+    out["agent"] = agent.apply(lambda x: x[:, :, -1:], batch_size=agent.batch_size)
+    return out
+
+
 class HPNetForecaster(SceneForecaster):
     """:class:`prediction.HPNet` (joint mode) as a forecaster.
 
-    In keys: :data:`HPNET_IN_KEYS`. Runs the model on the history steps ``0 .. T-1``,
-    ``T = min(T_all, history_steps)``, and keeps the forecast made at step ``T - 1``.
+    In keys: :data:`HPNET_IN_KEYS`. Runs the model with every frame of the batch as a
+    prediction step (its batched forward) and keeps the forecast made at the last one.
 
     Args:
         model: a joint-mode HPNet; put in eval mode.
@@ -213,16 +227,11 @@ class HPNetForecaster(SceneForecaster):
                 f"{model.config.output_mode!r}"
             )
         model.eval()
-        window = model.config.history_steps
-
-        def predict(batch: TensorDict) -> TensorDict:
-            return model(batch, num_steps=min(batch["agent", "valid"].shape[-1], window))
-
         super().__init__(
-            predict, in_keys=HPNET_IN_KEYS, num_modes=model.config.num_modes, model=model
+            model, in_keys=HPNET_IN_KEYS, num_modes=model.config.num_modes, model=model
         )
         self.horizon = model.config.future_steps
-        self.window = window
+        self.window = model.config.history_steps
 
     @property
     def model(self) -> HPNet:
@@ -244,5 +253,5 @@ class HPNetForecaster(SceneForecaster):
         """One frame of work per step with the model's cached embeddings (``streaming``), or
         the whole ``window`` recomputed at every step."""
         if streaming:
-            raise NotImplementedError("HPNet streaming lands with prediction.streaming")
+            return HPNetStream(StreamingHPNet(self.model))
         return WindowStream(self, num_frames=self.window)

@@ -18,6 +18,7 @@ import torch
 
 from envs.scene import Scene
 from prediction.baselines import CV_MODES, constant_velocity_paths
+from prediction.streaming import StreamFrame, StreamingHPNet
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,3 +109,66 @@ class ConstantVelocityStream:
 
     def cache_len(self) -> int:
         return 0
+
+
+class HPNetStream:
+    """:class:`prediction.streaming.StreamingHPNet` on the newest frame: one step of model work
+    per frame, the last ``window`` steps' embeddings cached (exactly the batched forward's
+    last-step output on the same frames).
+
+    The map's lane embeddings are computed once per map and kept across resets.
+
+    Args:
+        streaming: the model's streaming state (``StreamingHPNet(model)``).
+    """
+
+    num_frames = 1
+
+    def __init__(self, streaming: StreamingHPNet) -> None:
+        self.streaming = streaming
+        config = streaming.model.config
+        self.num_modes = config.num_modes
+        self.horizon = config.future_steps
+        self.window = streaming.window
+        self._map_id: int | None = None
+
+    def reset(self) -> None:
+        """Forget every agent (the map's embeddings are kept)."""
+        self.streaming.reset()
+
+    def step(self, scene: Scene) -> JointForecast:
+        if self._map_id != id(scene.lane_graph):
+            self.streaming.set_map(scene.lane_graph)  # also resets: only at a new map
+            self._map_id = id(scene.lane_graph)
+        agents = scene.agents
+        now = np.flatnonzero(agents.valid[:, -1])
+        track_ids = tuple(agents.track_ids[i] for i in now)
+        if not track_ids:
+            empty = np.zeros((self.num_modes, 0, self.horizon, 2), dtype=np.float32)
+            probs = np.full(self.num_modes, 1.0 / self.num_modes, dtype=np.float32)
+            return JointForecast((), empty, probs, np.zeros(0, dtype=bool))
+        out = self.streaming.step(
+            StreamFrame(
+                track_ids=track_ids,
+                position=agents.position[now, -1],
+                velocity=agents.velocity[now, -1],
+                heading=agents.heading[now, -1],
+                length=agents.length[now],
+                width=agents.width[now],
+                agent_type=agents.agent_type[now],
+            )
+        )
+        return JointForecast(
+            track_ids=track_ids,
+            trajectory=out.trajectory.numpy().astype(np.float32),
+            probs=out.probs.numpy().astype(np.float32),
+            valid=np.ones(len(track_ids), dtype=bool),
+        )
+
+    def cache_len(self) -> int:
+        """Past steps held in the ring buffers (at most ``window``)."""
+        return min(self.streaming.time, self.window)
+
+    def cache_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Shapes ``[W, C, ...]`` of every cached tensor (``C`` track slots)."""
+        return self.streaming.cache_sizes()

@@ -1,0 +1,122 @@
+"""Forecast observations on the real simulator environments (envs.intersection_v0)."""
+
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+import pytest
+import torch
+from pettingzoo.test import parallel_api_test
+from torchrl.envs import ParallelEnv
+from torchrl.envs.utils import check_env_specs
+
+from envs import intersection_v0
+from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
+from hpnet_marl.streams import HPNetStream
+from hpnet_marl.torchrl_env import make_env
+from hpnet_marl.wrapper import ForecastWrapper
+from prediction import HPNet, HPNetConfig
+
+TINY = HPNetConfig(hidden_dim=16, num_heads=2, num_tfa_layers=1, ff_multiplier=1, dropout=0.0)
+
+
+@pytest.fixture(scope="module")
+def tiny_forecaster() -> HPNetForecaster:
+    torch.manual_seed(0)
+    return HPNetForecaster(HPNet(TINY))
+
+
+def _zero_actions(env) -> dict[str, np.ndarray]:
+    return {a: np.zeros(2, np.float32) for a in env.agents}
+
+
+def test_cv_transform_specs_and_rollout_on_intersection() -> None:
+    env = make_env("intersection_v0", ConstantVelocityForecaster(), num_neighbors=3, num_agents=4)
+    check_env_specs(env, seed=0)
+    data = env.rollout(8, break_when_any_done=False)
+    assert data["next", "agents", "forecast"].shape == (8, 4, 6, 3, 30, 2)
+    assert data["next", "agents", "forecast_probs"].shape == (8, 4, 6)
+    # Every live agent sees 3 neighbours (the intersection holds more than 4 vehicles).
+    live = data["next", "agents", "mask"]
+    assert data["next", "agents", "forecast_mask"][live].all()
+
+
+def test_hpnet_streaming_transform_specs(tiny_forecaster: HPNetForecaster) -> None:
+    env = make_env("intersection_v0", tiny_forecaster, num_neighbors=2, num_agents=3)
+    check_env_specs(env, seed=1)
+    probs = env.rollout(3, break_when_any_done=False)["next", "agents", "forecast_probs"]
+    torch.testing.assert_close(probs.sum(-1), torch.ones(3, 3))
+    assert (probs[..., :-1] >= probs[..., 1:]).all()  # most probable first
+
+
+def test_two_worker_parallel_env_specs() -> None:
+    factory = partial(make_env, "intersection_v0", ConstantVelocityForecaster(), num_agents=3)
+    env = ParallelEnv(2, factory)
+    try:
+        check_env_specs(env, seed=0)
+        data = env.rollout(4, break_when_any_done=False)
+        assert data["next", "agents", "forecast"].shape == (2, 4, 3, 6, 4, 30, 2)
+        # one stream per worker: different seeds give different scenes and forecasts
+        assert not torch.equal(data["agents", "forecast"][0, 0], data["agents", "forecast"][1, 0])
+    finally:
+        env.close()
+
+
+def test_forecast_wrapper_parallel_api_on_intersection() -> None:
+    env = ForecastWrapper(
+        intersection_v0.parallel_env(num_agents=3, max_cycles=30), ConstantVelocityForecaster()
+    )
+    parallel_api_test(env, num_cycles=40)
+
+
+def test_streaming_equals_recomputing_the_window(tiny_forecaster: HPNetForecaster) -> None:
+    """Fed one frame per step from the episode's start, the stream's forecast at frame 9 is what
+    the model's batched forward computes from those 10 frames (the model is causal and the
+    stream caches exactly)."""
+    env = intersection_v0.parallel_env(num_agents=4)
+    env.reset(seed=2)
+    stream = tiny_forecaster.stream(streaming=True)
+    window = tiny_forecaster.stream(streaming=False)
+    assert window.num_frames == 10
+    stream.reset()
+    for _ in range(9):
+        stream.step(env.unwrapped.current_scene(num_frames=1))
+        env.step(_zero_actions(env))
+    streamed = stream.step(env.unwrapped.current_scene(num_frames=1))
+    full = window.step(env.unwrapped.current_scene(num_frames=10))
+    index = {t: i for i, t in enumerate(full.track_ids)}
+    assert len(streamed.track_ids) >= 8
+    want = full.trajectory[:, [index[t] for t in streamed.track_ids]]
+    np.testing.assert_allclose(streamed.trajectory, want, atol=1e-3)
+    np.testing.assert_allclose(streamed.probs, full.probs, atol=1e-5)
+
+
+def _check_cache_bounded(forecaster: HPNetForecaster, steps: int, max_cycles: int) -> None:
+    env = intersection_v0.parallel_env(num_agents=4, max_cycles=max_cycles)
+    stream = forecaster.stream(streaming=True)
+    assert isinstance(stream, HPNetStream)
+    resets = 0
+    for step in range(steps):
+        if step == 0 or not env.agents:
+            env.reset(seed=step)
+            stream.reset()
+            resets += 1
+            assert stream.cache_shapes() == {} and stream.cache_len() == 0  # cleared
+        stream.step(env.unwrapped.current_scene(num_frames=1))
+        shapes = stream.cache_shapes()
+        assert shapes and all(s[0] == stream.window for s in shapes.values())
+        slots = {s[1] for s in shapes.values()}
+        assert len(slots) == 1 and slots.pop() <= 128, "track slots must stay bounded"
+        assert stream.cache_len() <= stream.window
+        env.step(_zero_actions(env))
+    assert resets >= steps // max_cycles
+
+
+def test_cache_cleared_on_reset_and_bounded(tiny_forecaster: HPNetForecaster) -> None:
+    _check_cache_bounded(tiny_forecaster, steps=90, max_cycles=30)
+
+
+@pytest.mark.slow
+def test_cache_bounded_over_2000_steps(tiny_forecaster: HPNetForecaster) -> None:
+    _check_cache_bounded(tiny_forecaster, steps=2000, max_cycles=300)
