@@ -85,6 +85,14 @@ def test_scored_agents() -> None:
     assert scored_agents(batch, 0)[1].tolist() == [True, True, False, False]
 
 
+def test_metrics_need_targets() -> None:
+    batch = _batch()
+    out = constant_velocity(batch)
+    del batch["agent", "target_valid"]
+    with pytest.raises(ValueError, match="target_valid"):
+        joint_metrics(out["trajectory"], out["logits"], batch)
+
+
 def test_constant_velocity_on_straight_cars() -> None:
     batch = _batch()
     out = constant_velocity(batch)

@@ -312,3 +312,40 @@ def test_mode_collisions_match_a_brute_force_check(seed: int) -> None:
     assert M.mode_collisions(pred, length, width, mask).tolist() == expected
     flat = [v for row in expected for v in row]
     assert any(flat) and not all(flat)  # the case exercises both outcomes
+
+
+@pytest.mark.parametrize("angle", [0.4, 2.5, -1.3])
+def test_metrics_are_invariant_to_rotating_and_translating_the_scene(angle: float) -> None:
+    generator = torch.Generator().manual_seed(7)
+    b, k, n, f = 2, 3, 4, 8
+    start = torch.rand(b, n, 2, generator=generator, dtype=torch.float64) * 30.0
+    velocity = torch.randn(b, k, n, 1, 2, generator=generator, dtype=torch.float64) * 6.0
+    steps = torch.arange(1, f + 1, dtype=torch.float64)[:, None] * 0.1
+    pred = start[:, None, :, None] + velocity * steps
+    gt = pred[:, 0] + torch.randn(b, n, f, 2, generator=generator, dtype=torch.float64)
+    heading = torch.rand(b, n, generator=generator, dtype=torch.float64) * 6.0 - 3.0
+    speed = torch.rand(b, n, generator=generator, dtype=torch.float64) * 14.0
+    length = torch.rand(b, n, generator=generator, dtype=torch.float64) * 6.0 + 3.0
+    width = torch.full((b, n), 1.9, dtype=torch.float64)
+    mask = torch.tensor([[True, True, True, False], [True, False, True, True]])
+    cos, sin = math.cos(angle), math.sin(angle)
+    rotation = torch.tensor([[cos, -sin], [sin, cos]], dtype=torch.float64)
+    shift = torch.tensor([100.0, -40.0], dtype=torch.float64)
+
+    def moved(x: torch.Tensor) -> torch.Tensor:
+        return x @ rotation.T + shift
+
+    def figures(p: torch.Tensor, g: torch.Tensor, h: torch.Tensor) -> list[torch.Tensor]:
+        return [
+            M.min_joint_mr(p, g, h, speed, mask),
+            M.consistent_min_joint_mr(p, g, h, speed, length, width, mask),
+            M.mode_collisions(p, length, width, mask).double(),
+            M.prediction_stability(p, p.roll(1, dims=1), mask),
+            M.min_joint_ade(p, g, mask),
+        ]
+
+    before = figures(pred, gt, heading)
+    after = figures(moved(pred), moved(gt), heading + angle)
+    for x, y in zip(before, after, strict=True):
+        torch.testing.assert_close(x, y, atol=1e-9, rtol=0)
+    assert before[2].any() and not before[2].all()
