@@ -174,12 +174,18 @@ class MetricAccumulator:
     NaN values (scenes without scored agents) are skipped: each metric has its own count. For
     distributed evaluation give ``reduce``, a callable that receives a float64 tensor ``[2, M]``
     (row 0 the sums, row 1 the counts of the ``M`` metrics in sorted-name order) and returns it
-    summed over processes, e.g. ``lambda t: (torch.distributed.all_reduce(t), t)[1]``. Every
+    summed over processes, e.g. ``lambda t: (torch.distributed.all_reduce(t), t)[1]``, and
+    ``device``, where that tensor is made (the process group's device: CUDA for NCCL). Every
     process must then have updated the same metric names.
     """
 
-    def __init__(self, reduce: Callable[[Tensor], Tensor] | None = None) -> None:
+    def __init__(
+        self,
+        reduce: Callable[[Tensor], Tensor] | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
         self.reduce = reduce
+        self.device = torch.device(device)
         self._sums: dict[str, float] = {}
         self._counts: dict[str, float] = {}
 
@@ -197,9 +203,11 @@ class MetricAccumulator:
         totals = torch.tensor(
             [[self._sums[n] for n in names], [self._counts[n] for n in names]],
             dtype=torch.float64,
+            device=self.device,
         ).reshape(2, len(names))
         if self.reduce is not None:
             totals = self.reduce(totals)
+        totals = totals.cpu()
         return {
             name: float(totals[0, i] / totals[1, i]) if totals[1, i] > 0 else float("nan")
             for i, name in enumerate(names)
@@ -217,6 +225,7 @@ def evaluate(
     *,
     step: int = -1,
     reduce: Callable[[Tensor], Tensor] | None = None,
+    device: torch.device | str = "cpu",
     progress: bool = True,
 ) -> dict[str, float]:
     """Mean metrics of a forecaster over scene batches (with targets).
@@ -226,14 +235,14 @@ def evaluate(
             :func:`prediction.baselines.constant_velocity`); called under ``torch.no_grad``.
         batches: scene batches (:mod:`prediction.batch`), e.g. a DataLoader.
         step: the history step scored by :func:`joint_metrics`.
-        reduce: passed to :class:`MetricAccumulator` (distributed evaluation).
+        reduce, device: passed to :class:`MetricAccumulator` (distributed evaluation).
         progress: show a tqdm progress bar.
 
     Returns:
         :data:`JOINT_METRICS` and ``"stability"`` (:func:`stability`) -> mean over the scenes
         that have scored agents.
     """
-    accumulator = MetricAccumulator(reduce)
+    accumulator = MetricAccumulator(reduce, device)
     with torch.no_grad():
         for batch in tqdm(batches, desc="evaluate", unit="batch", disable=not progress):
             out = forecast(batch)

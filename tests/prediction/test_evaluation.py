@@ -216,5 +216,6 @@ def test_accumulator_skips_nan_and_reduces() -> None:
     reduced.update({"b": torch.tensor([NAN]), "a": torch.tensor([1.0, 3.0, 5.0])})
     assert reduced.compute() == {"a": (9.0 + 10.0) / 4.0, "b": 2.0}
     assert seen[0].tolist() == [[9.0, 0.0], [3.0, 0.0]]
+    assert seen[0].dtype == torch.float64 and seen[0].device == torch.device("cpu")
     acc.reset()
     assert acc.compute() == {}
