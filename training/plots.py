@@ -52,7 +52,7 @@ def plot_scene(
     trajectory = trajectory.detach().float().cpu()
     probs = probs.detach().float().cpu()
     alpha = (probs / probs.max().clamp_min(1e-9)).clamp(0.15, 1.0)
-    shown = torch.flatnonzero(present).tolist()
+    shown = torch.nonzero(present).flatten().tolist()
     for n in shown:
         history = position[n, :steps][valid[n, :steps]]
         axes.plot(history[:, 0], history[:, 1], color="black", linewidth=1.5, zorder=3)

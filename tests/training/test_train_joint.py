@@ -1,0 +1,125 @@
+"""training/joint.py end to end on tiny synthetic data: outputs, resume equality, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+from training import joint
+from training.checkpoint import load_checkpoint
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_tiny_run_writes_every_output(tiny_config: Path, tmp_path: Path, capsys) -> None:
+    assert joint.main(["--config", str(tiny_config)]) == 0
+    run = tmp_path / "run"
+    rows = _rows(run / "metrics.csv")
+    assert [r["epoch"] for r in rows] == ["1", "2"]
+    assert all(float(r["train_loss"]) > 0 and float(r["val_minJointFDE"]) > 0 for r in rows)
+    steps = _rows(run / "train_steps.csv")
+    assert [s["step"] for s in steps] == ["1", "2", "3", "4"]  # 8 scenes / batch 4, 2 epochs
+    # The schedule: 1 warm-up step (lr/2), then cosine to 0 over the 3 remaining steps.
+    assert [float(s["lr"]) for s in steps] == pytest.approx([1e-3, 7.5e-4, 2.5e-4, 0.0])
+    last = torch.load(run / "last.pt", weights_only=True)
+    assert last["epoch"] == 2 and last["step"] == 4
+    assert last["model_config"]["hidden_dim"] == 8 and last["train_config"]["seed"] == 3
+    best = load_checkpoint(run / "best.pt")
+    fdes = [float(r["val_minJointFDE"]) for r in rows]
+    assert best["best"]["epoch"] == 1 + fdes.index(min(fdes))
+    table = json.loads((run / "metrics_table.json").read_text())
+    assert set(table["results"]) == {"HPNet", "constant velocity"}
+    assert table["results"]["HPNet"]["minJointFDE"] == pytest.approx(min(fdes))
+    for name in ("minJointADE", "minJointMR", "CrossCollisionRate", "ConsistentMinJointMR",
+                 "minADE", "minFDE", "MR", "brier-minFDE", "stability"):
+        assert name in table["results"]["constant velocity"]
+    assert sorted(p.name for p in (run / "plots").iterdir()) == ["scene_00.png", "scene_01.png"]
+    assert (run / "plots" / "scene_00.png").read_bytes()[:4] == b"\x89PNG"
+    out = capsys.readouterr().out
+    assert "minJointFDE" in out and "constant velocity" in out
+
+
+def test_resume_continues_exactly(tiny_config: Path, tmp_path: Path, monkeypatch) -> None:
+    whole = tmp_path / "whole"
+    assert joint.main(["--config", str(tiny_config), "--output", str(whole)]) == 0
+
+    killed = tmp_path / "killed"
+    real_epoch = joint.train_epoch
+    calls = []
+
+    def dies_in_epoch_two(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed")
+        return real_epoch(*args, **kwargs)
+
+    monkeypatch.setattr(joint, "train_epoch", dies_in_epoch_two)
+    with pytest.raises(KeyboardInterrupt):
+        joint.main(["--config", str(tiny_config), "--output", str(killed)])
+    monkeypatch.setattr(joint, "train_epoch", real_epoch)
+    assert load_checkpoint(killed / "last.pt")["epoch"] == 1
+    # Without --resume the run refuses to overwrite the killed one.
+    assert joint.main(["--config", str(tiny_config), "--output", str(killed)]) == 2
+    assert joint.main(["--config", str(tiny_config), "--output", str(killed), "--resume"]) == 0
+
+    assert _rows(killed / "train_steps.csv") == _rows(whole / "train_steps.csv")
+    drop = {"train_seconds", "train_scenes_per_s"}
+    strip = [{k: v for k, v in r.items() if k not in drop} for r in _rows(whole / "metrics.csv")]
+    assert [{k: v for k, v in r.items() if k not in drop}
+            for r in _rows(killed / "metrics.csv")] == strip
+    a, b = load_checkpoint(whole / "last.pt"), load_checkpoint(killed / "last.pt")
+    for name, tensor in a["model"].items():
+        assert torch.equal(tensor, b["model"][name]), name
+
+
+def test_resume_with_other_config_is_refused(tiny_config: Path, tmp_path: Path, capsys) -> None:
+    run = tmp_path / "run"
+    assert joint.main(["--config", str(tiny_config), "epochs=1"]) == 0
+    before = _tree(run)
+    assert joint.main(["--config", str(tiny_config), "epochs=1", "--resume",
+                       "model.hidden_dim=16"]) == 2
+    assert "hidden_dim: checkpoint 8 vs run 16" in capsys.readouterr().err
+    assert joint.main(["--config", str(tiny_config), "epochs=1", "--resume", "lr=0.5"]) == 2
+    assert "lr: checkpoint 0.001 vs run 0.5" in capsys.readouterr().err
+    assert joint.main(["--config", str(tiny_config), "--eval-only", "--checkpoint",
+                       str(run / "best.pt"), "model.num_tfa_layers=2"]) == 2
+    assert "num_tfa_layers: checkpoint 1 vs run 2" in capsys.readouterr().err
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes((run / "best.pt").read_bytes()[:1000])
+    assert joint.main(["--config", str(tiny_config), "--eval-only", "--checkpoint",
+                       str(corrupt)]) == 2
+    assert "not a readable checkpoint" in capsys.readouterr().err
+    assert _tree(run) == before
+
+
+def test_bad_data_roots_change_nothing(tiny_config: Path, tiny_root: Path, tmp_path: Path,
+                                       capsys) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "keep.txt").write_text("precious")
+    assert joint.main(["--config", str(tiny_config), "data_root=/no/such/folder"]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    (empty / "maps").mkdir(parents=True)
+    assert joint.main(["--config", str(tiny_config), f"data_root={empty}"]) == 2
+    assert "no cases data for split 'train'" in capsys.readouterr().err
+    no_map = tmp_path / "no_map"
+    shutil.copytree(tiny_root, no_map)
+    shutil.rmtree(no_map / "maps")
+    assert joint.main(["--config", str(tiny_config), f"data_root={no_map}"]) == 2
+    assert "no map for scenario 'quickstart_intersection'" in capsys.readouterr().err
+    assert joint.main(["--config", str(tiny_config), "epochs=two"]) == 2
+    assert "expected an integer" in capsys.readouterr().err
+    assert _tree(run) == {"keep.txt": b"precious"}
