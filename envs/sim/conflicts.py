@@ -12,12 +12,19 @@ treats a standing obstacle just before the conflict point.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from envs.sim.paths import DS, PathSet
 
 
 def conflict_table(paths: PathSet, threshold: float = 1.5) -> np.ndarray:
     """Arc lengths of the conflict point of every ordered pair of paths.
+
+    Points 1 m apart along every path go into one KD-tree; pairs of points of two paths closer
+    than ``threshold`` form their shared areas. Where two paths start together (within
+    ``threshold``), the common prefix is ignored on both (routes that share their first lanes
+    and then part). The conflict point of a pair is its closest pair of points with the smallest
+    summed index, i.e. where the shared area begins.
 
     Args:
         paths: ``R`` paths.
@@ -27,31 +34,41 @@ def conflict_table(paths: PathSet, threshold: float = 1.5) -> np.ndarray:
         ``[R, R]`` float64: entry ``[a, b]`` is the arc length (metres) on path ``a`` of its
         conflict point with path ``b``; NaN where they do not conflict and on the diagonal.
     """
-    step = 2  # every second point, 1 m apart, is enough to find areas of 1.5 m
+    step = 2  # every second point: 1 m apart
     r = paths.num_paths
     table = np.full((r, r), np.nan)
-    pts = [paths.points[i, : paths.num_points[i] : step] for i in range(r)]
-    lo = np.array([p.min(0) for p in pts]) - threshold
-    hi = np.array([p.max(0) for p in pts]) + threshold
-    for a in range(r):
-        for b in range(a + 1, r):
-            if np.any(lo[a] > hi[b]) or np.any(lo[b] > hi[a]):
-                continue
-            pa, pb = pts[a], pts[b]
-            dist = np.linalg.norm(pa[:, None, :] - pb[None, :, :], axis=-1)
-            close = dist < threshold
-            n = min(len(pa), len(pb))
-            same = np.linalg.norm(pa[:n] - pb[:n], axis=-1) < threshold
-            if same[0]:  # shared start: ignore the common prefix on both paths
-                k = int(np.argmin(same)) if not same.all() else n
-                close[:k, :] = False
-                close[:, :k] = False
-            if not close.any():
-                continue
-            ia, ib = np.nonzero(close)
-            best = np.argmin(ia + ib)
-            table[a, b] = ia[best] * step * DS
-            table[b, a] = ib[best] * step * DS
+    counts = (paths.num_points - 1) // step + 1
+    owner = np.repeat(np.arange(r), counts)
+    local = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+    pts = paths.points[owner, local * step]
+    pairs = cKDTree(pts).query_pairs(threshold, output_type="ndarray")
+    if not len(pairs):
+        return table
+    pa, pb = owner[pairs[:, 0]], owner[pairs[:, 1]]
+    ia, ib = local[pairs[:, 0]], local[pairs[:, 1]]
+    keep = pa != pb
+    swap = pa > pb
+    pa, pb = np.where(swap, pb, pa)[keep], np.where(swap, pa, pb)[keep]
+    ia, ib = np.where(swap, ib, ia)[keep], np.where(swap, ia, ib)[keep]
+    # common prefixes of paths that start together
+    prefix = np.zeros((r, r), dtype=np.int64)
+    starts = paths.points[:, 0]
+    for a, b in cKDTree(starts).query_pairs(threshold, output_type="ndarray"):
+        n = int(min(counts[a], counts[b]))
+        same = np.linalg.norm(paths.points[a, : n * step : step]
+                              - paths.points[b, : n * step : step], axis=-1) < threshold
+        k = n if same.all() else int(np.argmin(same))
+        prefix[a, b] = prefix[b, a] = k
+    k = prefix[pa, pb]
+    ok = (ia >= k) & (ib >= k)
+    pa, pb, ia, ib = pa[ok], pb[ok], ia[ok], ib[ok]
+    if not len(pa):
+        return table
+    order = np.lexsort((ia + ib, pb, pa))
+    pa, pb, ia, ib = pa[order], pb[order], ia[order], ib[order]
+    first = np.concatenate([[True], (pa[1:] != pa[:-1]) | (pb[1:] != pb[:-1])])
+    table[pa[first], pb[first]] = ia[first] * step * DS
+    table[pb[first], pa[first]] = ib[first] * step * DS
     return table
 
 

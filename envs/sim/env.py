@@ -56,16 +56,13 @@ class Scenario(Protocol):
     name: str
     lane_graph: LaneGraph
 
-    def make_world(self) -> World:
-        """A new, empty world for this scenario."""
-        ...
-
-    def reset(self, world: World, rng: np.random.Generator) -> np.ndarray:
-        """Populate an empty world; return the ``[N]`` slots of the controlled agents."""
+    def reset(self, rng: np.random.Generator) -> tuple[World, np.ndarray]:
+        """A new populated world and the ``[N]`` slots of its controlled agents, in agent order."""
         ...
 
     def replay(self, world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-        """States of replayed vehicles for the coming frame (see :meth:`World.step`)."""
+        """States of replayed vehicles for the coming frame (see :meth:`World.step`); may add
+        and remove replayed vehicles first."""
         ...
 
     def maintain(self, world: World, rng: np.random.Generator) -> None:
@@ -103,8 +100,8 @@ class DrivingEnv(ParallelEnv):
         self.max_cycles = config.max_cycles
         self.possible_agents = [f"agent_{i}" for i in range(config.num_agents)]
         self.agents: list[str] = []
-        self.world = scenario.make_world()
-        self.history = History(self.world.capacity, config.history_frames)
+        self.world: World | None = None  # built by reset()
+        self.history: History | None = None
         self._rng = np.random.default_rng()
         self._slot: dict[str, int] = {}
         self._track: dict[str, str] = {}
@@ -132,9 +129,8 @@ class DrivingEnv(ParallelEnv):
         """Start an episode; ``seed`` makes it reproducible."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        self.world = self.scenario.make_world()
+        self.world, slots = self.scenario.reset(self._rng)
         self.history = History(self.world.capacity, self.config.history_frames)
-        slots = self.scenario.reset(self.world, self._rng)
         self.agents = self.possible_agents[: len(slots)]
         self._slot = dict(zip(self.agents, (int(s) for s in slots), strict=True))
         self._track = {a: str(self.world.track_id[s]) for a, s in self._slot.items()}

@@ -97,7 +97,7 @@ class RouteTraffic:
         self.traffic = traffic
         self.world_config = world
 
-    def make_world(self) -> World:
+    def _empty_world(self) -> World:
         d = self.data
         capacity = self.num_agents + self.traffic.background_vehicles + 4
         return World(d.paths, capacity, self.world_config, d.drivable, d.conflicts)
@@ -136,10 +136,11 @@ class RouteTraffic:
                                        idm=idm)[0]))
         return np.array(slots, dtype=np.int64)
 
-    def reset(self, world: World, rng: np.random.Generator) -> np.ndarray:
+    def reset(self, rng: np.random.Generator) -> tuple[World, np.ndarray]:
+        world = self._empty_world()
         agents = self._place(world, rng, Kind.CONTROLLED, self.num_agents, self.traffic.agent_start)
         self._place(world, rng, Kind.IDM, self.traffic.background_vehicles, None)
-        return agents
+        return world, agents
 
     def replay(self, world: World) -> None:
         return None

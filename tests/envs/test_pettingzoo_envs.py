@@ -12,7 +12,6 @@ from envs.sim.traffic import TrafficConfig
 from envs.sim.world import Kind
 
 MODULES = [intersection_v0, roundabout_v0, merge_v0]
-SMALL = {"num_agents": 3, "traffic": TrafficConfig(background_vehicles=6)}
 
 
 def small(module, **overrides):
@@ -116,7 +115,7 @@ def test_truncation_and_terminations_shrink_agents() -> None:
     steps = 0
     while env.agents:
         before = list(env.agents)
-        _, rew, term, trunc, info = env.step({a: np.array([4.0, 0.6], np.float32)
+        _, _, term, trunc, info = env.step({a: np.array([4.0, 0.6], np.float32)
                                               for a in env.agents})
         steps += 1
         assert set(term) == set(before)

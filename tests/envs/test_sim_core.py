@@ -10,7 +10,7 @@ from envs.sim.collision import box_overlaps
 from envs.sim.conflicts import conflict_table
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
-from envs.sim.paths import DS, PathSet, lane_routes, resample_polyline, route_polyline
+from envs.sim.paths import PathSet, lane_routes, resample_polyline, route_polyline
 from envs.sim.world import IDMParams, Kind, World
 
 
@@ -162,8 +162,8 @@ def test_scripted_head_on_collision() -> None:
 def test_two_idm_vehicles_at_a_crossing_one_gives_way() -> None:
     ps = PathSet.from_polylines([straight((0, 50), (100, 50)), straight((50, 0), (50, 100))])
     world = World(ps, 2)
-    slots = world.add(Kind.IDM, np.array([0, 1]), np.array([27.0, 25.0]), np.array([8.0, 8.0]),
-                      np.full(2, 4.5), np.full(2, 1.8), idm=IDMParams(desired_speed=8.0))
+    world.add(Kind.IDM, np.array([0, 1]), np.array([27.0, 25.0]), np.array([8.0, 8.0]),
+              np.full(2, 4.5), np.full(2, 1.8), idm=IDMParams(desired_speed=8.0))
     min_speed = np.full(2, np.inf)
     for _ in range(150):
         ev = world.step(np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
