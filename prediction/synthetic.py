@@ -143,6 +143,19 @@ def random_lane_graph(
     return SyntheticLaneGraph(name=name, lanelets=lanelets, road=road)
 
 
+def _held_heading(velocity: np.ndarray, min_speed: float = 0.5) -> np.ndarray:
+    """``[N, T]`` direction of ``[N, T, 2]`` velocities, held while slower than ``min_speed``
+    (the first moving frame's direction before it; 0 for an agent that never moves)."""
+    heading = np.arctan2(velocity[..., 1], velocity[..., 0])
+    moving = np.hypot(velocity[..., 0], velocity[..., 1]) >= min_speed
+    frames = np.arange(heading.shape[1])
+    last = np.maximum.accumulate(np.where(moving, frames, -1), axis=1)
+    first = np.argmax(moving, axis=1)[:, None]
+    source = np.where(last >= 0, last, first)
+    held = np.take_along_axis(heading, source, axis=1)
+    return np.where(moving.any(axis=1, keepdims=True), held, 0.0)
+
+
 def random_scene(
     rng: np.random.Generator,
     num_agents: int,
@@ -157,10 +170,12 @@ def random_scene(
 ) -> Scene:
     """A scene of ``num_agents`` agents over ``num_frames`` frames on a synthetic road.
 
-    Cars drive along a lane (constant speed 3-12 m/s with a small constant acceleration, a
-    smooth lateral wander of up to 0.4 m and Gaussian position noise); pedestrians walk at
-    about 1.3 m/s across the road. About ``partial_fraction`` of the agents enter late or leave
-    early (but every agent is observed for at least 2 frames, and agent 0 at every frame).
+    Cars drive along a lane (speed 3-12 m/s with a small constant acceleration, stopping at 0,
+    and a smooth lateral wander of up to 0.4 m); pedestrians walk at about 1.3 m/s across the
+    road. Velocities and headings are those of the smooth motion (headings held while slower
+    than 0.5 m/s); positions then get Gaussian noise. About ``partial_fraction`` of the agents
+    enter late or leave early (but every agent is observed for at least 2 frames, and agent 0
+    at every frame).
     Agents observed at every frame are ``predict``-ed; agent 0 is always one of them.
 
     Args:
@@ -207,10 +222,9 @@ def random_scene(
             ref, normal = _reference_path(s, start, yaw0, kappa)
             offset = _lane_offset(lane, num_lanes, lane_width) + wander
             position[n] = ref + offset[:, None] * normal
-    position += rng.normal(0.0, position_noise, size=position.shape)
-
     velocity = np.gradient(position, DT, axis=1)
-    heading = np.arctan2(velocity[..., 1], velocity[..., 0])
+    heading = _held_heading(velocity)
+    position += rng.normal(0.0, position_noise, size=position.shape)
 
     valid = np.ones((num_agents, num_frames), dtype=bool)
     partial = rng.random(num_agents) < partial_fraction

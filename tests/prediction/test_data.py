@@ -331,3 +331,28 @@ def test_synthetic_relations_are_consistent() -> None:
     # consecutive lanelets of one lane meet: last point of one is the first of the next
     points = sample["lane", "points"]
     torch.testing.assert_close(points[0, -1], points[1, 0])
+
+
+def test_random_scene_is_seeded_and_plausible() -> None:
+    a = random_scene(np.random.default_rng(11), 12, partial_fraction=0.5)
+    b = random_scene(np.random.default_rng(11), 12, partial_fraction=0.5)
+    np.testing.assert_array_equal(a.agents.position, b.agents.position)
+    assert a.agents.valid[0].all() and a.agents.predict[0]
+    np.testing.assert_array_equal(a.agents.predict, a.agents.valid.all(axis=1))
+    assert (a.agents.valid.sum(axis=1) >= 2).all()
+    invalid = ~a.agents.valid
+    assert not a.agents.position[invalid].any() and not a.agents.heading[invalid].any()
+    cars = a.agents.agent_type == 0
+    speed = np.hypot(*np.moveaxis(a.agents.velocity, -1, 0))
+    assert speed[cars][a.agents.valid[cars]].max() < 17.0
+    # a moving car's heading is its direction of travel
+    moving = a.agents.valid & (speed > 1.0)
+    direction = np.arctan2(a.agents.velocity[..., 1], a.agents.velocity[..., 0])
+    np.testing.assert_allclose(np.cos(a.agents.heading - direction)[moving], 1.0, atol=1e-9)
+    # every car stays within a lane width of some lane centerline
+    sample = scene_to_sample(a, lane_radius=None)
+    points = sample["lane", "points"].reshape(-1, 2).double()
+    car_points = sample["agent", "position"][torch.from_numpy(cars)].double()
+    car_valid = sample["agent", "valid"][torch.from_numpy(cars)]
+    nearest = torch.cdist(car_points[car_valid], points).min(dim=1).values
+    assert nearest.max() < 3.5
