@@ -7,7 +7,8 @@ Usage::
 ``--root`` defaults to ``$HPNET_INTERACTION_ROOT``; without either only the procedural maps are
 measured. Per map it prints the load time (best of ``--repeat`` runs, XML checks + lanelet2 +
 routing graph + LaneGraph), the lanelet count, and the per-call cost of the simulator's
-queries: ``contains`` for 30 points, ``nearest_lanelet`` with a heading and ``project``.
+queries (best of 5 runs of 20 calls): ``contains`` for 30 points, ``nearest_lanelet`` with a
+heading, ``nearest_lanelets`` for 30 poses and ``project``.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import os
 import sys
 import tempfile
 import time
+import timeit
 from collections.abc import Callable
 from pathlib import Path
 
@@ -37,32 +39,32 @@ def best_of(fn: Callable[[], object], repeat: int) -> tuple[float, object]:
     return best, result
 
 
-def query_costs(graph: LaneGraph, calls: int = 200) -> tuple[float, float, float]:
-    """Mean milliseconds per ``contains`` (30 points), ``nearest_lanelet`` and ``project``."""
+def per_call_ms(fn: Callable[[], object], number: int = 20, repeat: int = 5) -> float:
+    """Milliseconds per call of ``fn``: best of ``repeat`` runs of ``number`` calls (the
+    machine is shared, so the best run is the least disturbed one)."""
+    return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e3
+
+
+def query_costs(graph: LaneGraph) -> tuple[float, float, float, float]:
+    """Milliseconds per ``contains`` (30 points), ``nearest_lanelet``, ``nearest_lanelets``
+    (30 poses) and ``project``."""
     rng = np.random.default_rng(0)
     lane_ids = list(graph.vehicle_ids or graph.lanelets)
     lanes = [graph.lanelets[i] for i in rng.choice(lane_ids, size=30)]
     points = np.array([lane.centerline[0] for lane in lanes]) + rng.normal(0, 1.0, (30, 2))
-    graph.contains(points)  # build caches outside the timing
-    start = time.perf_counter()
-    for _ in range(calls):
-        graph.contains(points)
-    contains_ms = (time.perf_counter() - start) / calls * 1e3
-    start = time.perf_counter()
-    for k in range(calls):
-        graph.nearest_lanelet(points[k % 30], heading=0.5)
-    nearest_ms = (time.perf_counter() - start) / calls * 1e3
-    start = time.perf_counter()
-    for k in range(calls):
-        graph.project(points[k % 30], lanes[k % 30].id)
-    project_ms = (time.perf_counter() - start) / calls * 1e3
-    return contains_ms, nearest_ms, project_ms
+    headings = np.full(30, 0.5)
+    graph.contains(points)  # build the caches outside the timing
+    graph.nearest_lanelets(points, headings)
+    return (per_call_ms(lambda: graph.contains(points)),
+            per_call_ms(lambda: graph.nearest_lanelet(points[0], heading=0.5)),
+            per_call_ms(lambda: graph.nearest_lanelets(points, headings)),
+            per_call_ms(lambda: graph.project(points[0], lanes[0].id)))
 
 
 def report(name: str, seconds: float, graph: LaneGraph) -> None:
-    contains_ms, nearest_ms, project_ms = query_costs(graph)
+    contains_ms, nearest_ms, batch_ms, project_ms = query_costs(graph)
     print(f"{name:34s} {seconds * 1e3:9.1f} {len(graph.lanelets):5d} {contains_ms:10.3f} "
-          f"{nearest_ms:9.3f} {project_ms:9.3f}")
+          f"{nearest_ms:9.3f} {batch_ms:10.3f} {project_ms:9.3f}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -72,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeat", type=int, default=3, help="load each map N times, keep best")
     args = parser.parse_args(argv)
     header = (f"{'map':34s} {'load ms':>9s} {'lanes':>5s} {'contains':>10s} {'nearest':>9s} "
-              f"{'project':>9s}   (query columns: ms per call; contains: 30 points)")
+              f"{'nearest30':>10s} {'project':>9s}   (queries: ms per call; contains and "
+              "nearest30: 30 points at once)")
     print(header)
     total = 0.0
     maps: list[Path] = []

@@ -24,6 +24,11 @@ closer than an aligned one to win)."""
 _CONTAINS_CHUNK = 4096
 """Points tested per block in :meth:`LaneGraph.contains` (bounds the temporary arrays)."""
 
+_NEAREST_BLOCK = 8192
+"""Elements (poses x segments) per block in :meth:`LaneGraph.nearest_lanelets`: blocks of
+64 kB temporaries were about 1.5 times faster than one large block in
+``benchmarks/maps.py``-style timings on the 2-core machine."""
+
 
 @dataclass(frozen=True, eq=False)
 class Lanelet:
@@ -63,15 +68,17 @@ class _Segments:
     Attributes:
         start: ``[S, 2]`` segment start points, metres.
         delta: ``[S, 2]`` segment vectors (end - start), metres.
-        length: ``[S]`` segment lengths, metres (zero-length segments are never chosen).
-        heading: ``[S]`` segment directions, radians.
+        inv_length_sq: ``[S]`` 1 / squared length, 1/m² (0 for zero-length segments).
+        heading: ``[S]`` segment directions, radians in [-pi, pi].
+        blocked: ``[S]`` +inf for zero-length segments (never chosen), else 0.
         lanelet: ``[S]`` index into ``LaneGraph._drivable_ids``.
     """
 
     start: np.ndarray
     delta: np.ndarray
-    length: np.ndarray
+    inv_length_sq: np.ndarray
     heading: np.ndarray
+    blocked: np.ndarray
     lanelet: np.ndarray
 
 
@@ -219,16 +226,45 @@ class LaneGraph:
             position: ``[2]`` metres.
             heading: radians in the map frame, or None.
         """
-        seg = self._segments
         p = _as_point(position, "nearest_lanelet")
-        closed = np.zeros(len(seg.length), dtype=bool)
-        _, _, dist = _project_on_segments(p, seg.start, seg.delta, seg.length, closed, closed)
-        score = dist
-        if heading is not None:
-            diff = np.abs(np.angle(np.exp(1j * (float(heading) - seg.heading))))
-            score = dist + HEADING_WEIGHT * diff
-        score = np.where(seg.length > 0, score, np.inf)
-        return self._drivable_ids[int(seg.lanelet[int(np.argmin(score))])]
+        headings = None if heading is None else np.array([float(heading)])
+        return int(self.nearest_lanelets(p[None], headings)[0])
+
+    def nearest_lanelets(
+        self, positions: np.ndarray, headings: np.ndarray | None = None
+    ) -> np.ndarray:
+        """:meth:`nearest_lanelet` for many poses at once.
+
+        Args:
+            positions: ``[N, 2]`` metres.
+            headings: ``[N]`` radians, or None.
+
+        Returns:
+            ``[N]`` int64 lanelet ids.
+        """
+        pos = np.asarray(positions, dtype=np.float64)
+        if pos.ndim != 2 or pos.shape[1] != 2 or not np.isfinite(pos).all():
+            raise ValueError(f"nearest_lanelets: positions must be [N, 2] finite metres, got "
+                             f"shape {pos.shape}")
+        head = None
+        if headings is not None:
+            head = np.asarray(headings, dtype=np.float64)
+            if head.shape != (len(pos),) or not np.isfinite(head).all():
+                raise ValueError(f"nearest_lanelets: headings must be [{len(pos)}] finite "
+                                 f"radians, got shape {head.shape}")
+        seg = self._segments
+        ids = np.asarray(self._drivable_ids, dtype=np.int64)
+        out = np.empty(len(pos), dtype=np.int64)
+        rows = max(1, _NEAREST_BLOCK // len(seg.lanelet))
+        for lo in range(0, len(pos), rows):
+            p = pos[lo:lo + rows]
+            score = _distance_to_segments(p, seg) + seg.blocked
+            if head is not None:
+                wrapped = np.angle(np.exp(1j * head[lo:lo + rows]))  # [-pi, pi]
+                turn = np.abs(wrapped[:, None] - seg.heading[None, :])  # [0, 2 pi]
+                score += HEADING_WEIGHT * np.minimum(turn, 2 * np.pi - turn)
+            out[lo:lo + rows] = ids[seg.lanelet[np.argmin(score, axis=1)]]
+        return out
 
     def project(self, position: np.ndarray, lanelet_id: int) -> tuple[float, float]:
         """Frenet coordinates of a point on a lanelet's centerline.
@@ -279,9 +315,15 @@ class LaneGraph:
         lines = [self.lanelets[lid].centerline for lid in self._drivable_ids]
         start = np.concatenate([line[:-1] for line in lines])
         delta = np.concatenate([np.diff(line, axis=0) for line in lines])
-        lanelet = np.repeat(np.arange(len(lines)), [len(line) - 1 for line in lines])
-        return _Segments(start=start, delta=delta, length=np.hypot(delta[:, 0], delta[:, 1]),
-                         heading=np.arctan2(delta[:, 1], delta[:, 0]), lanelet=lanelet)
+        length_sq = (delta**2).sum(axis=1)
+        empty = length_sq <= 0
+        return _Segments(
+            start=start, delta=delta,
+            inv_length_sq=np.divide(1.0, length_sq, out=np.zeros_like(length_sq),
+                                    where=~empty),
+            heading=np.arctan2(delta[:, 1], delta[:, 0]),
+            blocked=np.where(empty, np.inf, 0.0),
+            lanelet=np.repeat(np.arange(len(lines)), [len(line) - 1 for line in lines]))
 
     @cached_property
     def _polygons(self) -> _Polygons:
@@ -304,6 +346,21 @@ def _as_point(position: np.ndarray, query: str) -> np.ndarray:
     if p.shape != (2,) or not np.isfinite(p).all():
         raise ValueError(f"{query}: position must be 2 finite metres, got {position!r}")
     return p
+
+
+def _distance_to_segments(p: np.ndarray, seg: _Segments) -> np.ndarray:
+    """``[N, S]`` distances (metres) from points ``p`` ``[N, 2]`` to the segments ``seg``.
+
+    Written with products, ``clip`` and ``sqrt`` only: ``hypot``, ``where`` and ``%`` cost
+    20-60 times more per element with this numpy build.
+    """
+    off_x = p[:, None, 0] - seg.start[None, :, 0]
+    off_y = p[:, None, 1] - seg.start[None, :, 1]
+    t = (off_x * seg.delta[:, 0] + off_y * seg.delta[:, 1]) * seg.inv_length_sq
+    np.clip(t, 0.0, 1.0, out=t)
+    off_x -= t * seg.delta[:, 0]
+    off_y -= t * seg.delta[:, 1]
+    return np.sqrt(off_x * off_x + off_y * off_y)
 
 
 def _project_on_segments(

@@ -121,6 +121,29 @@ def test_nearest_lanelet_uses_heading_where_lanelets_cross() -> None:
     assert graph.nearest_lanelet(point, heading=-np.pi / 2) == 1
 
 
+def test_nearest_lanelets_batches_poses() -> None:
+    graph = _graph(_lanelet(1, [[-10, 0], [10, 0]]), _lanelet(2, [[0, -10], [0, 10]]),
+                   _lanelet(3, [[-10, 6], [10, 6]]))
+    rng = np.random.default_rng(5)
+    positions = rng.uniform(-8, 8, size=(3000, 2))  # 3000 x 3 segments: two blocks
+    headings = rng.uniform(-3 * np.pi, 3 * np.pi, size=3000)
+    batch = graph.nearest_lanelets(positions, headings)
+    assert batch.dtype == np.int64 and batch.shape == (3000,)
+    single = [graph.nearest_lanelet(p, h)
+              for p, h in zip(positions[::7], headings[::7], strict=True)]
+    assert batch[::7].tolist() == single
+    # Headings wrap: adding full turns changes nothing.
+    assert graph.nearest_lanelets(positions, headings + 2 * np.pi).tolist() == batch.tolist()
+    # Without headings: the nearest centerline, computable by hand for this layout.
+    dist = np.stack([np.abs(positions[:, 1]), np.abs(positions[:, 0]),
+                     np.abs(positions[:, 1] - 6)], axis=1)
+    assert graph.nearest_lanelets(positions).tolist() == (np.argmin(dist, 1) + 1).tolist()
+    with pytest.raises(ValueError, match="headings must be"):
+        graph.nearest_lanelets(positions, headings[:3])
+    with pytest.raises(ValueError, match="positions must be"):
+        graph.nearest_lanelets(positions[0])
+
+
 def test_nearest_lanelet_skips_non_vehicle_lanelets() -> None:
     graph = _graph(_lanelet(1, [[0, 0], [10, 0]]), _lanelet(2, [[0, 4], [10, 4]]), vehicle_ids=(1,))
     assert graph.nearest_lanelet(np.array([5.0, 4.0])) == 1
