@@ -338,9 +338,11 @@ def highway_merge(
     # Ramp: curves from below into the acceleration lane's start.
     alpha = math.radians(ramp_angle)
     rise = ramp_length * math.tan(alpha) / 2
+    left_start = np.array([xs[1] - ramp_length, -rise])
+    # The right bound starts one lane width off the left one, square to the ramp's heading.
+    right_start = left_start + w * np.array([math.sin(alpha), -math.cos(alpha)])
     ramp = []
-    for end, y in ((lane1_merge_right[0], 0.0), (accel_right[0], -w)):
-        start = np.array([xs[1] - ramp_length, y - rise])
+    for end, start in ((lane1_merge_right[0], left_start), (accel_right[0], right_start)):
         xy = _hermite(start, alpha, np.array([end.x, end.y]), 0.0,
                       max(3, math.ceil(ramp_length / spacing) + 1))
         ramp.append(b.line([*b.points(xy[:-1]), end], _BORDER))

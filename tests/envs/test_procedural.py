@@ -156,6 +156,8 @@ def test_merge_layout(graphs: dict[str, LaneGraph]) -> None:
     assert len(exits) == 1
     route = graph.route(ramp, exits[0])
     assert route is not None and len(route) == 4  # ramp, acceleration lane, taper, right lane
+    ramp_lane = graph.lanelets[ramp]
+    assert np.hypot(*(ramp_lane.left_bound[0] - ramp_lane.right_bound[0])) == pytest.approx(3.5)
     accel = graph.lanelets[route[1]]
     assert accel.left is not None and graph.lanelets[accel.left].right == accel.id
     assert np.allclose(accel.centerline[:, 1], -1.75)
