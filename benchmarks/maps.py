@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{'nearest30':>10s} {'project':>9s}   (queries: ms per call; contains and "
               "nearest30: 30 points at once)")
     print(header)
-    total = 0.0
+    totals: dict[str, float] = {}
+    counts: dict[str, int] = {}
     maps: list[Path] = []
     if args.root is not None:
         folder = Path(args.root) / "maps"
@@ -87,10 +88,13 @@ def main(argv: list[str] | None = None) -> int:
             return 1
     for path in maps:
         seconds, graph = best_of(lambda p=path: load_lane_graph(p), args.repeat)
-        total += seconds
+        totals[path.suffix] = totals.get(path.suffix, 0.0) + seconds
+        counts[path.suffix] = counts.get(path.suffix, 0) + 1
         report(path.name, seconds, graph)
+    for suffix, seconds in totals.items():
+        print(f"{f'total {suffix}, {counts[suffix]} files':34s} {seconds * 1e3:9.1f}")
     if maps:
-        print(f"{'total, ' + str(len(maps)) + ' files':34s} {total * 1e3:9.1f}")
+        print(f"{f'total, {len(maps)} files':34s} {sum(totals.values()) * 1e3:9.1f}")
     with tempfile.TemporaryDirectory() as tmp:
         for kind, builder in BUILDERS.items():
             seconds, graph = best_of(lambda k=kind: procedural_lane_graph(k), args.repeat)
