@@ -9,6 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from lanelet2.core import BasicPoint3d
+from matplotlib.path import Path as MplPath
 
 from envs.errors import InteractionDataError
 from envs.lanegraph import LaneGraph, Lanelet
@@ -99,6 +100,32 @@ def test_contains_many_points_matches_per_point_answers() -> None:
     strip |= (x > 9) & (x < 11) & (y > -1) & (y < 10)
     inside = graph.contains(points)
     assert np.array_equal(inside, strip)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_contains_agrees_with_matplotlib_on_random_lanelets(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    lanes = []
+    for lid in range(1, rng.integers(1, 5) + 1):
+        # A wiggly lanelet along x: bounds through random heights, never crossing.
+        x = np.sort(rng.uniform(-20, 20, size=rng.integers(2, 8)))
+        mid = rng.uniform(-10, 10, size=len(x))
+        half = rng.uniform(0.5, 3.0, size=len(x))
+        xr = np.sort(rng.uniform(-20, 20, size=len(x)))  # right bound has its own vertices
+        xr[0], xr[-1] = x[0], x[-1]
+        left = np.stack([x, mid + half], axis=-1)
+        right = np.stack([xr, np.interp(xr, x, mid - half)], axis=-1)
+        lanes.append(Lanelet(id=lid, centerline=0.5 * (left + right), left_bound=left,
+                             right_bound=right, length=1.0, type="lanelet", subtype="road",
+                             successors=(), predecessors=(), left=None, right=None))
+    graph = _graph(*lanes)
+    points = rng.uniform(-22, 22, size=(400, 2))
+    expected = np.zeros(len(points), dtype=bool)
+    for lane in lanes:
+        ring = np.concatenate([lane.left_bound, lane.right_bound[::-1]])
+        expected |= MplPath(ring).contains_points(points)
+    assert np.array_equal(graph.contains(points), expected)
 
 
 def test_contains_rejects_wrong_shapes() -> None:
