@@ -438,6 +438,8 @@ def test_every_real_map_loads_into_a_consistent_graph(
             assert all(r in graph.lanelets for r in related if r is not None), (path, lane.id)
             for s in lane.successors:
                 assert lane.id in graph.lanelets[s].predecessors, (path, lane.id, s)
+            if lane.left is not None:
+                assert graph.lanelets[lane.left].right == lane.id, (path, lane.id)
             assert lane.length > 0, (path, lane.id)
         assert graph.entry_lanelets() and graph.exit_lanelets(), path
         mids = np.array([lane.centerline[:2].mean(axis=0) for lane in graph.lanelets.values()])
