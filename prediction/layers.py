@@ -19,15 +19,18 @@ _MASKED = -1e9
 
 
 class MLP(nn.Module):
-    """``Linear -> LayerNorm -> ReLU -> Linear``: ``[..., in_dim] -> [..., out_dim]``."""
+    """``Linear -> LayerNorm -> ReLU -> Linear``: ``[..., in_dim] -> [..., out_dim]``.
 
-    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int) -> None:
+    ``bias=False`` drops the output bias (for logits, where a shared offset has no effect).
+    """
+
+    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int, *, bias: bool = True) -> None:
         super().__init__()
         self.net = nn.Sequential(
             nn.Linear(in_dim, hidden_dim),
             nn.LayerNorm(hidden_dim),
             nn.ReLU(inplace=True),
-            nn.Linear(hidden_dim, out_dim),
+            nn.Linear(hidden_dim, out_dim, bias=bias),
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

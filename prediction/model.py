@@ -211,7 +211,7 @@ class HPNet(nn.Module):
         self.proposal_stage = Stage(config, future * 2)
         self.proposal_encoder = MLP(future * 2, dim, dim)
         self.refine_stage = Stage(config, future * 2)
-        self.score_head = MLP(dim, dim, 1)
+        self.score_head = MLP(dim, dim, 1, bias=False)
 
     # ----------------------------------------------------------------------------- context
     def encode_lanes(self, lane: TensorDict | dict[str, torch.Tensor]) -> torch.Tensor:

@@ -22,6 +22,7 @@ import torch
 from tensordict import TensorDict
 
 from envs.lanegraph import LaneGraph
+from prediction.data import lane_table
 from prediction.model import HPNet
 
 _LANE_KEYS = ("position", "heading", "length", "type", "points", "mask", "relation")
@@ -76,9 +77,7 @@ def _as_tensor(value: np.ndarray | torch.Tensor, dtype: torch.dtype) -> torch.Te
 def lane_graph_tensors(graph: LaneGraph) -> TensorDict:
     """Every lanelet of a map as lane tensors (keys of :mod:`prediction.batch`), map metres,
     ``batch_size=[M]`` (position and points float64)."""
-    from prediction.data import _lane_table
-
-    table = _lane_table(graph)
+    table = lane_table(graph)
     count = table.length.shape[0]
     return TensorDict(
         {
@@ -238,9 +237,7 @@ class StreamingHPNet:
         self._free.sort(reverse=True)
         for track in new:
             slot = self._free.pop()
-            self._slots[track] = slot
-            if "valid" in self._tracks:
-                self._tracks["valid"][:, slot] = False
+            self._slots[track] = slot  # its old rows are all invalid: rows are reset on write
         slots = [self._slots[track] for track in track_ids]
         for slot in slots:
             self._last_seen[slot] = self.time

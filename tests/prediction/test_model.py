@@ -1,0 +1,199 @@
+"""HPNet forward: shapes, masking, ablation switches, parameter count, gradients, overfitting,
+and the configuration's YAML round trip."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from prediction import HPNet, HPNetConfig
+from prediction.losses import joint_loss, marginal_loss
+from prediction.synthetic import random_batch
+
+
+def test_joint_output_shapes_and_finite(small_config: HPNetConfig, batch: TensorDict) -> None:
+    torch.manual_seed(0)
+    model = HPNet(small_config).eval()
+    with torch.no_grad():
+        out = model(batch)
+    b, n = batch["agent"].batch_size
+    k, f = small_config.num_modes, small_config.future_steps
+    assert out.batch_size == torch.Size([b])
+    assert out["proposal"].shape == (b, 10, k, n, f, 2)
+    assert out["trajectory"].shape == (b, 10, k, n, f, 2)
+    assert out["logits"].shape == (b, 10, k)
+    for key in ("proposal", "trajectory", "logits"):
+        assert torch.isfinite(out[key]).all(), key
+    # unobserved (or padding) agents at a step predict exact zeros
+    observed = batch["agent", "valid"][:, :, :10].transpose(1, 2) & batch["agent", "mask"][:, None]
+    assert torch.equal(out["valid"], observed)
+    hidden = ~observed[:, :, None, :, None, None].expand_as(out["trajectory"])
+    assert out["trajectory"][hidden].abs().max() == 0
+    assert (~observed).any()  # the batch has padding, so the check above is not vacuous
+
+
+def test_marginal_output_shapes(small_config: HPNetConfig, batch: TensorDict) -> None:
+    config = dataclasses.replace(small_config, output_mode="marginal", num_modes=3)
+    model = HPNet(config).eval()
+    with torch.no_grad():
+        out = model(batch)
+    b, n = batch["agent"].batch_size
+    assert out["logits"].shape == (b, 10, n, 3)
+    assert out["trajectory"].shape == (b, 10, 3, n, 30, 2)
+    assert torch.isfinite(marginal_loss(out, batch)["loss"])
+
+
+def test_any_number_of_frames(tiny_model: HPNet) -> None:
+    history = random_batch(np.random.default_rng(3), batch_size=1, num_agents=3, num_frames=4)
+    with torch.no_grad():
+        out = tiny_model(history)  # no targets: every frame is a prediction step
+        one = tiny_model(history, num_steps=1)
+    assert out["trajectory"].shape[1] == 4
+    assert one["trajectory"].shape[1] == 1
+    # causal: the first step does not depend on how many later steps are computed
+    assert torch.allclose(one["trajectory"][:, 0], out["trajectory"][:, 0], atol=1e-5)
+    with pytest.raises(ValueError, match="num_steps"):
+        tiny_model(history, num_steps=5)
+
+
+def _pad_with_garbage(batch: TensorDict, agents: int, lanes: int) -> TensorDict:
+    """The batch with extra padding agents / lanes whose fields hold random values (mask False)."""
+    gen = torch.Generator().manual_seed(0)
+
+    def grow(td: TensorDict, extra: int, relation: bool) -> TensorDict:
+        out = {}
+        for key, value in td.items():
+            shape = (value.shape[0], extra, *value.shape[2:])
+            if value.dtype == torch.bool:
+                pad = torch.rand(shape, generator=gen) < 0.5
+            elif value.dtype == torch.int64:
+                pad = torch.randint(0, 2, shape, generator=gen)
+            else:
+                pad = 50 * torch.randn(shape, generator=gen)
+            grown = torch.cat([value, pad], dim=1)
+            if relation and key == "relation":
+                cols = torch.randint(0, 5, (*grown.shape[:2], extra), generator=gen)
+                grown = torch.cat([grown, cols], dim=2)
+            out[key] = grown
+        out["mask"][:, -extra:] = False
+        return TensorDict(out, batch_size=[td.batch_size[0], td.batch_size[1] + extra])
+
+    padded = batch.clone()
+    padded["agent"] = grow(batch["agent"], agents, relation=False)
+    padded["lane"] = grow(batch["lane"], lanes, relation=True)
+    return padded
+
+
+def test_padding_changes_nothing(tiny_model: HPNet) -> None:
+    alone = random_batch(np.random.default_rng(11), batch_size=1, num_agents=4)
+    padded = _pad_with_garbage(alone, agents=3, lanes=5)
+    with torch.no_grad():
+        a, p = tiny_model(alone), tiny_model(padded)
+    n = alone["agent"].batch_size[1]
+    assert torch.allclose(a["trajectory"], p["trajectory"][:, :, :, :n], atol=1e-4)
+    assert torch.allclose(a["proposal"], p["proposal"][:, :, :, :n], atol=1e-4)
+    assert torch.allclose(a["logits"], p["logits"], atol=1e-5)
+    assert p["trajectory"][:, :, :, n:].abs().max() == 0
+
+
+def _param_names(config: HPNetConfig) -> set[str]:
+    return {name for name, _ in HPNet(config).named_parameters()}
+
+
+@pytest.mark.parametrize(
+    ("switch", "fragment"),
+    [
+        ("use_agent_attention", "agent"),
+        ("use_hp_attention", "history"),
+        ("use_mode_attention", "mode."),
+    ],
+)
+def test_ablation_switch_removes_exactly_its_blocks(
+    tiny_config: HPNetConfig, switch: str, fragment: str
+) -> None:
+    full = _param_names(tiny_config)
+    ablated = _param_names(dataclasses.replace(tiny_config, **{switch: False}))
+    removed = full - ablated
+    assert ablated < full  # nothing new appears
+    layer_blocks = {n for n in full if f".{fragment}" in n and ".layers." in n}
+    assert layer_blocks and layer_blocks <= removed
+    extra = removed - layer_blocks  # the edge MLP of that attention, if it has edges
+    assert all(n.startswith(("agent_edges.", "history_edges.")) for n in extra)
+
+
+def test_interaction_config_parameter_count(model_config_dir: Path) -> None:
+    config = HPNetConfig.from_yaml(model_config_dir / "interaction.yaml")
+    assert (config.hidden_dim, config.num_heads, config.num_tfa_layers) == (128, 8, 3)
+    assert (config.spatial_radius, config.agent_radius) == (80.0, 80.0)
+    assert (config.temporal_span, config.hp_span, config.num_modes) == (10, 10, 6)
+    count = sum(p.numel() for p in HPNet(config).parameters())
+    assert 0.85 * 5.3e6 <= count <= 1.15 * 5.3e6, count
+
+
+@pytest.mark.parametrize("mode", ["joint", "marginal"])
+def test_every_parameter_gets_a_gradient(tiny_config: HPNetConfig, mode: str) -> None:
+    torch.manual_seed(0)
+    config = dataclasses.replace(tiny_config, output_mode=mode, dropout=0.1)
+    model = HPNet(config).train()
+    batch = random_batch(
+        np.random.default_rng(5), batch_size=2, num_agents=(3, 5), pedestrian_fraction=0.5
+    )
+    loss = (joint_loss if mode == "joint" else marginal_loss)(model(batch), batch)["loss"]
+    loss.backward()
+    for name, param in model.named_parameters():
+        assert param.grad is not None, name
+        assert torch.isfinite(param.grad).all(), name
+        assert param.grad.abs().sum() > 0, name
+
+
+def _overfit(config: HPNetConfig, steps: int, lr: float) -> tuple[float, float]:
+    torch.manual_seed(0)
+    model = HPNet(config).train()
+    batch = random_batch(np.random.default_rng(2), batch_size=2, num_agents=3)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.0)
+    losses = []
+    for _ in range(steps):
+        loss = joint_loss(model(batch), batch)["loss"]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    return losses[0], min(losses[-5:])
+
+
+def test_tiny_model_overfits_a_little(tiny_config: HPNetConfig) -> None:
+    first, last = _overfit(tiny_config, steps=40, lr=1e-2)
+    assert last < 0.5 * first, (first, last)
+
+
+@pytest.mark.slow
+def test_small_model_overfits_a_handful_of_scenes(small_config: HPNetConfig) -> None:
+    config = dataclasses.replace(small_config, dropout=0.0)
+    first, last = _overfit(config, steps=300, lr=3e-3)
+    assert last < 0.1 * first, (first, last)
+
+
+def test_config_yaml_round_trip(tmp_path: Path, small_config: HPNetConfig) -> None:
+    path = tmp_path / "model.yaml"
+    changed = dataclasses.replace(small_config, output_mode="marginal", use_hp_attention=False)
+    changed.to_yaml(path)
+    assert HPNetConfig.from_yaml(path) == changed
+    assert HPNetConfig.from_dict(changed.to_dict()) == changed
+
+
+def test_config_unknown_key_lists_valid_keys(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"unknown key.*'hidden'.*hidden_dim"):
+        HPNetConfig.from_dict({"hidden": 64})
+    path = tmp_path / "bad.yaml"
+    path.write_text("num_heads: 4\nradius: 3\n")
+    with pytest.raises(ValueError, match=r"bad\.yaml.*'radius'"):
+        HPNetConfig.from_yaml(path)
+    with pytest.raises(ValueError, match="num_heads"):
+        HPNetConfig(hidden_dim=30, num_heads=4)
+    with pytest.raises(ValueError, match="output_mode"):
+        HPNetConfig(output_mode="both")  # type: ignore[arg-type]

@@ -1,0 +1,81 @@
+"""Model properties: rotation/translation equivariance of the predictions and invariance of the
+scores, and causality in time."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from prediction import HPNet
+from prediction.geometry import rotate
+from prediction.synthetic import random_batch
+
+
+def _transform(batch: TensorDict, angle: float, shift: tuple[float, float]) -> TensorDict:
+    """The batch with every position, velocity and heading rotated by ``angle`` about the
+    origin, then translated by ``shift`` (metres)."""
+    out = batch.clone()
+    a = torch.tensor(angle)
+    c = torch.tensor(shift)
+    agent, lane = out["agent"], out["lane"]
+    agent["position"] = rotate(agent["position"], a) + c
+    agent["velocity"] = rotate(agent["velocity"], a)
+    agent["heading"] = agent["heading"] + a
+    lane["position"] = rotate(lane["position"], a) + c
+    lane["points"] = rotate(lane["points"], a) + c
+    lane["heading"] = lane["heading"] + a
+    return out
+
+
+@pytest.mark.parametrize(("angle", "shift"), [(0.7, (35.0, -12.0)), (2.9, (-480.0, 260.0))])
+def test_rigid_motion_moves_predictions_and_keeps_scores(
+    tiny_model: HPNet, angle: float, shift: tuple[float, float]
+) -> None:
+    batch = random_batch(np.random.default_rng(4), batch_size=2, num_agents=(3, 6))
+    moved = _transform(batch, angle, shift)
+    with torch.no_grad():
+        out, out_moved = tiny_model(batch), tiny_model(moved)
+    valid = out["valid"][:, :, None, :, None, None]
+    expected = (rotate(out["trajectory"], torch.tensor(angle)) + torch.tensor(shift)) * valid
+    assert (out_moved["trajectory"] - expected).abs().max() < 1e-3
+    expected = (rotate(out["proposal"], torch.tensor(angle)) + torch.tensor(shift)) * valid
+    assert (out_moved["proposal"] - expected).abs().max() < 1e-3
+    assert torch.allclose(out_moved["logits"], out["logits"], atol=1e-4)
+    # the check is not vacuous: the predictions did move
+    assert (out_moved["trajectory"] - out["trajectory"]).abs().max() > 1.0
+
+
+def test_heading_wrap_does_not_matter(tiny_model: HPNet) -> None:
+    batch = random_batch(np.random.default_rng(6), batch_size=1, num_agents=4)
+    wrapped = batch.clone()
+    wrapped["agent", "heading"] = batch["agent", "heading"] + 2 * math.pi
+    wrapped["lane", "heading"] = batch["lane", "heading"] - 2 * math.pi
+    with torch.no_grad():
+        a, b = tiny_model(batch), tiny_model(wrapped)
+    assert (a["trajectory"] - b["trajectory"]).abs().max() < 1e-3
+    assert torch.allclose(a["logits"], b["logits"], atol=1e-4)
+
+
+@pytest.mark.parametrize("cut", [0, 4, 8])
+def test_causality_later_frames_change_nothing_before(tiny_model: HPNet, cut: int) -> None:
+    batch = random_batch(np.random.default_rng(8), batch_size=1, num_agents=5, num_frames=10)
+    changed = batch.clone()
+    gen = torch.Generator().manual_seed(cut)
+    later = slice(cut + 1, None)
+    agent = changed["agent"]
+    agent["position"][:, :, later] += 5 * torch.randn(
+        agent["position"][:, :, later].shape, generator=gen
+    )
+    agent["velocity"][:, :, later] *= -1.0
+    agent["heading"][:, :, later] += 1.0
+    agent["valid"][:, 0, later] = False  # one agent leaves ...
+    agent["valid"][:, 1, later] = True  # ... another is (or stays) observed
+    with torch.no_grad():
+        a, b = tiny_model(batch), tiny_model(changed)
+    for key in ("proposal", "trajectory", "logits"):
+        assert torch.allclose(a[key][:, : cut + 1], b[key][:, : cut + 1], atol=1e-5), key
+        assert not torch.allclose(a[key][:, cut + 1 :], b[key][:, cut + 1 :], atol=1e-3), key
