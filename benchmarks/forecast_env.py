@@ -1,0 +1,94 @@
+"""Environment steps per second of ``intersection_v0`` with forecast observations.
+
+    python benchmarks/forecast_env.py --agents 8 --steps 200 --threads 1
+
+Four settings of the torchrl env of :func:`hpnet_marl.torchrl_env.make_env`, run one after the
+other with the same seed and random actions (episodes restart when every agent is done):
+no forecasts, constant-velocity forecasts, HPNet streaming (one frame of model work per step)
+and HPNet recomputing its 10-frame window at every step. HPNet is the packaged default
+checkpoint when it exists, else a randomly initialised model of ``configs/model/small.yaml``
+(the speed does not depend on the weights). Prints steps/s, ms/step, the mean number of vehicles
+in the scene, and each setting's speed as a ratio of the no-forecast baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT
+from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
+from hpnet_marl.torchrl_env import make_env
+from prediction import HPNet, HPNetConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def hpnet_forecaster() -> tuple[HPNetForecaster, str]:
+    if DEFAULT_CHECKPOINT.is_file():
+        return HPNetForecaster.default(), f"default checkpoint {DEFAULT_CHECKPOINT.name}"
+    config = HPNetConfig.from_yaml(ROOT / "configs" / "model" / "small.yaml")
+    return HPNetForecaster(HPNet(config)), "random weights, configs/model/small.yaml"
+
+
+def measure(name: str, forecaster, streaming: bool, args: argparse.Namespace) -> float:
+    """Seconds per environment step over ``args.steps`` steps after ``args.warmup``."""
+    env = make_env("intersection_v0", forecaster, streaming=streaming, num_agents=args.agents)
+    env.set_seed(args.seed)
+    td = env.reset()
+    vehicles = 0
+    raw = env.base_env._env.unwrapped
+
+    def advance(td):
+        td = env.rand_action(td)
+        _, td = env.step_and_maybe_reset(td)
+        return td
+
+    for _ in range(args.warmup):
+        td = advance(td)
+    start = time.perf_counter()
+    for _ in tqdm(range(args.steps), desc=name, leave=False):
+        td = advance(td)
+        vehicles += len(raw.vehicle_states()["track_id"])
+    seconds = (time.perf_counter() - start) / args.steps
+    env.close()
+    print(
+        f"{name:<22} {1.0 / seconds:8.1f} steps/s  {1000 * seconds:8.1f} ms/step  "
+        f"{vehicles / args.steps:5.1f} vehicles"
+    )
+    return seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--agents", type=int, default=8)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--warmup", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    hpnet, source = hpnet_forecaster()
+    print(f"intersection_v0, {args.agents} agents, {args.steps} steps, {args.threads} thread(s); "
+          f"HPNet: {source}")  # fmt: skip
+    settings = [
+        ("no forecasts", None, True),
+        ("constant velocity", ConstantVelocityForecaster(), True),
+        ("HPNet streaming", hpnet, True),
+        ("HPNet window (10)", hpnet, False),
+    ]
+    times = {name: measure(name, f, streaming, args) for name, f, streaming in settings}
+    base = times["no forecasts"]
+    print("speed relative to no forecasts: " + ", ".join(
+        f"{name} {base / t:.3f}" for name, t in times.items()
+    ))  # fmt: skip
+    print(f"HPNet streaming is {times['HPNet window (10)'] / times['HPNet streaming']:.2f}x "
+          "the speed of recomputing the window")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,376 @@
+"""MAPPO on ``envs.intersection_v0`` with HPNet, constant-velocity or no forecasts in the
+observations (torchrl: ``Collector``, ``ClipPPOLoss``, GAE, ``MultiAgentMLP``).
+
+Read top to bottom: arguments, environment, networks, loss, the collect / learn loop, the log.
+
+    python training/marl.py --forecasts hpnet --seed 0 --total-frames 6000 --output runs/marl
+    python training/marl.py --plot runs/marl/*.csv --png runs/marl/curves.png
+
+All agents share one policy (decentralised: each agent's own observation) and one centralised
+critic (all agents' observations), the MAPPO recipe. The policy input is the environment's
+observation, plus, with ``--forecasts hpnet|cv``, the :class:`hpnet_marl.ForecastObservation`
+features: the ``M`` nearest vehicles' joint forecasts in the agent's frame, subsampled in time
+(every ``--forecast-stride``-th future frame), divided by ``--forecast-scale`` metres, with the
+neighbour mask and the mode probabilities. Agents that are done (collided, off the road, at the
+goal) are masked out by the environment; the episode ends when all are done or truncated.
+
+The CSV (``<output>/marl_<forecasts>_seed<seed>.csv``) has one row per collected batch:
+``iteration, frames, seconds, episodes, episode_return, collision_rate, goal_rate,
+offroad_rate, loss_objective, loss_critic, loss_entropy``. ``episodes`` counts agent-episodes
+that ended in the batch; the rates are fractions of them; ``episode_return`` is their mean
+summed reward (empty when none ended).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.envs import RewardSum, TransformedEnv
+from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
+from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from tqdm import tqdm
+
+from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
+from hpnet_marl.torchrl_env import make_env
+
+GROUP = "agents"
+CSV_FIELDS = (
+    "iteration", "frames", "seconds", "episodes", "episode_return", "collision_rate",
+    "goal_rate", "offroad_rate", "loss_objective", "loss_critic", "loss_entropy",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Args:
+    """Every setting of a run."""
+
+    forecasts: str = "cv"  # hpnet | cv | off
+    checkpoint: str | None = None  # HPNet checkpoint; None: the packaged default
+    streaming: bool = True  # HPNet fed one frame per step (False: recompute its window)
+    num_agents: int = 4
+    max_cycles: int = 150  # steps per episode (15 s)
+    num_neighbors: int = 4
+    forecast_stride: int = 5  # keep future frames stride-1, 2*stride-1, ... (0.5 s apart)
+    forecast_scale: float = 10.0  # metres per unit of the forecast features
+    seed: int = 0
+    total_frames: int = 6000  # environment steps
+    frames_per_batch: int = 600
+    epochs: int = 4
+    minibatch_size: int = 150
+    lr: float = 3e-4
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coef: float = 1e-3
+    max_grad_norm: float = 1.0
+    hidden: int = 128
+    output: str = "runs/marl"
+
+    def __post_init__(self) -> None:
+        if self.forecasts not in ("hpnet", "cv", "off"):
+            raise ValueError(f"--forecasts must be hpnet, cv or off, got {self.forecasts!r}")
+        if self.frames_per_batch % self.minibatch_size:
+            raise ValueError("--frames-per-batch must be a multiple of --minibatch-size")
+
+
+# ----------------------------------------------------------------------------- environment
+def build_env(args: Args) -> TransformedEnv:
+    """``intersection_v0`` with the chosen forecasts and a per-agent episode reward sum."""
+    forecaster = {
+        "off": lambda: None,
+        "cv": ConstantVelocityForecaster,
+        "hpnet": lambda: (
+            HPNetForecaster.default()
+            if args.checkpoint is None
+            else HPNetForecaster.from_checkpoint(args.checkpoint)
+        ),
+    }[args.forecasts]()
+    env = make_env(
+        "intersection_v0",
+        forecaster,
+        num_neighbors=args.num_neighbors,
+        streaming=args.streaming,
+        num_agents=args.num_agents,
+        max_cycles=args.max_cycles,
+    )
+    env.append_transform(
+        RewardSum(in_keys=[(GROUP, "reward")], out_keys=[(GROUP, "episode_reward")])
+    )
+    return env
+
+
+# ----------------------------------------------------------------------------- networks
+class PolicyInput(nn.Module):
+    """Per-agent input vector ``[*, A, D]``: the observation ``[*, A, O]`` and, when forecasts
+    are on, the forecast ``[*, A, K, M, F, 2]`` (subsampled, scaled, flattened), its mask
+    ``[*, A, M]`` and the mode probabilities ``[*, A, K]``."""
+
+    def __init__(self, stride: int, scale: float) -> None:
+        super().__init__()
+        self.stride, self.scale = stride, scale
+
+    def forward(self, observation: torch.Tensor, *forecast: torch.Tensor) -> torch.Tensor:
+        if not forecast:
+            return observation
+        trajectory, mask, probs = forecast
+        kept = trajectory[..., self.stride - 1 :: self.stride, :] / self.scale
+        lead = observation.shape[:-1]
+        return torch.cat(
+            [observation, kept.reshape(*lead, -1), mask.to(observation.dtype), probs], dim=-1
+        )
+
+
+def input_keys(args: Args) -> list[tuple[str, str]]:
+    keys = [(GROUP, "observation")]
+    if args.forecasts != "off":
+        keys += [(GROUP, "forecast"), (GROUP, "forecast_mask"), (GROUP, "forecast_probs")]
+    return keys
+
+
+def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor, nn.Module]:
+    """The shared policy (TanhNormal over the action box) and the centralised critic."""
+    features = TensorDictModule(
+        PolicyInput(args.forecast_stride, args.forecast_scale),
+        in_keys=input_keys(args),
+        out_keys=[(GROUP, "policy_input")],
+    )
+    sample = features(env.fake_tensordict())[(GROUP, "policy_input")]
+    num_agents, input_dim = sample.shape[-2], sample.shape[-1]
+    action_spec = env.full_action_spec_unbatched[GROUP, "action"]
+    action_dim = action_spec.shape[-1]
+
+    policy_net = nn.Sequential(
+        MultiAgentMLP(
+            n_agent_inputs=input_dim,
+            n_agent_outputs=2 * action_dim,
+            n_agents=num_agents,
+            centralized=False,
+            share_params=True,
+            depth=2,
+            num_cells=args.hidden,
+            activation_class=nn.Tanh,
+        ),
+        NormalParamExtractor(),
+    )
+    policy_module = TensorDictSequential(
+        features,
+        TensorDictModule(
+            policy_net,
+            in_keys=[(GROUP, "policy_input")],
+            out_keys=[(GROUP, "loc"), (GROUP, "scale")],
+        ),
+    )
+    policy = ProbabilisticActor(
+        module=policy_module,
+        spec=action_spec,
+        in_keys=[(GROUP, "loc"), (GROUP, "scale")],
+        out_keys=[(GROUP, "action")],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        return_log_prob=True,
+    )
+    critic = TensorDictSequential(
+        features,
+        TensorDictModule(
+            MultiAgentMLP(
+                n_agent_inputs=input_dim,
+                n_agent_outputs=1,
+                n_agents=num_agents,
+                centralized=True,
+                share_params=True,
+                depth=2,
+                num_cells=args.hidden,
+                activation_class=nn.Tanh,
+            ),
+            in_keys=[(GROUP, "policy_input")],
+            out_keys=[(GROUP, "state_value")],
+        ),
+    )
+    return policy, critic
+
+
+# ----------------------------------------------------------------------------- logging
+def batch_stats(data: TensorDictBase) -> dict[str, float]:
+    """Agent-episodes that ended in a collected batch ``[T]``: count, mean return and rates.
+
+    An agent-episode ends at step ``t`` when the agent was live at ``t`` (``mask``) and is done
+    at ``t + 1``; its outcome is the ``info`` flag of that step.
+    """
+    live = data[GROUP, "mask"]  # [T, A]
+    ended = live & data["next", GROUP, "done"].squeeze(-1)
+    count = int(ended.sum())
+    info = data["next", GROUP, "info"]
+    stats: dict[str, float] = {"episodes": float(count)}
+    if count == 0:
+        return {**stats, "episode_return": float("nan"), "collision_rate": float("nan"),
+                "goal_rate": float("nan"), "offroad_rate": float("nan")}  # fmt: skip
+    returns = data["next", GROUP, "episode_reward"].squeeze(-1)[ended]
+    stats["episode_return"] = float(returns.mean())
+    for flag in ("collision", "goal", "offroad"):
+        stats[f"{flag}_rate"] = float(info[flag][ended].float().mean())
+    return stats
+
+
+# ----------------------------------------------------------------------------- training
+def train(args: Args) -> Path:
+    """One seeded MAPPO run; returns the CSV path."""
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    env = build_env(args)
+    env.set_seed(args.seed)
+    policy, critic = build_networks(env, args)
+
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=args.frames_per_batch,
+        total_frames=args.total_frames,
+    )
+    buffer = ReplayBuffer(
+        storage=LazyTensorStorage(args.frames_per_batch),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=args.minibatch_size,
+    )
+    loss_module = ClipPPOLoss(
+        actor_network=policy,
+        critic_network=critic,
+        clip_epsilon=args.clip_epsilon,
+        entropy_coeff=args.entropy_coef,
+        normalize_advantage=False,
+    )
+    loss_module.set_keys(
+        reward=(GROUP, "reward"),
+        action=(GROUP, "action"),
+        value=(GROUP, "state_value"),
+        done=(GROUP, "done"),
+        terminated=(GROUP, "terminated"),
+    )
+    loss_module.make_value_estimator(ValueEstimators.GAE, gamma=args.gamma, lmbda=args.lmbda)
+    optimizer = torch.optim.Adam(loss_module.parameters(), args.lr)
+
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
+    csv_path = output / f"marl_{args.forecasts}_seed{args.seed}.csv"
+    start = time.perf_counter()
+    frames = 0
+    with open(csv_path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS)
+        writer.writeheader()
+        progress = tqdm(total=args.total_frames, desc=f"mappo {args.forecasts} seed {args.seed}")
+        for iteration, data in enumerate(collector):
+            frames += data.numel()
+            stats = batch_stats(data)
+            with torch.no_grad():
+                loss_module.value_estimator(
+                    data,
+                    params=loss_module.critic_network_params,
+                    target_params=loss_module.target_critic_network_params,
+                )
+            buffer.extend(data.reshape(-1))
+            losses: dict[str, list[float]] = {"loss_objective": [], "loss_critic": [],
+                                              "loss_entropy": []}  # fmt: skip
+            for _ in range(args.epochs):
+                for _ in range(args.frames_per_batch // args.minibatch_size):
+                    loss = loss_module(buffer.sample())
+                    total = loss["loss_objective"] + loss["loss_critic"] + loss["loss_entropy"]
+                    total.backward()
+                    nn.utils.clip_grad_norm_(loss_module.parameters(), args.max_grad_norm)
+                    optimizer.step()
+                    optimizer.zero_grad()
+                    for key in losses:
+                        losses[key].append(float(loss[key]))
+            collector.update_policy_weights_()
+            row = {
+                "iteration": iteration,
+                "frames": frames,
+                "seconds": round(time.perf_counter() - start, 2),
+                **{k: round(v, 4) for k, v in stats.items()},
+                **{k: round(float(np.mean(v)), 4) for k, v in losses.items()},
+            }
+            writer.writerow(row)
+            handle.flush()
+            progress.update(data.numel())
+            progress.set_postfix(ret=row["episode_return"], col=row["collision_rate"],
+                                 goal=row["goal_rate"])  # fmt: skip
+        progress.close()
+    collector.shutdown()
+    env.close()
+    return csv_path
+
+
+# ----------------------------------------------------------------------------- plot
+def plot_runs(csv_paths: Sequence[str | Path], png: str | Path) -> None:
+    """Episode return, collision rate and goal rate against frames, one line per CSV (runs of
+    the same forecasts setting share a colour)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    colours: dict[str, str] = {}
+    for path in csv_paths:
+        with open(path, encoding="utf-8") as handle:
+            rows = list(csv.DictReader(handle))
+        setting = Path(path).stem.split("_")[1]
+        colour = colours.setdefault(setting, f"C{len(colours)}")
+        frames = [int(r["frames"]) for r in rows]
+        for ax, key in zip(axes, ("episode_return", "collision_rate", "goal_rate"), strict=True):
+            values = [float(r[key]) if r[key] not in ("", "nan") else np.nan for r in rows]
+            ax.plot(frames, values, color=colour, alpha=0.8, label=Path(path).stem)
+            ax.set_xlabel("environment steps")
+            ax.set_title(key.replace("_", " "))
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+
+
+def parse_args(argv: Sequence[str] | None = None) -> tuple[Args, argparse.Namespace]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    defaults = Args()
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        value = getattr(defaults, f.name)
+        if isinstance(value, bool):
+            parser.add_argument(flag, type=lambda s: s.lower() in ("1", "true", "yes"),
+                                default=value, help=f"(default {value})")  # fmt: skip
+        else:
+            kind = float if isinstance(value, float) else int if isinstance(value, int) else str
+            parser.add_argument(flag, type=kind, default=value, help=f"(default {value})")
+    parser.add_argument("--plot", nargs="+", metavar="CSV", help="plot these runs and exit")
+    parser.add_argument("--png", default="marl_curves.png", help="the --plot output")
+    namespace = parser.parse_args(argv)
+    if namespace.plot:
+        return defaults, namespace
+    values = {f.name: getattr(namespace, f.name) for f in dataclasses.fields(Args)}
+    return Args(**values), namespace
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args, namespace = parse_args(argv)
+    if namespace.plot:
+        plot_runs(namespace.plot, namespace.png)
+        print(f"wrote {namespace.png}")
+        return 0
+    csv_path = train(args)
+    print(f"wrote {csv_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
