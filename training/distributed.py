@@ -64,9 +64,18 @@ def init_distributed(device_name: str = "auto") -> DistInfo:
 
 
 def all_reduce_sum(tensor: torch.Tensor) -> torch.Tensor:
-    """Sum ``tensor`` over all processes (in place, returned); identity without a process group."""
+    """Sum ``tensor`` over all processes (in place, returned); identity without a process group.
+
+    With the NCCL backend a CPU tensor is reduced through a CUDA copy, so callers can keep their
+    bookkeeping on the CPU.
+    """
     if dist.is_available() and dist.is_initialized():
-        dist.all_reduce(tensor, op=dist.ReduceOp.SUM)
+        if dist.get_backend() == "nccl" and tensor.device.type != "cuda":
+            moved = tensor.cuda()
+            dist.all_reduce(moved, op=dist.ReduceOp.SUM)
+            tensor.copy_(moved.cpu())
+        else:
+            dist.all_reduce(tensor, op=dist.ReduceOp.SUM)
     return tensor
 
 
@@ -74,15 +83,6 @@ def barrier() -> None:
     """Wait for every process; no-op without a process group."""
     if dist.is_available() and dist.is_initialized():
         dist.barrier()
-
-
-def broadcast_object(value: object) -> object:
-    """Rank 0's ``value`` on every process; identity without a process group."""
-    if dist.is_available() and dist.is_initialized():
-        box = [value]
-        dist.broadcast_object_list(box, src=0)
-        return box[0]
-    return value
 
 
 def shutdown() -> None:

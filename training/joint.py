@@ -484,8 +484,10 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
         ckpt.set_rng_state(resume_state["rng"])
     net = model
     if dist.distributed:
+        # static_graph: the model calls some modules more than once per step (shared heads),
+        # which DDP's default bucketing rejects; the graph itself never changes between steps.
         device_ids = [dist.device] if dist.device.type == "cuda" else None
-        net = DistributedDataParallel(model, device_ids=device_ids, find_unused_parameters=True)
+        net = DistributedDataParallel(model, device_ids=device_ids, static_graph=True)
 
     output.mkdir(parents=True, exist_ok=True)
     epoch_log = MetricsLogger(output, tensorboard=dist.is_main)

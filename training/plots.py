@@ -25,20 +25,28 @@ def plot_scene(
     *,
     title: str = "",
 ) -> Path:
-    """Draw one scene's forecast from the last history step and save it as a PNG.
+    """Save :func:`scene_figure` of the arguments as a PNG at ``path``; return ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    scene_figure(sample, trajectory, probs, title=title).savefig(path)
+    return path
+
+
+def scene_figure(
+    sample: TensorDict, trajectory: torch.Tensor, probs: torch.Tensor, *, title: str = ""
+) -> Figure:
+    """Draw one scene's forecast from the last history step.
 
     Args:
         sample: one scene of a batch (``batch_size=[]``, keys of :mod:`prediction.batch`).
         trajectory: ``[K, N, F, 2]`` scene-frame joint modes, metres.
         probs: ``[K]`` mode probabilities; a mode's line opacity is its probability relative to
             the most likely mode's (at least 0.15), and the legend gives the values.
-        path: the PNG to write.
-        title: the figure title.
+        title: the figure title (default: scenario and case id).
 
     Lanes are grey centerlines, histories black, the ground truth (when the sample has targets)
     green dashed; forecasts are drawn for the real agents observed at the last history step.
     """
-    path = Path(path)
     steps = min(HISTORY_STEPS, int(sample["agent", "valid"].shape[-1]))
     figure = Figure(figsize=(7, 7), dpi=110)
     axes = figure.subplots()
@@ -80,6 +88,4 @@ def plot_scene(
     axes.set_ylabel("y (m, scene frame)")
     axes.set_title(title or f"{sample['scenario']} case {int(sample['case_id'])}")
     axes.legend(loc="upper right", fontsize=7)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    return path
+    return figure

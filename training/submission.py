@@ -70,7 +70,7 @@ def travel_heading(start: np.ndarray, start_heading: np.ndarray, path: np.ndarra
     """Direction of travel along predicted paths.
 
     Args:
-        start: ``[..., 2]`` last observed positions, metres.
+        start: ``[..., 2]`` last observed positions, metres (broadcast against ``path``).
         start_heading: ``[...]`` last observed headings, radians (used until the path moves).
         path: ``[..., F, 2]`` predicted positions, metres.
 
@@ -79,12 +79,13 @@ def travel_heading(start: np.ndarray, start_heading: np.ndarray, path: np.ndarra
         start`` for ``f = 0``), or the previous step's heading when that step is shorter than
         :data:`MIN_HEADING_STEP`.
     """
+    start = np.broadcast_to(start, (*path.shape[:-2], 2))
     points = np.concatenate([start[..., None, :], path], axis=-2)
     step = np.diff(points, axis=-2)
     angle = np.arctan2(step[..., 1], step[..., 0])
     moving = np.hypot(step[..., 0], step[..., 1]) >= MIN_HEADING_STEP
     heading = np.empty(path.shape[:-1])
-    previous = np.asarray(start_heading, dtype=np.float64)
+    previous = np.broadcast_to(np.asarray(start_heading, dtype=np.float64), path.shape[:-2])
     for f in range(path.shape[-2]):
         previous = np.where(moving[..., f], angle[..., f], previous)
         heading[..., f] = previous

@@ -84,21 +84,20 @@ def test_resume_continues_exactly(tiny_config: Path, tmp_path: Path, monkeypatch
         assert torch.equal(tensor, b["model"][name]), name
 
 
-def test_resume_with_other_config_is_refused(tiny_config: Path, tmp_path: Path, capsys) -> None:
-    run = tmp_path / "run"
-    assert joint.main(["--config", str(tiny_config), "epochs=1"]) == 0
+def test_other_config_or_bad_checkpoint_is_refused(trained_run, tmp_path: Path, capsys) -> None:
+    config, run = trained_run
     before = _tree(run)
-    assert joint.main(["--config", str(tiny_config), "epochs=1", "--resume",
+    assert joint.main(["--config", str(config), "epochs=1", "--resume",
                        "model.hidden_dim=16"]) == 2
     assert "hidden_dim: checkpoint 8 vs run 16" in capsys.readouterr().err
-    assert joint.main(["--config", str(tiny_config), "epochs=1", "--resume", "lr=0.5"]) == 2
+    assert joint.main(["--config", str(config), "epochs=1", "--resume", "lr=0.5"]) == 2
     assert "lr: checkpoint 0.001 vs run 0.5" in capsys.readouterr().err
-    assert joint.main(["--config", str(tiny_config), "--eval-only", "--checkpoint",
+    assert joint.main(["--config", str(config), "--eval-only", "--checkpoint",
                        str(run / "best.pt"), "model.num_tfa_layers=2"]) == 2
     assert "num_tfa_layers: checkpoint 1 vs run 2" in capsys.readouterr().err
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes((run / "best.pt").read_bytes()[:1000])
-    assert joint.main(["--config", str(tiny_config), "--eval-only", "--checkpoint",
+    assert joint.main(["--config", str(config), "--eval-only", "--checkpoint",
                        str(corrupt)]) == 2
     assert "not a readable checkpoint" in capsys.readouterr().err
     assert _tree(run) == before
