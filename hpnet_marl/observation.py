@@ -76,23 +76,26 @@ def neighbour_forecasts(
     num_agents = len(controlled)
     out = np.zeros((num_agents, num_modes, num_neighbors, horizon, 2), dtype=np.float32)
     mask = np.zeros((num_agents, num_neighbors), dtype=bool)
-    for a, track in enumerate(controlled):
-        if track is None or track not in scene_index or not now_valid[scene_index[track]]:
-            continue
-        ego = scene_index[track]
-        others = np.array(
-            [c for c, n in enumerate(candidates) if forecast.track_ids[n] != track],
-            dtype=np.int64,
-        )
-        if others.size == 0:
-            continue
-        dist = np.linalg.norm(cand_position[others] - position[ego], axis=-1)
-        nearest = others[np.argsort(dist, kind="stable")[:num_neighbors]]
-        chosen = trajectory[:, candidates[nearest]]  # [K, m, F, 2]
-        out[a, :, : nearest.size] = to_agent_frame(
-            chosen.astype(np.float64), position[ego], np.asarray(heading[ego])
-        )
-        mask[a, : nearest.size] = True
+    rows = [
+        (a, scene_index[track])
+        for a, track in enumerate(controlled)
+        if track is not None and track in scene_index and now_valid[scene_index[track]]
+    ]
+    if rows and candidates.size:
+        row, ego = (np.array(x, dtype=np.int64) for x in zip(*rows, strict=True))
+        cand_tracks = np.array([forecast.track_ids[n] for n in candidates], dtype=object)
+        ego_tracks = np.array([agents.track_ids[e] for e in ego], dtype=object)
+        dist = np.linalg.norm(cand_position[None] - position[ego][:, None], axis=-1)  # [R, C]
+        dist[cand_tracks[None, :] == ego_tracks[:, None]] = np.inf  # never oneself
+        count = min(num_neighbors, candidates.size)
+        nearest = np.argsort(dist, axis=1, kind="stable")[:, :count]  # [R, m]
+        real = np.take_along_axis(dist, nearest, axis=1) < np.inf  # [R, m]
+        chosen = trajectory[:, candidates[nearest]]  # [K, R, m, F, 2]
+        local = to_agent_frame(
+            chosen.transpose(1, 0, 2, 3, 4).astype(np.float64), position[ego], heading[ego]
+        )  # [R, K, m, F, 2]
+        out[row, :, :count] = np.where(real[:, None, :, None, None], local, 0.0)
+        mask[row, :count] = real
     return ForecastFeatures(
         forecast=out,
         mask=mask,
