@@ -1,2 +1,33 @@
 """The glue users import: HPNet forecasts as torchrl modules and transforms and as a PettingZoo
-wrapper."""
+wrapper.
+
+- :class:`HPNetForecaster`, :class:`ConstantVelocityForecaster`: ``TensorDictModule`` s from a
+  scene batch to joint forecasts ``("forecast", "trajectory") [B, K, N, F, 2]`` and
+  ``("forecast", "probs") [B, K]``; ``HPNetForecaster.default()`` loads the packaged checkpoint.
+- :class:`ForecastObservation`: torchrl transform adding every agent's neighbour forecasts.
+- :class:`ForecastWrapper`: the same for plain PettingZoo parallel envs.
+- :func:`make_env`: an :mod:`envs` environment as a torchrl env, with forecasts.
+
+See ``docs/marl.md``.
+"""
+
+from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster, SceneForecaster
+from hpnet_marl.frames import to_agent_frame, to_map_frame
+from hpnet_marl.streams import ForecastStream, JointForecast
+from hpnet_marl.torchrl_env import NumericInfos, make_env
+from hpnet_marl.transform import ForecastObservation
+from hpnet_marl.wrapper import ForecastWrapper
+
+__all__ = [
+    "ConstantVelocityForecaster",
+    "ForecastObservation",
+    "ForecastStream",
+    "ForecastWrapper",
+    "HPNetForecaster",
+    "JointForecast",
+    "NumericInfos",
+    "SceneForecaster",
+    "make_env",
+    "to_agent_frame",
+    "to_map_frame",
+]
