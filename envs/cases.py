@@ -164,25 +164,33 @@ def read_cases(
     """
     path = Path(path)
     data = read_csv_columns(path, ("case_id", *PEDESTRIAN_COLUMNS), (*SHAPE_COLUMNS, *FLAG_COLUMNS))
-    present = [name for name in FLAG_COLUMNS if name in data.columns]
+    present = [name for name in FLAG_COLUMNS if data.has(name)]
     if len(present) == 1:
-        missing = next(name for name in FLAG_COLUMNS if name not in data.columns)
+        missing = next(name for name in FLAG_COLUMNS if not data.has(name))
         raise InteractionDataError(
             path, f"the file has {present[0]} but not this column", line=1, field=missing
         )
     case_id = data.ints("case_id", minimum=None)
     track_id = data.text("track_id")
-    key_text = np.char.add(np.char.add(case_id.astype(str), ", "), track_id)
-    _, group = np.unique(key_text, return_inverse=True)
-    group = group.astype(np.int64)
-    table = build_track_table(data, group, "(case_id, track_id)", key_text)
+    track_index = np.unique(track_id, return_inverse=True)[1].reshape(-1)
+    order = np.lexsort((track_index, case_id))
+    starts = np.r_[True, (np.diff(case_id[order]) != 0) | (np.diff(track_index[order]) != 0)]
+    group = np.empty(len(order), dtype=np.int64)
+    group[order] = np.cumsum(starts) - 1
+
+    def key_label(row: int) -> str:
+        return f"{case_id[row]}, {track_id[row]}"
+
+    table = build_track_table(data, group, "(case_id, track_id)", key_label)
     flags = {name: data.flags(name) for name in present}
     for name, values in flags.items():
-        check_constant(data, group, values, name, "(case_id, track_id)", key_text)
+        check_constant(data, group, values, name, "(case_id, track_id)", key_label)
     scenes = []
-    _, first = np.unique(case_id, return_index=True)
-    for case in case_id[np.sort(first)]:
-        rows = np.flatnonzero(case_id == case)
+    by_case = np.argsort(case_id, kind="stable")
+    bounds = np.flatnonzero(np.diff(case_id[by_case])) + 1
+    case_rows = np.split(by_case, bounds) if len(by_case) else []
+    for rows in sorted(case_rows, key=lambda rows: rows[0]):
+        case = case_id[rows[0]]
         frames = np.arange(table.frame_id[rows].min(), table.frame_id[rows].max() + 1)
         case_flags = {
             name: dict(zip(track_id[rows].tolist(), values[rows].tolist(), strict=True))

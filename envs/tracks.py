@@ -11,9 +11,12 @@ are shared with :mod:`envs.cases`, whose case files carry the same columns plus 
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import gc
+import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -128,59 +131,72 @@ class TrackTable:
 
 @dataclass(frozen=True, eq=False)
 class CsvColumns:
-    """The raw text of a CSV file's columns, with each row's line number, for checked parsing.
+    """The columns of a CSV file, parsed as they were read (in chunks, so big files stay small).
+
+    Text columns (``track_id``, ``agent_type``) are stripped strings; every other column is
+    float64, NaN where a column that may be empty is empty. Line numbers for messages are found
+    only when an error is raised, by reading the file again.
 
     Attributes:
         path: the file.
-        columns: column name -> ``R`` stripped field strings.
-        lines: ``[R]`` int64, the 1-based line of each row (the header is line 1).
+        header: the header's column names.
+        text_columns: name -> ``[R]`` str.
+        number_columns: name -> ``[R]`` float64.
     """
 
     path: Path
-    columns: dict[str, list[str]]
-    lines: np.ndarray
+    header: tuple[str, ...]
+    text_columns: dict[str, np.ndarray]
+    number_columns: dict[str, np.ndarray]
 
     def __len__(self) -> int:
-        return int(self.lines.shape[0])
+        first = next(iter({**self.text_columns, **self.number_columns}.values()))
+        return int(first.shape[0])
+
+    def has(self, name: str) -> bool:
+        """Whether the file has column ``name`` (and it was asked for)."""
+        return name in self.text_columns or name in self.number_columns
 
     def error(
         self, problem: str, row: int | None = None, field: str | None = None
     ) -> InteractionDataError:
-        """An :class:`InteractionDataError` for row ``row`` (0-based) and column ``field``."""
-        line = None if row is None else int(self.lines[row])
-        return InteractionDataError(self.path, problem, line=line, field=field)
+        """An :class:`InteractionDataError` for data row ``row`` (0-based) and column ``field``."""
+        return InteractionDataError(self.path, problem, line=self.line(row), field=field)
+
+    def line(self, row: int | None) -> int | None:
+        """The 1-based file line of data row ``row`` (0-based; blank lines are not rows)."""
+        return None if row is None else _locate(self.path, row)[0]
+
+    def raw(self, row: int, name: str) -> str:
+        """The text of column ``name`` on data row ``row`` as the file has it."""
+        return _locate(self.path, row)[1][self.header.index(name)].strip()
 
     def text(self, name: str) -> np.ndarray:
-        """``[R]`` str: column ``name``, which must be non-empty on every row."""
-        values = self.columns[name]
-        for row, value in enumerate(values):
-            if not value:
-                raise self.error("expected a value, got an empty field", row, name)
-        return np.array(values, dtype=str) if values else np.zeros(0, dtype=str)
+        """``[R]`` str: text column ``name``, non-empty on every row."""
+        values = self.text_columns[name]
+        empty = np.flatnonzero(values == "")
+        if empty.size:
+            raise self.error("expected a value, got an empty field", int(empty[0]), name)
+        return values
 
     def floats(
         self, name: str, rows: np.ndarray | None = None, *, finite: bool = True
     ) -> np.ndarray:
-        """``[R]`` float64: column ``name`` parsed at ``rows`` (``[R]`` bool; all when None).
+        """``[R]`` float64: column ``name``, NaN outside ``rows`` (``[R]`` bool; all when None).
 
-        Other rows are NaN. With ``finite`` NaN and inf are rejected.
+        Raises:
+            InteractionDataError: with ``finite``, a NaN, inf or empty value at ``rows``.
         """
-        values = self.columns[name]
-        picked = np.arange(len(values)) if rows is None else np.flatnonzero(rows)
-        out = np.full(len(values), np.nan)
-        texts = [values[i] for i in picked]
-        try:
-            parsed = np.array(texts, dtype=np.float64) if texts else np.zeros(0)
-        except ValueError:
-            parsed = np.array([self._float(values[i], int(i), name) for i in picked])
-        out[picked] = parsed
+        values = self.number_columns[name]
+        if rows is not None:
+            values = np.where(rows, values, np.nan)
         if finite:
-            bad = picked[~np.isfinite(parsed)]
+            bad = np.flatnonzero(~np.isfinite(values) & (True if rows is None else rows))
             if bad.size:
-                raise self.error(
-                    f"expected a finite number, got {values[bad[0]]!r}", int(bad[0]), name
-                )
-        return out
+                text = self.raw(int(bad[0]), name)
+                got = repr(text) if text else "an empty field"
+                raise self.error(f"expected a finite number, got {got}", int(bad[0]), name)
+        return values
 
     def ints(self, name: str, *, minimum: int | None = 0) -> np.ndarray:
         """``[R]`` int64: column ``name``; integral values such as ``12`` or ``12.0``, at least
@@ -188,16 +204,14 @@ class CsvColumns:
         values = self.floats(name)
         bad = np.flatnonzero((values != np.round(values)) | (np.abs(values) >= _MAX_EXACT_INT))
         if bad.size:
-            raise self.error(
-                f"expected an integer, got {self.columns[name][bad[0]]!r}", int(bad[0]), name
-            )
+            text = self.raw(int(bad[0]), name)
+            raise self.error(f"expected an integer, got {text!r}", int(bad[0]), name)
         if minimum is not None:
             low = np.flatnonzero(values < minimum)
             if low.size:
+                text = self.raw(int(low[0]), name)
                 raise self.error(
-                    f"expected an integer >= {minimum}, got {self.columns[name][low[0]]!r}",
-                    int(low[0]),
-                    name,
+                    f"expected an integer >= {minimum}, got {text!r}", int(low[0]), name
                 )
         return values.astype(np.int64)
 
@@ -206,100 +220,190 @@ class CsvColumns:
         values = self.floats(name)
         bad = np.flatnonzero((values != 0.0) & (values != 1.0))
         if bad.size:
-            raise self.error(
-                f"expected 0 or 1, got {self.columns[name][bad[0]]!r}", int(bad[0]), name
-            )
+            text = self.raw(int(bad[0]), name)
+            raise self.error(f"expected 0 or 1, got {text!r}", int(bad[0]), name)
         return values == 1.0
 
     def agent_types(self) -> np.ndarray:
         """``[R]`` int8: ``agent_type`` as :class:`~envs.scene.AgentType` values."""
-        out = np.empty(len(self), dtype=np.int8)
-        for row, name in enumerate(self.columns["agent_type"]):
-            kind = AGENT_TYPE_NAMES.get(name)
-            if kind is None:
+        names, index = np.unique(self.text_columns["agent_type"], return_inverse=True)
+        for i, name in enumerate(names.tolist()):
+            if name not in AGENT_TYPE_NAMES:
                 expected = " or ".join(repr(k) for k in AGENT_TYPE_NAMES)
+                row = int(np.flatnonzero(index == i)[0])
                 raise self.error(f"expected agent type {expected}, got {name!r}", row, "agent_type")
-            out[row] = kind
-        return out
+        codes = np.array([AGENT_TYPE_NAMES[name] for name in names.tolist()], dtype=np.int8)
+        return codes[index.reshape(-1)]
 
-    def _float(self, text: str, row: int, name: str) -> float:
-        try:
-            return float(text)
-        except ValueError:
-            got = repr(text) if text else "an empty field"
-            raise self.error(f"expected a number, got {got}", row, name) from None
+
+TEXT_COLUMNS = ("track_id", "agent_type")
+"""Columns kept as text; all others are numbers."""
+
+_CHUNK_ROWS = 10_000
 
 
 def read_csv_columns(
-    path: str | Path, required: Sequence[str], optional: Sequence[str] = ()
+    path: str | Path,
+    required: Sequence[str],
+    optional: Sequence[str] = (),
+    *,
+    may_be_empty: Sequence[str] = SHAPE_COLUMNS,
 ) -> CsvColumns:
-    """Read a CSV file's ``required`` and (when present) ``optional`` columns as text.
+    """Read a CSV file's ``required`` and (when present) ``optional`` columns.
 
-    Columns are found by header name; other columns are ignored. Blank lines are skipped.
+    Columns are found by header name; other columns are ignored; blank lines are skipped.
+    :data:`TEXT_COLUMNS` stay text, the others are parsed as numbers (an empty field in a
+    ``may_be_empty`` column reads as NaN).
 
     Raises:
         InteractionDataError: unreadable or non-UTF-8 file, no header, a missing required column,
-            a repeated header name, or a row whose field count differs from the header's.
+            a repeated header name, a row whose field count differs from the header's, or a value
+            that is not a number.
     """
     path = Path(path)
     try:
         with path.open(newline="", encoding="utf-8-sig") as file:
-            return _parse_csv(path, csv.reader(file, strict=True), required, optional)
+            reader = csv.reader(file, strict=True)
+            try:
+                with _gc_paused():
+                    return _parse_csv(path, reader, required, optional, may_be_empty)
+            except csv.Error as exc:
+                line = max(reader.line_num, 1)
+                raise InteractionDataError(path, f"malformed CSV ({exc})", line=line) from None
     except OSError as exc:
         raise InteractionDataError(path, f"cannot read the file ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:
-        raise InteractionDataError(
-            path, f"expected UTF-8 text ({exc.reason} at byte {exc.start})"
-        ) from None
+        problem = f"expected UTF-8 text ({exc.reason} at byte {exc.start})"
+        raise InteractionDataError(path, problem) from None
+
+
+@contextlib.contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Pause the cyclic garbage collector: the parse allocates millions of small lists that
+    hold no cycles, and collections triggered by them would double the time."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def _is_blank(row: list[str]) -> bool:
+    return not row or (len(row) == 1 and not row[0].strip())
 
 
 def _parse_csv(
-    path: Path, reader: csv.reader, required: Sequence[str], optional: Sequence[str]
+    path: Path,
+    reader: Iterator[list[str]],
+    required: Sequence[str],
+    optional: Sequence[str],
+    may_be_empty: Sequence[str],
 ) -> CsvColumns:
-    try:
-        header = next((row for row in reader if row), None)
-        if header is None:
-            raise InteractionDataError(
-                path, f"empty file: expected a header {','.join(required)}", line=1
-            )
-        header_line = reader.line_num
-        names = [name.strip() for name in header]
-        for name in names:
-            if names.count(name) > 1:
-                raise InteractionDataError(
-                    path, "column named twice in the header", line=header_line, field=name
-                )
-        for name in required:
-            if name not in names:
-                raise InteractionDataError(
-                    path,
-                    f"missing column (the header has {','.join(names)})",
-                    line=header_line,
-                    field=name,
-                )
-        wanted = [name for name in (*required, *optional) if name in names]
-        index = [names.index(name) for name in wanted]
-        columns: dict[str, list[str]] = {name: [] for name in wanted}
-        lines: list[int] = []
-        for row in reader:
-            if not row or (len(row) == 1 and not row[0].strip()):
+    header = next((row for row in reader if not _is_blank(row)), None)
+    if header is None:
+        raise InteractionDataError(
+            path, f"empty file: expected a header {','.join(required)}", line=1
+        )
+    names = tuple(name.strip() for name in header)
+    header_line = _header_line(path)
+    for name in names:
+        if names.count(name) > 1:
+            raise InteractionDataError(path, "column named twice", line=header_line, field=name)
+    for name in required:
+        if name not in names:
+            problem = f"missing column (the header has {','.join(names)})"
+            raise InteractionDataError(path, problem, line=header_line, field=name)
+    wanted = [name for name in (*required, *optional) if name in names]
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in wanted}
+    done = 0
+    while chunk := list(itertools.islice(reader, _CHUNK_ROWS)):
+        lengths = np.fromiter(map(len, chunk), dtype=np.int64, count=len(chunk))
+        if np.any(lengths != len(names)):
+            chunk = [row for row in chunk if not _is_blank(row)]
+            lengths = np.fromiter(map(len, chunk), dtype=np.int64, count=len(chunk))
+            wrong = np.flatnonzero(lengths != len(names))
+            if wrong.size:
+                row = done + int(wrong[0])
+                problem = f"expected {len(names)} fields as in the header, got {lengths[wrong[0]]}"
+                raise InteractionDataError(path, problem, line=_locate(path, row)[0])
+            if not chunk:
                 continue
-            if len(row) != len(names):
-                raise InteractionDataError(
-                    path,
-                    f"expected {len(names)} fields as in the header, got {len(row)}",
-                    line=reader.line_num,
-                )
-            for name, i in zip(wanted, index, strict=True):
-                columns[name].append(row[i].strip())
-            lines.append(reader.line_num)
-    except csv.Error as exc:
-        raise InteractionDataError(path, f"malformed CSV ({exc})", line=reader.line_num) from None
-    return CsvColumns(path, columns, np.array(lines, dtype=np.int64))
+        columns = list(zip(*chunk, strict=True))
+        for name in wanted:
+            values = columns[names.index(name)]
+            if name in TEXT_COLUMNS:
+                parts[name].append(np.char.strip(np.array(values, dtype=str)))
+            else:
+                parts[name].append(_numbers(path, values, name, done, name in may_be_empty))
+        done += len(chunk)
+    joined = {
+        name: np.concatenate(chunks)
+        if chunks
+        else np.zeros(0, str if name in TEXT_COLUMNS else float)
+        for name, chunks in parts.items()
+    }
+    return CsvColumns(
+        path,
+        names,
+        {name: values for name, values in joined.items() if name in TEXT_COLUMNS},
+        {name: values for name, values in joined.items() if name not in TEXT_COLUMNS},
+    )
+
+
+def _numbers(
+    path: Path, values: Sequence[str], name: str, offset: int, may_be_empty: bool
+) -> np.ndarray:
+    """``[n]`` float64 of field texts; rows ``offset..`` of the file for messages."""
+    try:
+        return np.array(values, dtype=np.float64)
+    except ValueError:
+        pass
+    if may_be_empty:
+        try:
+            return np.array([value or "nan" for value in values], dtype=np.float64)
+        except ValueError:
+            pass
+    out = np.empty(len(values))
+    for i, text in enumerate(values):
+        if may_be_empty and not text.strip():
+            out[i] = np.nan
+            continue
+        try:
+            out[i] = float(text)
+        except ValueError:
+            got = repr(text.strip()) if text.strip() else "an empty field"
+            line = _locate(path, offset + i)[0]
+            raise InteractionDataError(
+                path, f"expected a number, got {got}", line=line, field=name
+            ) from None
+    return out
+
+
+def _header_line(path: Path) -> int:
+    with path.open(newline="", encoding="utf-8-sig") as file:
+        reader = csv.reader(file, strict=True)
+        for row in reader:
+            if not _is_blank(row):
+                return reader.line_num
+    return 1
+
+
+def _locate(path: Path, row: int) -> tuple[int, list[str]]:
+    """The 1-based line and the fields of data row ``row`` (0-based, after the header, blank
+    lines skipped), found by reading the file again (only done to report an error)."""
+    with path.open(newline="", encoding="utf-8-sig") as file:
+        reader = csv.reader(file, strict=True)
+        data_rows = (values for values in reader if not _is_blank(values))
+        next(data_rows, None)
+        for values in itertools.islice(data_rows, row, None):
+            return reader.line_num, values
+    raise IndexError(f"{path} has no data row {row}")
 
 
 def build_track_table(
-    data: CsvColumns, group: np.ndarray, key_name: str, key_text: np.ndarray
+    data: CsvColumns, group: np.ndarray, key_name: str, key_label: Callable[[int], str]
 ) -> TrackTable:
     """Parse and check the track columns of ``data`` into a :class:`TrackTable`.
 
@@ -308,7 +412,7 @@ def build_track_table(
             unless every row is a pedestrian/bicycle.
         group: ``[R]`` int64, the track each row belongs to (a track per file, or per case).
         key_name: how error messages name a track, e.g. ``"track_id"`` or ``"(case_id, track_id)"``.
-        key_text: ``[R]`` str, the track's name per row for error messages.
+        key_label: row -> the track's name for error messages.
 
     Raises:
         InteractionDataError: a bad value, a car without heading or size, a (track, frame) given
@@ -320,8 +424,8 @@ def build_track_table(
     agent_type = data.agent_types()
     x, y, vx, vy = (data.floats(name) for name in ("x", "y", "vx", "vy"))
     cars = agent_type == AgentType.CAR
-    if cars.any() and not all(name in data.columns for name in SHAPE_COLUMNS):
-        missing = next(name for name in SHAPE_COLUMNS if name not in data.columns)
+    if cars.any() and not all(data.has(name) for name in SHAPE_COLUMNS):
+        missing = next(name for name in SHAPE_COLUMNS if not data.has(name))
         row = int(np.flatnonzero(cars)[0])
         raise data.error(
             "a car row needs psi_rad, length and width, and the file has no such column",
@@ -330,9 +434,7 @@ def build_track_table(
         )
     shape = {}
     for name in SHAPE_COLUMNS:
-        shape[name] = (
-            data.floats(name, cars) if name in data.columns else np.full(len(data), np.nan)
-        )
+        shape[name] = data.floats(name, cars) if data.has(name) else np.full(len(data), np.nan)
     for name in ("length", "width"):
         small = np.flatnonzero(cars & (shape[name] <= 0.0))
         if small.size:
@@ -341,10 +443,10 @@ def build_track_table(
                 int(small[0]),
                 name,
             )
-    _check_frames(data, group, frame_id, key_name, key_text)
-    check_constant(data, group, agent_type, "agent_type", key_name, key_text)
+    _check_frames(data, group, frame_id, key_name, key_label)
+    check_constant(data, group, agent_type, "agent_type", key_name, key_label)
     for name in ("length", "width"):
-        check_constant(data, group, np.where(cars, shape[name], 0.0), name, key_name, key_text)
+        check_constant(data, group, np.where(cars, shape[name], 0.0), name, key_name, key_label)
     heading = np.where(
         cars, wrap_angle(np.where(cars, shape["psi_rad"], 0.0)), travel_heading(vx, vy, group)
     )
@@ -356,7 +458,11 @@ def build_track_table(
 
 
 def _check_frames(
-    data: CsvColumns, group: np.ndarray, frame: np.ndarray, key_name: str, key_text: np.ndarray
+    data: CsvColumns,
+    group: np.ndarray,
+    frame: np.ndarray,
+    key_name: str,
+    key_label: Callable[[int], str],
 ) -> None:
     """Raise on a (track, frame) given twice, then on frames not increasing within a track."""
     if len(data) < 2:
@@ -368,8 +474,8 @@ def _check_frames(
         row = int(dup.min())
         first = int(order[:-1][same][np.argmin(dup)])
         raise data.error(
-            f"duplicated ({key_name}, frame_id) = ({key_text[row]}, {frame[row]}), "
-            f"first given on line {data.lines[first]}",
+            f"duplicated ({key_name}, frame_id) = ({key_label(row)}, {frame[row]}), "
+            f"first given on line {data.line(first)}",
             row,
             "frame_id",
         )
@@ -378,7 +484,7 @@ def _check_frames(
     if back.any():
         row = int(order[1:][back].min())
         raise data.error(
-            f"frames out of order within {key_name} {key_text[row]}: expected increasing "
+            f"frames out of order within {key_name} {key_label(row)}: expected increasing "
             f"frame_id, got {frame[row]} after a later frame",
             row,
             "frame_id",
@@ -391,7 +497,7 @@ def check_constant(
     values: np.ndarray,
     name: str,
     key_name: str,
-    key_text: np.ndarray,
+    key_label: Callable[[int], str],
 ) -> None:
     """Raise if ``values`` (``[R]``) changes between rows of one track."""
     order = np.argsort(group, kind="stable")
@@ -399,7 +505,7 @@ def check_constant(
     if changed.any():
         row = int(order[1:][changed].min())
         raise data.error(
-            f"expected the same {name} on every row of {key_name} {key_text[row]}", row, name
+            f"expected the same {name} on every row of {key_name} {key_label(row)}", row, name
         )
 
 
@@ -449,4 +555,6 @@ def read_tracks(path: str | Path) -> TrackTable:
     data = read_csv_columns(path, PEDESTRIAN_COLUMNS, SHAPE_COLUMNS)
     track_id = data.text("track_id")
     _, group = np.unique(track_id, return_inverse=True)
-    return build_track_table(data, group.astype(np.int64), "track_id", track_id)
+    return build_track_table(
+        data, group.astype(np.int64), "track_id", lambda row: str(track_id[row])
+    )
