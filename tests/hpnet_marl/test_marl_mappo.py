@@ -1,0 +1,81 @@
+"""training/marl.py: the policy input, the per-batch episode statistics, a tiny seeded run."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from training import marl
+
+
+def test_policy_input_subsamples_scales_and_concatenates() -> None:
+    layer = marl.PolicyInput(stride=10, scale=2.0)
+    obs = torch.zeros(3, 2, 5)  # [T, A, O]
+    forecast = (
+        torch.arange(30, dtype=torch.float32).view(1, 1, 1, 1, 30, 1).expand(3, 2, 6, 4, 30, 2)
+    )
+    mask = torch.ones(3, 2, 4, dtype=torch.bool)
+    probs = torch.full((3, 2, 6), 1 / 6)
+    out = layer(obs, forecast, mask, probs)
+    assert out.shape == (3, 2, 5 + 6 * 4 * 3 * 2 + 4 + 6)
+    # frames 9, 19, 29 (1, 2 and 3 s ahead) divided by 2
+    torch.testing.assert_close(out[0, 0, 5:11], torch.tensor([4.5, 4.5, 9.5, 9.5, 14.5, 14.5]))
+    assert torch.equal(layer(obs), obs)  # forecasts off
+
+
+def test_batch_stats_counts_agent_episodes_that_end() -> None:
+    # T = 3 steps, A = 2 agents: agent 0 collides at step 1, agent 1 reaches its goal at step 2.
+    mask = torch.tensor([[True, True], [True, True], [False, True]])
+    done = torch.tensor([[False, False], [True, False], [True, True]]).unsqueeze(-1)
+    collision = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0]])
+    goal = torch.tensor([[0.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    episode_reward = torch.tensor([[1.0, 2.0], [-9.0, 3.0], [-9.0, 14.0]]).unsqueeze(-1)
+    data = TensorDict(
+        {
+            "agents": {"mask": mask},
+            "next": {
+                "agents": {
+                    "done": done,
+                    "episode_reward": episode_reward,
+                    "info": {"collision": collision, "goal": goal, "offroad": torch.zeros(3, 2)},
+                }
+            },
+        },
+        batch_size=[3],
+    )
+    stats = marl.batch_stats(data)
+    assert stats["episodes"] == 2
+    assert stats["collision_rate"] == 0.5 and stats["goal_rate"] == 0.5
+    assert stats["offroad_rate"] == 0.0
+    assert stats["episode_return"] == pytest.approx((-9.0 + 14.0) / 2)
+    data["next", "agents", "done"] = torch.zeros(3, 2, 1, dtype=torch.bool)
+    assert math.isnan(marl.batch_stats(data)["episode_return"])
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, encoding="utf-8") as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_a_tiny_run_is_seeded_and_logs_every_batch(tmp_path: Path) -> None:
+    common = [
+        "--forecasts", "cv", "--num-agents", "2", "--max-cycles", "12", "--total-frames", "40",
+        "--frames-per-batch", "20", "--minibatch-size", "10", "--epochs", "1", "--seed", "3",
+    ]  # fmt: skip
+    assert marl.main([*common, "--output", str(tmp_path / "a")]) == 0
+    assert marl.main([*common, "--output", str(tmp_path / "b")]) == 0
+    first = _rows(tmp_path / "a" / "marl_cv_seed3.csv")
+    second = _rows(tmp_path / "b" / "marl_cv_seed3.csv")
+    assert [r["frames"] for r in first] == ["20", "40"]
+    assert set(first[0]) == set(marl.CSV_FIELDS)
+    for a, b in zip(first, second, strict=True):
+        a.pop("seconds"), b.pop("seconds")
+        assert a == b
+    png = tmp_path / "curves.png"
+    assert marl.main(["--plot", str(tmp_path / "a" / "marl_cv_seed3.csv"), "--png", str(png)]) == 0
+    assert png.stat().st_size > 1000
