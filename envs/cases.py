@@ -245,28 +245,25 @@ def write_cases(path: str | Path, scenes: Sequence[Scene], with_flags: bool) -> 
 
 
 def _case_lines(scene: Scene, with_flags: bool) -> list[str]:
+    """The case's rows as text (Python floats, whose ``repr`` reads back to the same value)."""
     agents = scene.agents
     names = {AgentType.CAR: "car", AgentType.PEDESTRIAN_BICYCLE: "pedestrian/bicycle"}
+    case = repr(float(scene.case_id))
+    frames = [(str(f), str(round(f * scene.dt * 1000))) for f in scene.frame_ids.tolist()]
     lines = []
     for n, track in enumerate(agents.track_ids):
-        car = agents.agent_type[n] == AgentType.CAR
-        flags = [str(int(agents.predict[n])), str(int(agents.interest[n]))] if with_flags else []
-        for t in np.flatnonzero(agents.valid[n]):
-            frame = int(scene.frame_ids[t])
-            shape = [
-                repr(float(agents.heading[n, t])),
-                repr(float(agents.length[n])),
-                repr(float(agents.width[n])),
-            ]
-            fields = [
-                repr(float(scene.case_id)),
-                track,
-                str(frame),
-                str(round(frame * scene.dt * 1000)),
-                names[AgentType(int(agents.agent_type[n]))],
-                *(repr(float(v)) for v in (*agents.position[n, t], *agents.velocity[n, t])),
-                *(shape if car else ["", "", ""]),
-                *flags,
-            ]
-            lines.append(",".join(fields))
+        kind = AgentType(int(agents.agent_type[n]))
+        flags = f",{int(agents.predict[n])},{int(agents.interest[n])}" if with_flags else ""
+        size = f"{float(agents.length[n])!r},{float(agents.width[n])!r}"
+        steps = np.flatnonzero(agents.valid[n])
+        states = np.concatenate(
+            [agents.position[n, steps], agents.velocity[n, steps], agents.heading[n, steps, None]],
+            1,
+        ).tolist()
+        for t, (x, y, vx, vy, psi) in zip(steps.tolist(), states, strict=True):
+            frame, stamp = frames[t]
+            shape = f"{psi!r},{size}" if kind == AgentType.CAR else ",,"
+            lines.append(
+                f"{case},{track},{frame},{stamp},{names[kind]},{x!r},{y!r},{vx!r},{vy!r},{shape}{flags}"
+            )
     return lines
