@@ -11,6 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from envs import tracks
 from envs.errors import InteractionDataError
 from envs.scene import AgentType
 from envs.tracks import TrackTable, read_tracks, travel_heading, wrap_angle
@@ -133,6 +134,31 @@ def test_bad_input_names_file_line_and_field(
     assert str(path) in message and f"line {line}" in message and words in message
     if field is not None:
         assert f"field '{field}'" in message
+
+
+def test_blank_lines_are_skipped_and_lines_still_counted(tmp_path: Path) -> None:
+    text = f"\n{HEADER}\n{ROW}\n\n{ROW2}\n1,3,300,car,oops,2,3,0,0.5,4,1.8\n"
+    with pytest.raises(InteractionDataError) as caught:
+        read_tracks(_write(tmp_path, text))
+    assert (caught.value.line, caught.value.field) == (6, "x")
+    good = read_tracks(_write(tmp_path, f"\n{HEADER}\n{ROW}\n\n{ROW2}\n\n"))
+    assert good.frame_id.tolist() == [1, 2]
+    with pytest.raises(InteractionDataError) as caught:
+        read_tracks(_write(tmp_path, f"\n{HEADER}\n{ROW}\n\n{ROW}\n"))
+    assert caught.value.line == 5 and "first given on line 3" in str(caught.value)
+
+
+def test_chunked_parse_keeps_rows_and_lines(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(tracks, "_CHUNK_ROWS", 2)
+    rows = [f"1,{f},{f}00,car,{f}.5,2,3,0,0.5,4,1.8" for f in range(1, 8)]
+    table = read_tracks(_write(tmp_path, "\n".join([HEADER, *rows[:3], "", *rows[3:]]) + "\n"))
+    assert table.frame_id.tolist() == list(range(1, 8)) and table.x[-1] == 7.5
+    rows[5] = "1,6,600,car,1,2,3,0,0.5,4"
+    with pytest.raises(InteractionDataError) as caught:
+        read_tracks(_write(tmp_path, "\n".join([HEADER, *rows[:3], "", *rows[3:]]) + "\n"))
+    assert caught.value.line == 8 and "got 10" in str(caught.value)
 
 
 def test_missing_file_and_non_utf8(tmp_path: Path) -> None:
