@@ -263,9 +263,13 @@ class InteractionDataset:
         for unit in self.units:
             yield from self.scenes_of(unit)
 
-    def __len__(self) -> int:
-        """The number of scenes; reads every file once (counts are then cached)."""
+    def counts(self) -> dict[SceneFile, int]:
+        """Scenes per case file or recording; reads every file once (then cached)."""
         pending = [unit for unit in self.units if unit not in self._counts]
         for unit in tqdm(pending, desc=f"counting {self.split} scenes", unit="file", disable=None):
             self.scenes_of(unit)
-        return sum(self._counts[unit] for unit in self.units)
+        return {unit: self._counts[unit] for unit in self.units}
+
+    def __len__(self) -> int:
+        """The number of scenes (see :meth:`counts`)."""
+        return sum(self.counts().values())
