@@ -43,11 +43,11 @@ metadata = {"name": "intersection_v0", "render_modes": ["rgb_array"], "render_fp
 class IntersectionConfig(ProceduralConfig):
     """Settings of ``intersection_v0``: every field of :class:`ProceduralConfig` and
     :class:`~envs.sim.env.EnvConfig` (``num_agents=8``, ``max_cycles=300``,
-    ``history_frames=10``, ``world``, ``reward``, ``observation``), 20 background vehicles at
+    ``history_frames=10``, ``world``, ``reward``, ``observation``), 14 background vehicles at
     desired speeds of 7.0, 13.0 m/s, agents starting at 3.0, 8.0 m/s."""
 
     traffic: TrafficConfig = field(default_factory=lambda: TrafficConfig(
-        desired_speed=(7.0, 13.0), agent_speed=(3.0, 8.0)))
+        background_vehicles=14, desired_speed=(7.0, 13.0), agent_speed=(3.0, 8.0)))
 
 
 class raw_env(ProceduralEnv):

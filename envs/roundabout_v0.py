@@ -42,11 +42,11 @@ metadata = {"name": "roundabout_v0", "render_modes": ["rgb_array"], "render_fps"
 class RoundaboutConfig(ProceduralConfig):
     """Settings of ``roundabout_v0``: every field of :class:`ProceduralConfig` and
     :class:`~envs.sim.env.EnvConfig` (``num_agents=8``, ``max_cycles=300``,
-    ``history_frames=10``, ``world``, ``reward``, ``observation``), 20 background vehicles at
+    ``history_frames=10``, ``world``, ``reward``, ``observation``), 12 background vehicles at
     desired speeds of 6.0, 11.0 m/s, agents starting at 3.0, 7.0 m/s."""
 
     traffic: TrafficConfig = field(default_factory=lambda: TrafficConfig(
-        desired_speed=(6.0, 11.0), agent_speed=(3.0, 7.0)))
+        background_vehicles=12, desired_speed=(6.0, 11.0), agent_speed=(3.0, 7.0)))
 
 
 class raw_env(ProceduralEnv):

@@ -36,7 +36,7 @@ class TrafficConfig:
         agent_start: metres along its route where a controlled agent may start.
     """
 
-    background_vehicles: int = 20
+    background_vehicles: int = 12
     spawn_clearance: float = 12.0
     desired_speed: tuple[float, float] = (7.0, 13.0)
     time_headway: tuple[float, float] = (1.0, 2.0)

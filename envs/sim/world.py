@@ -8,7 +8,8 @@ over all slots, with no Python loop over vehicles. Three kinds of vehicles share
   actions; their arc length along their route is tracked by projection.
 - ``IDM``: background traffic on rails along its path: IDM car-following
   (:mod:`envs.sim.idm`) behind whatever occupies the path ahead, giving way at conflict points
-  (:mod:`envs.sim.conflicts`), slowing for curves; leaves when it reaches its path's end.
+  (:mod:`envs.sim.conflicts`), slowing for curves; leaves when it reaches its path's end (or,
+  as a last resort against gridlock, after standing ``stuck_timeout`` seconds).
 - ``REPLAY``: logged vehicles whose states are set from a recording each step.
 """
 
@@ -46,6 +47,9 @@ class WorldConfig:
         v_max: m/s, speed cap of controlled vehicles.
         lookahead: metres of path an IDM vehicle scans for obstacles.
         goal_tolerance: metres before the route's end that count as the goal.
+        patience: seconds an IDM vehicle stands (below 0.5 m/s) before it stops giving way.
+        stuck_timeout: seconds an IDM vehicle may stand before it is taken off the map (the
+            last resort against gridlock in dense traffic).
     """
 
     dt: float = 0.1
@@ -54,6 +58,8 @@ class WorldConfig:
     v_max: float = 25.0
     lookahead: float = 50.0
     goal_tolerance: float = 2.0
+    patience: float = 10.0
+    stuck_timeout: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -81,7 +87,8 @@ class StepEvents:
         offroad: bool, a controlled vehicle's centre left the drivable area.
         goal: bool, a controlled vehicle reached the end of its route.
         progress: metres gained along the path in this step.
-        left: bool, an IDM vehicle reached its path's end and was removed.
+        left: bool, an IDM vehicle reached its path's end (or stood longer than
+            ``stuck_timeout``) and was removed.
     """
 
     collided: np.ndarray
@@ -123,6 +130,8 @@ class World:
         self.s = np.zeros(v)
         self.lateral = np.zeros(v)
         self.action = np.zeros((v, 2))
+        self.waited = np.zeros(v)  # seconds stood still
+        self.blocked_at = np.full(v, np.inf)  # last step's gap to the vehicle ahead (IDM)
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
         self.next_track_id = 1
         self.frame = 0
@@ -174,6 +183,8 @@ class World:
         self.s[slots] = s
         self.lateral[slots] = 0.0
         self.action[slots] = 0.0
+        self.waited[slots] = 0.0
+        self.blocked_at[slots] = np.inf
         if idm is not None:
             params = np.broadcast_arrays(idm.desired_speed, idm.time_headway, idm.min_gap,
                                          idm.max_accel, idm.comfort_decel, np.zeros(n))[:5]
@@ -201,12 +212,19 @@ class World:
 
         The obstacle ahead is the nearest active vehicle whose centre lies within half the two
         widths (+0.3 m) of the path ahead (sampled every ``4 * DS`` metres, then refined by
-        projection on the path's tangent), or the stopping point before a conflict where the
-        vehicle must give way (:func:`yield_gaps`), whichever is nearer.
+        projection on the path's tangent) and that is not giving way to this one, the vehicle
+        it follows into a merge, or the stopping point before a crossing where it must give
+        way (:func:`yield_gaps`), whichever is nearest. A vehicle that has stood for
+        ``patience`` seconds stops giving way (this breaks the rare circular waits); it still
+        stops for whatever is in its path.
         """
         paths, cfg = self.paths, self.config
         i = idm_slots
         p = self.path[i]
+        yields = (self.kind == Kind.IDM) & (self.waited < cfg.patience)
+        ygap, fgap, fspeed, gives_way = yield_gaps(
+            self.conflicts, self.path, self.s, self.speed, self.length, self.active, yields,
+            self.waited, self.idm[:, 3], self.blocked_at)
         stride = 4
         win = int(cfg.lookahead / (stride * DS)) + 1
         k0 = paths.index(p, self.s[i])
@@ -230,18 +248,21 @@ class World:
         in_front = (rel[..., 0] * fwd_c + rel[..., 1] * fwd_s) > 0.0
         lane = 0.5 * (self.width[i][:, None] + self.width[others][None]) + 0.3
         hit = (lateral < lane) & in_front & (others[None, :] != i[:, None])
+        hit &= ~gives_way[others[None, :], i[:, None]]  # waiting for me: not in my way
         gap = along - 0.5 * (self.length[i][:, None] + self.length[others][None])
         gap = np.where(hit, gap, np.inf)
         j = np.argmin(gap, axis=1)
         r = np.arange(len(i))
         lead_gap = gap[r, j]
+        self.blocked_at[i] = lead_gap
         lead_speed = np.maximum(
             self.speed[others[j]] * np.cos(self.heading[others[j]] - hd[r, j]), 0.0)
-        yields = self.kind == Kind.IDM
-        ygap = yield_gaps(self.conflicts, self.path, self.s, self.speed, self.length,
-                          self.active, yields)[i]
-        use_yield = ygap < lead_gap
-        gap = np.where(use_yield, ygap, lead_gap)
+        ygap, fgap, fspeed = ygap[i], fgap[i], fspeed[i]
+        use_follow = fgap < lead_gap
+        gap = np.where(use_follow, fgap, lead_gap)
+        lead_speed = np.where(use_follow, fspeed, lead_speed)
+        use_yield = ygap < gap
+        gap = np.where(use_yield, ygap, gap)
         lead_speed = np.where(use_yield, 0.0, lead_speed)
         desired = np.minimum(self.idm[i, 0], paths.curvature_speed[p, k0])
         desired = np.maximum(desired, 1.0)
@@ -294,6 +315,7 @@ class World:
             progress[i] = spd * dt
             self.s[i] += spd * dt
             self.speed[i] = spd
+            self.waited[i] = np.where(spd < 0.5, self.waited[i] + dt, 0.0)
             self.position[i], self.heading[i] = paths.interpolate(self.path[i], self.s[i])
             self.velocity[i] = spd[:, None] * np.stack([np.cos(self.heading[i]),
                                                          np.sin(self.heading[i])], -1)
@@ -304,7 +326,8 @@ class World:
             self.speed[q] = np.linalg.norm(qvel, axis=-1)
 
         left = np.zeros(self.capacity, dtype=bool)
-        left[idm_slots] = self.s[idm_slots] >= paths.length[self.path[idm_slots]]
+        left[idm_slots] = ((self.s[idm_slots] >= paths.length[self.path[idm_slots]])
+                           | (self.waited[idm_slots] > cfg.stuck_timeout))
         if left.any():
             self.remove(np.flatnonzero(left))
 

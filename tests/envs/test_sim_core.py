@@ -61,16 +61,23 @@ def test_conflicts_crossing_merge_and_diverge() -> None:
         straight((0, 0), (100, 0)),        # 0: east
         straight((50, -40), (50, 40)),     # 1: north, crosses 0 at x=50 (s=50 on 0, 40 on 1)
         np.array([[0.0, 0], [30, 0], [60, 20]]),  # 2: shares 0's start, then diverges
-        np.array([[20.0, -30], [70, 0], [100, 0]]),  # 3: merges into 0 at x=70
+        np.array([[20.0, -30], [70, 0], [100, 0]]),  # 3: joins 0 at x=70, 31 deg
     ])
-    table = conflict_table(ps)
-    assert table[0, 1] == pytest.approx(50.0, abs=1.5)
-    assert table[1, 0] == pytest.approx(40.0, abs=1.5)
-    assert np.isnan(table[0, 2]) and np.isnan(table[2, 0])
-    merge_s = np.hypot(50, 30)
-    assert table[3, 0] == pytest.approx(merge_s, abs=2.5)
-    assert table[0, 3] == pytest.approx(70.0, abs=2.5)
-    assert np.isnan(np.diag(table)).all()
+    table = conflict_table(ps, threshold=2.5)
+    # the crossing zone begins 2.5 m before the crossing point on each path, ends after it
+    assert table[0, 1, 0] == pytest.approx(47.5, abs=1.5)
+    assert table[1, 0, 0] == pytest.approx(37.5, abs=1.5)
+    assert 50.0 < table[0, 1, 1] <= 54.0
+    assert table[0, 1, 2] == 0.0 and table[1, 0, 2] == 0.0  # a crossing
+    # diverging after a shared start: no conflict
+    assert np.isnan(table[0, 2]).all() and np.isnan(table[2, 0]).all()
+    # path 3 comes within 2.5 m of path 0 at y = -2.5: u = 27.5 / 30 along its first leg
+    u = 27.5 / 30
+    assert table[3, 0, 0] == pytest.approx(u * np.hypot(50, 30), abs=1.5)
+    assert table[0, 3, 0] == pytest.approx(20 + 50 * u, abs=2.5)
+    assert table[3, 0, 2] == 1.0  # a merge (31 deg < 45 deg)
+    assert table[3, 0, 1] - table[3, 0, 0] <= 12.0 + 1e-9  # zones are capped at 12 m
+    assert np.isnan(table[np.arange(4), np.arange(4)]).all()
 
 
 def test_lane_routes_follow_successors() -> None:
@@ -173,3 +180,25 @@ def test_two_idm_vehicles_at_a_crossing_one_gives_way() -> None:
     assert min_speed[0] > 6.0
     assert min_speed[1] < 3.0
     assert not world.active.any()
+
+
+def test_idm_vehicles_zip_at_a_merge_without_colliding() -> None:
+    main = straight((0, 0), (200, 0))
+    bend = np.linspace(0.0, 1.0, 30)
+    ramp = np.concatenate([np.stack([60.0 * bend, -20.0 * (1 - bend) ** 2], -1),
+                           [[200.0, 0.0]]])  # a smooth ramp, tangent to the main road at x=60
+    ps = PathSet.from_polylines([main, ramp])
+    world = World(ps, 2)
+    # both 50 m before the merge area, the ramp car slightly ahead
+    world.add(Kind.IDM, np.array([0, 1]), np.array([10.0, 15.0]), np.array([10.0, 10.0]),
+              np.full(2, 4.5), np.full(2, 1.8), idm=IDMParams(desired_speed=10.0))
+    gaps = []
+    for _ in range(200):
+        ev = world.step(np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
+        assert not ev.collided.any()
+        if world.active.all() and (world.position[:, 0] > 70).all():
+            gaps.append(abs(world.position[0, 0] - world.position[1, 0]) - 4.5)
+    # once both are on the shared lane they keep at least the standstill gap
+    assert gaps and min(gaps) > 1.5
+    # the main-road car fell in behind the ramp car, which was nearer the merge
+    assert world.s[0] < world.s[1] or not world.active.all()
