@@ -50,6 +50,7 @@ def test_hpnet_streaming_transform_specs(tiny_forecaster: HPNetForecaster) -> No
     assert (probs[..., :-1] >= probs[..., 1:]).all()  # most probable first
 
 
+@pytest.mark.slow
 def test_two_worker_parallel_env_specs() -> None:
     factory = partial(make_env, "intersection_v0", ConstantVelocityForecaster(), num_agents=3)
     env = ParallelEnv(2, factory)

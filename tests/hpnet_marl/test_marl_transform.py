@@ -107,8 +107,9 @@ def test_on_a_batched_env_it_refuses_clearly(straight_env_factory) -> None:
         TransformedEnv(base, ForecastObservation(ConstantVelocityForecaster())).reset()
 
 
-@pytest.mark.slow
 def test_specs_under_a_two_worker_parallel_env(straight_env_factory) -> None:
+    """Forked workers (the scripted env lives in this test folder, which spawned workers cannot
+    import); ``test_marl_envs`` checks spawned workers on intersection_v0 (slow)."""
     from functools import partial
 
     from torchrl.envs import ParallelEnv
