@@ -39,6 +39,9 @@ CASE_COLUMNS = ("case_id", *TRACK_COLUMNS)
 FLAG_COLUMNS = ("track_to_predict", "interesting_agent")
 """The extra columns of the test case files."""
 
+MAX_CASE_FRAMES = 10_000
+"""Longest case read (frames; the challenge's have 40): a longer span is taken for bad input."""
+
 CASE_FILE_NAME = re.compile(r"^(?P<scenario>.+?)_(?P<kind>train|val|obs)(?:_\d+)?\.csv$")
 """Names of the official case files: ``<scenario>_train.csv``, ``<scenario>_val.csv``,
 ``<scenario>_obs.csv`` (test), optionally numbered (``..._train_0.csv``)."""
@@ -191,7 +194,14 @@ def read_cases(
     case_rows = np.split(by_case, bounds) if len(by_case) else []
     for rows in sorted(case_rows, key=lambda rows: rows[0]):
         case = case_id[rows[0]]
-        frames = np.arange(table.frame_id[rows].min(), table.frame_id[rows].max() + 1)
+        low, high = int(table.frame_id[rows].min()), int(table.frame_id[rows].max())
+        if high - low >= MAX_CASE_FRAMES:
+            row = int(rows[np.argmax(table.frame_id[rows])])
+            problem = (
+                f"case {case} spans frames {low}..{high}: expected at most {MAX_CASE_FRAMES} frames"
+            )
+            raise data.error(problem, row, "frame_id")
+        frames = np.arange(low, high + 1)
         case_flags = {
             name: dict(zip(track_id[rows].tolist(), values[rows].tolist(), strict=True))
             for name, values in flags.items()

@@ -107,6 +107,21 @@ def split_recording(
     return table.take(keep), (first, cut - 1)
 
 
+def _read_recording(files: Sequence[Path]) -> TrackTable:
+    """One recording's track files (vehicles, pedestrians) as one table.
+
+    Raises:
+        InteractionDataError: a track id in two of the files.
+    """
+    tables = [read_tracks(path) for path in files]
+    for i, table in enumerate(tables[1:], start=1):
+        shared = np.intersect1d(table.track_id, np.concatenate([t.track_id for t in tables[:i]]))
+        if shared.size:
+            problem = f"track_id {shared[0]} is also in another track file of this recording"
+            raise InteractionDataError(files[i], problem, field="track_id")
+    return TrackTable.concat(tables)
+
+
 class InteractionDataset:
     """The scenes of one split of an INTERACTION root.
 
@@ -242,7 +257,7 @@ class InteractionDataset:
         if self.source == "cases":
             scenes = read_cases(unit.files[0], lane_graph, scenario=unit.scenario)
         else:
-            table = TrackTable.concat([read_tracks(path) for path in unit.files])
+            table = _read_recording(unit.files)
             if len(table) == 0:
                 return []
             rows, frame_range = split_recording(table, self.split, self.train_fraction)

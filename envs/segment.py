@@ -17,12 +17,37 @@ from envs.scene import FUTURE_FRAMES, HISTORY_FRAMES, Scene
 from envs.tracks import TrackTable
 
 
-def window_starts(first: int, last: int, length: int, stride: int) -> np.ndarray:
-    """``[W]`` int64: first frames of the ``length``-frame windows, ``stride`` apart from
-    ``first``, that end at or before ``last`` (frames ``first..last`` inclusive)."""
-    if length < 1 or stride < 1:
-        raise ValueError(f"window length and stride must be >= 1, got {length} and {stride}")
-    return np.arange(first, last - length + 2, stride, dtype=np.int64)
+def window_starts(
+    frames: np.ndarray, first: int, last: int, history: int, length: int, stride: int
+) -> np.ndarray:
+    """First frames of the windows to cut: ``s = first + k * stride`` (``k >= 0``) such that
+    frames ``s .. s + length - 1`` lie in ``first..last`` and one of ``frames`` falls on the
+    history frames ``s .. s + history - 1`` (windows with nobody observed are never built, so a
+    gap in a recording costs nothing).
+
+    Args:
+        frames: ``[R]`` int, the frames that have rows.
+        first, last: inclusive frame range to cut from.
+        history: observed frames per window (>= 1).
+        length: frames per window (>= history).
+        stride: frames between two window starts (>= 1).
+    Returns:
+        ``[W]`` int64, increasing.
+    """
+    if history < 1 or length < history or stride < 1:
+        raise ValueError(
+            f"window_starts: need 1 <= history <= length and stride >= 1, got history {history}, "
+            f"length {length}, stride {stride}"
+        )
+    occupied = np.unique(np.asarray(frames, dtype=np.int64))
+    occupied = occupied[(occupied >= first) & (occupied <= last)] - first
+    # a frame f falls on the history of windows k with k * stride in (f - history, f]
+    k_low = np.maximum(-((history - 1 - occupied) // stride), 0)
+    k_high = occupied // stride
+    counts = np.maximum(k_high - k_low + 1, 0)
+    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    starts = first + np.unique(np.repeat(k_low, counts) + offsets) * stride
+    return starts[starts + length - 1 <= last]
 
 
 def segment_recording(
@@ -64,7 +89,7 @@ def segment_recording(
     order = np.argsort(table.frame_id, kind="stable")
     frames = table.frame_id[order]
     scenes: list[Scene] = []
-    for start in window_starts(first, last, length, stride):
+    for start in window_starts(frames, first, last, history, length, stride):
         lo, mid, hi = np.searchsorted(frames, [start, start + history, start + length])
         observed = np.unique(table.track_id[order[lo:mid]])
         rows = order[lo:hi]

@@ -227,13 +227,16 @@ class CsvColumns:
     def agent_types(self) -> np.ndarray:
         """``[R]`` int8: ``agent_type`` as :class:`~envs.scene.AgentType` values."""
         names, index = np.unique(self.text_columns["agent_type"], return_inverse=True)
-        for i, name in enumerate(names.tolist()):
-            if name not in AGENT_TYPE_NAMES:
-                expected = " or ".join(repr(k) for k in AGENT_TYPE_NAMES)
-                row = int(np.flatnonzero(index == i)[0])
-                raise self.error(f"expected agent type {expected}, got {name!r}", row, "agent_type")
+        index = index.reshape(-1)
+        unknown = np.flatnonzero(~np.isin(names, list(AGENT_TYPE_NAMES))[index])
+        if unknown.size:
+            expected = " or ".join(repr(k) for k in AGENT_TYPE_NAMES)
+            got = names[index[unknown[0]]]
+            raise self.error(
+                f"expected agent type {expected}, got {got!r}", int(unknown[0]), "agent_type"
+            )
         codes = np.array([AGENT_TYPE_NAMES[name] for name in names.tolist()], dtype=np.int8)
-        return codes[index.reshape(-1)]
+        return codes[index]
 
 
 TEXT_COLUMNS = ("track_id", "agent_type")

@@ -158,6 +158,8 @@ BAD_CASES = [
     ("flag changes", _case_text([CASE_ROW + ",1,0", NEXT_ROW + ",0,0"], FLAGS), 3,
      "track_to_predict", "same"),
     ("missing case_id", HEADER[8:] + "\n", 1, "case_id", "missing"),
+    ("case too long", _case_text([CASE_ROW, CASE_ROW.replace(",5,500", ",99999,9999900")]), 3,
+     "frame_id", "at most 10000 frames"),
 ]  # fmt: skip
 
 

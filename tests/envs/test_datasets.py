@@ -122,6 +122,18 @@ def test_missing_map_names_the_case_file(tmp_path: Path) -> None:
     )
 
 
+def test_a_track_id_in_both_files_of_a_recording(tmp_path: Path) -> None:
+    shutil.copytree(ROOT / "maps", tmp_path / "maps")
+    folder = tmp_path / "recorded_trackfiles" / "SYN_Straight"
+    shutil.copytree(RECORDING, folder)
+    people = folder / "pedestrian_tracks_000.csv"
+    people.write_text(people.read_text().replace("P2,", "2,"))
+    data = InteractionDataset(tmp_path, "train", map_loader=CountingLoader())
+    with pytest.raises(InteractionDataError) as caught:
+        list(data)
+    assert caught.value.path == people and "track_id 2 is also in another" in str(caught.value)
+
+
 def test_find_map_prefers_osm_then_osm_xy(tmp_path: Path) -> None:
     (tmp_path / "maps").mkdir()
     (tmp_path / "maps" / "A.osm_xy").write_text("<osm_xy/>")

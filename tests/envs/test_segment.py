@@ -32,12 +32,21 @@ def table() -> TrackTable:
 
 
 def test_window_starts() -> None:
-    assert window_starts(1, 100, 40, 10).tolist() == [1, 11, 21, 31, 41, 51, 61]
-    assert window_starts(1, 100, 40, 20).tolist() == [1, 21, 41, 61]
-    assert window_starts(5, 44, 40, 10).tolist() == [5]
-    assert window_starts(5, 43, 40, 10).tolist() == []
+    every = np.arange(1, 101)
+    assert window_starts(every, 1, 100, 10, 40, 10).tolist() == [1, 11, 21, 31, 41, 51, 61]
+    assert window_starts(every, 1, 100, 10, 40, 20).tolist() == [1, 21, 41, 61]
+    assert window_starts(every, 5, 44, 10, 40, 10).tolist() == [5]
+    assert window_starts(every, 5, 43, 10, 40, 10).tolist() == []
+    # frames 1..5 and 10**12: only windows whose history (10 frames) holds one of them
+    sparse = np.r_[np.arange(1, 6), 10**12]
+    assert window_starts(sparse, 1, 10**12 + 50, 10, 40, 10).tolist() == [1, 10**12 - 9]
+    assert window_starts(sparse, 1, 10**12 + 50, 10, 40, 3).tolist() == [
+        1,
+        4,
+        *range(10**12 - 9, 10**12 + 1, 3),
+    ]
     with pytest.raises(ValueError, match="stride"):
-        window_starts(1, 100, 40, 0)
+        window_starts(every, 1, 100, 10, 40, 0)
 
 
 def test_default_cut(table: TrackTable) -> None:

@@ -136,6 +136,13 @@ def test_bad_input_names_file_line_and_field(
         assert f"field '{field}'" in message
 
 
+def test_the_first_unknown_agent_type_is_reported(tmp_path: Path) -> None:
+    rows = ["1,1,100,van,1,2,3,0,0.5,4,1.8", "2,1,100,bus,1,2,3,0,0.5,4,1.8"]
+    with pytest.raises(InteractionDataError) as caught:
+        read_tracks(_write(tmp_path, "\n".join([HEADER, ROW, *rows]) + "\n"))
+    assert caught.value.line == 3 and "'van'" in str(caught.value)
+
+
 def test_blank_lines_are_skipped_and_lines_still_counted(tmp_path: Path) -> None:
     text = f"\n{HEADER}\n{ROW}\n\n{ROW2}\n1,3,300,car,oops,2,3,0,0.5,4,1.8\n"
     with pytest.raises(InteractionDataError) as caught:
