@@ -163,6 +163,10 @@ class InteractionDataset:
             raise ValueError(f"source must be 'auto', 'cases' or 'recordings', got {source!r}")
         if not 0.0 < train_fraction < 1.0:
             raise ValueError(f"train_fraction must be in (0, 1), got {train_fraction}")
+        if stride < 1 or history < 1 or future < 0:
+            raise ValueError(
+                f"need stride >= 1, history >= 1, future >= 0; got {stride}, {history}, {future}"
+            )
         self.root = Path(root)
         self.split = split
         self.stride = stride

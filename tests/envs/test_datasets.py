@@ -147,6 +147,8 @@ def test_bad_arguments_and_no_data(tmp_path: Path) -> None:
         InteractionDataset(ROOT, "dev")
     with pytest.raises(ValueError, match="source"):
         InteractionDataset(ROOT, "train", source="files")
+    with pytest.raises(ValueError, match="stride >= 1"):
+        InteractionDataset(ROOT, "train", stride=0)
     with pytest.raises(ValueError, match="no recordings data"):
         InteractionDataset(tmp_path, "train")
     with pytest.raises(ValueError, match="no cases data"):
