@@ -142,16 +142,21 @@ class DrivingEnv(ParallelEnv):
                 {a: {**flags, "track_id": self._track[a]} for a in self.agents})
 
     def _actions(self, actions: dict[str, Any]) -> np.ndarray:
-        out = np.zeros((len(self.agents), 2))
-        for i, agent in enumerate(self.agents):
-            if agent not in actions:
-                raise ValueError(f"no action given for live agent {agent!r}")
-            a = np.asarray(actions[agent], dtype=np.float64).reshape(-1)
-            if a.shape != (2,):
-                raise ValueError(f"action of {agent!r} must have 2 values, got shape {a.shape}")
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"action of {agent!r} is not finite: {a.tolist()}")
-            out[i] = a
+        """``[C, 2]`` float64 actions of the live agents, in agent order (checked)."""
+        try:
+            out = np.array([actions[a] for a in self.agents], dtype=np.float64)
+        except (KeyError, ValueError):
+            out = None
+        if out is None or out.shape != (len(self.agents), 2) or not np.isfinite(out).all():
+            for agent in self.agents:  # find the culprit for the message
+                if agent not in actions:
+                    raise ValueError(f"no action given for live agent {agent!r}")
+                a = np.asarray(actions[agent], dtype=np.float64).reshape(-1)
+                if a.shape != (2,):
+                    raise ValueError(f"action of {agent!r} must have 2 values, got {a.shape}")
+                if not np.all(np.isfinite(a)):
+                    raise ValueError(f"action of {agent!r} is not finite: {a.tolist()}")
+            out = np.array([np.asarray(actions[a], np.float64).reshape(2) for a in self.agents])
         return out
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -179,7 +184,7 @@ class DrivingEnv(ParallelEnv):
         infos = {a: {"collision": bool(col[i]), "offroad": bool(off[i]), "goal": bool(goal[i]),
                      "track_id": self._track[a]} for i, a in enumerate(agents)}
         gone = slots[term] if not trunc else slots
-        crashed = np.flatnonzero(ev.collided & world.active & (world.kind == Kind.IDM))
+        crashed = np.flatnonzero(ev.collided & world.active & (world.kind == int(Kind.IDM)))
         world.remove(np.concatenate([gone, crashed]))
         self.agents = [] if trunc else [a for i, a in enumerate(agents) if not term[i]]
         self.scenario.maintain(world, self._rng)

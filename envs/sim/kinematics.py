@@ -49,12 +49,15 @@ def bicycle_step(
     Returns:
         ``(position [N, 2], heading [N], speed [N])`` after the step; heading wrapped.
     """
-    new_speed = np.clip(speed + accel * dt, 0.0, v_max)
+    new_speed = np.minimum(np.maximum(speed + accel * dt, 0.0), v_max)
     beta = np.arctan(0.5 * np.tan(steer))
     direction = heading + beta
-    step = (new_speed * dt)[:, None] * np.stack([np.cos(direction), np.sin(direction)], axis=-1)
+    dist = new_speed * dt
+    new_position = position.copy()
+    new_position[:, 0] += dist * np.cos(direction)
+    new_position[:, 1] += dist * np.sin(direction)
     new_heading = wrap_angle(heading + new_speed * np.sin(beta) / (0.5 * wheelbase) * dt)
-    return position + step, new_heading, new_speed
+    return new_position, new_heading, new_speed
 
 
 def inverse_bicycle(

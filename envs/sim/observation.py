@@ -89,7 +89,10 @@ def _to_ego(vec: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
     """Rotate ``[C, ..., 2]`` vectors by ``-heading`` (``cos``/``sin`` ``[C]``)."""
     shape = (-1,) + (1,) * (vec.ndim - 2)
     c, s = cos.reshape(shape), sin.reshape(shape)
-    return np.stack([c * vec[..., 0] + s * vec[..., 1], -s * vec[..., 0] + c * vec[..., 1]], -1)
+    out = np.empty(vec.shape)
+    out[..., 0] = c * vec[..., 0] + s * vec[..., 1]
+    out[..., 1] = c * vec[..., 1] - s * vec[..., 0]
+    return out
 
 
 def build_observations(world: World, slots: np.ndarray, layout: ObservationLayout) -> np.ndarray:
@@ -112,7 +115,7 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
 
     m = layout.num_neighbours
     rel = world.position[None, :, :] - pos[:, None, :]  # [C, V, 2]
-    dist = np.linalg.norm(rel, axis=-1)
+    dist = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2)
     ok = world.active[None, :] & (dist < layout.radius)
     ok[np.arange(n), c] = False
     dist = np.where(ok, dist, np.inf)

@@ -107,16 +107,18 @@ class PathSet:
 
     def index(self, path: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Nearest point index at arc length ``s`` (metres, ``[N]``) on paths ``path`` ``[N]``."""
-        return np.clip(np.rint(s / DS).astype(np.int64), 0, self.num_points[path] - 1)
+        k = np.rint(s * (1.0 / DS)).astype(np.int64)
+        return np.minimum(np.maximum(k, 0), self.num_points[path] - 1)
 
     def interpolate(self, path: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Position ``[N, 2]`` and heading ``[N]`` at arc lengths ``s`` ``[N]`` (clipped to the
         path)."""
-        s = np.clip(s, 0.0, self.length[path])
-        i0 = np.clip(np.floor(s / DS).astype(np.int64), 0, np.maximum(self.num_points[path] - 2, 0))
-        frac = (s - i0 * DS) / DS
+        s = np.minimum(np.maximum(s, 0.0), self.length[path])
+        last = np.maximum(self.num_points[path] - 2, 0)
+        i0 = np.minimum(np.maximum((s * (1.0 / DS)).astype(np.int64), 0), last)
+        frac = (s - i0 * DS) * (1.0 / DS)
         p0 = self.points[path, i0]
-        p1 = self.points[path, np.minimum(i0 + 1, self.points.shape[1] - 1)]
+        p1 = self.points[path, i0 + 1] if self.points.shape[1] > 1 else p0
         return p0 + (p1 - p0) * frac[:, None], self.heading[path, i0]
 
     def project(
@@ -138,14 +140,15 @@ class PathSet:
         offsets = np.arange(-int(behind / DS), int(ahead / DS) + 1)
         centre = np.rint(s_guess / DS).astype(np.int64)
         last = np.maximum(self.num_points[path] - 2, 0)
-        idx = np.clip(centre[:, None] + offsets[None, :], 0, last[:, None])  # [N, W]
+        idx = np.minimum(np.maximum(centre[:, None] + offsets[None, :], 0), last[:, None])  # [N, W]
         rows = path[:, None]
         p0 = self.points[rows, idx]
         seg = self.points[rows, idx + 1] - p0
         rel = position[:, None, :] - p0
-        t = np.clip(np.einsum("nwc,nwc->nw", rel, seg) / (DS * DS), 0.0, 1.0)
-        foot = p0 + seg * t[..., None]
-        dist = np.linalg.norm(position[:, None, :] - foot, axis=-1)
+        dot = rel[..., 0] * seg[..., 0] + rel[..., 1] * seg[..., 1]
+        t = np.minimum(np.maximum(dot * (1.0 / (DS * DS)), 0.0), 1.0)
+        off = rel - seg * t[..., None]
+        dist = np.sqrt(off[..., 0] ** 2 + off[..., 1] ** 2)
         best = np.argmin(dist, axis=1)
         n = np.arange(len(path))
         k = idx[n, best]

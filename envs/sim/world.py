@@ -36,6 +36,9 @@ class Kind(enum.IntEnum):
     REPLAY = 2
 
 
+_IDM = int(Kind.IDM)  # plain int: comparing arrays with an IntEnum member is slow
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Physics settings.
@@ -211,7 +214,7 @@ class World:
         """IDM accelerations of the given slots from the current state, ``[B]`` m/s².
 
         The obstacle ahead is the nearest active vehicle whose centre lies within half the two
-        widths (+0.3 m) of the path ahead (sampled every ``4 * DS`` metres, then refined by
+        widths (+0.3 m) of the path ahead (sampled every ``8 * DS`` metres, then refined by
         projection on the path's tangent) and that is not giving way to this one, the vehicle
         it follows into a merge, or the stopping point before a crossing where it must give
         way (:func:`yield_gaps`), whichever is nearest. A vehicle that has stood for
@@ -221,11 +224,11 @@ class World:
         paths, cfg = self.paths, self.config
         i = idm_slots
         p = self.path[i]
-        yields = (self.kind == Kind.IDM) & (self.waited < cfg.patience)
+        yields = (self.kind == _IDM) & (self.waited < cfg.patience)
         ygap, fgap, fspeed, gives_way = yield_gaps(
             self.conflicts, self.path, self.s, self.speed, self.length, self.active, yields,
             self.waited, self.idm[:, 3], self.blocked_at)
-        stride = 4
+        stride = 8
         win = int(cfg.lookahead / (stride * DS)) + 1
         k0 = paths.index(p, self.s[i])
         idx = np.minimum(k0[:, None] + stride * np.arange(win)[None, :],
@@ -287,7 +290,7 @@ class World:
         """
         cfg, paths = self.config, self.paths
         dt = cfg.dt
-        idm_slots = np.flatnonzero(self.active & (self.kind == Kind.IDM))
+        idm_slots = np.flatnonzero(self.active & (self.kind == _IDM))
         accel = self._idm_accel(idm_slots) if len(idm_slots) else np.zeros(0)
         progress = np.zeros(self.capacity)
 
@@ -295,12 +298,14 @@ class World:
         c = np.asarray(controlled, dtype=np.int64)
         if len(c):
             act = np.empty((len(c), 2))
-            act[:, 0] = np.clip(actions[:, 0], -cfg.max_accel, cfg.max_accel)
-            act[:, 1] = np.clip(actions[:, 1], -cfg.max_steer, cfg.max_steer)
+            act[:, 0] = np.minimum(np.maximum(actions[:, 0], -cfg.max_accel), cfg.max_accel)
+            act[:, 1] = np.minimum(np.maximum(actions[:, 1], -cfg.max_steer), cfg.max_steer)
             pos, hdg, spd = bicycle_step(self.position[c], self.heading[c], self.speed[c],
                                          act[:, 0], act[:, 1], self.length[c], dt, cfg.v_max)
-            motion = np.arctan2(*(pos - self.position[c]).T[::-1])
-            self.velocity[c] = spd[:, None] * np.stack([np.cos(motion), np.sin(motion)], -1)
+            move = pos - self.position[c]
+            motion = np.arctan2(move[:, 1], move[:, 0])
+            self.velocity[c, 0] = spd * np.cos(motion)
+            self.velocity[c, 1] = spd * np.sin(motion)
             self.position[c], self.heading[c], self.speed[c] = pos, hdg, spd
             self.action[c] = act
             s_new, self.lateral[c] = paths.project(self.path[c], pos, self.s[c])
@@ -317,8 +322,8 @@ class World:
             self.speed[i] = spd
             self.waited[i] = np.where(spd < 0.5, self.waited[i] + dt, 0.0)
             self.position[i], self.heading[i] = paths.interpolate(self.path[i], self.s[i])
-            self.velocity[i] = spd[:, None] * np.stack([np.cos(self.heading[i]),
-                                                         np.sin(self.heading[i])], -1)
+            self.velocity[i, 0] = spd * np.cos(self.heading[i])
+            self.velocity[i, 1] = spd * np.sin(self.heading[i])
 
         if replay is not None:
             q, qpos, qhdg, qvel = replay
