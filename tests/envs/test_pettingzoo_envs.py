@@ -194,3 +194,34 @@ def test_current_scene_and_vehicle_states() -> None:
             break
         env.step({a: np.array([0.0, 0.0], np.float32) for a in env.agents})
     assert env.history.position.shape[0] == 10
+
+
+def test_environment_modules_never_import_torch() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, envs.intersection_v0, envs.roundabout_v0, envs.merge_v0, "
+            "envs.interaction_v0, envs.render, envs.generate; print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_render_rgb_array_and_overlay() -> None:
+    calls = []
+
+    def overlay(ax, env) -> None:
+        calls.append(len(env.vehicle_states()["track_id"]))
+        ax.plot([0.0, 10.0], [0.0, 0.0], color="lime", linewidth=8)
+
+    env = intersection_v0.parallel_env(num_agents=2, render_mode="rgb_array", overlay=overlay)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (600, 600, 3) and frame.dtype == np.uint8
+    assert calls and calls[0] == env.world.active.sum()
+    # controlled agents are red, background blue, the overlay lime
+    red = (frame[..., 0] > 180) & (frame[..., 1] < 80) & (frame[..., 2] < 80)
+    blue = (frame[..., 2] > 150) & (frame[..., 0] < 80)
+    lime = (frame[..., 1] > 200) & (frame[..., 0] < 80) & (frame[..., 2] < 80)
+    assert red.sum() > 20 and blue.sum() > 20 and lime.sum() > 20
+    assert intersection_v0.parallel_env().render() is None  # no render mode
+    env.close()
