@@ -55,6 +55,8 @@ class TrainConfig:
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
         amp: autocast dtype on CUDA (``"bf16"``, ``"fp16"`` with a gradient scaler, or
             ``"none"``); CPU runs always use float32.
+        checkpoint_every: also write ``last.pt`` every this many optimiser steps within an
+            epoch (0: at epoch ends only), so ``--resume`` loses at most that many steps.
         time_budget_min: stop training after this many minutes of wall time (0: no limit); the
             epoch in progress ends early and the run is evaluated as usual.
         num_plots: validation scenes plotted at the end of a run.
@@ -87,6 +89,7 @@ class TrainConfig:
     num_workers: int = 0
     device: str = "auto"
     amp: str = "bf16"
+    checkpoint_every: int = 0
     time_budget_min: float = 0.0
     num_plots: int = 4
     quickstart_scenario: str = "intersection"

@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -42,17 +43,19 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 from torch.nn.parallel import DistributedDataParallel
-from torch.utils.data import DataLoader, Dataset, DistributedSampler, Subset
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler, Subset
 from tqdm import tqdm
 
 if __package__ in (None, ""):  # run as a script: make the project importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from envs.datasets import InteractionDataset
 from envs.errors import InteractionDataError
 from prediction import HPNet, HPNetConfig
 from prediction.augment import horizontal_flip, lane_occlusion
 from prediction.baselines import constant_velocity
 from prediction.data import collate_scenes
+from prediction.dataset import SceneDataset
 from prediction.evaluation import MetricAccumulator, joint_metrics, stability
 from prediction.losses import joint_loss
 from training import checkpoint as ckpt
@@ -61,6 +64,7 @@ from training.distributed import DistInfo, all_reduce_sum, barrier, init_distrib
 from training.logging_utils import MetricsLogger
 from training.optim import build_optimizer, build_scheduler
 from training.plots import plot_scene
+from training.quickstart_data import ensure_quickstart_data
 from training.submission import cases_from_batch, write_submission
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
@@ -81,7 +85,7 @@ METRIC_NAMES: dict[str, str] = {
 
 RESUME_MAY_CHANGE = frozenset(
     {"output", "data_root", "cache_dir", "num_workers", "device", "time_budget_min",
-     "num_plots", "eval_batch_size"}
+     "num_plots", "eval_batch_size", "checkpoint_every"}
 )  # fmt: skip
 """Config fields a resumed run may set differently from the checkpoint's (none of them changes
 the optimisation)."""
@@ -185,8 +189,6 @@ class AugmentedDataset(Dataset):
 def data_root_of(config: TrainConfig, dist: DistInfo) -> tuple[Path, str]:
     """The data root and the dataset ``source`` to read it with (generating quickstart data)."""
     if config.data_source == "quickstart":
-        from training.quickstart_data import ensure_quickstart_data
-
         root = Path(config.output) / "data"
         if dist.is_main:
             ensure_quickstart_data(root, config)
@@ -200,11 +202,10 @@ def data_root_of(config: TrainConfig, dist: DistInfo) -> tuple[Path, str]:
     return root, config.data_source
 
 
-def scene_dataset(config: TrainConfig, root: Path, source: str, split: str, dist: DistInfo):
+def scene_dataset(
+    config: TrainConfig, root: Path, source: str, split: str, dist: DistInfo
+) -> Dataset:
     """The cached sample dataset of one split (rank 0 builds the cache, the others wait)."""
-    from envs.datasets import InteractionDataset
-    from prediction.dataset import SceneDataset
-
     scenes = InteractionDataset(
         root, split, source=source, stride=config.stride, train_fraction=config.train_fraction
     )
@@ -402,7 +403,7 @@ def out_of_time(deadline: float) -> bool:
 
 def train_epoch(
     model: torch.nn.Module,
-    loader: DataLoader,
+    batches: Iterator[TensorDict],
     optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
     scaler: torch.amp.GradScaler | None,
@@ -411,9 +412,9 @@ def train_epoch(
     progress: tqdm,
     deadline: float,
 ) -> Iterator[dict[str, float]]:
-    """Optimise over one epoch; yield each step's losses (this rank's, un-reduced)."""
+    """Optimise on every batch of ``batches``; yield each step's losses (this rank's)."""
     model.train()
-    for batch in loader:
+    for batch in batches:
         batch = batch.to(dist.device)
         with autocast(config, dist.device):
             losses = joint_loss(model(batch), batch)
@@ -441,6 +442,20 @@ def train_epoch(
             return
 
 
+class SkipSampler(Sampler[int]):
+    """``sampler``'s indices after the first ``skip``: the rest of an epoch a resumed run owes."""
+
+    def __init__(self, sampler: Sampler[int], skip: int) -> None:
+        self.sampler = sampler
+        self.skip = skip
+
+    def __iter__(self) -> Iterator[int]:
+        return itertools.islice(iter(self.sampler), self.skip, None)
+
+    def __len__(self) -> int:
+        return max(0, len(self.sampler) - self.skip)
+
+
 def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
     model_config = model_config_of(config)
     output = Path(config.output)
@@ -464,24 +479,25 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
     augmented = AugmentedDataset(train_set, config.flip_prob, config.lane_occlusion, config.seed)
     sampler = DistributedSampler(augmented, num_replicas=dist.world_size, rank=dist.rank,
                                  shuffle=True, seed=config.seed, drop_last=False)
-    loader = DataLoader(augmented, batch_size=config.batch_size, sampler=sampler,
-                        num_workers=config.num_workers, collate_fn=collate_scenes)
-    steps_per_epoch = len(loader)
+    steps_per_epoch = math.ceil(len(sampler) / config.batch_size)
     total_steps = steps_per_epoch * config.epochs
     scheduler = build_scheduler(optimizer, round(config.warmup_epochs * steps_per_epoch),
                                 total_steps, config.min_lr_ratio)
     use_scaler = dist.device.type == "cuda" and config.amp == "fp16"
     scaler = torch.amp.GradScaler("cuda") if use_scaler else None
 
-    start_epoch, step, best = 0, 0, {"minJointFDE": math.inf, "epoch": 0}
+    # sums: loss, reg_proposal, reg_refine, cls, steps of the epoch in progress
+    step, best, sums = 0, {"minJointFDE": math.inf, "epoch": 0}, torch.zeros(5, dtype=torch.float64)
     if resume_state is not None:
         load_weights(model, last_path, resume_state)
         optimizer.load_state_dict(resume_state["optimizer"])
         scheduler.load_state_dict(resume_state["scheduler"])
         if scaler is not None and resume_state.get("scaler") is not None:
             scaler.load_state_dict(resume_state["scaler"])
-        start_epoch, step, best = resume_state["epoch"], resume_state["step"], resume_state["best"]
-        ckpt.set_rng_state(resume_state["rng"])
+        step, best = resume_state["step"], resume_state["best"]
+        if dist.is_main and step % steps_per_epoch:
+            sums = resume_state["sums"].clone()
+    start_epoch = step // steps_per_epoch
     net = model
     if dist.distributed:
         # static_graph: the model calls some modules more than once per step (shared heads),
@@ -500,6 +516,16 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
               f"{len(val_set)} validation scenes; {dist.world_size} process(es) on {dist.device}; "
               f"{steps_per_epoch} steps per epoch")
 
+    def checkpoint(epochs_done: int) -> dict[str, Any]:
+        return {
+            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "scaler": scaler.state_dict() if scaler is not None else None,
+            "epoch": epochs_done, "step": step, "sums": all_reduce_sum(sums.clone()),
+            "rng": ckpt.rng_state(), "train_config": config.to_dict(),
+            "model_config": model_config.to_dict(), "best": best,
+        }
+
     started = time.monotonic()
     deadline = started + config.time_budget_min * 60 if config.time_budget_min > 0 else math.inf
     val_loader = eval_loader(shard(val_set, dist), config)
@@ -509,48 +535,59 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
         epoch_started = time.monotonic()
         sampler.set_epoch(epoch)
         augmented.set_epoch(epoch)
-        sums = torch.zeros(5, dtype=torch.float64)  # loss, reg_proposal, reg_refine, cls, steps
-        for values in train_epoch(net, loader, optimizer, scheduler, scaler, config, dist,
+        skip = step - epoch * steps_per_epoch
+        loader = DataLoader(augmented, batch_size=config.batch_size,
+                            sampler=SkipSampler(sampler, skip * config.batch_size),
+                            num_workers=config.num_workers, collate_fn=collate_scenes)
+        # The RNG states are those of the moment the checkpoint was written: before this
+        # epoch's loader started (epoch end), or after (a checkpoint within the epoch).
+        if resume_state is not None and skip == 0:
+            ckpt.set_rng_state(resume_state["rng"])
+        batches = iter(loader)
+        if resume_state is not None and skip > 0:
+            ckpt.set_rng_state(resume_state["rng"])
+        resume_state = None
+        for values in train_epoch(net, batches, optimizer, scheduler, scaler, config, dist,
                                   progress, deadline):
             step += 1
             sums += torch.tensor([values["loss"], values["reg_proposal"], values["reg_refine"],
                                   values["cls"], 1.0], dtype=torch.float64)
             if dist.is_main:
                 step_log.log(step, {"epoch": epoch + 1, **values})
-        all_reduce_sum(sums)
+            within_epoch = step % steps_per_epoch != 0
+            if config.checkpoint_every and step % config.checkpoint_every == 0 and within_epoch:
+                state = checkpoint(epoch)
+                if dist.is_main:
+                    ckpt.save_checkpoint(last_path, state)
         train_seconds = time.monotonic() - epoch_started
+        epoch_sums = all_reduce_sum(sums.clone())
         results = evaluate(model, val_loader, config, dist, with_baseline=False)["HPNet"]
         fde = results["minJointFDE"]
         improved = fde < best["minJointFDE"]
         if improved:
             best = {"minJointFDE": fde, "epoch": epoch + 1}
-        state = {
-            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-            "scheduler": scheduler.state_dict(),
-            "scaler": scaler.state_dict() if scaler is not None else None,
-            "epoch": epoch + 1, "step": step, "rng": ckpt.rng_state(),
-            "train_config": config.to_dict(), "model_config": model_config.to_dict(),
-            "best": best,
-        }
+        state = checkpoint(epoch + 1)
+        sums.zero_()
         if dist.is_main:
             ckpt.save_checkpoint(last_path, state)
             if improved:
                 ckpt.save_checkpoint(output / "best.pt", state)
-            mean = (sums[:4] / sums[4].clamp_min(1)).tolist()
+            mean = (epoch_sums[:4] / epoch_sums[4].clamp_min(1)).tolist()
             epoch_log.log(epoch + 1, {
                 "lr": scheduler.get_last_lr()[0], "train_loss": mean[0],
                 "train_reg_proposal": mean[1], "train_reg_refine": mean[2], "train_cls": mean[3],
                 **{f"val_{k}": v for k, v in results.items()},
                 "train_seconds": train_seconds,
-                "train_scenes_per_s": len(train_set) / max(train_seconds, 1e-9),
+                "train_scenes_per_s": epoch_sums[4].item() * config.batch_size
+                / max(train_seconds, 1e-9),
             })
             progress.write(f"epoch {epoch + 1}/{config.epochs}: loss {mean[0]:.4f}, "
                            f"val minJointFDE {fde:.4f} (best {best['minJointFDE']:.4f} at epoch "
                            f"{best['epoch']}), {train_seconds:.0f} s")
         if out_of_time(deadline):
             if dist.is_main:
-                progress.write(f"time budget of {config.time_budget_min} min reached after "
-                               f"epoch {epoch + 1}")
+                progress.write(f"time budget of {config.time_budget_min} min reached in "
+                               f"epoch {epoch + 1}, at step {step} of {total_steps}")
             break
     progress.close()
     epoch_log.close()
@@ -560,7 +597,7 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
     if best_path.exists():
         load_weights(model, best_path, ckpt.load_checkpoint(best_path))
     final_report(model, val_set, config, dist, {
-        "checkpoint": str(best_path), "best_epoch": best["epoch"],
+        "checkpoint": str(best_path), "best_epoch": best["epoch"], "steps": step,
         "wall_seconds": time.monotonic() - started,
         "model_config": model_config.to_dict(), "train_config": config.to_dict(),
     })

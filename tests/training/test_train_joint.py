@@ -51,37 +51,57 @@ def test_tiny_run_writes_every_output(tiny_config: Path, tmp_path: Path, capsys)
     assert "minJointFDE" in out and "constant velocity" in out
 
 
+def _dies_on_call(monkeypatch, name: str, call: int) -> None:
+    """Make ``training.joint.<name>`` raise KeyboardInterrupt on its ``call``-th call."""
+    real = getattr(joint, name)
+    calls = []
+
+    def wrapper(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == call:
+            raise KeyboardInterrupt("killed")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(joint, name, wrapper)
+
+
+def _same_run(a: Path, b: Path) -> None:
+    assert _rows(a / "train_steps.csv") == _rows(b / "train_steps.csv")
+    drop = {"train_seconds", "train_scenes_per_s"}
+    assert [{k: v for k, v in r.items() if k not in drop} for r in _rows(a / "metrics.csv")] == [
+        {k: v for k, v in r.items() if k not in drop} for r in _rows(b / "metrics.csv")]
+    last_a, last_b = load_checkpoint(a / "last.pt"), load_checkpoint(b / "last.pt")
+    for name, tensor in last_a["model"].items():
+        assert torch.equal(tensor, last_b["model"][name]), name
+
+
 def test_resume_continues_exactly(tiny_config: Path, tmp_path: Path, monkeypatch) -> None:
     whole = tmp_path / "whole"
     assert joint.main(["--config", str(tiny_config), "--output", str(whole)]) == 0
 
+    # Killed as epoch 2 starts: resumes from the epoch-1 checkpoint.
     killed = tmp_path / "killed"
-    real_epoch = joint.train_epoch
-    calls = []
-
-    def dies_in_epoch_two(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt("killed")
-        return real_epoch(*args, **kwargs)
-
-    monkeypatch.setattr(joint, "train_epoch", dies_in_epoch_two)
-    with pytest.raises(KeyboardInterrupt):
-        joint.main(["--config", str(tiny_config), "--output", str(killed)])
-    monkeypatch.setattr(joint, "train_epoch", real_epoch)
+    with monkeypatch.context() as patch:
+        _dies_on_call(patch, "train_epoch", 2)
+        with pytest.raises(KeyboardInterrupt):
+            joint.main(["--config", str(tiny_config), "--output", str(killed)])
     assert load_checkpoint(killed / "last.pt")["epoch"] == 1
     # Without --resume the run refuses to overwrite the killed one.
     assert joint.main(["--config", str(tiny_config), "--output", str(killed)]) == 2
     assert joint.main(["--config", str(tiny_config), "--output", str(killed), "--resume"]) == 0
+    _same_run(whole, killed)
 
-    assert _rows(killed / "train_steps.csv") == _rows(whole / "train_steps.csv")
-    drop = {"train_seconds", "train_scenes_per_s"}
-    strip = [{k: v for k, v in r.items() if k not in drop} for r in _rows(whole / "metrics.csv")]
-    assert [{k: v for k, v in r.items() if k not in drop}
-            for r in _rows(killed / "metrics.csv")] == strip
-    a, b = load_checkpoint(whole / "last.pt"), load_checkpoint(killed / "last.pt")
-    for name, tensor in a["model"].items():
-        assert torch.equal(tensor, b["model"][name]), name
+    # Killed within epoch 2 (step 4), with a checkpoint after every step: resumes at step 4.
+    mid = tmp_path / "mid"
+    with monkeypatch.context() as patch:
+        _dies_on_call(patch, "joint_loss", 4)
+        with pytest.raises(KeyboardInterrupt):
+            joint.main(["--config", str(tiny_config), "--output", str(mid), "checkpoint_every=1"])
+    state = load_checkpoint(mid / "last.pt")
+    assert (state["epoch"], state["step"]) == (1, 3)
+    assert joint.main(["--config", str(tiny_config), "--output", str(mid), "--resume",
+                       "checkpoint_every=1"]) == 0
+    _same_run(whole, mid)
 
 
 def test_other_config_or_bad_checkpoint_is_refused(trained_run, tmp_path: Path, capsys) -> None:
