@@ -6,12 +6,13 @@
 
 For each procedural environment (and ``interaction_v0`` when ``$HPNET_INTERACTION_ROOT`` is
 set) it runs ``--agents`` controlled agents among ``--background`` background vehicles, driven
-by :func:`envs.render.lane_keeping_policy` (so they live long), and times ``env.step`` and the
-resets that episodes need; the policy is not timed. An agent-step is one agent acting once
-(0.1 s of simulated time here). With highway-env installed (the ``bench`` extra), it measures
-``intersection-multi-agent-v1`` in the same run (4 controlled vehicles, continuous actions,
-policy frequency 5, i.e. 0.2 s per agent-step, its default simulation frequency 15 Hz) and
-prints the ratio of agent-steps per second.
+by :func:`envs.render.lane_keeping_policy` (so they live longer than with random actions), and
+times ``env.step`` and the resets that episodes need; the policy is not timed. Agents leave
+when they crash, go off-road or arrive, so the live agents per step are printed too. An
+agent-step is one agent acting once (0.1 s of simulated time here). With highway-env installed
+(the ``bench`` extra), it measures ``intersection-multi-agent-v1`` in the same run (4
+controlled vehicles, continuous actions, policy frequency 5, i.e. 0.2 s per agent-step, at its
+default simulation frequency of 15 Hz) and prints the ratio of agent-steps per second.
 """
 
 from __future__ import annotations
@@ -33,34 +34,40 @@ from envs.render import lane_keeping_policy  # noqa: E402
 from envs.sim.traffic import TrafficConfig  # noqa: E402
 
 
-def bench_env(env, seconds: float, seed: int = 0) -> tuple[float, int, float]:
-    """Run ``env`` for about ``seconds`` of timed stepping.
+def bench_env(env, seconds: float, seed: int = 0) -> dict[str, float]:
+    """Run ``env`` for about ``seconds`` of timed stepping (``env.step`` and resets).
 
     Returns:
-        ``(agent-steps per second, agent-steps, mean vehicles on the map)``.
+        ``agent_steps_s`` (wall clock), ``cpu_agent_steps_s`` (this process's CPU time, which
+        other processes on the machine do not inflate), ``steps_s``, ``agents`` (mean live
+        agents per step), ``vehicles`` (mean vehicles on the map), ``agent_steps``.
     """
     layout, wc = env.config.observation, env.config.world
-    timed = 0.0
-    t0 = time.perf_counter()
-    obs, _ = env.reset(seed=seed)
-    timed += time.perf_counter() - t0
-    agent_steps, vehicles, steps = 0, 0, 0
-    while timed < seconds:
+    wall = cpu = 0.0
+
+    def timed(fn, *args):
+        nonlocal wall, cpu
+        w0, c0 = time.perf_counter(), time.process_time()
+        out = fn(*args)
+        wall += time.perf_counter() - w0
+        cpu += time.process_time() - c0
+        return out
+
+    obs, _ = timed(env.reset, seed)
+    agent_steps = vehicles = steps = 0
+    while wall < seconds:
         if not env.agents:
-            t0 = time.perf_counter()
-            obs, _ = env.reset()
-            timed += time.perf_counter() - t0
+            obs, _ = timed(env.reset)
         agents = list(env.agents)
         act = lane_keeping_policy(np.stack([obs[a] for a in agents]), layout,
                                   max_accel=wc.max_accel, max_steer=wc.max_steer)
-        actions = dict(zip(agents, act, strict=True))
-        t0 = time.perf_counter()
-        obs, *_ = env.step(actions)
-        timed += time.perf_counter() - t0
+        obs, *_ = timed(env.step, dict(zip(agents, act, strict=True)))
         agent_steps += len(agents)
         vehicles += int(env.world.active.sum())
         steps += 1
-    return agent_steps / timed, agent_steps, vehicles / max(steps, 1)
+    return {"agent_steps_s": agent_steps / wall, "cpu_agent_steps_s": agent_steps / cpu,
+            "steps_s": steps / wall, "agents": agent_steps / steps, "vehicles": vehicles / steps,
+            "agent_steps": agent_steps}
 
 
 def bench_highway(seconds: float, agents: int = 4) -> float | None:
@@ -118,11 +125,13 @@ def main() -> None:
     load = os.getloadavg()
     print(f"{os.cpu_count()} CPUs, load average {load[0]:.1f} (1 min), {load[1]:.1f} (5 min): "
           "other processes share the CPUs; ratios are measured in the same run")
-    print(f"{'environment':<26} {'agent-steps/s':>14} {'agent-steps':>12} {'vehicles':>9}"
-          f"{'  x highway-env' if highway else ''}")
-    for name, (rate, n, veh) in results.items():
-        ratio = f"  {rate / highway:>12.0f}x" if highway else ""
-        print(f"{name:<26} {rate:>14.0f} {n:>12d} {veh:>9.1f}{ratio}")
+    head = (f"{'environment':<24} {'agent-steps/s':>13} {'(cpu time)':>10} {'steps/s':>8} "
+            f"{'agents':>6} {'vehicles':>8}")
+    print(head + ("  x highway-env" if highway else ""))
+    for name, r in results.items():
+        ratio = f"  {r['agent_steps_s'] / highway:>12.0f}x" if highway else ""
+        print(f"{name:<24} {r['agent_steps_s']:>13.0f} {r['cpu_agent_steps_s']:>10.0f} "
+              f"{r['steps_s']:>8.0f} {r['agents']:>6.1f} {r['vehicles']:>8.1f}{ratio}")
     if highway:
         print(f"{'highway-env intersection-multi-agent-v1 (4 agents)':<26} {highway:.1f} "
               f"agent-steps/s")

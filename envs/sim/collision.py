@@ -16,11 +16,13 @@ def box_corners(position: np.ndarray, heading: np.ndarray, length: np.ndarray,
         width: ``[N]`` metres across.
     """
     c, s = np.cos(heading), np.sin(heading)
-    fwd = np.stack([c, s], -1) * (0.5 * length)[:, None]
-    left = np.stack([-s, c], -1) * (0.5 * width)[:, None]
-    signs = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64)
-    return (position[:, None, :] + signs[None, :, 0:1] * fwd[:, None, :]
-            + signs[None, :, 1:2] * left[:, None, :])
+    hl, hw = 0.5 * length, 0.5 * width
+    fx, fy, lx, ly = c * hl, s * hl, -s * hw, c * hw
+    out = np.empty((len(position), 4, 2))
+    for k, (a, b) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))):  # the 4 corners
+        out[:, k, 0] = position[:, 0] + a * fx + b * lx
+        out[:, k, 1] = position[:, 1] + a * fy + b * ly
+    return out
 
 
 def box_overlaps(position: np.ndarray, heading: np.ndarray, length: np.ndarray,
@@ -46,12 +48,15 @@ def box_overlaps(position: np.ndarray, heading: np.ndarray, length: np.ndarray,
     a, b = np.nonzero(near)
     if not len(a):
         return out
-    corners = box_corners(position, heading, length, width)  # [N, 4, 2]
-    c, s = np.cos(heading), np.sin(heading)
-    axes = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], axis=1)  # [N, 2, 2]
-    pair_axes = np.concatenate([axes[a], axes[b]], axis=1)  # [P, 4, 2]
-    pa = np.einsum("pac,pkc->pak", pair_axes, corners[a])  # [P, 4 axes, 4 corners]
-    pb = np.einsum("pac,pkc->pak", pair_axes, corners[b])
+    idx = np.concatenate([a, b])
+    corners = box_corners(position[idx], heading[idx], length[idx], width[idx])  # [2P, 4, 2]
+    c, s = np.cos(heading[idx]), np.sin(heading[idx])
+    axes = np.empty((len(idx), 2, 2))
+    axes[:, 0, 0], axes[:, 0, 1], axes[:, 1, 0], axes[:, 1, 1] = c, s, -s, c
+    p = len(a)
+    pair_axes = np.concatenate([axes[:p], axes[p:]], axis=1)  # [P, 4, 2]
+    pa = np.einsum("pac,pkc->pak", pair_axes, corners[:p])  # [P, 4 axes, 4 corners]
+    pb = np.einsum("pac,pkc->pak", pair_axes, corners[p:])
     separated = ((pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))).any(-1)
     hit = ~separated
     out[a[hit], b[hit]] = True

@@ -108,6 +108,7 @@ def yield_gaps(
     horizon: float = 40.0,
     time_horizon: float = 8.0,
     stop_margin: float = 1.0,
+    zone: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Where each vehicle must stop or whom it must follow to give way.
 
@@ -136,6 +137,7 @@ def yield_gaps(
         horizon: metres; zones further than this ahead are ignored.
         time_horizon: seconds; a vehicle arriving later than this does not make others wait.
         stop_margin: metres to stop before a zone.
+        zone: ``conflict[path[:, None], path[None, :]]`` if the caller has it already.
 
     Returns:
         ``(stop [V], follow_gap [V], follow_speed [V], gives_way [V, V])``: metres from the front
@@ -147,7 +149,8 @@ def yield_gaps(
     if v == 0:
         empty = np.zeros(0)
         return empty, empty, empty, np.zeros((0, 0), dtype=bool)
-    zone = conflict[path[:, None], path[None, :]]  # [V, V, 3] zone on the row's path
+    if zone is None:
+        zone = conflict[path[:, None], path[None, :]]  # [V, V, 3] zone on the row's path
     cs, ce, merge = zone[..., 0], zone[..., 1], zone[..., 2] == 1.0
     front = s + 0.5 * length
     rear = s - 0.5 * length

@@ -104,14 +104,17 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     cos, sin = np.cos(hdg), np.sin(hdg)
     route_hdg = paths.heading[p, paths.index(p, s)]
     total = paths.length[p]
-    ego = np.stack([
-        world.speed[c], np.cos(hdg - route_hdg), np.sin(hdg - route_hdg), world.lateral[c],
-        world.length[c], world.width[c], np.clip(s / total, 0.0, 1.0), np.maximum(total - s, 0.0),
-    ], -1)
+    out = np.zeros((n, layout.size), dtype=np.float32)
+    dh = hdg - route_hdg
+    out[:, 0], out[:, 1], out[:, 2] = world.speed[c], np.cos(dh), np.sin(dh)
+    out[:, 3], out[:, 4], out[:, 5] = world.lateral[c], world.length[c], world.width[c]
+    out[:, 6] = np.minimum(np.maximum(s / total, 0.0), 1.0)
+    out[:, 7] = np.maximum(total - s, 0.0)
     k = layout.num_lane_points
     s_pts = s[:, None] + layout.lane_spacing * np.arange(1, k + 1)[None, :]
     pts, _ = paths.interpolate(np.repeat(p, k), s_pts.ravel())
-    lane = _to_ego(pts.reshape(n, k, 2) - pos[:, None], cos, sin).reshape(n, 2 * k)
+    k0 = len(EGO_FIELDS)
+    out[:, k0 : k0 + 2 * k] = _to_ego(pts.reshape(n, k, 2) - pos[:, None], cos, sin).reshape(n, -1)
 
     m = layout.num_neighbours
     rel = world.position[None, :, :] - pos[:, None, :]  # [C, V, 2]
@@ -130,8 +133,11 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     nrel = _to_ego(rel[rows, order], cos, sin)
     nvel = _to_ego(world.velocity[order], cos, sin)
     dh = world.heading[order] - hdg[:, None]
-    nb = np.concatenate([
-        np.ones((n, m, 1)), nrel, nvel, np.cos(dh)[..., None], np.sin(dh)[..., None],
-        world.length[order][..., None], world.width[order][..., None],
-    ], -1) * valid[..., None]
-    return np.concatenate([ego, lane, nb.reshape(n, -1)], -1).astype(np.float32)
+    nb = np.empty((n, m, len(NEIGHBOUR_FIELDS)))
+    nb[..., 0] = 1.0
+    nb[..., 1:3], nb[..., 3:5] = nrel, nvel
+    nb[..., 5], nb[..., 6] = np.cos(dh), np.sin(dh)
+    nb[..., 7], nb[..., 8] = world.length[order], world.width[order]
+    nb *= valid[..., None]
+    out[:, k0 + 2 * k :] = nb.reshape(n, -1)
+    return out

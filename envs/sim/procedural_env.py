@@ -16,7 +16,7 @@ class ProceduralConfig(EnvConfig):
     Attributes:
         traffic: background traffic and start states.
         map_params: keyword parameters of the procedural map builder as ``(name, value)`` pairs
-            (see :mod:`envs.procedural`); empty for its defaults.
+            or a dict (see :mod:`envs.procedural`); empty for its defaults.
     """
 
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
@@ -35,7 +35,8 @@ class ProceduralEnv(DrivingEnv):
 
     def __init__(self, kind: str, config: ProceduralConfig, render_mode: str | None = None,
                  overlay: Overlay | None = None) -> None:
-        data = procedural_map_data(kind, tuple(config.map_params))
+        params = tuple(sorted(dict(config.map_params).items()))  # pairs or a dict
+        data = procedural_map_data(kind, params)
         scenario = RouteTraffic(data, config.num_agents, config.traffic, config.world)
         super().__init__(scenario, config, render_mode, overlay)
 

@@ -135,6 +135,7 @@ class World:
         self.action = np.zeros((v, 2))
         self.waited = np.zeros(v)  # seconds stood still
         self.blocked_at = np.full(v, np.inf)  # last step's gap to the vehicle ahead (IDM)
+        self._zone: np.ndarray | None = None  # conflict zones between the slots' paths
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
         self.next_track_id = 1
         self.frame = 0
@@ -188,6 +189,7 @@ class World:
         self.action[slots] = 0.0
         self.waited[slots] = 0.0
         self.blocked_at[slots] = np.inf
+        self._zone = None
         if idm is not None:
             params = np.broadcast_arrays(idm.desired_speed, idm.time_headway, idm.min_gap,
                                          idm.max_accel, idm.comfort_decel, np.zeros(n))[:5]
@@ -225,9 +227,11 @@ class World:
         i = idm_slots
         p = self.path[i]
         yields = (self.kind == _IDM) & (self.waited < cfg.patience)
+        if self._zone is None:  # the slots' paths changed since the last step
+            self._zone = self.conflicts[self.path[:, None], self.path[None, :]]
         ygap, fgap, fspeed, gives_way = yield_gaps(
             self.conflicts, self.path, self.s, self.speed, self.length, self.active, yields,
-            self.waited, self.idm[:, 3], self.blocked_at)
+            self.waited, self.idm[:, 3], self.blocked_at, zone=self._zone)
         stride = 8
         win = int(cfg.lookahead / (stride * DS)) + 1
         k0 = paths.index(p, self.s[i])
