@@ -78,6 +78,7 @@ class Args:
     entropy_coef: float = 1e-3
     max_grad_norm: float = 1.0
     hidden: int = 128
+    init_scale: float = 0.3  # policy std (pre-tanh) at initialisation
     output: str = "runs/marl"
 
     def __post_init__(self) -> None:
@@ -164,7 +165,7 @@ def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor,
             num_cells=args.hidden,
             activation_class=nn.Tanh,
         ),
-        NormalParamExtractor(),
+        NormalParamExtractor(scale_mapping=f"biased_softplus_{args.init_scale}"),
     )
     policy_module = TensorDictSequential(
         features,
