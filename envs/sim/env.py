@@ -164,6 +164,7 @@ class DrivingEnv(ParallelEnv):
         ``ValueError`` naming the agent."""
         if not self.agents:
             raise RuntimeError("step() called with no live agents; call reset()")
+        assert self.world is not None and self.history is not None
         act = self._actions(actions)
         world, cfg = self.world, self.config
         slots = np.array([self._slot[a] for a in self.agents], dtype=np.int64)
@@ -192,9 +193,14 @@ class DrivingEnv(ParallelEnv):
         return observations, reward, terminations, truncations, infos
 
     # -------------------------------------------------------------- scene access
+    def _require_reset(self) -> None:
+        if self.world is None:
+            raise RuntimeError("the environment has no state yet: call reset() first")
+
     def current_scene(self, num_frames: int = 10) -> Scene:
         """The last ``num_frames`` frames of every vehicle on the map now (controlled and
         background), with the map, as an :class:`envs.Scene`; see :meth:`History.scene`."""
+        self._require_reset()
         return self.history.scene(self.world, self.scenario.lane_graph, num_frames,
                                   self.scenario.name)
 
@@ -208,6 +214,7 @@ class DrivingEnv(ParallelEnv):
         """The vehicles on the map now, cheaply: ``position [V, 2]`` m, ``heading [V]`` rad,
         ``velocity [V, 2]`` m/s, ``length [V]``, ``width [V]`` m, ``track_id [V]`` (str),
         ``controlled [V]`` bool; in the same order as :meth:`current_scene`'s agents."""
+        self._require_reset()
         w = self.world
         idx = np.flatnonzero(w.active)
         return {"position": w.position[idx].copy(), "heading": w.heading[idx].copy(),

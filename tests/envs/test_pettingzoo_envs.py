@@ -225,3 +225,11 @@ def test_render_rgb_array_and_overlay() -> None:
     assert red.sum() > 20 and blue.sum() > 20 and lime.sum() > 20
     assert intersection_v0.parallel_env().render() is None  # no render mode
     env.close()
+
+
+def test_scene_access_before_reset_is_a_clear_error() -> None:
+    env = intersection_v0.parallel_env(num_agents=1)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.current_scene()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.vehicle_states()
