@@ -119,7 +119,7 @@ def lane_keeping_policy(obs: np.ndarray, layout: ObservationLayout, speed: float
                      np.clip(steer, -max_steer, max_steer)], -1).astype(np.float32)
 
 
-def make_env(scenario: str, root: str | None, seed: int) -> Any:
+def make_env(scenario: str, root: str | None) -> Any:
     """A rendering environment for the command line."""
     if scenario == "interaction":
         from envs import interaction_v0
@@ -166,7 +166,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--root", default=None, help="INTERACTION root (scenario interaction)")
     args = parser.parse_args(argv)
-    env = make_env(args.scenario, args.root, args.seed)
+    env = make_env(args.scenario, args.root)
     n = record_gif(env, args.steps, args.out, args.seed)
     print(f"wrote {n} frames to {args.out}")
 

@@ -155,9 +155,12 @@ class LogScenario:
                     f"start_frame {start_frame} is outside the recording's frames "
                     f"{log.first_frame}..{log.first_frame + log.num_frames - 1}")
         self.start_frame = start_frame
-        self.start = 0
-        self.replayed = np.zeros(0, dtype=np.int64)
-        self.slot_of = np.zeros(0, dtype=np.int64)
+        # per episode (set by reset), indexed by track row of the log:
+        self.start = 0  # frame index of the reset
+        self.replayed = np.zeros(0, dtype=np.int64)  # tracks replayed from the log
+        self.slot_of = np.zeros(0, dtype=np.int64)  # world slot of each track, -1 if none
+        self.path_of = np.zeros(0, dtype=np.int64)  # path index of agents and IDM tracks
+        self.idm_first = np.zeros(0, dtype=np.int64)  # frame an IDM track enters, -1 entered
 
     def _start_index(self, rng: np.random.Generator) -> int:
         if self.start_frame is not None:
