@@ -256,11 +256,12 @@ class LogScenario:
                 position=log.position[new, f], heading=log.heading[new, f],
                 track_id=log.track_ids[new])
             world.velocity[self.slot_of[new]] = log.velocity[new, f]
-        cur = rep[here]
         if not apply:
             return None
-        return (self.slot_of[cur], log.position[cur, f], log.heading[cur, f],
-                log.velocity[cur, f])
+        cur = rep[here]
+        g = min(f, log.num_frames - 1)  # past the recording's end nobody is replayed
+        return (self.slot_of[cur], log.position[cur, g], log.heading[cur, g],
+                log.velocity[cur, g])
 
     def replay(self, world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         f = self.start + world.frame + 1

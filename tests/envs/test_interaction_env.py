@@ -174,3 +174,20 @@ def test_missing_root_is_a_clear_error(monkeypatch) -> None:
     monkeypatch.delenv("HPNET_INTERACTION_ROOT", raising=False)
     with pytest.raises(ValueError, match="HPNET_INTERACTION_ROOT"):
         interaction_v0.parallel_env()
+
+
+def test_synthetic_episode_runs_past_the_end_of_the_log() -> None:
+    from envs.interaction_v0 import InteractionConfig
+
+    log = synthetic_log()
+    cfg = InteractionConfig(num_agents=1, background="log", start_frame=60, max_cycles=80,
+                            min_frames=31)
+    scenario = LogScenario(log, 1, "log", 60, 31, 80, cfg.world)
+    env = DrivingEnv(scenario, cfg)
+    env.reset(seed=0)
+    steps = 0
+    while env.agents:  # the agent brakes to a stop, so it never reaches its goal
+        env.step({a: np.array([-4.0, 0.0]) for a in env.agents})
+        steps += 1
+    assert steps == 80  # truncated, 40 steps after the log (100 frames) has ended
+    assert not (env.world.active & (env.world.kind == Kind.REPLAY)).any()
