@@ -43,10 +43,12 @@ class MergeConfig(ProceduralConfig):
     """Settings of ``merge_v0``: every field of :class:`ProceduralConfig` and
     :class:`~envs.sim.env.EnvConfig` (``num_agents=8``, ``max_cycles=300``,
     ``history_frames=10``, ``world``, ``reward``, ``observation``), 16 background vehicles at
-    desired speeds of 20.0, 28.0 m/s, agents starting at 15.0, 22.0 m/s."""
+    desired speeds of 20.0, 28.0 m/s, agents starting at 15.0, 22.0 m/s in the first 120 m of
+    their routes (three routes: room for eight)."""
 
     traffic: TrafficConfig = field(default_factory=lambda: TrafficConfig(
-        background_vehicles=16, desired_speed=(20.0, 28.0), agent_speed=(15.0, 22.0)))
+        background_vehicles=16, desired_speed=(20.0, 28.0), agent_speed=(15.0, 22.0),
+        agent_start=(0.0, 120.0)))
 
 
 class raw_env(ProceduralEnv):
