@@ -18,6 +18,7 @@ default simulation frequency of 15 Hz) and prints the ratio of agent-steps per s
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -31,7 +32,6 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import numpy as np  # noqa: E402
 
 from envs.render import lane_keeping_policy  # noqa: E402
-from envs.sim.traffic import TrafficConfig  # noqa: E402
 
 
 def bench_env(env, seconds: float, seed: int = 0) -> dict[str, float]:
@@ -108,9 +108,8 @@ def main() -> None:
 
     results = {}
     for module in (intersection_v0, roundabout_v0, merge_v0):
-        base = module.raw_env().config.traffic
-        traffic = TrafficConfig(background_vehicles=args.background,
-                                desired_speed=base.desired_speed, agent_speed=base.agent_speed)
+        base = module.raw_env().config.traffic  # the module's own speeds and starts
+        traffic = dataclasses.replace(base, background_vehicles=args.background)
         env = module.parallel_env(num_agents=args.agents, traffic=traffic, max_cycles=300)
         results[module.metadata["name"]] = bench_env(env, args.seconds)
     root = os.environ.get("HPNET_INTERACTION_ROOT")
