@@ -151,7 +151,7 @@ class World:
             kind: how they move.
             path: ``[N]`` path indices.  s: ``[N]`` metres along them.  speed: ``[N]`` m/s.
             length, width: ``[N]`` metres.
-            idm: their IDM parameters (IDM vehicles).
+            idm: their IDM parameters (IDM vehicles; default :class:`IDMParams`).
             position, heading: ``[N, 2]`` metres and ``[N]`` radians; default: on the path at ``s``.
             track_id: ``[N]`` ids; default: fresh ones from a counter.
 
@@ -190,10 +190,10 @@ class World:
         self.waited[slots] = 0.0
         self.blocked_at[slots] = np.inf
         self._zone = None
-        if idm is not None:
-            params = np.broadcast_arrays(idm.desired_speed, idm.time_headway, idm.min_gap,
-                                         idm.max_accel, idm.comfort_decel, np.zeros(n))[:5]
-            self.idm[slots] = np.stack(params, -1)
+        idm = idm or IDMParams()  # defaults also for agents: their max_accel enters priorities
+        params = np.broadcast_arrays(idm.desired_speed, idm.time_headway, idm.min_gap,
+                                     idm.max_accel, idm.comfort_decel, np.zeros(n))[:5]
+        self.idm[slots] = np.stack(params, -1)
         if kind == Kind.CONTROLLED and position is not None:
             self.s[slots], self.lateral[slots] = self.paths.project(path, pos, s)
         return slots
