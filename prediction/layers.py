@@ -69,7 +69,8 @@ class Dropout(nn.Module):
 class AttentionBlock(nn.Module):
     """Pre-norm multi-head attention with optional edge embeddings, then a feed-forward part.
 
-    ``x <- x + Dropout(Out(MHA(LN(x), [src, edge])))``, ``x <- x + Dropout(FF(LN(x)))``.
+    ``x <- x + Dropout(Out(MHA(LN(x), [src, edge])))``, ``x <- x + Dropout(FF(LN(x)))``
+    (dropout on the two residual branches).
 
     Layouts are einsum letters (never ``h`` or ``d``): queries ``x`` are ``[*query, D]`` with
     the dims of ``query_pattern``; projected source keys/values ``[*source, H, d]`` with
@@ -104,37 +105,35 @@ class AttentionBlock(nn.Module):
         self.norm_query = nn.LayerNorm(dim)
         self.norm_source = None if self_attention else nn.LayerNorm(dim)
         self.to_q = nn.Linear(dim, dim)
-        self.to_k = nn.Linear(dim, dim, bias=False)
-        self.to_v = nn.Linear(dim, dim)
+        # keys and values in one matmul; no bias: a key bias cancels in the softmax
+        self.to_kv = nn.Linear(dim, 2 * dim, bias=False)
         if edges:
             self.norm_edge = nn.LayerNorm(dim)
-            self.to_k_edge = nn.Linear(dim, dim, bias=False)
-            self.to_v_edge = nn.Linear(dim, dim, bias=False)
+            self.to_kv_edge = nn.Linear(dim, 2 * dim, bias=False)
         self.edges = edges
         self.to_out = nn.Linear(dim, dim)
         self.norm_ff = nn.LayerNorm(dim)
         self.ff = nn.Sequential(
             nn.Linear(dim, ff_multiplier * dim),
             nn.ReLU(inplace=True),
-            Dropout(dropout),
             nn.Linear(ff_multiplier * dim, dim),
         )
         self.dropout = Dropout(dropout)
 
     def _heads(self, x: torch.Tensor) -> torch.Tensor:
-        return x.unflatten(-1, (self.num_heads, self.head_dim))
+        return x.unflatten(-1, (-1, self.head_dim))
 
     def source(self, src: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Keys and values ``([..., H, d], [..., H, d])`` of source nodes ``[..., D]``."""
         norm = self.norm_query if self.norm_source is None else self.norm_source
-        src = norm(src)
-        return self._heads(self.to_k(src)), self._heads(self.to_v(src))
+        key, value = self.to_kv(norm(src)).chunk(2, dim=-1)
+        return self._heads(key), self._heads(value)
 
     def edge(self, edges: SparseEdges) -> tuple[torch.Tensor, torch.Tensor]:
         """Dense key and value terms ``([*mask, H, d], [*mask, H, d])`` of sparse edges."""
-        rows = self.norm_edge(edges.values)
-        key = edges.dense(self._heads(self.to_k_edge(rows)))
-        return key, edges.dense(self._heads(self.to_v_edge(rows)))
+        rows = self._heads(self.to_kv_edge(self.norm_edge(edges.values)))  # [E, 2H, d]
+        key, value = edges.dense(rows).chunk(2, dim=-2)
+        return key, value
 
     def forward(
         self,

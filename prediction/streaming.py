@@ -99,8 +99,8 @@ class _RingMemory:
 
     def __init__(self, stream: StreamingHPNet, rows: torch.Tensor, slots: torch.Tensor) -> None:
         self.stream = stream
-        self.rows = rows  # [W] ring rows of steps t-W .. t-1
-        self.slots = slots  # [N]
+        # rows of the flattened [W * C, ...] buffers: steps t-W .. t-1 of each current slot
+        self.index = (rows[:, None] * stream.capacity + slots[None, :]).flatten()
         self.recorded: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def extend(
@@ -111,8 +111,17 @@ class _RingMemory:
         buffers = self.stream._buffer(name, key.shape[3:])
         if buffers is None:
             return key, value
-        past = [buf[self.rows[:, None], self.slots[None, :]].unsqueeze(0) for buf in buffers]
-        return torch.cat([past[0], key], dim=1), torch.cat([past[1], value], dim=1)
+        window = self.stream.window
+        out = []
+        for buffer, now in zip(buffers, (key, value), strict=True):
+            full = now.new_empty((1, window + 1, *now.shape[2:]))
+            # gather the past straight into place (no concatenation copy)
+            torch.index_select(
+                buffer.flatten(0, 1), 0, self.index, out=full[0, :window].flatten(0, 1)
+            )
+            full[0, window] = now[0, 0]
+            out.append(full)
+        return out[0], out[1]
 
 
 class StreamingHPNet:

@@ -1,0 +1,230 @@
+"""HPNet speed and memory: training throughput and peak memory, streaming latency against
+recomputing the window.
+
+For each configuration (default: ``configs/model/interaction.yaml`` and ``small.yaml``) it prints
+
+- training: scenes/s of a full step (forward, joint loss, backward, AdamW) at each batch size,
+  and the peak resident memory of a fresh process that only builds the model and trains;
+- streaming: median milliseconds per frame of :class:`prediction.streaming.StreamingHPNet` on
+  a scene of ``--stream-agents`` agents, against the batched forward over the last
+  ``history_steps`` frames (what a non-streaming forecaster recomputes every frame), and the
+  ratio.
+
+Scenes are real INTERACTION cases when ``$HPNET_INTERACTION_ROOT`` (or ``--data-root``) is set,
+synthetic otherwise. Run::
+
+    OMP_NUM_THREADS=2 python benchmarks/model.py [--config PATH ...] [--data-root PATH]
+"""
+
+# ruff: noqa: E402  (the project imports follow a sys.path fix, see below)
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+# `python benchmarks/model.py` puts benchmarks/ first on sys.path, where a script named like a
+# project package (benchmarks/envs.py) would shadow it.
+sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+from tqdm import tqdm
+
+from envs.scene import Scene
+from prediction import HPNet, HPNetConfig
+from prediction.data import collate_scenes, scene_to_sample
+from prediction.losses import joint_loss
+from prediction.streaming import StreamFrame, StreamingHPNet
+from prediction.synthetic import random_lane_graph, random_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _training_scenes(data_root: str | None, count: int, agents: int) -> list[Scene]:
+    """``count`` 40-frame scenes: real val cases nearest to ``agents`` agents, else synthetic."""
+    if data_root:
+        from envs.datasets import InteractionDataset
+
+        dataset = InteractionDataset(data_root, "val", scenarios=["DR_USA_Intersection_EP0"])
+        scenes = [scene for _, scene in zip(range(200), dataset, strict=False)]
+        scenes.sort(key=lambda s: abs(s.agents.num_agents - agents))
+        return scenes[:count]
+    rng = np.random.default_rng(0)
+    graph = random_lane_graph(rng)
+    return [random_scene(rng, agents, 40, lane_graph=graph) for _ in range(count)]
+
+
+def _stream_scene(data_root: str | None, agents: int, frames: int) -> Scene:
+    """A scene of ``frames`` frames with about ``agents`` agents observed at its last frame."""
+    if data_root:
+        from envs.datasets import InteractionDataset
+
+        dataset = InteractionDataset(
+            data_root, "val", history=frames, future=0, scenarios=["DR_USA_Intersection_EP0"]
+        )
+        best = max(
+            (scene for _, scene in zip(range(100), dataset, strict=False)),
+            key=lambda s: int(s.agents.valid[:, -1].sum()),
+        )
+        return best
+    rng = np.random.default_rng(1)
+    return random_scene(rng, agents, frames, partial_fraction=0.0)
+
+
+def _train_worker(
+    config: dict, data_root: str | None, batch_size: int, steps: int, threads: int, queue
+) -> None:
+    """Child process: train ``steps`` steps, put (scenes/s, peak RSS MiB, agents, lanes)."""
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = HPNet(HPNetConfig.from_dict(config)).train()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=3e-4, weight_decay=1e-4, fused=True)
+    scenes = _training_scenes(data_root, 4 * batch_size, agents=10)
+    samples = [scene_to_sample(scene) for scene in scenes]
+    batches = [
+        collate_scenes(samples[i : i + batch_size]) for i in range(0, len(samples), batch_size)
+    ]
+    times = []
+    for step in range(steps + 2):
+        batch = batches[step % len(batches)]
+        start = time.perf_counter()
+        loss = joint_loss(model(batch), batch)["loss"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        if step >= 2:  # warm-up
+            times.append(time.perf_counter() - start)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    agents = float(np.mean([s["agent"].batch_size[0] for s in samples]))
+    lanes = float(np.mean([s["lane"].batch_size[0] for s in samples]))
+    queue.put((batch_size / statistics.median(times), peak, agents, lanes))
+
+
+def training(config: HPNetConfig, args: argparse.Namespace) -> None:
+    """Print training throughput and peak memory per batch size (one fresh process each)."""
+    context = multiprocessing.get_context("spawn")
+    for batch_size in args.batch_sizes:
+        queue = context.Queue()
+        process = context.Process(
+            target=_train_worker,
+            args=(config.to_dict(), args.data_root, batch_size, args.steps, args.threads, queue),
+        )
+        process.start()
+        rate, peak, agents, lanes = queue.get()
+        process.join()
+        print(
+            f"  train  batch {batch_size}: {rate:6.2f} scenes/s  ({1.0 / rate * batch_size:.3f} "
+            f"s/step)  peak RSS {peak:7.0f} MiB  (mean {agents:.1f} agents, {lanes:.1f} lanes)"
+        )
+
+
+def _frame(scene: Scene, t: int) -> StreamFrame:
+    a = scene.agents
+    idx = np.flatnonzero(a.valid[:, t])
+    return StreamFrame(
+        track_ids=[a.track_ids[i] for i in idx],
+        position=a.position[idx, t],
+        velocity=a.velocity[idx, t],
+        heading=a.heading[idx, t],
+        length=a.length[idx],
+        width=a.width[idx],
+        agent_type=a.agent_type[idx],
+    )
+
+
+def _cut(scene: Scene, start: int, stop: int) -> Scene:
+    """Frames ``start .. stop - 1`` of a scene."""
+    from dataclasses import replace
+
+    a = scene.agents
+    frames = slice(start, stop)
+    agents = replace(
+        a,
+        position=a.position[:, frames],
+        velocity=a.velocity[:, frames],
+        heading=a.heading[:, frames],
+        valid=a.valid[:, frames],
+    )
+    return replace(scene, agents=agents, frame_ids=scene.frame_ids[frames])
+
+
+@torch.no_grad()
+def streaming(config: HPNetConfig, args: argparse.Namespace) -> None:
+    """Print the median per-frame latency of streaming vs recomputing the window."""
+    torch.manual_seed(0)
+    model = HPNet(config).eval().requires_grad_(False)
+    scene = _stream_scene(args.data_root, args.stream_agents, args.stream_frames)
+    stream = StreamingHPNet(model)
+    stream.set_map(scene.lane_graph)
+    steps = config.history_steps
+    stream_ms, window_ms, counts = [], [], []
+    for t in tqdm(range(scene.num_frames), desc="  stream", leave=False):
+        frame = _frame(scene, t)
+        start = time.perf_counter()
+        stream.step(frame)
+        elapsed = time.perf_counter() - start
+        if t < steps:
+            continue
+        stream_ms.append(1e3 * elapsed)
+        counts.append(len(frame.track_ids))
+        batch = collate_scenes([scene_to_sample(_cut(scene, t + 1 - steps, t + 1))])
+        start = time.perf_counter()
+        model(batch)
+        window_ms.append(1e3 * (time.perf_counter() - start))
+    lanes = stream._lane["mask"].shape[1]
+    s, w = statistics.median(stream_ms), statistics.median(window_ms)
+    print(
+        f"  stream {np.mean(counts):.1f} agents, {lanes} lanes, {len(stream_ms)} frames: "
+        f"streaming {s:7.1f} ms/frame (median), recomputing {steps} steps {w:7.1f} ms/frame, "
+        f"ratio {w / s:.1f}x"
+    )
+    # machine-independent work per frame (matmul FLOPs), on the last frame
+    with FlopCounterMode(display=False) as counter:
+        stream.step(_frame(scene, scene.num_frames - 1))
+    stream_flops = counter.get_total_flops()
+    with FlopCounterMode(display=False) as counter:
+        model(batch)
+    print(
+        f"  matmul GFLOP per frame: streaming {stream_flops / 1e9:.2f}, recomputing "
+        f"{counter.get_total_flops() / 1e9:.2f}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--config",
+        nargs="+",
+        default=[ROOT / "configs/model/interaction.yaml", ROOT / "configs/model/small.yaml"],
+    )
+    parser.add_argument("--data-root", default=os.environ.get("HPNET_INTERACTION_ROOT"))
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--steps", type=int, default=8, help="timed training steps")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--stream-agents", type=int, default=30)
+    parser.add_argument("--stream-frames", type=int, default=40)
+    parser.add_argument("--skip-training", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(
+        f"torch {torch.__version__}, {args.threads} threads, "
+        f"{'real INTERACTION data at ' + args.data_root if args.data_root else 'synthetic scenes'}"
+    )
+    for path in args.config:
+        config = HPNetConfig.from_yaml(path)
+        count = sum(p.numel() for p in HPNet(config).parameters())
+        print(f"{Path(path).name}: {count / 1e6:.3f} M parameters")
+        if not args.skip_training:
+            training(config, args)
+        streaming(config, args)
+
+
+if __name__ == "__main__":
+    main()
