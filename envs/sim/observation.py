@@ -117,20 +117,21 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     out[:, k0 : k0 + 2 * k] = _to_ego(pts.reshape(n, k, 2) - pos[:, None], cos, sin).reshape(n, -1)
 
     m = layout.num_neighbours
-    rel = world.position[None, :, :] - pos[:, None, :]  # [C, V, 2]
+    act = np.flatnonzero(world.active)  # the other vehicles, compact: [O]
+    rel = world.position[act][None, :, :] - pos[:, None, :]  # [C, O, 2]
     dist = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2)
-    ok = world.active[None, :] & (dist < layout.radius)
-    ok[np.arange(n), c] = False
+    ok = (dist < layout.radius) & (act[None, :] != c[:, None])
     dist = np.where(ok, dist, np.inf)
-    order = np.argsort(dist, axis=1, kind="stable")[:, :m]  # [C, m']
-    if order.shape[1] < m:
-        order = np.concatenate([order, np.zeros((n, m - order.shape[1]), dtype=np.int64)], 1)
-        valid = np.zeros((n, m), dtype=bool)
-        valid[:, : world.capacity] = np.take_along_axis(ok, order[:, : world.capacity], 1)
+    near = np.argsort(dist, axis=1, kind="stable")[:, :m]  # [C, m'] into act
+    if near.shape[1] < m:  # fewer vehicles than neighbour rows: pad with invalid ones
+        pad = m - near.shape[1]
+        valid = np.concatenate([np.take_along_axis(ok, near, 1), np.zeros((n, pad), bool)], 1)
+        near = np.concatenate([near, np.zeros((n, pad), dtype=np.int64)], 1)
     else:
-        valid = np.take_along_axis(ok, order, 1)
+        valid = np.take_along_axis(ok, near, 1)
+    order = act[near]  # [C, m] slots
     rows = np.arange(n)[:, None]
-    nrel = _to_ego(rel[rows, order], cos, sin)
+    nrel = _to_ego(rel[rows, near], cos, sin)
     nvel = _to_ego(world.velocity[order], cos, sin)
     dh = world.heading[order] - hdg[:, None]
     nb = np.empty((n, m, len(NEIGHBOUR_FIELDS)))

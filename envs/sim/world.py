@@ -135,7 +135,7 @@ class World:
         self.action = np.zeros((v, 2))
         self.waited = np.zeros(v)  # seconds stood still
         self.blocked_at = np.full(v, np.inf)  # last step's gap to the vehicle ahead (IDM)
-        self._zone: np.ndarray | None = None  # conflict zones between the slots' paths
+        self._zone: np.ndarray | None = None  # conflict zones between the active slots' paths
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
         self.next_track_id = 1
         self.frame = 0
@@ -202,6 +202,7 @@ class World:
         """Free slots (``[N]`` int)."""
         self.active[slots] = False
         self.track_id[slots] = -1
+        self._zone = None
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance in metres from each point (``[N, 2]``) to the nearest active vehicle centre
@@ -226,19 +227,23 @@ class World:
         paths, cfg = self.paths, self.config
         i = idm_slots
         p = self.path[i]
-        yields = (self.kind == _IDM) & (self.waited < cfg.patience)
-        if self._zone is None:  # the slots' paths changed since the last step
-            self._zone = self.conflicts[self.path[:, None], self.path[None, :]]
+        # giving way, over the active slots only (compact arrays, ``O`` of them)
+        others = np.flatnonzero(self.active)
+        at = np.searchsorted(others, i)  # where the IDM slots sit among them
+        if self._zone is None:  # vehicles came or went since the last step
+            po = self.path[others]
+            self._zone = self.conflicts[po[:, None], po[None, :]]
+        yields = (self.kind[others] == _IDM) & (self.waited[others] < cfg.patience)
         ygap, fgap, fspeed, gives_way = yield_gaps(
-            self.conflicts, self.path, self.s, self.speed, self.length, self.active, yields,
-            self.waited, self.idm[:, 3], self.blocked_at, zone=self._zone)
+            self.conflicts, self.path[others], self.s[others], self.speed[others],
+            self.length[others], np.ones(len(others), dtype=bool), yields, self.waited[others],
+            self.idm[others, 3], self.blocked_at[others], zone=self._zone)
         stride = 8
         win = int(cfg.lookahead / (stride * DS)) + 1
         k0 = paths.index(p, self.s[i])
         idx = np.minimum(k0[:, None] + stride * np.arange(win)[None, :],
                          paths.num_points[p][:, None] - 1)  # [B, W]
         ahead_pts = paths.points[p[:, None], idx]  # [B, W, 2]
-        others = np.flatnonzero(self.active)
         opos = self.position[others]
         diff = opos[None, None] - ahead_pts[:, :, None, :]  # [B, W, O, 2]
         d2 = np.einsum("bwoc,bwoc->bwo", diff, diff)
@@ -255,7 +260,7 @@ class World:
         in_front = (rel[..., 0] * fwd_c + rel[..., 1] * fwd_s) > 0.0
         lane = 0.5 * (self.width[i][:, None] + self.width[others][None]) + 0.3
         hit = (lateral < lane) & in_front & (others[None, :] != i[:, None])
-        hit &= ~gives_way[others[None, :], i[:, None]]  # waiting for me: not in my way
+        hit &= ~gives_way.T[at]  # others waiting for me are not in my way
         gap = along - 0.5 * (self.length[i][:, None] + self.length[others][None])
         gap = np.where(hit, gap, np.inf)
         j = np.argmin(gap, axis=1)
@@ -264,7 +269,7 @@ class World:
         self.blocked_at[i] = lead_gap
         lead_speed = np.maximum(
             self.speed[others[j]] * np.cos(self.heading[others[j]] - hd[r, j]), 0.0)
-        ygap, fgap, fspeed = ygap[i], fgap[i], fspeed[i]
+        ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
         gap = np.where(use_follow, fgap, lead_gap)
         lead_speed = np.where(use_follow, fspeed, lead_speed)
@@ -340,8 +345,10 @@ class World:
         if left.any():
             self.remove(np.flatnonzero(left))
 
-        collided = box_overlaps(self.position, self.heading, self.length, self.width,
-                                self.active).any(axis=1)
+        act = np.flatnonzero(self.active)
+        collided = np.zeros(self.capacity, dtype=bool)
+        collided[act] = box_overlaps(self.position[act], self.heading[act], self.length[act],
+                                     self.width[act], np.ones(len(act), dtype=bool)).any(axis=1)
         is_c = np.zeros(self.capacity, dtype=bool)
         is_c[c] = True
         offroad = np.zeros(self.capacity, dtype=bool)
