@@ -245,13 +245,15 @@ class World:
                          paths.num_points[p][:, None] - 1)  # [B, W]
         ahead_pts = paths.points[p[:, None], idx]  # [B, W, 2]
         opos = self.position[others]
-        diff = opos[None, None] - ahead_pts[:, :, None, :]  # [B, W, O, 2]
-        d2 = np.einsum("bwoc,bwoc->bwo", diff, diff)
+        # nearest sample of each path to each vehicle: argmin over W of |a - o|^2, i.e. of
+        # |a|^2 - 2 a.o (|o|^2 is the same for every sample); one matrix product
+        flat = ahead_pts.reshape(-1, 2)
+        d2 = ((flat * flat).sum(1)[:, None] - 2.0 * (flat @ opos.T)).reshape(len(i), win, -1)
         k = np.argmin(d2, axis=1)  # [B, O] nearest sample
         rows = np.arange(len(i))[:, None]
         kidx = idx[rows, k]  # [B, O] path point index
         hd = paths.heading[p[:, None], kidx]
-        dk = diff[rows, k, np.arange(len(others))[None, :]]  # [B, O, 2]
+        dk = opos[None] - ahead_pts[rows, k]  # [B, O, 2] from that sample to the vehicle
         c, s = np.cos(hd), np.sin(hd)
         along = (kidx - k0[:, None]) * DS + c * dk[..., 0] + s * dk[..., 1]
         lateral = np.abs(c * dk[..., 1] - s * dk[..., 0])
