@@ -51,5 +51,11 @@ def load_hpnet(path: str | Path, map_location: str | torch.device = "cpu") -> HP
     try:
         model.load_state_dict(state["model"])
     except RuntimeError as error:
-        raise ValueError(f"{path}: weights do not fit the stored model_config: {error}") from error
+        detail = str(error)
+        if len(detail) > 600:
+            detail = detail[:600] + " ..."
+        raise ValueError(
+            f"{path}: weights do not fit the stored model_config (made by another version of "
+            f"prediction.HPNet?): {detail}"
+        ) from error
     return model.eval()
