@@ -10,8 +10,9 @@ For each configuration (default: ``configs/model/interaction.yaml`` and ``small.
   ``history_steps`` frames (what a non-streaming forecaster recomputes every frame), and the
   ratio.
 
-Scenes are real INTERACTION cases when ``$HPNET_INTERACTION_ROOT`` (or ``--data-root``) is set,
-synthetic otherwise. Run::
+Wall-clock and process CPU time are both printed: on a machine shared with other work, CPU
+time (with one thread) is the closer figure for an idle machine. Scenes are real INTERACTION
+cases when ``$HPNET_INTERACTION_ROOT`` (or ``--data-root``) is set, synthetic otherwise. Run::
 
     OMP_NUM_THREADS=2 python benchmarks/model.py [--config PATH ...] [--data-root PATH]
 """
@@ -61,21 +62,18 @@ def _training_scenes(data_root: str | None, count: int, agents: int) -> list[Sce
     return [random_scene(rng, agents, 40, lane_graph=graph) for _ in range(count)]
 
 
-def _stream_scene(data_root: str | None, agents: int, frames: int) -> Scene:
-    """A scene of ``frames`` frames with about ``agents`` agents observed at its last frame."""
+def _stream_scenes(data_root: str | None, agents: int, frames: int) -> dict[str, Scene]:
+    """Streams of ``frames`` frames: a synthetic one with ``agents`` agents and, with real data,
+    the recorded window with the most agents at its last frame (real scenes hold fewer)."""
+    rng = np.random.default_rng(1)
+    scenes = {"synthetic": random_scene(rng, agents, frames, partial_fraction=0.0)}
     if data_root:
         from envs.datasets import InteractionDataset
 
-        dataset = InteractionDataset(
-            data_root, "val", history=frames, future=0, scenarios=["DR_USA_Intersection_EP0"]
-        )
-        best = max(
-            (scene for _, scene in zip(range(100), dataset, strict=False)),
-            key=lambda s: int(s.agents.valid[:, -1].sum()),
-        )
-        return best
-    rng = np.random.default_rng(1)
-    return random_scene(rng, agents, frames, partial_fraction=0.0)
+        dataset = InteractionDataset(data_root, "train", history=frames, future=0, stride=20)
+        best = max(dataset, key=lambda s: int(s.agents.valid[:, -1].sum()))
+        scenes[f"real {best.scenario}"] = best
+    return scenes
 
 
 def _train_worker(
@@ -91,20 +89,21 @@ def _train_worker(
     batches = [
         collate_scenes(samples[i : i + batch_size]) for i in range(0, len(samples), batch_size)
     ]
-    times = []
+    times, cpu_times = [], []
     for step in range(steps + 2):
         batch = batches[step % len(batches)]
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         loss = joint_loss(model(batch), batch)["loss"]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
         if step >= 2:  # warm-up
             times.append(time.perf_counter() - start)
+            cpu_times.append(time.process_time() - cpu_start)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     agents = float(np.mean([s["agent"].batch_size[0] for s in samples]))
     lanes = float(np.mean([s["lane"].batch_size[0] for s in samples]))
-    queue.put((batch_size / statistics.median(times), peak, agents, lanes))
+    queue.put((statistics.median(times), statistics.median(cpu_times), peak, agents, lanes))
 
 
 def training(config: HPNetConfig, args: argparse.Namespace) -> None:
@@ -117,11 +116,12 @@ def training(config: HPNetConfig, args: argparse.Namespace) -> None:
             args=(config.to_dict(), args.data_root, batch_size, args.steps, args.threads, queue),
         )
         process.start()
-        rate, peak, agents, lanes = queue.get()
+        wall, cpu, peak, agents, lanes = queue.get()
         process.join()
         print(
-            f"  train  batch {batch_size}: {rate:6.2f} scenes/s  ({1.0 / rate * batch_size:.3f} "
-            f"s/step)  peak RSS {peak:7.0f} MiB  (mean {agents:.1f} agents, {lanes:.1f} lanes)"
+            f"  train  batch {batch_size}: {batch_size / wall:6.2f} scenes/s ({wall:.3f} s/step "
+            f"wall, {cpu:.3f} s CPU time)  peak RSS {peak:6.0f} MiB  "
+            f"(mean {agents:.1f} agents, {lanes:.1f} lanes)"
         )
 
 
@@ -156,33 +156,40 @@ def _cut(scene: Scene, start: int, stop: int) -> Scene:
 
 
 @torch.no_grad()
-def streaming(config: HPNetConfig, args: argparse.Namespace) -> None:
+def streaming(config: HPNetConfig, scene: Scene, label: str, threads: int) -> None:
     """Print the median per-frame latency of streaming vs recomputing the window."""
+    torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = HPNet(config).eval().requires_grad_(False)
-    scene = _stream_scene(args.data_root, args.stream_agents, args.stream_frames)
     stream = StreamingHPNet(model)
     stream.set_map(scene.lane_graph)
     steps = config.history_steps
-    stream_ms, window_ms, counts = [], [], []
+    stream_ms, window_ms, stream_cpu, window_cpu, counts = [], [], [], [], []
     for t in tqdm(range(scene.num_frames), desc="  stream", leave=False):
         frame = _frame(scene, t)
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         stream.step(frame)
-        elapsed = time.perf_counter() - start
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
         if t < steps:
             continue
         stream_ms.append(1e3 * elapsed)
+        stream_cpu.append(1e3 * cpu)
         counts.append(len(frame.track_ids))
         batch = collate_scenes([scene_to_sample(_cut(scene, t + 1 - steps, t + 1))])
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         model(batch)
         window_ms.append(1e3 * (time.perf_counter() - start))
+        window_cpu.append(1e3 * (time.process_time() - cpu_start))
     lanes = stream._lane["mask"].shape[1]
     s, w = statistics.median(stream_ms), statistics.median(window_ms)
     print(
-        f"  stream {np.mean(counts):.1f} agents, {lanes} lanes, {len(stream_ms)} frames: "
-        f"streaming {s:7.1f} ms/frame (median), recomputing {steps} steps {w:7.1f} ms/frame, "
+        f"  stream ({label}) {np.mean(counts):.1f} agents, {lanes} lanes, {len(stream_ms)} frames:"
+        f" streaming {s:7.1f} ms/frame (median), recomputing {steps} steps {w:7.1f} ms/frame, "
+        f"ratio {w / s:.1f}x"
+    )
+    s, w = statistics.median(stream_cpu), statistics.median(window_cpu)
+    print(
+        f"    CPU time per frame: streaming {s:7.1f} ms, recomputing {w:7.1f} ms, "
         f"ratio {w / s:.1f}x"
     )
     # machine-independent work per frame (matmul FLOPs), on the last frame
@@ -217,13 +224,15 @@ def main() -> None:
         f"torch {torch.__version__}, {args.threads} threads, "
         f"{'real INTERACTION data at ' + args.data_root if args.data_root else 'synthetic scenes'}"
     )
+    scenes = _stream_scenes(args.data_root, args.stream_agents, args.stream_frames)
     for path in args.config:
         config = HPNetConfig.from_yaml(path)
         count = sum(p.numel() for p in HPNet(config).parameters())
         print(f"{Path(path).name}: {count / 1e6:.3f} M parameters")
         if not args.skip_training:
             training(config, args)
-        streaming(config, args)
+        for label, scene in scenes.items():
+            streaming(config, scene, label, args.threads)
 
 
 if __name__ == "__main__":
