@@ -8,6 +8,8 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from tensordict import TensorDict
 
 from prediction import HPNet
@@ -79,3 +81,22 @@ def test_causality_later_frames_change_nothing_before(tiny_model: HPNet, cut: in
     for key in ("proposal", "trajectory", "logits"):
         assert torch.allclose(a[key][:, : cut + 1], b[key][:, : cut + 1], atol=1e-5), key
         assert not torch.allclose(a[key][:, cut + 1 :], b[key][:, cut + 1 :], atol=1e-3), key
+
+
+@settings(
+    max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    angle=st.floats(-math.pi, math.pi),
+    dx=st.floats(-300.0, 300.0),
+    dy=st.floats(-300.0, 300.0),
+)
+def test_rigid_motion_property(tiny_model: HPNet, angle: float, dx: float, dy: float) -> None:
+    batch = random_batch(np.random.default_rng(12), batch_size=1, num_agents=4, num_frames=12)
+    moved = _transform(batch, angle, (dx, dy))
+    with torch.no_grad():
+        out, out_moved = tiny_model(batch), tiny_model(moved)
+    valid = out["valid"][:, :, None, :, None, None]
+    expected = (rotate(out["trajectory"], torch.tensor(angle)) + torch.tensor([dx, dy])) * valid
+    assert (out_moved["trajectory"] - expected).abs().max() < 1e-3
+    assert torch.allclose(out_moved["logits"], out["logits"], atol=1e-4)
