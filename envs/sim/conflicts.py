@@ -14,6 +14,8 @@ the vehicle nearer the merge point goes first and the other follows it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -94,6 +96,60 @@ def conflict_table(paths: PathSet, threshold: float = 2.5, max_zone: float = 12.
     return table
 
 
+@dataclass(frozen=True, eq=False)
+class PairTables:
+    """What :func:`yield_gaps` needs that changes only when vehicles come or go (``V`` vehicles).
+
+    Attributes:
+        cs, ce: ``[V, V]`` metres, where the zone of the row vehicle's path shared with the column
+            vehicle's path begins and ends on the row's path (NaN: no conflict).
+        ce_margin: ``[V, V]`` ``ce + stop_margin``.  ce_margin_t: its transpose.
+        pair: ``[V, V]`` bool, two different active vehicles whose paths conflict.
+        cross: ``pair`` at a crossing.  merge: ``pair`` at a merge.
+        lower: ``[V, V]`` bool, the column index is below the row index.
+        accel, accel2: ``[V, 1]`` m/s², ``max_accel`` and twice it.
+        stop_margin: metres, the margin the tables were built with.
+    """
+
+    cs: np.ndarray
+    ce: np.ndarray
+    ce_margin: np.ndarray
+    ce_margin_t: np.ndarray
+    pair: np.ndarray
+    cross: np.ndarray
+    merge: np.ndarray
+    lower: np.ndarray
+    accel: np.ndarray
+    accel2: np.ndarray
+    stop_margin: float
+
+
+def pair_tables(conflict: np.ndarray, path: np.ndarray, active: np.ndarray,
+                max_accel: np.ndarray | float = 1.5, stop_margin: float = 1.0,
+                zone: np.ndarray | None = None) -> PairTables:
+    """The :class:`PairTables` of ``V`` vehicles.
+
+    Args:
+        conflict: ``[R, R, 3]`` from :func:`conflict_table`.
+        path: ``[V]`` path index per vehicle.  active: ``[V]`` bool, slots holding a vehicle.
+        max_accel: m/s², scalar or ``[V]``.  stop_margin: metres.
+        zone: ``conflict[path[:, None], path[None, :]]`` if the caller has it already.
+    """
+    v = len(path)
+    if zone is None:
+        zone = conflict[path[:, None], path[None, :]]  # [V, V, 3] zone on the row's path
+    cs, ce = zone[..., 0], zone[..., 1]
+    pair = active[:, None] & active[None, :] & ~np.eye(v, dtype=bool) & np.isfinite(cs)
+    is_merge = zone[..., 2] == 1.0
+    ce_margin = ce + stop_margin
+    a = np.broadcast_to(np.asarray(max_accel, dtype=np.float64), (v,))[:, None]
+    order = np.arange(v)
+    return PairTables(cs=cs, ce=ce, ce_margin=ce_margin, ce_margin_t=ce_margin.T, pair=pair,
+                      cross=pair & ~is_merge, merge=pair & is_merge,
+                      lower=order[None, :] < order[:, None], accel=a, accel2=2.0 * a,
+                      stop_margin=stop_margin)
+
+
 def yield_gaps(
     conflict: np.ndarray,
     path: np.ndarray,
@@ -108,7 +164,7 @@ def yield_gaps(
     horizon: float = 40.0,
     time_horizon: float = 8.0,
     stop_margin: float = 1.0,
-    zone: np.ndarray | None = None,
+    tables: PairTables | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Where each vehicle must stop or whom it must follow to give way.
 
@@ -137,7 +193,8 @@ def yield_gaps(
         horizon: metres; zones further than this ahead are ignored.
         time_horizon: seconds; a vehicle arriving later than this does not make others wait.
         stop_margin: metres to stop before a zone.
-        zone: ``conflict[path[:, None], path[None, :]]`` if the caller has it already.
+        tables: :func:`pair_tables` of these vehicles if the caller keeps them (then
+            ``conflict``, ``path``, ``active``, ``max_accel`` and ``stop_margin`` are not read).
 
     Returns:
         ``(stop [V], follow_gap [V], follow_speed [V], gives_way [V, V])``: metres from the front
@@ -145,55 +202,53 @@ def yield_gaps(
         merge (inf: none) and its speed in m/s; whether the row vehicle gives way to the
         column vehicle.
     """
-    v = len(path)
+    v = len(s)
     if v == 0:
         empty = np.zeros(0)
         return empty, empty, empty, np.zeros((0, 0), dtype=bool)
-    if zone is None:
-        zone = conflict[path[:, None], path[None, :]]  # [V, V, 3] zone on the row's path
-    cs, ce, merge = zone[..., 0], zone[..., 1], zone[..., 2] == 1.0
-    front = s + 0.5 * length
-    rear = s - 0.5 * length
-    d = cs - front[:, None]  # row vehicle's front to the zone start
+    t = tables or pair_tables(conflict, path, active, max_accel, stop_margin)
+    cross, margin = t.cross, t.stop_margin
+    half = 0.5 * length
+    front = s + half
+    rear = s - half
+    d = t.cs - front[:, None]  # row vehicle's front to the zone start
     d_other = d.T  # the column vehicle's distance to the same zone
-    pair = active[:, None] & active[None, :] & ~np.eye(v, dtype=bool) & np.isfinite(cs)
-    cross = pair & ~merge
-    inside = cross & (d <= 0.0) & (rear[:, None] <= ce + stop_margin)  # row is in that zone
+    reached = d <= 0.0
+    ahead_of = d > 0.0
+    inside = cross & reached & (rear[:, None] <= t.ce_margin)  # row is in that zone
     committed = inside.any(axis=1)  # in a crossing: finishes it, gives way no more
-    cleared_other = rear[None, :] > ce.T + stop_margin
-    entered_other = (d_other <= 0.0) | committed[None, :]
+    entered_other = reached.T | committed[None, :]
     # time to reach the zone accelerating from the current speed, minus the time waited
-    a = np.broadcast_to(np.asarray(max_accel, dtype=np.float64), (v,))[:, None]
-    dd = np.maximum(d, 0.0)
     vv = speed[:, None]
-    eta = (np.sqrt(vv * vv + 2.0 * a * dd) - vv) / a
+    eta = (np.sqrt(vv * vv + t.accel2 * np.maximum(d, 0.0)) - vv) / t.accel
     # one priority key per vehicle (a total order, so waits never go round in a circle): the
-    # arrival time at its nearest zone ahead, less the time it has waited
-    key = np.where(pair & (d > 0.0), eta, np.inf).min(axis=1)
-    key = np.where(np.isfinite(key), key, 0.0)
+    # arrival time at its nearest zone ahead, less the time it has waited; ties go to the
+    # lower index, so the column goes first where its (key, index) ranks below the row's
+    key = np.where(t.pair & ahead_of, eta, np.inf).min(axis=1)
+    key = np.where(key < np.inf, key, 0.0)
     if waited is not None:
         key = key - waited
-    order = np.arange(v)
-    lower = order[None, :] < order[:, None]
-    k_row, k_col = key[:, None], key[None, :]
-    other_first = entered_other | (k_col < k_row) | ((k_col == k_row) & lower)
-    eta_other = eta.T
+    rank = np.empty(v, dtype=np.int64)
+    rank[np.argsort(key, kind="stable")] = np.arange(v)
+    other_first = entered_other | (rank[None, :] < rank[:, None])
     if blocked_at is not None:
         other_first &= entered_other | (blocked_at[None, :] > d_other)
-    gives = yields[:, None] & (d > 0.0) & (d < horizon) & ~cleared_other
-    must = cross & gives & ~committed[:, None] & other_first & (eta_other < time_horizon)
-    stop = np.where(must, d - stop_margin, np.inf).min(axis=1)
+    near = d < horizon
+    gives = yields[:, None] & ahead_of & near & (rear[None, :] <= t.ce_margin_t)
+    eta_other = eta.T
+    must = cross & gives & other_first & (eta_other < time_horizon) & ~committed[:, None]
+    before = d - margin
+    stop = np.where(must, before, np.inf).min(axis=1)
     # never stand inside a crossing zone: stop before the first one the body would reach
-    end = stop + stop_margin
-    zone_end = ce - front[:, None]
-    blocking = cross & (d > 0.0) & (d < end[:, None]) & (zone_end > (end - length)[:, None])
-    stop = np.minimum(stop, np.where(blocking, d - stop_margin, np.inf).min(axis=1))
+    end = stop + margin
+    blocking = (cross & ahead_of & (d < end[:, None])
+                & ((t.ce - front[:, None]) > (end - length)[:, None]))
+    stop = np.minimum(stop, np.where(blocking, before, np.inf).min(axis=1))
     # merges: follow whoever is nearer the merge point
-    ahead = (d_other < d) | ((d_other == d) & lower)
-    follow = pair & merge & gives & ahead & (d_other < horizon)
+    ahead = (d_other < d) | ((d_other == d) & t.lower)
+    follow = t.merge & gives & ahead & near.T
     fgap = np.where(follow, d - d_other - length[None, :], np.inf)
     j = np.argmin(fgap, axis=1)
-    rows = np.arange(v)
-    follow_gap = fgap[rows, j]
-    follow_speed = np.where(np.isfinite(follow_gap), speed[j], 0.0)
+    follow_gap = fgap[np.arange(v), j]
+    follow_speed = np.where(follow_gap < np.inf, speed[j], 0.0)
     return stop, follow_gap, follow_speed, must | follow

@@ -53,6 +53,7 @@ class PathSet:
             segment's direction for the last point and the padding).
         curvature_speed: ``[R, P]`` m/s, the speed that keeps lateral acceleration under the
             limit given to :meth:`from_polylines` over the next ``lookahead`` metres.
+        square_norm: ``[R, P]`` m², squared distance of each point from the origin.
         num_points: ``[R]`` int, real points per path.
         length: ``[R]`` metres, ``(num_points - 1) * DS``.
         lanelets: per path the lanelet ids it was built from (empty for logged paths).
@@ -61,6 +62,7 @@ class PathSet:
     points: np.ndarray
     heading: np.ndarray
     curvature_speed: np.ndarray
+    square_norm: np.ndarray
     num_points: np.ndarray
     length: np.ndarray
     lanelets: tuple[tuple[int, ...], ...]
@@ -100,6 +102,7 @@ class PathSet:
             points=points,
             heading=heading,
             curvature_speed=curvature_speed,
+            square_norm=(points * points).sum(-1),
             num_points=num,
             length=(num - 1) * DS,
             lanelets=tuple(lanelets) if lanelets is not None else tuple(() for _ in dense),

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.sim.collision import box_overlaps
-from envs.sim.conflicts import conflict_table, yield_gaps
+from envs.sim.conflicts import PairTables, conflict_table, pair_tables, yield_gaps
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
 from envs.sim.kinematics import bicycle_step
@@ -101,6 +101,54 @@ class StepEvents:
     left: np.ndarray
 
 
+@dataclass(frozen=True, eq=False)
+class _Population:
+    """What a step needs that changes only when vehicles come or go: the ``O`` active slots
+    and the ``B`` IDM slots among them, their static attributes and pairwise tables."""
+
+    others: np.ndarray  # [O] active slots
+    idm: np.ndarray  # [B] IDM slots
+    at: np.ndarray  # [B] position of each IDM slot in ``others``
+    rows: np.ndarray  # [B, 1] arange
+    path_o: np.ndarray  # [O]
+    length_o: np.ndarray  # [O]
+    all_o: np.ndarray  # [O] True
+    is_idm_o: np.ndarray  # [O] bool
+    tables: PairTables  # giving way between the O vehicles
+    idm_path: np.ndarray  # [B]
+    window: np.ndarray  # [1, W] point offsets of the obstacle search
+    last_point: np.ndarray  # [B, 1] last point index of each IDM path
+    lane: np.ndarray  # [B, O] metres, half the two widths + 0.3
+    half_lengths: np.ndarray  # [B, O] metres, half the two lengths
+    not_self: np.ndarray  # [B, O] bool
+    idm_params: np.ndarray  # [5, B] desired speed, headway, min gap, max accel, comfort decel
+
+    @classmethod
+    def build(cls, world: World) -> _Population:
+        others = world.active_slots()
+        kind_o = world.kind[others]
+        is_idm_o = kind_o == _IDM
+        at = np.flatnonzero(is_idm_o)
+        i = others[at]
+        path_o = world.path[others]
+        length_o, width_o = world.length[others], world.width[others]
+        stride = 8
+        win = int(world.config.lookahead / (stride * DS)) + 1
+        idm_path = path_o[at]
+        zone = world.conflicts[path_o[:, None], path_o[None, :]]
+        tables = pair_tables(world.conflicts, path_o, np.ones(len(others), dtype=bool),
+                             world.idm[others, 3], zone=zone)
+        return cls(
+            others=others, idm=i, at=at, rows=np.arange(len(i))[:, None], path_o=path_o,
+            length_o=length_o, all_o=np.ones(len(others), dtype=bool), is_idm_o=is_idm_o,
+            tables=tables, idm_path=idm_path, window=stride * np.arange(win)[None, :],
+            last_point=world.paths.num_points[idm_path][:, None] - 1,
+            lane=0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
+            half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
+            not_self=others[None, :] != i[:, None],
+            idm_params=np.ascontiguousarray(world.idm[i].T))
+
+
 class World:
     """Vehicles on a set of paths.
 
@@ -135,7 +183,8 @@ class World:
         self.action = np.zeros((v, 2))
         self.waited = np.zeros(v)  # seconds stood still
         self.blocked_at = np.full(v, np.inf)  # last step's gap to the vehicle ahead (IDM)
-        self._zone: np.ndarray | None = None  # conflict zones between the active slots' paths
+        self._active: np.ndarray | None = None  # cached active_slots()
+        self._pop: _Population | None = None  # cached tables of the active vehicles
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
         self.next_track_id = 1
         self.frame = 0
@@ -189,7 +238,7 @@ class World:
         self.action[slots] = 0.0
         self.waited[slots] = 0.0
         self.blocked_at[slots] = np.inf
-        self._zone = None
+        self._active = self._pop = None
         idm = idm or IDMParams()  # defaults also for agents: their max_accel enters priorities
         params = np.broadcast_arrays(idm.desired_speed, idm.time_headway, idm.min_gap,
                                      idm.max_accel, idm.comfort_decel, np.zeros(n))[:5]
@@ -200,9 +249,11 @@ class World:
 
     def remove(self, slots: np.ndarray) -> None:
         """Free slots (``[N]`` int)."""
+        if not len(slots):
+            return  # nobody left: the cached tables stay valid
         self.active[slots] = False
         self.track_id[slots] = -1
-        self._zone = None
+        self._active = self._pop = None
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance in metres from each point (``[N, 2]``) to the nearest active vehicle centre
@@ -213,8 +264,21 @@ class World:
         return np.linalg.norm(points[:, None, :] - pos[None], axis=-1).min(axis=1)
 
     # ------------------------------------------------------------------ dynamics
-    def _idm_accel(self, idm_slots: np.ndarray) -> np.ndarray:
-        """IDM accelerations of the given slots from the current state, ``[B]`` m/s².
+    def active_slots(self) -> np.ndarray:
+        """``[O]`` int, the active slots in increasing order (cached until vehicles come or go;
+        do not modify)."""
+        if self._active is None:
+            self._active = np.flatnonzero(self.active)
+        return self._active
+
+    def _population(self) -> _Population:
+        """The per-population tables (rebuilt after :meth:`add` or :meth:`remove`)."""
+        if self._pop is None:
+            self._pop = _Population.build(self)
+        return self._pop
+
+    def _idm_accel(self, pop: _Population) -> np.ndarray:
+        """IDM accelerations of the IDM slots ``pop.idm`` from the current state, ``[B]`` m/s².
 
         The obstacle ahead is the nearest active vehicle whose centre lies within half the two
         widths (+0.3 m) of the path ahead (sampled every ``8 * DS`` metres, then refined by
@@ -225,52 +289,46 @@ class World:
         stops for whatever is in its path.
         """
         paths, cfg = self.paths, self.config
-        i = idm_slots
-        p = self.path[i]
+        i, p, others, at = pop.idm, pop.idm_path, pop.others, pop.at
         # giving way, over the active slots only (compact arrays, ``O`` of them)
-        others = np.flatnonzero(self.active)
-        at = np.searchsorted(others, i)  # where the IDM slots sit among them
-        if self._zone is None:  # vehicles came or went since the last step
-            po = self.path[others]
-            self._zone = self.conflicts[po[:, None], po[None, :]]
-        yields = (self.kind[others] == _IDM) & (self.waited[others] < cfg.patience)
+        waited_o = self.waited[others]
+        s_o, speed_o = self.s[others], self.speed[others]
         ygap, fgap, fspeed, gives_way = yield_gaps(
-            self.conflicts, self.path[others], self.s[others], self.speed[others],
-            self.length[others], np.ones(len(others), dtype=bool), yields, self.waited[others],
-            self.idm[others, 3], self.blocked_at[others], zone=self._zone)
-        stride = 8
-        win = int(cfg.lookahead / (stride * DS)) + 1
-        k0 = paths.index(p, self.s[i])
-        idx = np.minimum(k0[:, None] + stride * np.arange(win)[None, :],
-                         paths.num_points[p][:, None] - 1)  # [B, W]
+            self.conflicts, pop.path_o, s_o, speed_o, pop.length_o, pop.all_o,
+            pop.is_idm_o & (waited_o < cfg.patience), waited_o, blocked_at=self.blocked_at[others],
+            tables=pop.tables)
+        s_i = s_o[at]
+        k0 = paths.index(p, s_i)
+        idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
         ahead_pts = paths.points[p[:, None], idx]  # [B, W, 2]
         opos = self.position[others]
         # nearest sample of each path to each vehicle: argmin over W of |a - o|^2, i.e. of
         # |a|^2 - 2 a.o (|o|^2 is the same for every sample); one matrix product
         flat = ahead_pts.reshape(-1, 2)
-        d2 = ((flat * flat).sum(1)[:, None] - 2.0 * (flat @ opos.T)).reshape(len(i), win, -1)
+        d2 = (paths.square_norm[p[:, None], idx].reshape(-1, 1)
+              - 2.0 * (flat @ opos.T)).reshape(len(i), pop.window.shape[1], -1)
         k = np.argmin(d2, axis=1)  # [B, O] nearest sample
-        rows = np.arange(len(i))[:, None]
+        rows = pop.rows
         kidx = idx[rows, k]  # [B, O] path point index
         hd = paths.heading[p[:, None], kidx]
         dk = opos[None] - ahead_pts[rows, k]  # [B, O, 2] from that sample to the vehicle
         c, s = np.cos(hd), np.sin(hd)
-        along = (kidx - k0[:, None]) * DS + c * dk[..., 0] + s * dk[..., 1]
-        lateral = np.abs(c * dk[..., 1] - s * dk[..., 0])
-        rel = opos[None] - self.position[i][:, None]
-        fwd_c, fwd_s = np.cos(self.heading[i])[:, None], np.sin(self.heading[i])[:, None]
-        in_front = (rel[..., 0] * fwd_c + rel[..., 1] * fwd_s) > 0.0
-        lane = 0.5 * (self.width[i][:, None] + self.width[others][None]) + 0.3
-        hit = (lateral < lane) & in_front & (others[None, :] != i[:, None])
+        dkx, dky = dk[..., 0], dk[..., 1]
+        along = (kidx - k0[:, None]) * DS + c * dkx + s * dky
+        lateral = np.abs(c * dky - s * dkx)
+        rel = opos[None] - opos[at][:, None]
+        hdg_i = self.heading[i]
+        in_front = (rel[..., 0] * np.cos(hdg_i)[:, None] + rel[..., 1] * np.sin(hdg_i)[:, None]
+                    ) > 0.0
+        hit = (lateral < pop.lane) & in_front & pop.not_self
         hit &= ~gives_way.T[at]  # others waiting for me are not in my way
-        gap = along - 0.5 * (self.length[i][:, None] + self.length[others][None])
-        gap = np.where(hit, gap, np.inf)
+        gap = np.where(hit, along - pop.half_lengths, np.inf)
         j = np.argmin(gap, axis=1)
-        r = np.arange(len(i))
+        r = pop.rows[:, 0]
         lead_gap = gap[r, j]
         self.blocked_at[i] = lead_gap
         lead_speed = np.maximum(
-            self.speed[others[j]] * np.cos(self.heading[others[j]] - hd[r, j]), 0.0)
+            speed_o[j] * np.cos(self.heading[others[j]] - hd[r, j]), 0.0)
         ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
         gap = np.where(use_follow, fgap, lead_gap)
@@ -278,11 +336,10 @@ class World:
         use_yield = ygap < gap
         gap = np.where(use_yield, ygap, gap)
         lead_speed = np.where(use_yield, 0.0, lead_speed)
-        desired = np.minimum(self.idm[i, 0], paths.curvature_speed[p, k0])
-        desired = np.maximum(desired, 1.0)
-        return idm_acceleration(self.speed[i], desired, gap, lead_speed,
-                                max_accel=self.idm[i, 3], comfort_decel=self.idm[i, 4],
-                                time_headway=self.idm[i, 1], min_gap=self.idm[i, 2])
+        desired = np.maximum(np.minimum(pop.idm_params[0], paths.curvature_speed[p, k0]), 1.0)
+        return idm_acceleration(speed_o[at], desired, gap, lead_speed,
+                                max_accel=pop.idm_params[3], comfort_decel=pop.idm_params[4],
+                                time_headway=pop.idm_params[1], min_gap=pop.idm_params[2])
 
     def step(self, controlled: np.ndarray, actions: np.ndarray,
              replay: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -301,8 +358,9 @@ class World:
         """
         cfg, paths = self.config, self.paths
         dt = cfg.dt
-        idm_slots = np.flatnonzero(self.active & (self.kind == _IDM))
-        accel = self._idm_accel(idm_slots) if len(idm_slots) else np.zeros(0)
+        pop = self._population()
+        idm_slots = pop.idm
+        accel = self._idm_accel(pop) if len(idm_slots) else np.zeros(0)
         progress = np.zeros(self.capacity)
 
         # controlled: bicycles
