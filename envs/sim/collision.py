@@ -25,12 +25,43 @@ def box_corners(position: np.ndarray, heading: np.ndarray, length: np.ndarray,
     return out
 
 
+def box_axes(heading: np.ndarray) -> np.ndarray:
+    """``[N, 2, 2]`` unit axes of ``N`` boxes (radians ``[N]``): row 0 along the heading, row 1
+    to its left."""
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([c, s, -s, c], -1).reshape(-1, 2, 2)
+
+
+def pair_overlaps(offset: np.ndarray, axes_a: np.ndarray, axes_b: np.ndarray,
+                  half_a: np.ndarray, half_b: np.ndarray) -> np.ndarray:
+    """Separating axis test of ``P`` pairs of boxes on the four edge normals, in closed form.
+
+    The boxes are apart when, on an axis ``u`` of either box, the centre offset projected on
+    ``u`` exceeds the two boxes' projected half extents (``|u . u_b| hl_b + |u . v_b| hw_b`` for
+    box ``b``); touching boxes overlap.
+
+    Args:
+        offset: ``[P, 2]`` metres, centre of box b minus centre of box a.
+        axes_a, axes_b: ``[P, 2, 2]`` from :func:`box_axes`.
+        half_a, half_b: ``[P, 2]`` metres, half length and half width.
+
+    Returns:
+        ``[P]`` bool.
+    """
+    rot = np.abs(axes_a @ axes_b.transpose(0, 2, 1))  # [P, 2, 2] |u_a,i . u_b,j|
+    off_a = np.abs(axes_a @ offset[:, :, None])[..., 0]  # [P, 2] offset on a's axes
+    off_b = np.abs(axes_b @ offset[:, :, None])[..., 0]
+    apart_a = off_a > half_a + (rot @ half_b[:, :, None])[..., 0]
+    apart_b = off_b > half_b + (rot.transpose(0, 2, 1) @ half_a[:, :, None])[..., 0]
+    return ~(apart_a | apart_b).any(-1)
+
+
 def box_overlaps(position: np.ndarray, heading: np.ndarray, length: np.ndarray,
                  width: np.ndarray, active: np.ndarray) -> np.ndarray:
     """Which pairs of boxes overlap.
 
-    Only pairs whose centres are closer than the sum of their half-diagonals are tested, each
-    on the four edge normals of the two boxes.
+    Only pairs whose centres are closer than the sum of their half-diagonals are tested
+    (:func:`pair_overlaps`).
 
     Args:
         position, heading, length, width: as in :func:`box_corners`, ``N`` boxes.
@@ -42,23 +73,15 @@ def box_overlaps(position: np.ndarray, heading: np.ndarray, length: np.ndarray,
     n = len(position)
     out = np.zeros((n, n), dtype=bool)
     reach = 0.5 * np.hypot(length, width)
-    diff = position[:, None] - position[None]
-    d2 = np.einsum("ijc,ijc->ij", diff, diff)
+    diff = position[None] - position[:, None]  # [N, N, 2] row box to column box
+    d2 = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]
     near = np.triu(d2 < (reach[:, None] + reach[None]) ** 2, 1) & active[:, None] & active[None]
     a, b = np.nonzero(near)
     if not len(a):
         return out
-    idx = np.concatenate([a, b])
-    corners = box_corners(position[idx], heading[idx], length[idx], width[idx])  # [2P, 4, 2]
-    c, s = np.cos(heading[idx]), np.sin(heading[idx])
-    axes = np.empty((len(idx), 2, 2))
-    axes[:, 0, 0], axes[:, 0, 1], axes[:, 1, 0], axes[:, 1, 1] = c, s, -s, c
-    p = len(a)
-    pair_axes = np.concatenate([axes[:p], axes[p:]], axis=1)  # [P, 4, 2]
-    pa = np.einsum("pac,pkc->pak", pair_axes, corners[:p])  # [P, 4 axes, 4 corners]
-    pb = np.einsum("pac,pkc->pak", pair_axes, corners[p:])
-    separated = ((pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))).any(-1)
-    hit = ~separated
+    axes = box_axes(heading)
+    half = 0.5 * np.stack([length, width], -1)
+    hit = pair_overlaps(diff[a, b], axes[a], axes[b], half[a], half[b])
     out[a[hit], b[hit]] = True
     out[b[hit], a[hit]] = True
     return out

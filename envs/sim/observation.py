@@ -117,9 +117,11 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     out[:, k0 : k0 + 2 * k] = _to_ego(pts.reshape(n, k, 2) - pos[:, None], cos, sin).reshape(n, -1)
 
     m = layout.num_neighbours
-    act = np.flatnonzero(world.active)  # the other vehicles, compact: [O]
-    rel = world.position[act][None, :, :] - pos[:, None, :]  # [C, O, 2]
-    dist = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2)
+    act = world.active_slots()  # the other vehicles, compact: [O]
+    diff, d2 = world.pairwise()
+    row = np.searchsorted(act, c)
+    rel = diff[row]  # [C, O, 2]
+    dist = np.sqrt(d2[row])
     ok = (dist < layout.radius) & (act[None, :] != c[:, None])
     dist = np.where(ok, dist, np.inf)
     near = np.argsort(dist, axis=1, kind="stable")[:, :m]  # [C, m'] into act
@@ -128,7 +130,7 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
         valid = np.concatenate([np.take_along_axis(ok, near, 1), np.zeros((n, pad), bool)], 1)
         near = np.concatenate([near, np.zeros((n, pad), dtype=np.int64)], 1)
     else:
-        valid = np.take_along_axis(ok, near, 1)
+        valid = ok[np.arange(n)[:, None], near]
     order = act[near]  # [C, m] slots
     rows = np.arange(n)[:, None]
     nrel = _to_ego(rel[rows, near], cos, sin)

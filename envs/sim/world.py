@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.sim.collision import box_overlaps
+from envs.sim.collision import box_axes, pair_overlaps
 from envs.sim.conflicts import PairTables, conflict_table, pair_tables, yield_gaps
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
@@ -122,6 +122,8 @@ class _Population:
     half_lengths: np.ndarray  # [B, O] metres, half the two lengths
     not_self: np.ndarray  # [B, O] bool
     idm_params: np.ndarray  # [5, B] desired speed, headway, min gap, max accel, comfort decel
+    half_o: np.ndarray  # [O, 2] metres, half length and half width
+    reach2: np.ndarray  # [O, O] m², squared sum of half diagonals above the diagonal, else -inf
 
     @classmethod
     def build(cls, world: World) -> _Population:
@@ -132,6 +134,7 @@ class _Population:
         i = others[at]
         path_o = world.path[others]
         length_o, width_o = world.length[others], world.width[others]
+        reach = 0.5 * np.hypot(length_o, width_o)
         stride = 8
         win = int(world.config.lookahead / (stride * DS)) + 1
         idm_path = path_o[at]
@@ -146,7 +149,10 @@ class _Population:
             lane=0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
             not_self=others[None, :] != i[:, None],
-            idm_params=np.ascontiguousarray(world.idm[i].T))
+            idm_params=np.ascontiguousarray(world.idm[i].T),
+            half_o=0.5 * np.stack([length_o, width_o], -1),
+            reach2=np.where(np.triu(np.ones((len(others),) * 2, dtype=bool), 1),
+                            (reach[:, None] + reach[None]) ** 2, -np.inf))
 
 
 class World:
@@ -185,6 +191,7 @@ class World:
         self.blocked_at = np.full(v, np.inf)  # last step's gap to the vehicle ahead (IDM)
         self._active: np.ndarray | None = None  # cached active_slots()
         self._pop: _Population | None = None  # cached tables of the active vehicles
+        self._pairs: tuple[np.ndarray, np.ndarray] | None = None  # cached pairwise()
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
         self.next_track_id = 1
         self.frame = 0
@@ -238,7 +245,7 @@ class World:
         self.action[slots] = 0.0
         self.waited[slots] = 0.0
         self.blocked_at[slots] = np.inf
-        self._active = self._pop = None
+        self._active = self._pop = self._pairs = None
         idm = idm or IDMParams()  # defaults also for agents: their max_accel enters priorities
         params = np.broadcast_arrays(idm.desired_speed, idm.time_headway, idm.min_gap,
                                      idm.max_accel, idm.comfort_decel, np.zeros(n))[:5]
@@ -253,7 +260,7 @@ class World:
             return  # nobody left: the cached tables stay valid
         self.active[slots] = False
         self.track_id[slots] = -1
-        self._active = self._pop = None
+        self._active = self._pop = self._pairs = None
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance in metres from each point (``[N, 2]``) to the nearest active vehicle centre
@@ -270,6 +277,32 @@ class World:
         if self._active is None:
             self._active = np.flatnonzero(self.active)
         return self._active
+
+    def pairwise(self) -> tuple[np.ndarray, np.ndarray]:
+        """Offsets between the active vehicles now, over :meth:`active_slots` (``O``):
+        ``diff [O, O, 2]`` metres from the row vehicle to the column vehicle and ``d2 [O, O]``
+        their squared distances, m² (cached until a step or a vehicle comes or goes; do not
+        modify)."""
+        if self._pairs is None:
+            pos = self.position[self.active_slots()]
+            diff = pos[None] - pos[:, None]
+            self._pairs = (diff, diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
+        return self._pairs
+
+    def _collisions(self) -> np.ndarray:
+        """``[V]`` bool, active vehicles whose box overlaps another's (separating axes,
+        :func:`~envs.sim.collision.pair_overlaps`, on the pairs closer than their half
+        diagonals)."""
+        collided = np.zeros(self.capacity, dtype=bool)
+        pop = self._population()
+        diff, d2 = self.pairwise()
+        a, b = np.nonzero(d2 < pop.reach2)
+        if len(a):
+            axes = box_axes(self.heading[pop.others])
+            hit = pair_overlaps(diff[a, b], axes[a], axes[b], pop.half_o[a], pop.half_o[b])
+            collided[pop.others[a[hit]]] = True
+            collided[pop.others[b[hit]]] = True
+        return collided
 
     def _population(self) -> _Population:
         """The per-population tables (rebuilt after :meth:`add` or :meth:`remove`)."""
@@ -358,6 +391,7 @@ class World:
         """
         cfg, paths = self.config, self.paths
         dt = cfg.dt
+        self._pairs = None  # everyone moves
         pop = self._population()
         idm_slots = pop.idm
         accel = self._idm_accel(pop) if len(idm_slots) else np.zeros(0)
@@ -405,10 +439,7 @@ class World:
         if left.any():
             self.remove(np.flatnonzero(left))
 
-        act = np.flatnonzero(self.active)
-        collided = np.zeros(self.capacity, dtype=bool)
-        collided[act] = box_overlaps(self.position[act], self.heading[act], self.length[act],
-                                     self.width[act], np.ones(len(act), dtype=bool)).any(axis=1)
+        collided = self._collisions()
         is_c = np.zeros(self.capacity, dtype=bool)
         is_c[c] = True
         offroad = np.zeros(self.capacity, dtype=bool)

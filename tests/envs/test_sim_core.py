@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from envs.lanegraph import LaneGraph, Lanelet
-from envs.sim.collision import box_overlaps
+from envs.sim.collision import box_corners, box_overlaps
 from envs.sim.conflicts import conflict_table
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
@@ -202,3 +204,30 @@ def test_idm_vehicles_zip_at_a_merge_without_colliding() -> None:
     assert gaps and min(gaps) > 1.5
     # the main-road car fell in behind the ramp car, which was nearer the merge
     assert world.s[0] < world.s[1] or not world.active.all()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-6, 6), st.floats(-6, 6), st.floats(-np.pi, np.pi),
+                          st.floats(1, 8), st.floats(0.5, 3)), min_size=2, max_size=6))
+def test_box_overlaps_match_corner_projections(boxes: list) -> None:
+    # the closed-form separating axis test against projecting all corners on the 4 edge
+    # normals (boxes apart when one's corners all lie beyond the other's on some axis)
+    b = np.array(boxes)
+    pos, hdg, length, width = b[:, :2], b[:, 2], b[:, 3], b[:, 4]
+    out = box_overlaps(pos, hdg, length, width, np.ones(len(b), dtype=bool))
+    corners = box_corners(pos, hdg, length, width)
+    for i in range(len(b)):
+        for j in range(len(b)):
+            if i == j:
+                continue
+            axes = [(np.cos(h), np.sin(h)) for h in (hdg[i], hdg[j])]
+            axes += [(-y, x) for x, y in axes]
+            apart = False
+            for ax in np.array(axes):
+                pi, pj = corners[i] @ ax, corners[j] @ ax
+                margin = max(pj.min() - pi.max(), pi.min() - pj.max())
+                if abs(margin) < 1e-9:  # touching within rounding: either answer is right
+                    apart = bool(out[i, j])
+                    break
+                apart |= margin > 0
+            assert out[i, j] == (not apart)
