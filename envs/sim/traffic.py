@@ -9,6 +9,7 @@ parameters drawn from the configured ranges (so speeds, gaps and turns vary).
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ import numpy as np
 from envs.lanegraph import LaneGraph
 from envs.sim.conflicts import conflict_table
 from envs.sim.drivable import DrivableArea
-from envs.sim.paths import PathSet, path_set_from_graph
+from envs.sim.paths import DS, PathSet, path_set_from_graph
 from envs.sim.world import IDMParams, Kind, World, WorldConfig
 
 
@@ -78,6 +79,16 @@ def procedural_map_data(kind: str, params: tuple[tuple[str, float], ...] = ()) -
     return map_data(procedural_lane_graph(kind, **dict(params)))
 
 
+def _point(paths: PathSet, r: int, s: float) -> np.ndarray:
+    """``[2]`` the point at ``s`` metres along path ``r``, as :meth:`PathSet.interpolate`
+    computes it (scalar arithmetic: a placement try costs a few microseconds)."""
+    s = min(max(s, 0.0), float(paths.length[r]))
+    i0 = min(max(int(s * (1.0 / DS)), 0), max(int(paths.num_points[r]) - 2, 0))
+    frac = (s - i0 * DS) * (1.0 / DS)
+    (x0, y0), (x1, y1) = paths.points[r, i0].tolist(), paths.points[r, i0 + 1].tolist()
+    return np.array([x0 + (x1 - x0) * frac, y0 + (y1 - y0) * frac])
+
+
 class RouteTraffic:
     """Scenario: controlled agents and IDM traffic on a map's routes.
 
@@ -116,16 +127,19 @@ class RouteTraffic:
                s_range: tuple[float, float] | None, tries: int = 30) -> np.ndarray:
         """Place up to ``count`` vehicles one by one where they are clear of the others."""
         paths, t = self.data.paths, self.traffic
+        lengths = paths.length.tolist()
+        occupied = world.position[world.active_slots()]  # [O, 2], renewed after each add
         slots = []
         for _ in range(count * tries):
             if len(slots) == count:
                 break
             r = int(rng.integers(paths.num_paths))
-            hi = paths.length[r] - 10.0 if s_range is None else min(s_range[1], paths.length[r])
+            hi = lengths[r] - 10.0 if s_range is None else min(s_range[1], lengths[r])
             s = float(rng.uniform(0.0 if s_range is None else s_range[0], max(hi, 0.0)))
-            point, _ = paths.interpolate(np.array([r]), np.array([s]))
-            if world.clearance(point)[0] < t.spawn_clearance:
-                continue
+            if len(occupied):
+                d = occupied - _point(paths, r, s)
+                if math.sqrt(float((d * d).sum(1).min())) < t.spawn_clearance:
+                    continue
             length, width = self._sizes(rng, 1)
             if kind == Kind.CONTROLLED:
                 speed, idm = rng.uniform(*t.agent_speed, 1), None
@@ -134,6 +148,7 @@ class RouteTraffic:
                 speed = 0.7 * np.asarray(idm.desired_speed)
             slots.append(int(world.add(kind, np.array([r]), np.array([s]), speed, length, width,
                                        idm=idm)[0]))
+            occupied = world.position[world.active_slots()]
         return np.array(slots, dtype=np.int64)
 
     def reset(self, rng: np.random.Generator) -> tuple[World, np.ndarray]:

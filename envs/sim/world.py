@@ -265,10 +265,11 @@ class World:
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance in metres from each point (``[N, 2]``) to the nearest active vehicle centre
         (inf when there is none)."""
-        if not self.active.any():
+        pos = self.position[self.active_slots()]
+        if not len(pos):
             return np.full(len(points), np.inf)
-        pos = self.position[self.active]
-        return np.linalg.norm(points[:, None, :] - pos[None], axis=-1).min(axis=1)
+        diff = points[:, None, :] - pos[None]
+        return np.sqrt((diff * diff).sum(-1).min(axis=1))
 
     # ------------------------------------------------------------------ dynamics
     def active_slots(self) -> np.ndarray:
