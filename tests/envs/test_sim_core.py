@@ -227,7 +227,14 @@ def test_box_overlaps_match_corner_projections(boxes: list) -> None:
                 pi, pj = corners[i] @ ax, corners[j] @ ax
                 margin = max(pj.min() - pi.max(), pi.min() - pj.max())
                 if abs(margin) < 1e-9:  # touching within rounding: either answer is right
-                    apart = bool(out[i, j])
+                    apart = not out[i, j]
                     break
                 apart |= margin > 0
             assert out[i, j] == (not apart)
+
+
+def test_touching_boxes_overlap() -> None:
+    # unit squares sharing the edge y = 0.5 touch (overlap); 1 mm further apart they do not
+    pos = np.array([[0.0, 0.0], [0.0, 1.0], [3.0, 0.0], [3.0, 1.001]])
+    out = box_overlaps(pos, np.zeros(4), np.ones(4), np.ones(4), np.ones(4, dtype=bool))
+    assert out[0, 1] and not out[2, 3]
