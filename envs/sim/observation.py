@@ -114,7 +114,6 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     s_pts = s[:, None] + layout.lane_spacing * np.arange(1, k + 1)[None, :]
     pts, _ = paths.interpolate(np.repeat(p, k), s_pts.ravel())
     k0 = len(EGO_FIELDS)
-    out[:, k0 : k0 + 2 * k] = _to_ego(pts.reshape(n, k, 2) - pos[:, None], cos, sin).reshape(n, -1)
 
     m = layout.num_neighbours
     act = world.active_slots()  # the other vehicles, compact: [O]
@@ -133,8 +132,11 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
         valid = ok[np.arange(n)[:, None], near]
     order = act[near]  # [C, m] slots
     rows = np.arange(n)[:, None]
-    nrel = _to_ego(rel[rows, near], cos, sin)
-    nvel = _to_ego(world.velocity[order], cos, sin)
+    # lane points, neighbour offsets and velocities turned into the ego frame at once
+    ego = _to_ego(np.concatenate([pts.reshape(n, k, 2) - pos[:, None], rel[rows, near],
+                                  world.velocity[order]], axis=1), cos, sin)  # [C, K + 2m, 2]
+    out[:, k0 : k0 + 2 * k] = ego[:, :k].reshape(n, -1)
+    nrel, nvel = ego[:, k : k + m], ego[:, k + m :]
     dh = world.heading[order] - hdg[:, None]
     nb = np.empty((n, m, len(NEIGHBOUR_FIELDS)))
     nb[..., 0] = 1.0

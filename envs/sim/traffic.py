@@ -89,6 +89,9 @@ def _point(paths: PathSet, r: int, s: float) -> np.ndarray:
     return np.array([x0 + (x1 - x0) * frac, y0 + (y1 - y0) * frac])
 
 
+_IDM = int(Kind.IDM)  # plain int: comparing arrays with an IntEnum member is slow
+
+
 class RouteTraffic:
     """Scenario: controlled agents and IDM traffic on a map's routes.
 
@@ -107,6 +110,8 @@ class RouteTraffic:
         self.num_agents = num_agents
         self.traffic = traffic
         self.world_config = world
+        # [G, 2] first point of each group of routes with the same start (the spawn points)
+        self._start_points = data.paths.points[[g[0] for g in data.starts], 0]
 
     def _empty_world(self) -> World:
         d = self.data
@@ -162,14 +167,13 @@ class RouteTraffic:
 
     def maintain(self, world: World, rng: np.random.Generator) -> None:
         """Spawn background vehicles at free route starts, up to the configured number."""
-        t, paths = self.traffic, self.data.paths
-        deficit = t.background_vehicles - int(np.sum(world.active & (world.kind == Kind.IDM)))
+        t = self.traffic
+        deficit = t.background_vehicles - int(np.count_nonzero(world.active
+                                                               & (world.kind == _IDM)))
         if deficit <= 0:
             return
         groups = self.data.starts
-        first = np.array([g[0] for g in groups])
-        points = paths.points[first, 0]
-        free = np.flatnonzero(world.clearance(points) >= t.spawn_clearance)
+        free = np.flatnonzero(world.clearance(self._start_points) >= t.spawn_clearance)
         if not len(free):
             return
         chosen = rng.permutation(free)[:deficit]
