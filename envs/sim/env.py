@@ -168,7 +168,7 @@ class DrivingEnv(ParallelEnv):
         act = self._actions(actions)
         world, cfg = self.world, self.config
         slots = np.array([self._slot[a] for a in self.agents], dtype=np.int64)
-        previous = world.action[slots].copy()
+        previous = world.action[slots]  # a copy (fancy indexing)
         ev = world.step(slots, act, self.scenario.replay(world))
         self.num_steps += 1
         col, off, goal = ev.collided[slots], ev.offroad[slots], ev.goal[slots]
@@ -185,8 +185,10 @@ class DrivingEnv(ParallelEnv):
         infos = {a: {"collision": bool(col[i]), "offroad": bool(off[i]), "goal": bool(goal[i]),
                      "track_id": self._track[a]} for i, a in enumerate(agents)}
         gone = slots[term] if not trunc else slots
-        crashed = np.flatnonzero(ev.collided & world.active & (world.kind == int(Kind.IDM)))
-        world.remove(np.concatenate([gone, crashed]))
+        if ev.collided.any():  # background vehicles that crashed leave too
+            gone = np.concatenate([gone, np.flatnonzero(ev.collided & world.active
+                                                        & (world.kind == int(Kind.IDM)))])
+        world.remove(gone)
         self.agents = [] if trunc else [a for i, a in enumerate(agents) if not term[i]]
         self.scenario.maintain(world, self._rng)
         self.history.record(world)

@@ -54,6 +54,7 @@ class PathSet:
         curvature_speed: ``[R, P]`` m/s, the speed that keeps lateral acceleration under the
             limit given to :meth:`from_polylines` over the next ``lookahead`` metres.
         square_norm: ``[R, P]`` m², squared distance of each point from the origin.
+        segment: ``[R, P, 2]`` metres, point ``k + 1`` minus point ``k`` (zero at the last).
         num_points: ``[R]`` int, real points per path.
         length: ``[R]`` metres, ``(num_points - 1) * DS``.
         lanelets: per path the lanelet ids it was built from (empty for logged paths).
@@ -63,6 +64,7 @@ class PathSet:
     heading: np.ndarray
     curvature_speed: np.ndarray
     square_norm: np.ndarray
+    segment: np.ndarray
     num_points: np.ndarray
     length: np.ndarray
     lanelets: tuple[tuple[int, ...], ...]
@@ -103,6 +105,8 @@ class PathSet:
             heading=heading,
             curvature_speed=curvature_speed,
             square_norm=(points * points).sum(-1),
+            segment=np.concatenate([points[:, 1:] - points[:, :-1],
+                                    np.zeros((len(dense), 1, 2))], axis=1),
             num_points=num,
             length=(num - 1) * DS,
             lanelets=tuple(lanelets) if lanelets is not None else tuple(() for _ in dense),
@@ -146,7 +150,7 @@ class PathSet:
         idx = np.minimum(np.maximum(centre[:, None] + offsets[None, :], 0), last[:, None])  # [N, W]
         rows = path[:, None]
         p0 = self.points[rows, idx]
-        seg = self.points[rows, idx + 1] - p0
+        seg = self.segment[rows, idx]
         rel = position[:, None, :] - p0
         dot = rel[..., 0] * seg[..., 0] + rel[..., 1] * seg[..., 1]
         t = np.minimum(np.maximum(dot * (1.0 / (DS * DS)), 0.0), 1.0)
