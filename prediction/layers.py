@@ -10,9 +10,11 @@ same as projecting the concatenation ``[node, edge]`` but never builds per-edge 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 from torch import nn
+from torch.nn import functional
 
 _MASKED = -1e9
 """Score given to masked keys; its softmax weight is exactly 0 in float32."""
@@ -129,11 +131,28 @@ class AttentionBlock(nn.Module):
         key, value = self.to_kv(norm(src)).chunk(2, dim=-1)
         return self._heads(key), self._heads(value)
 
+    def query(self, x: torch.Tensor) -> torch.Tensor:
+        """Scaled queries ``[..., H, d]`` of ``x`` ``[..., D]``."""
+        return self._heads(self.to_q(self.norm_query(x))) * (1.0 / math.sqrt(self.head_dim))
+
+    def query_source(
+        self, x: torch.Tensor
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """Self-attention: :meth:`query` and :meth:`source` of the same ``x`` ``[..., D]`` with one
+        normalisation and one matmul (the weights of ``to_q`` and ``to_kv`` stacked)."""
+        scale = 1.0 / math.sqrt(self.head_dim)
+        weight = torch.cat([self.to_q.weight * scale, self.to_kv.weight])  # [3D, D]
+        bias = torch.cat(
+            [self.to_q.bias * scale, self.to_q.bias.new_zeros(2 * self.to_q.bias.shape[0])]
+        )
+        q, key, value = self._heads(functional.linear(self.norm_query(x), weight, bias)).chunk(
+            3, dim=-2
+        )
+        return q, (key, value)
+
     def edge(self, edges: SparseEdges) -> tuple[torch.Tensor, torch.Tensor]:
         """Dense key and value terms ``([*mask, H, d], [*mask, H, d])`` of sparse edges."""
-        rows = self._heads(self.to_kv_edge(self.norm_edge(edges.values)))  # [E, 2H, d]
-        key, value = edges.dense(rows).chunk(2, dim=-2)
-        return key, value
+        return edge_terms([self], edges)[0]
 
     def forward(
         self,
@@ -146,6 +165,7 @@ class AttentionBlock(nn.Module):
         source_pattern: str,
         edge_pattern: str = "",
         mask_pattern: str = "",
+        q: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Updated queries, same shape as ``x`` ``[*query, D]``.
 
@@ -154,10 +174,12 @@ class AttentionBlock(nn.Module):
             source: keys and values of :meth:`source`.
             edge: key and value terms of :meth:`edge` (None for a block without edges).
             mask: bool, True where a query attends a source; None: every pair attends.
+            q: :meth:`query` of ``x`` when already computed (``[*query, H, d]``, or any shape
+                that broadcasts to it).
         """
         qp, sp, ep = query_pattern, source_pattern, edge_pattern
         scores_pattern = qp + "hs"
-        q = self._heads(self.to_q(self.norm_query(x))) * (1.0 / math.sqrt(self.head_dim))
+        q = self.query(x) if q is None else q
         key, value = source
         scores = torch.einsum(f"{qp}hd,{sp}hd->{scores_pattern}", q, key)
         if edge is not None:
@@ -195,3 +217,28 @@ class SparseEdges:
         """``[*mask.shape, *rows.shape[1:]]``: ``rows`` ``[E, ...]`` at the edges, 0 elsewhere."""
         out = rows.new_zeros((*self.mask.shape, *rows.shape[1:]))
         return out.index_put(self.index, rows)
+
+
+def edge_terms(
+    blocks: Sequence[AttentionBlock], edges: SparseEdges
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Edge key and value terms of several blocks on the same edges, dense
+    ``[(key [*mask, H, d], value [*mask, H, d]) per block]``.
+
+    One normalisation, one matmul and one scatter for all blocks: each block's edge norm affine
+    is folded into its projection, ``W (g * n + b) = (W diag g) n + W b``.
+    """
+    first = blocks[0].norm_edge
+    normed = functional.layer_norm(edges.values, first.normalized_shape, eps=first.eps)
+    weight = torch.cat([b.to_kv_edge.weight * b.norm_edge.weight for b in blocks])  # [2DG, D]
+    bias = torch.cat([b.to_kv_edge.weight @ b.norm_edge.bias for b in blocks])
+    heads = blocks[0].num_heads
+    rows = functional.linear(normed, weight, bias).unflatten(-1, (-1, blocks[0].head_dim))
+    dense = edges.dense(rows)  # [*mask, 2 H G, d]
+    return [
+        (
+            dense[..., 2 * i * heads : (2 * i + 1) * heads, :],
+            dense[..., (2 * i + 1) * heads : (2 * i + 2) * heads, :],
+        )
+        for i in range(len(blocks))
+    ]

@@ -29,7 +29,7 @@ from envs.scene import DT
 from prediction.config import HPNetConfig
 from prediction.encoders import AgentEncoder, LaneEncoder
 from prediction.geometry import EDGE_FEATURES, TEMPORAL_EDGE_FEATURES, edge_features, rotate
-from prediction.layers import MLP, AttentionBlock, SparseEdges
+from prediction.layers import MLP, AttentionBlock, SparseEdges, edge_terms
 
 
 class SourceMemory(Protocol):
@@ -81,6 +81,27 @@ class SceneContext:
     heading: torch.Tensor
 
 
+EdgeTerm = tuple[torch.Tensor, torch.Tensor]
+"""Dense edge key and value terms ``([*edge, H, d], [*edge, H, d])`` of one attention block."""
+
+
+@dataclass
+class StageEdges:
+    """The edge terms of one stage's blocks (:func:`prediction.layers.edge_terms`).
+
+    Attributes:
+        spatial: lane → agent ``[B, T, N, M, H, d]`` pair.
+        temporal: own history ``[B, T, N, S, H, d]`` pair.
+        agent: per TFA layer, agent → agent ``[B, T, N, N, H, d]`` (None without the block).
+        history: per TFA layer, own predictions ``[B, T, N, S, H, d]`` (None without it).
+    """
+
+    spatial: EdgeTerm
+    temporal: EdgeTerm
+    agent: list[EdgeTerm | None]
+    history: list[EdgeTerm | None]
+
+
 _BTNK = {"query_pattern": "btnk", "edge_pattern": "btns", "mask_pattern": "btns"}
 
 
@@ -108,33 +129,35 @@ class TFALayer(nn.Module):
         )
 
     def forward(
-        self, x: torch.Tensor, context: SceneContext, memory: SourceMemory, name: str
+        self,
+        x: torch.Tensor,
+        context: SceneContext,
+        memory: SourceMemory,
+        name: str,
+        agent_edge: EdgeTerm | None,
+        history_edge: EdgeTerm | None,
     ) -> torch.Tensor:
-        """Prediction embeddings ``[B, T, N, K, D]`` -> the same shape."""
+        """Prediction embeddings ``[B, T, N, K, D]`` -> the same shape (edge terms of the
+        agent and Historical Prediction blocks from :class:`StageEdges`)."""
         if self.agent is not None:
-            block = self.agent
-            x = block(
-                x,
-                block.source(x),
-                block.edge(context.agent),
-                context.agent.mask,
-                source_pattern="btsk",
-                **_BTNK,
+            q, source = self.agent.query_source(x)
+            x = self.agent(
+                x, source, agent_edge, context.agent.mask, source_pattern="btsk", q=q, **_BTNK
             )
         if self.history is not None:
-            block = self.history
-            x = block(
+            q, source = self.history.query_source(x)
+            x = self.history(
                 x,
-                memory.extend(name, *block.source(x)),
-                block.edge(context.history),
+                memory.extend(name, *source),
+                history_edge,
                 context.history.mask,
                 source_pattern="bsnk",
+                q=q,
                 **_BTNK,
             )
         if self.mode is not None:
-            x = self.mode(
-                x, self.mode.source(x), None, None, query_pattern="btnk", source_pattern="btns"
-            )
+            q, source = self.mode.query_source(x)
+            x = self.mode(x, source, None, None, query_pattern="btnk", source_pattern="btns", q=q)
         return x
 
 
@@ -155,13 +178,18 @@ class Stage(nn.Module):
         self.decoder = MLP(config.hidden_dim, config.hidden_dim, out_dim)
 
     def forward(
-        self, query: torch.Tensor, context: SceneContext, memory: SourceMemory, name: str
+        self,
+        query: torch.Tensor,
+        context: SceneContext,
+        memory: SourceMemory,
+        name: str,
+        edges: StageEdges,
     ) -> torch.Tensor:
         """Mode queries ``[B, T, N, K, D]`` -> prediction embeddings, the same shape."""
         spatial = self.spatial(
             query,
             self.spatial.source(context.lane_embedding),
-            self.spatial.edge(context.spatial),
+            edges.spatial,
             context.spatial.mask,
             source_pattern="bs",
             **_BTNK,
@@ -169,14 +197,14 @@ class Stage(nn.Module):
         temporal = self.temporal(
             query,
             memory.extend(f"{name}.temporal", *self.temporal.source(context.agent_embedding)),
-            self.temporal.edge(context.temporal),
+            edges.temporal,
             context.temporal.mask,
             source_pattern="bsn",
             **_BTNK,
         )
         x = spatial + temporal
         for i, layer in enumerate(self.layers):
-            x = layer(x, context, memory, f"{name}.history{i}")
+            x = layer(x, context, memory, f"{name}.history{i}", edges.agent[i], edges.history[i])
         return x
 
 
@@ -314,6 +342,28 @@ class HPNet(nn.Module):
         )
 
     # ----------------------------------------------------------------------------- decoding
+    def edge_terms(self, context: SceneContext) -> tuple[StageEdges, StageEdges]:
+        """The edge terms of both stages' blocks, one matmul per edge kind
+        (:func:`prediction.layers.edge_terms`): (proposal stage, refinement stage)."""
+        stages = (self.proposal_stage, self.refine_stage)
+        spatial = edge_terms([stage.spatial for stage in stages], context.spatial)
+        temporal = edge_terms([stage.temporal for stage in stages], context.temporal)
+        layers = len(self.proposal_stage.layers)
+        per_layer: dict[str, list[EdgeTerm | None]] = {}
+        for kind, edges in (("agent", context.agent), ("history", context.history)):
+            blocks = [getattr(layer, kind) for stage in stages for layer in stage.layers]
+            present = [block for block in blocks if block is not None]
+            per_layer[kind] = edge_terms(present, edges) if present else [None] * len(blocks)
+        return tuple(
+            StageEdges(
+                spatial=spatial[i],
+                temporal=temporal[i],
+                agent=per_layer["agent"][i * layers : (i + 1) * layers],
+                history=per_layer["history"][i * layers : (i + 1) * layers],
+            )
+            for i in range(len(stages))
+        )
+
     def decode(self, context: SceneContext, memory: SourceMemory | None = None) -> TensorDict:
         """Both stages on a context; outputs per query step in the scene frame.
 
@@ -326,12 +376,13 @@ class HPNet(nn.Module):
         cfg = self.config
         valid = context.valid
         batch, steps, agents = valid.shape
+        proposal_edges, refine_edges = self.edge_terms(context)
         query = self.mode_queries.expand(batch, steps, agents, cfg.num_modes, cfg.hidden_dim)
-        embedding = self.proposal_stage(query, context, memory, "proposal")
+        embedding = self.proposal_stage(query, context, memory, "proposal", proposal_edges)
         proposal = self.proposal_stage.decoder(embedding).unflatten(-1, (cfg.future_steps, 2))
         fixed = proposal.detach()  # the refinement stage learns a correction of it
         query = self.proposal_encoder(fixed.flatten(-2))
-        embedding = self.refine_stage(query, context, memory, "refine")
+        embedding = self.refine_stage(query, context, memory, "refine", refine_edges)
         delta = self.refine_stage.decoder(embedding).unflatten(-1, (cfg.future_steps, 2))
         if cfg.output_mode == "joint":
             weight = valid.to(embedding.dtype)[..., None, None]  # [B, T, N, 1, 1]
