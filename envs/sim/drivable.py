@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,8 +55,16 @@ class DrivableArea:
     def contains(self, points: np.ndarray) -> np.ndarray:
         """Whether points (``[..., 2]`` metres) lie in the drivable area; outside the raster: no."""
         cell = np.floor((np.asarray(points) - self.origin) / self.resolution).astype(np.int64)
-        h, w = self.grid.shape
-        ok = (cell[..., 0] >= 0) & (cell[..., 0] < w) & (cell[..., 1] >= 0) & (cell[..., 1] < h)
-        out = np.zeros(ok.shape, dtype=bool)
-        out[ok] = self.grid[cell[..., 1][ok], cell[..., 0][ok]]
-        return out
+        # cells outside the raster land on the False border of the padded grid
+        cell = np.minimum(np.maximum(cell, -1), self._cell_max) + 1
+        return self._padded[cell[..., 1], cell[..., 0]]
+
+    @functools.cached_property
+    def _padded(self) -> np.ndarray:
+        """``[H + 2, W + 2]`` the grid with a border of False cells."""
+        return np.pad(self.grid, 1)
+
+    @functools.cached_property
+    def _cell_max(self) -> np.ndarray:
+        """``[2]`` (W, H): one past the last column and row."""
+        return np.array(self.grid.shape[::-1])

@@ -194,6 +194,7 @@ class World:
         self._pairs: tuple[np.ndarray, np.ndarray] | None = None  # cached pairwise()
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
         self.next_track_id = 1
+        self._action_high = np.array([self.config.max_accel, self.config.max_steer])
         self.frame = 0
 
     # ------------------------------------------------------------------ population
@@ -401,9 +402,7 @@ class World:
         # controlled: bicycles
         c = np.asarray(controlled, dtype=np.int64)
         if len(c):
-            act = np.empty((len(c), 2))
-            act[:, 0] = np.minimum(np.maximum(actions[:, 0], -cfg.max_accel), cfg.max_accel)
-            act[:, 1] = np.minimum(np.maximum(actions[:, 1], -cfg.max_steer), cfg.max_steer)
+            act = np.minimum(np.maximum(actions, -self._action_high), self._action_high)
             pos, hdg, spd = bicycle_step(self.position[c], self.heading[c], self.speed[c],
                                          act[:, 0], act[:, 1], self.length[c], dt, cfg.v_max)
             move = pos - self.position[c]
