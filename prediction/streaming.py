@@ -253,7 +253,7 @@ class StreamingHPNet:
         return torch.tensor(slots, dtype=torch.long)
 
     # ------------------------------------------------------------------------------ step
-    @torch.no_grad()
+    @torch.inference_mode()
     def step(self, frame: StreamFrame) -> StreamOutput:
         """Advance one frame and return the current joint forecast.
 
@@ -262,7 +262,8 @@ class StreamingHPNet:
         """
         if self._lane is None or self.origin is None:
             raise ValueError("StreamingHPNet.step: call set_map(...) first")
-        self.model.eval()
+        if self.model.training:  # eval() walks every module: only when needed
+            self.model.eval()
         count = len(frame.track_ids)
         position = _as_tensor(frame.position, torch.float64).reshape(-1, 2)
         current = {
