@@ -213,10 +213,18 @@ class SparseEdges:
         self.index = mask.nonzero(as_tuple=True)
         self.values = values
 
-    def dense(self, rows: torch.Tensor) -> torch.Tensor:
-        """``[*mask.shape, *rows.shape[1:]]``: ``rows`` ``[E, ...]`` at the edges, 0 elsewhere."""
-        out = rows.new_zeros((*self.mask.shape, *rows.shape[1:]))
-        return out.index_put(self.index, rows)
+    def dense(self, rows: torch.Tensor, *, leading: bool = False) -> torch.Tensor:
+        """``rows`` ``[E, ...]`` at the edges, 0 elsewhere: ``[*mask.shape, *rows.shape[1:]]``.
+
+        ``leading=True``: ``rows`` ``[G, E, ...]`` -> ``[G, *mask.shape, *rows.shape[2:]]``.
+        """
+        if not leading:
+            out = rows.new_zeros((*self.mask.shape, *rows.shape[1:]))
+            return out.index_put_(self.index, rows)
+        groups = rows.shape[0]
+        out = rows.new_zeros((groups, *self.mask.shape, *rows.shape[2:]))
+        group = torch.arange(groups, device=rows.device).unsqueeze(1)  # [G, 1]
+        return out.index_put_((group, *(i.unsqueeze(0) for i in self.index)), rows)
 
 
 def edge_terms(
@@ -232,13 +240,9 @@ def edge_terms(
     normed = functional.layer_norm(edges.values, first.normalized_shape, eps=first.eps)
     weight = torch.cat([b.to_kv_edge.weight * b.norm_edge.weight for b in blocks])  # [2DG, D]
     bias = torch.cat([b.to_kv_edge.weight @ b.norm_edge.bias for b in blocks])
-    heads = blocks[0].num_heads
-    rows = functional.linear(normed, weight, bias).unflatten(-1, (-1, blocks[0].head_dim))
-    dense = edges.dense(rows)  # [*mask, 2 H G, d]
-    return [
-        (
-            dense[..., 2 * i * heads : (2 * i + 1) * heads, :],
-            dense[..., (2 * i + 1) * heads : (2 * i + 2) * heads, :],
-        )
-        for i in range(len(blocks))
-    ]
+    heads, head_dim = blocks[0].num_heads, blocks[0].head_dim
+    rows = functional.linear(normed, weight, bias)  # [E, 2 G H d]
+    rows = rows.unflatten(-1, (2 * len(blocks), heads, head_dim)).transpose(0, 1)  # [2G, E, H, d]
+    dense = edges.dense(rows, leading=True)  # [2G, *mask, H, d]
+    terms = dense.unbind(0)  # contiguous per block; unbind's backward is a single stack
+    return [(terms[2 * i], terms[2 * i + 1]) for i in range(len(blocks))]
