@@ -238,3 +238,38 @@ def test_touching_boxes_overlap() -> None:
     pos = np.array([[0.0, 0.0], [0.0, 1.0], [3.0, 0.0], [3.0, 1.001]])
     out = box_overlaps(pos, np.zeros(4), np.ones(4), np.ones(4), np.ones(4, dtype=bool))
     assert out[0, 1] and not out[2, 3]
+
+
+def test_idm_sees_vehicles_added_and_removed_between_steps() -> None:
+    # the world caches per-population tables: a vehicle put in front of a cruising IDM car
+    # between two steps must make it brake at once, and removing it must free the road again
+    ps = PathSet.from_polylines([straight((0, 0), (400, 0))])
+    world = World(ps, 3)
+    car = world.add(Kind.IDM, np.array([0]), np.array([10.0]), np.array([10.0]),
+                    np.array([4.5]), np.array([1.8]), idm=IDMParams(desired_speed=10.0))
+    none = np.zeros(0, dtype=np.int64), np.zeros((0, 2))
+    world.step(*none)
+    free_accel = world.action[car[0], 0]
+    assert abs(free_accel) < 0.1  # at its desired speed on a free road
+    block = world.add(Kind.CONTROLLED, np.array([0]), np.array([world.s[car[0]] + 12.0]),
+                      np.array([0.0]), np.array([4.5]), np.array([1.8]))
+    world.step(block, np.zeros((1, 2)))
+    assert world.action[car[0], 0] < -5.0  # hard braking for the car standing 7.5 m ahead
+    world.remove(block)
+    world.step(*none)
+    assert world.action[car[0], 0] > 0.0  # free again: speeds back up
+
+
+def test_step_collisions_match_box_overlaps() -> None:
+    # the step's collision flags (cached half extents, shared pairwise offsets) equal the
+    # pairwise box test on the same boxes
+    rng = np.random.default_rng(6)  # 4 of the 10 boxes overlap another
+    ps = PathSet.from_polylines([straight((0, 0), (100, 0)), straight((50, -50), (50, 50))])
+    world = World(ps, 12)
+    slots = world.add(Kind.CONTROLLED, rng.integers(0, 2, 10), rng.uniform(0, 100, 10),
+                      np.zeros(10), rng.uniform(3, 6, 10), rng.uniform(1.5, 2.2, 10))
+    ev = world.step(slots, np.zeros((10, 2)))
+    expect = box_overlaps(world.position[slots], world.heading[slots], world.length[slots],
+                          world.width[slots], np.ones(10, dtype=bool)).any(1)
+    assert expect.sum() == 4
+    assert ev.collided[slots].tolist() == expect.tolist()
