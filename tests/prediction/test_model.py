@@ -197,3 +197,42 @@ def test_config_unknown_key_lists_valid_keys(tmp_path: Path) -> None:
         HPNetConfig(hidden_dim=30, num_heads=4)
     with pytest.raises(ValueError, match="output_mode"):
         HPNetConfig(output_mode="both")  # type: ignore[arg-type]
+
+
+def test_outputs_match_the_reference_computation(batch: TensorDict) -> None:
+    """Fixed seed, LayerNorm affines moved off their (1, 0) init so that every folded norm is
+    exercised: the values printed by the model before its computation was reorganised for
+    speed (commit 34cbdde), to 1e-5 m / 1e-6."""
+    config = HPNetConfig(hidden_dim=16, num_heads=2, num_tfa_layers=1, ff_multiplier=2, dropout=0.0)
+    torch.manual_seed(0)
+    model = HPNet(config).eval()
+    generator = torch.Generator().manual_seed(5)
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, torch.nn.LayerNorm):
+                module.weight.add_(0.5 * torch.randn(module.weight.shape, generator=generator))
+                module.bias.add_(0.5 * torch.randn(module.bias.shape, generator=generator))
+        out = model(batch)
+    logits = [-0.079546, -0.0800491, -0.0723006, -0.0764129, -0.0739648, -0.0738837]
+    trajectory = [
+        [5.36227, 29.20756],
+        [0.39867, -1.555],
+        [0.0, 0.0],
+        [3.60939, -3.92432],
+        [0.0, 0.0],
+        [-5.60514, -20.0557],
+        [0.0, 0.0],
+    ]
+    proposal = [
+        [-10.7733, 12.27947],
+        [14.86502, -22.9474],
+        [-6.02144, 6.15016],
+        [12.47125, -7.96363],
+    ]
+    torch.testing.assert_close(out["logits"][1, -1], torch.tensor(logits), atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        out["trajectory"][1, -1, 0, :, -1], torch.tensor(trajectory), atol=1e-5, rtol=0
+    )
+    torch.testing.assert_close(
+        out["proposal"][0, 4, 3, :4, 14], torch.tensor(proposal), atol=1e-5, rtol=0
+    )
