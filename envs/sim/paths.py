@@ -8,6 +8,7 @@ and interpolation are vectorised gathers over all vehicles at once.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +43,14 @@ def resample_polyline(points: np.ndarray, spacing: float = DS) -> np.ndarray:
                     axis=-1)
 
 
+@functools.lru_cache(maxsize=8)
+def _window(start: int, stop: int) -> np.ndarray:
+    """``[1, W]`` point offsets ``start .. stop - 1`` (cached; read-only)."""
+    out = np.arange(start, stop)[None, :]
+    out.flags.writeable = False
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class PathSet:
     """``R`` paths padded to ``P`` points.
@@ -56,6 +65,7 @@ class PathSet:
         square_norm: ``[R, P]`` m², squared distance of each point from the origin.
         segment: ``[R, P, 2]`` metres, point ``k + 1`` minus point ``k`` (zero at the last).
         num_points: ``[R]`` int, real points per path.
+        last_segment: ``[R]`` int, index of each path's last segment, ``max(num_points - 2, 0)``.
         length: ``[R]`` metres, ``(num_points - 1) * DS``.
         lanelets: per path the lanelet ids it was built from (empty for logged paths).
     """
@@ -66,6 +76,7 @@ class PathSet:
     square_norm: np.ndarray
     segment: np.ndarray
     num_points: np.ndarray
+    last_segment: np.ndarray
     length: np.ndarray
     lanelets: tuple[tuple[int, ...], ...]
 
@@ -108,6 +119,7 @@ class PathSet:
             segment=np.concatenate([points[:, 1:] - points[:, :-1],
                                     np.zeros((len(dense), 1, 2))], axis=1),
             num_points=num,
+            last_segment=np.maximum(num - 2, 0),
             length=(num - 1) * DS,
             lanelets=tuple(lanelets) if lanelets is not None else tuple(() for _ in dense),
         )
@@ -121,7 +133,7 @@ class PathSet:
         """Position ``[N, 2]`` and heading ``[N]`` at arc lengths ``s`` ``[N]`` (clipped to the
         path)."""
         s = np.minimum(np.maximum(s, 0.0), self.length[path])
-        last = np.maximum(self.num_points[path] - 2, 0)
+        last = self.last_segment[path]
         i0 = np.minimum(np.maximum((s * (1.0 / DS)).astype(np.int64), 0), last)
         frac = (s - i0 * DS) * (1.0 / DS)
         p0 = self.points[path, i0]
@@ -144,10 +156,10 @@ class PathSet:
             ``(s [N], lateral [N])``: arc length in metres and signed lateral offset in metres
             (positive to the left of the path).
         """
-        offsets = np.arange(-int(behind / DS), int(ahead / DS) + 1)
+        offsets = _window(-int(behind / DS), int(ahead / DS) + 1)
         centre = np.rint(s_guess / DS).astype(np.int64)
-        last = np.maximum(self.num_points[path] - 2, 0)
-        idx = np.minimum(np.maximum(centre[:, None] + offsets[None, :], 0), last[:, None])  # [N, W]
+        last = self.last_segment[path]
+        idx = np.minimum(np.maximum(centre[:, None] + offsets, 0), last[:, None])  # [N, W]
         rows = path[:, None]
         p0 = self.points[rows, idx]
         seg = self.segment[rows, idx]
