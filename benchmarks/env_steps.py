@@ -2,7 +2,7 @@
 
 ::
 
-    python benchmarks/envs.py [--seconds 10] [--agents 8] [--background 20]
+    python benchmarks/env_steps.py [--seconds 10] [--agents 8] [--background 20]
 
 For each procedural environment (and ``interaction_v0`` when ``$HPNET_INTERACTION_ROOT`` is
 set) it runs ``--agents`` controlled agents among ``--background`` background vehicles, driven
@@ -20,18 +20,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import sys
 import time
 import warnings
-from pathlib import Path
 
-# Run as a script, this file's folder comes first on sys.path and its name would hide the
-# ``envs`` package: drop the folder.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from envs.render import lane_keeping_policy  # noqa: E402
+from envs.render import lane_keeping_policy
 
 
 def bench_env(env, seconds: float, seed: int = 0) -> dict[str, float]:
