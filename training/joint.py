@@ -227,6 +227,9 @@ def shard(dataset: Dataset, dist: DistInfo) -> Dataset:
     """This rank's share of an evaluation set: every ``world_size``-th scene, no repeats."""
     if not dist.distributed:
         return dataset
+    if len(dataset) < dist.world_size:
+        raise ValueError(f"{len(dataset)} evaluation scenes cannot be shared by "
+                         f"{dist.world_size} processes; use fewer processes")
     return Subset(dataset, range(dist.rank, len(dataset), dist.world_size))
 
 
