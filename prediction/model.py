@@ -61,6 +61,8 @@ class SceneContext:
     Attributes:
         agent_embedding: ``[B, T, N, D]`` agent embeddings at the query steps.
         lane_embedding: ``[B, M, D]``.
+        lane_sources: per stage (proposal, refinement), the spatial attention's lane keys and
+            values ``[B, M, H, d]`` (:meth:`HPNet.lane_sources`).
         spatial: lane → agent edges ``[B, T, N, M]`` (lanes within R1).
         temporal: own-history edges ``[B, T, N, S]`` (within I1, valid sources).
         agent: agent → agent edges ``[B, T, N, N]`` (within R2, same step, no self edge).
@@ -72,6 +74,7 @@ class SceneContext:
 
     agent_embedding: torch.Tensor
     lane_embedding: torch.Tensor
+    lane_sources: tuple[EdgeTerm, EdgeTerm]
     spatial: SparseEdges
     temporal: SparseEdges
     agent: SparseEdges
@@ -86,16 +89,19 @@ EdgeTerm = tuple[torch.Tensor, torch.Tensor]
 
 
 @dataclass
-class StageEdges:
-    """The edge terms of one stage's blocks (:func:`prediction.layers.edge_terms`).
+class StageTerms:
+    """What one stage's blocks read besides the queries and the memory: the lanes' spatial
+    keys/values and the edge terms (:func:`prediction.layers.edge_terms`).
 
     Attributes:
+        lane: spatial attention's lane keys and values ``[B, M, H, d]`` pair.
         spatial: lane → agent ``[B, T, N, M, H, d]`` pair.
         temporal: own history ``[B, T, N, S, H, d]`` pair.
         agent: per TFA layer, agent → agent ``[B, T, N, N, H, d]`` (None without the block).
         history: per TFA layer, own predictions ``[B, T, N, S, H, d]`` (None without it).
     """
 
+    lane: EdgeTerm
     spatial: EdgeTerm
     temporal: EdgeTerm
     agent: list[EdgeTerm | None]
@@ -183,15 +189,21 @@ class Stage(nn.Module):
         context: SceneContext,
         memory: SourceMemory,
         name: str,
-        edges: StageEdges,
+        edges: StageTerms,
     ) -> torch.Tensor:
-        """Mode queries ``[B, T, N, K, D]`` -> prediction embeddings, the same shape."""
+        """Mode queries ``[B, T, N, K, D]``, or ``[K, D]`` shared by every (t, n) (then the
+        context attentions project K queries only) -> prediction embeddings ``[B, T, N, K, D]``.
+        """
+        batch, steps, agents = context.valid.shape
+        modes, heads = query.shape[-2], self.spatial.num_heads
+        shape = (batch, steps, agents, modes, heads, self.spatial.head_dim)
         spatial = self.spatial(
             query,
-            self.spatial.source(context.lane_embedding),
+            edges.lane,
             edges.spatial,
             context.spatial.mask,
             source_pattern="bs",
+            q=self.spatial.query(query).expand(shape),
             **_BTNK,
         )
         temporal = self.temporal(
@@ -200,6 +212,7 @@ class Stage(nn.Module):
             edges.temporal,
             context.temporal.mask,
             source_pattern="bsn",
+            q=self.temporal.query(query).expand(shape),
             **_BTNK,
         )
         x = spatial + temporal
@@ -261,6 +274,7 @@ class HPNet(nn.Module):
         num_queries: int,
         lane: TensorDict | dict[str, torch.Tensor],
         lane_embedding: torch.Tensor,
+        lane_sources: tuple[EdgeTerm, EdgeTerm] | None = None,
     ) -> SceneContext:
         """The :class:`SceneContext` of the last ``num_queries`` of ``S`` source steps.
 
@@ -273,6 +287,7 @@ class HPNet(nn.Module):
             num_queries: T, the query steps (the last T source steps).
             lane: ``position`` ``[B, M, 2]``, ``heading`` ``[B, M]``, ``mask`` ``[B, M]``.
             lane_embedding: ``[B, M, D]`` from :meth:`encode_lanes`.
+            lane_sources: :meth:`lane_sources` of ``lane_embedding`` when already computed.
         """
         cfg = self.config
         pos_s, head_s, valid_s = track["position"], track["heading"], track["valid"]
@@ -332,6 +347,9 @@ class HPNet(nn.Module):
         return SceneContext(
             agent_embedding=agent_embedding,
             lane_embedding=lane_embedding,
+            lane_sources=self.lane_sources(lane_embedding)
+            if lane_sources is None
+            else lane_sources,
             spatial=spatial,
             temporal=temporal,
             agent=agent,
@@ -342,8 +360,16 @@ class HPNet(nn.Module):
         )
 
     # ----------------------------------------------------------------------------- decoding
-    def edge_terms(self, context: SceneContext) -> tuple[StageEdges, StageEdges]:
-        """The edge terms of both stages' blocks, one matmul per edge kind
+    def lane_sources(self, lane_embedding: torch.Tensor) -> tuple[EdgeTerm, EdgeTerm]:
+        """Per stage (proposal, refinement), the spatial attention's keys and values
+        ``[B, M, H, d]`` of lane embeddings ``[B, M, D]`` (static for a map: a stream keeps them).
+        """
+        return self.proposal_stage.spatial.source(lane_embedding), self.refine_stage.spatial.source(
+            lane_embedding
+        )
+
+    def stage_terms(self, context: SceneContext) -> tuple[StageTerms, StageTerms]:
+        """Lane keys/values and edge terms of both stages' blocks, one matmul per edge kind
         (:func:`prediction.layers.edge_terms`): (proposal stage, refinement stage)."""
         stages = (self.proposal_stage, self.refine_stage)
         spatial = edge_terms([stage.spatial for stage in stages], context.spatial)
@@ -355,7 +381,8 @@ class HPNet(nn.Module):
             present = [block for block in blocks if block is not None]
             per_layer[kind] = edge_terms(present, edges) if present else [None] * len(blocks)
         return tuple(
-            StageEdges(
+            StageTerms(
+                lane=context.lane_sources[i],
                 spatial=spatial[i],
                 temporal=temporal[i],
                 agent=per_layer["agent"][i * layers : (i + 1) * layers],
@@ -375,14 +402,15 @@ class HPNet(nn.Module):
         memory = _NoMemory() if memory is None else memory
         cfg = self.config
         valid = context.valid
-        batch, steps, agents = valid.shape
-        proposal_edges, refine_edges = self.edge_terms(context)
-        query = self.mode_queries.expand(batch, steps, agents, cfg.num_modes, cfg.hidden_dim)
-        embedding = self.proposal_stage(query, context, memory, "proposal", proposal_edges)
+        batch = valid.shape[0]
+        proposal_terms, refine_terms = self.stage_terms(context)
+        embedding = self.proposal_stage(
+            self.mode_queries, context, memory, "proposal", proposal_terms
+        )
         proposal = self.proposal_stage.decoder(embedding).unflatten(-1, (cfg.future_steps, 2))
         fixed = proposal.detach()  # the refinement stage learns a correction of it
         query = self.proposal_encoder(fixed.flatten(-2))
-        embedding = self.refine_stage(query, context, memory, "refine", refine_edges)
+        embedding = self.refine_stage(query, context, memory, "refine", refine_terms)
         delta = self.refine_stage.decoder(embedding).unflatten(-1, (cfg.future_steps, 2))
         if cfg.output_mode == "joint":
             weight = valid.to(embedding.dtype)[..., None, None]  # [B, T, N, 1, 1]

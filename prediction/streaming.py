@@ -142,6 +142,7 @@ class StreamingHPNet:
         self.origin: np.ndarray | None = None
         self._lane: dict[str, torch.Tensor] | None = None
         self._lane_embedding: torch.Tensor | None = None
+        self._lane_sources: tuple | None = None
         self.reset()
 
     # ------------------------------------------------------------------------------ state
@@ -202,6 +203,7 @@ class StreamingHPNet:
         with torch.no_grad():
             self.model.eval()
             self._lane_embedding = self.model.encode_lanes(self._lane)
+            self._lane_sources = self.model.lane_sources(self._lane_embedding)
         self.reset()
 
     def cache_sizes(self) -> dict[str, tuple[int, ...]]:
@@ -303,7 +305,9 @@ class StreamingHPNet:
         }
         times = torch.arange(self.time - window, self.time + 1)
         memory = _RingMemory(self, rows, slots)
-        context = self.model.context(track, times, 1, self._lane, self._lane_embedding)
+        context = self.model.context(
+            track, times, 1, self._lane, self._lane_embedding, self._lane_sources
+        )
         out = self.model.decode(context, memory)
         self._store(current, memory.recorded, slots)
         self.time += 1
