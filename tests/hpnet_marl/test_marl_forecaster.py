@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -89,3 +91,17 @@ def test_from_checkpoint_round_trip_and_errors(tmp_path, tiny_model: HPNet) -> N
     torch.save({"model": tiny_model.state_dict(), "model_config": other}, tmp_path / "mix.pt")
     with pytest.raises(ValueError, match="weights do not fit"):
         HPNetForecaster.from_checkpoint(tmp_path / "mix.pt")
+
+
+def test_the_packaged_default_checkpoint_loads_and_forecasts() -> None:
+    from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT
+
+    assert DEFAULT_CHECKPOINT.stat().st_size < 5_000_000  # a few MB at most
+    forecaster = HPNetForecaster.default()
+    small = HPNetConfig.from_yaml(Path(__file__).resolve().parents[2] / "configs/model/small.yaml")
+    assert forecaster.model.config == small
+    assert not forecaster.model.training
+    scene = random_scene(np.random.default_rng(4), num_agents=5, num_frames=10)
+    got = forecaster.forecast_scene(scene)
+    assert got.trajectory.shape == (6, 5, 30, 2) and np.isfinite(got.trajectory).all()
+    assert got.probs.sum() == pytest.approx(1.0, abs=1e-5)
