@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from prediction.geometry import EDGE_FEATURES, edge_features, rotate, unit_or_zero
-from prediction.layers import MLP, AttentionBlock, SparseEdges
+from prediction.layers import MLP, AttentionBlock, SparseEdges, edge_terms
 
 AGENT_FEATURES = 5
 """Speed, velocity direction in the agent's frame (unit vector), length, width."""
@@ -142,11 +142,12 @@ class LaneEncoder(nn.Module):
             edge_mask,
             self.relation_mlp(features) + self.relation_embedding(relation[b, i, j]),
         )
-        for block in self.lane_attention:
+        terms = edge_terms(list(self.lane_attention), edges)  # every layer's, in one matmul
+        for block, term in zip(self.lane_attention, terms, strict=True):
             x = block(
                 x,
                 block.source(x),
-                block.edge(edges),
+                term,
                 edge_mask,
                 query_pattern="bm",
                 source_pattern="bs",

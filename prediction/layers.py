@@ -5,6 +5,7 @@ one implementation serves every attention of HPNet (spatial, temporal, agent, hi
 prediction, mode, lane). Keys and values are projected once per *node*; the edge term is
 projected once per *edge* and added inside the attention (``q·(k_node + k_edge)``), which is the
 same as projecting the concatenation ``[node, edge]`` but never builds per-edge node copies.
+:func:`edge_terms` projects the edges of every block that reads the same edge set at once.
 """
 
 from __future__ import annotations
@@ -150,10 +151,6 @@ class AttentionBlock(nn.Module):
         )
         return q, (key, value)
 
-    def edge(self, edges: SparseEdges) -> tuple[torch.Tensor, torch.Tensor]:
-        """Dense key and value terms ``([*mask, H, d], [*mask, H, d])`` of sparse edges."""
-        return edge_terms([self], edges)[0]
-
     def forward(
         self,
         x: torch.Tensor,
@@ -172,7 +169,7 @@ class AttentionBlock(nn.Module):
         Args:
             x: queries.
             source: keys and values of :meth:`source`.
-            edge: key and value terms of :meth:`edge` (None for a block without edges).
+            edge: key and value terms of :func:`edge_terms` (None for a block without edges).
             mask: bool, True where a query attends a source; None: every pair attends.
             q: :meth:`query` of ``x`` when already computed (``[*query, H, d]``, or any shape
                 that broadcasts to it).
@@ -213,16 +210,16 @@ class SparseEdges:
         self.index = mask.nonzero(as_tuple=True)
         self.values = values
 
-    def dense(self, rows: torch.Tensor, *, leading: bool = False) -> torch.Tensor:
-        """``rows`` ``[E, ...]`` at the edges, 0 elsewhere: ``[*mask.shape, *rows.shape[1:]]``.
+    def dense(self, rows: torch.Tensor) -> torch.Tensor:
+        """Per-head rows ``[G, E, H, d]`` at the edges, 0 elsewhere: ``[G, *mask.shape, H, d]``.
 
-        ``leading=True``: ``rows`` ``[G, E, ...]`` -> ``[G, *mask.shape, *rows.shape[2:]]``.
+        The result is a view whose memory puts the heads before the last (source) mask dim,
+        ``[G, *mask.shape[:-1], H, S, d]``: the attention's batched matmuls over
+        ``(*mask.shape[:-1], H)`` read it without a copy.
         """
-        if not leading:
-            out = rows.new_zeros((*self.mask.shape, *rows.shape[1:]))
-            return out.index_put_(self.index, rows)
-        groups = rows.shape[0]
-        out = rows.new_zeros((groups, *self.mask.shape, *rows.shape[2:]))
+        groups, _, heads, head_dim = rows.shape
+        *outer, sources = self.mask.shape
+        out = rows.new_zeros((groups, *outer, heads, sources, head_dim)).transpose(-3, -2)
         group = torch.arange(groups, device=rows.device).unsqueeze(1)  # [G, 1]
         return out.index_put_((group, *(i.unsqueeze(0) for i in self.index)), rows)
 
@@ -243,6 +240,6 @@ def edge_terms(
     heads, head_dim = blocks[0].num_heads, blocks[0].head_dim
     rows = functional.linear(normed, weight, bias)  # [E, 2 G H d]
     rows = rows.unflatten(-1, (2 * len(blocks), heads, head_dim)).transpose(0, 1)  # [2G, E, H, d]
-    dense = edges.dense(rows, leading=True)  # [2G, *mask, H, d]
+    dense = edges.dense(rows)  # [2G, *mask, H, d]
     terms = dense.unbind(0)  # contiguous per block; unbind's backward is a single stack
     return [(terms[2 * i], terms[2 * i + 1]) for i in range(len(blocks))]
