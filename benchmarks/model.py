@@ -204,6 +204,19 @@ def streaming(config: HPNetConfig, scene: Scene, label: str, threads: int) -> No
     )
 
 
+def matmul_rate(rows: int, dim: int, threads: int, repeats: int = 200) -> float:
+    """GFLOP/s (process CPU time) of one ``[rows, dim] x [dim, 4 dim]`` linear layer, the
+    feed-forward shape of a streamed frame: the arithmetic ceiling of the model's matmuls."""
+    torch.set_num_threads(threads)
+    x, weight, bias = torch.randn(rows, dim), torch.randn(4 * dim, dim), torch.randn(4 * dim)
+    for _ in range(10):
+        torch.nn.functional.linear(x, weight, bias)
+    start = time.process_time()
+    for _ in range(repeats):
+        torch.nn.functional.linear(x, weight, bias)
+    return 2.0 * rows * dim * 4 * dim * repeats / (time.process_time() - start) / 1e9
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -231,6 +244,12 @@ def main() -> None:
         print(f"{Path(path).name}: {count / 1e6:.3f} M parameters")
         if not args.skip_training:
             training(config, args)
+        rows = args.stream_agents * config.num_modes
+        print(
+            f"  matmul ceiling: [{rows}, {config.hidden_dim}] x [{config.hidden_dim}, "
+            f"{4 * config.hidden_dim}] linear at "
+            f"{matmul_rate(rows, config.hidden_dim, args.threads):.1f} GFLOP per CPU-second"
+        )
         for label, scene in scenes.items():
             streaming(config, scene, label, args.threads)
 
