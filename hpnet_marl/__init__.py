@@ -14,7 +14,7 @@ See ``docs/marl.md``.
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster, SceneForecaster
 from hpnet_marl.frames import to_agent_frame, to_map_frame
 from hpnet_marl.streams import ForecastStream, JointForecast
-from hpnet_marl.torchrl_env import NumericInfos, make_env
+from hpnet_marl.torchrl_env import make_env
 from hpnet_marl.transform import ForecastObservation
 from hpnet_marl.wrapper import ForecastWrapper
 
@@ -25,7 +25,6 @@ __all__ = [
     "ForecastWrapper",
     "HPNetForecaster",
     "JointForecast",
-    "NumericInfos",
     "SceneForecaster",
     "make_env",
     "to_agent_frame",

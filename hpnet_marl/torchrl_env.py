@@ -1,7 +1,7 @@
 """One call from an :mod:`envs` environment name to a torchrl env with forecast observations.
 
 ``make_env("intersection_v0", ConstantVelocityForecaster(), num_agents=8)`` builds
-``TransformedEnv(PettingZooWrapper(NumericInfos(parallel_env(**config)), ALL_IN_ONE_GROUP,
+``TransformedEnv(PettingZooWrapper(parallel_env(**config), ALL_IN_ONE_GROUP,
 use_mask=True, done_on_any=False), ForecastObservation(...))``: all agents in one group
 ``"agents"``, an agent that terminates is masked out (``("agents", "mask")``) while the others
 drive on, and the episode ends when every agent is done. A module-level function, so
@@ -14,7 +14,6 @@ import importlib
 from typing import Any
 
 from pettingzoo import ParallelEnv
-from pettingzoo.utils.wrappers import BaseParallelWrapper
 from torchrl.envs import TransformedEnv
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.envs.utils import MarlGroupMapType
@@ -22,27 +21,6 @@ from torchrl.envs.utils import MarlGroupMapType
 from hpnet_marl.transform import ForecastObservation
 
 ENVIRONMENTS = ("intersection_v0", "roundabout_v0", "merge_v0")
-
-
-class NumericInfos(BaseParallelWrapper):
-    """Drops the ``infos`` entries that are not numbers or booleans (such as the ``track_id``
-    strings of :mod:`envs` environments), which torchrl's ``PettingZooWrapper`` cannot turn into
-    specs. Everything else passes through unchanged."""
-
-    @staticmethod
-    def _numeric(infos: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
-        return {
-            agent: {k: v for k, v in info.items() if isinstance(v, bool | int | float)}
-            for agent, info in infos.items()
-        }
-
-    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
-        observations, infos = self.env.reset(seed=seed, options=options)
-        return observations, self._numeric(infos)
-
-    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
-        observations, rewards, terminations, truncations, infos = self.env.step(actions)
-        return observations, rewards, terminations, truncations, self._numeric(infos)
 
 
 def make_parallel_env(name: str, **config: Any) -> ParallelEnv:
@@ -70,7 +48,7 @@ def make_env(
         **config: the environment's config fields, e.g. ``num_agents=8``.
     """
     base = PettingZooWrapper(
-        env=NumericInfos(make_parallel_env(name, **config)),
+        env=make_parallel_env(name, **config),
         group_map=MarlGroupMapType.ALL_IN_ONE_GROUP,
         use_mask=True,
         done_on_any=False,

@@ -8,7 +8,9 @@ frozen config dataclass.
 Episode rules: ``possible_agents`` are ``agent_0 .. agent_{N-1}``; an agent terminates on a
 collision, on leaving the drivable area or on reaching its route's end, and is then removed from
 the world (it is no obstacle afterwards); all agents truncate after ``max_cycles`` steps.
-``infos[agent]`` holds ``collision``, ``offroad`` and ``goal`` flags and its ``track_id``.
+``infos[agent]`` holds the ``collision``, ``offroad`` and ``goal`` flags (booleans only, so
+RL wrappers such as torchrl's can make specs of them); an agent's track id in the scene is
+:meth:`DrivingEnv.agent_track_id`.
 """
 
 from __future__ import annotations
@@ -139,7 +141,7 @@ class DrivingEnv(ParallelEnv):
         obs = build_observations(self.world, slots, self.config.observation)
         flags = {"collision": False, "offroad": False, "goal": False}
         return ({a: obs[i] for i, a in enumerate(self.agents)},
-                {a: {**flags, "track_id": self._track[a]} for a in self.agents})
+                {a: dict(flags) for a in self.agents})
 
     def _actions(self, actions: dict[str, Any]) -> np.ndarray:
         """``[C, 2]`` float64 actions of the live agents, in agent order (checked)."""
@@ -182,8 +184,8 @@ class DrivingEnv(ParallelEnv):
         reward = {a: float(rew[i]) for i, a in enumerate(agents)}
         terminations = {a: bool(term[i]) for i, a in enumerate(agents)}
         truncations = {a: bool(trunc and not term[i]) for i, a in enumerate(agents)}
-        infos = {a: {"collision": bool(col[i]), "offroad": bool(off[i]), "goal": bool(goal[i]),
-                     "track_id": self._track[a]} for i, a in enumerate(agents)}
+        infos = {a: {"collision": bool(col[i]), "offroad": bool(off[i]), "goal": bool(goal[i])}
+                 for i, a in enumerate(agents)}
         gone = slots[term] if not trunc else slots
         if ev.collided.any():  # background vehicles that crashed leave too
             gone = np.concatenate([gone, np.flatnonzero(ev.collided & world.active
