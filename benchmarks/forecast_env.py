@@ -1,9 +1,6 @@
 """Environment steps per second of ``intersection_v0`` with forecast observations.
 
-    python -m benchmarks.forecast_env --agents 8 --steps 200 --threads 1
-
-(run as a module from the repository root: ``benchmarks/envs.py`` would shadow the ``envs``
-package if this file ran as a script).
+    python benchmarks/forecast_env.py --agents 8 --steps 200 --threads 1
 
 Four settings of the torchrl env of :func:`hpnet_marl.torchrl_env.make_env`, run one after the
 other with the same seed and random actions (episodes restart when every agent is done):
