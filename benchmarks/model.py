@@ -17,7 +17,6 @@ cases when ``$HPNET_INTERACTION_ROOT`` (or ``--data-root``) is set, synthetic ot
     OMP_NUM_THREADS=2 python benchmarks/model.py [--config PATH ...] [--data-root PATH]
 """
 
-# ruff: noqa: E402  (the project imports follow a sys.path fix, see below)
 from __future__ import annotations
 
 import argparse
@@ -25,13 +24,8 @@ import multiprocessing
 import os
 import resource
 import statistics
-import sys
 import time
 from pathlib import Path
-
-# `python benchmarks/model.py` puts benchmarks/ first on sys.path, where a script named like a
-# project package (benchmarks/envs.py) would shadow it.
-sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import numpy as np
 import torch
