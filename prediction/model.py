@@ -248,7 +248,9 @@ class HPNet(nn.Module):
         self.history_edges = (
             MLP(TEMPORAL_EDGE_FEATURES, dim, dim) if config.use_hp_attention else None
         )
-        self.mode_queries = nn.Parameter(torch.randn(config.num_modes, dim) * 0.02)
+        # Unit-scale mode queries (as an embedding table's init): each mode's identity must be
+        # as large as the scene context it is summed with, or the K modes start (and stay) alike.
+        self.mode_queries = nn.Parameter(torch.randn(config.num_modes, dim))
         self.proposal_stage = Stage(config, future * 2)
         self.proposal_encoder = MLP(future * 2, dim, dim)
         self.refine_stage = Stage(config, future * 2)
@@ -404,14 +406,18 @@ class HPNet(nn.Module):
         valid = context.valid
         batch = valid.shape[0]
         proposal_terms, refine_terms = self.stage_terms(context)
-        embedding = self.proposal_stage(
-            self.mode_queries, context, memory, "proposal", proposal_terms
+        modes = self.mode_queries  # [K, D]
+        # The mode query is added again before each decoder and to the refinement queries: the
+        # attention blocks' shared context grows over training and would otherwise wash out the
+        # mode identity, and winner-takes-all then trains every mode towards the same mean.
+        embedding = self.proposal_stage(modes, context, memory, "proposal", proposal_terms)
+        proposal = self.proposal_stage.decoder(embedding + modes).unflatten(
+            -1, (cfg.future_steps, 2)
         )
-        proposal = self.proposal_stage.decoder(embedding).unflatten(-1, (cfg.future_steps, 2))
         fixed = proposal.detach()  # the refinement stage learns a correction of it
-        query = self.proposal_encoder(fixed.flatten(-2))
+        query = self.proposal_encoder(fixed.flatten(-2)) + modes
         embedding = self.refine_stage(query, context, memory, "refine", refine_terms)
-        delta = self.refine_stage.decoder(embedding).unflatten(-1, (cfg.future_steps, 2))
+        delta = self.refine_stage.decoder(embedding + modes).unflatten(-1, (cfg.future_steps, 2))
         if cfg.output_mode == "joint":
             weight = valid.to(embedding.dtype)[..., None, None]  # [B, T, N, 1, 1]
             pooled = (embedding * weight).sum(2) / weight.sum(2).clamp_min(1.0)

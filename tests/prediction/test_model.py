@@ -201,8 +201,9 @@ def test_config_unknown_key_lists_valid_keys(tmp_path: Path) -> None:
 
 def test_outputs_match_the_reference_computation(batch: TensorDict) -> None:
     """Fixed seed, LayerNorm affines moved off their (1, 0) init so that every folded norm is
-    exercised: the values printed by the model before its computation was reorganised for
-    speed (commit 34cbdde), to 1e-5 m / 1e-6."""
+    exercised: the values printed by the model when it was pinned, to 1e-5 m / 1e-6. First pinned
+    before the speed reorganisation (commit 34cbdde); re-pinned from the model's own output when
+    the mode queries became unit-scale and were added again before the decoders (issue 3)."""
     config = HPNetConfig(hidden_dim=16, num_heads=2, num_tfa_layers=1, ff_multiplier=2, dropout=0.0)
     torch.manual_seed(0)
     model = HPNet(config).eval()
@@ -213,21 +214,21 @@ def test_outputs_match_the_reference_computation(batch: TensorDict) -> None:
                 module.weight.add_(0.5 * torch.randn(module.weight.shape, generator=generator))
                 module.bias.add_(0.5 * torch.randn(module.bias.shape, generator=generator))
         out = model(batch)
-    logits = [-0.079546, -0.0800491, -0.0723006, -0.0764129, -0.0739648, -0.0738837]
+    logits = [-0.327901, -0.840524, 0.017083, -0.457354, -0.600839, -0.651202]
     trajectory = [
-        [5.36227, 29.20756],
-        [0.39867, -1.555],
+        [5.11898, 28.68024],
+        [0.22944, -2.13761],
         [0.0, 0.0],
-        [3.60939, -3.92432],
+        [3.46808, -4.48186],
         [0.0, 0.0],
-        [-5.60514, -20.0557],
+        [-5.69785, -20.62693],
         [0.0, 0.0],
     ]
     proposal = [
-        [-10.7733, 12.27947],
-        [14.86502, -22.9474],
-        [-6.02144, 6.15016],
-        [12.47125, -7.96363],
+        [-11.25566, 11.9501],
+        [15.4798, -23.43904],
+        [-6.51391, 5.8112],
+        [12.05882, -8.35971],
     ]
     torch.testing.assert_close(out["logits"][1, -1], torch.tensor(logits), atol=1e-6, rtol=0)
     torch.testing.assert_close(
@@ -236,3 +237,21 @@ def test_outputs_match_the_reference_computation(batch: TensorDict) -> None:
     torch.testing.assert_close(
         out["proposal"][0, 4, 3, :4, 14], torch.tensor(proposal), atol=1e-5, rtol=0
     )
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_modes_are_distinct_at_initialisation(
+    small_config: HPNetConfig, batch: TensorDict, seed: int
+) -> None:
+    """Winner-takes-all can only separate modes that start apart: with unit-scale mode queries
+    (re-added before the decoders) a fresh model's K proposal endpoints spread by >= 0.2 m
+    (std over modes, mean over observed agents) and its scene scores differ; the former
+    0.02-scale queries gave <= 0.05 m and a logit std <= 0.04 on these seeds."""
+    torch.manual_seed(seed)
+    model = HPNet(small_config).eval()
+    with torch.no_grad():
+        out = model(batch)
+    endpoint = out["proposal"][..., -1, :]  # [B, T, K, N, 2]
+    spread = endpoint.std(dim=2).norm(dim=-1)[out["valid"]].mean()
+    assert spread >= 0.2
+    assert out["logits"].std(dim=-1).mean() >= 0.1
