@@ -9,8 +9,11 @@
 # cases), a short schedule at a high learning rate with small batches, and no augmentation (flip
 # and lane occlusion regularise long runs; over 5 epochs they only slow the fit). time_budget_min
 # ends training early on a slower machine; the best epoch so far is then evaluated.
+# No dropout either: dropout noise is drawn independently per mode, so in a short run it, not
+# the mode, decides which of the K near-identical proposals wins the winner-takes-all loss, and
+# the modes drift back together (docs/model.md, "Mode diversity").
 model_config: configs/model/small.yaml
-model: {}
+model: {dropout: 0.0}
 data_source: quickstart
 output: runs/quickstart
 quickstart_scenario: intersection
