@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -98,8 +99,10 @@ def test_the_packaged_default_checkpoint_loads_and_forecasts() -> None:
 
     assert DEFAULT_CHECKPOINT.stat().st_size < 5_000_000  # a few MB at most
     forecaster = HPNetForecaster.default()
+    # The quickstart's model: configs/model/small.yaml with its training-only override
+    # (dropout 0, see configs/quickstart.yaml).
     small = HPNetConfig.from_yaml(Path(__file__).resolve().parents[2] / "configs/model/small.yaml")
-    assert forecaster.model.config == small
+    assert forecaster.model.config == dataclasses.replace(small, dropout=0.0)
     assert not forecaster.model.training
     scene = random_scene(np.random.default_rng(4), num_agents=5, num_frames=10)
     got = forecaster.forecast_scene(scene)
