@@ -119,20 +119,6 @@ def training(config: HPNetConfig, args: argparse.Namespace) -> None:
         )
 
 
-def _frame(scene: Scene, t: int) -> StreamFrame:
-    a = scene.agents
-    idx = np.flatnonzero(a.valid[:, t])
-    return StreamFrame(
-        track_ids=[a.track_ids[i] for i in idx],
-        position=a.position[idx, t],
-        velocity=a.velocity[idx, t],
-        heading=a.heading[idx, t],
-        length=a.length[idx],
-        width=a.width[idx],
-        agent_type=a.agent_type[idx],
-    )
-
-
 def _cut(scene: Scene, start: int, stop: int) -> Scene:
     """Frames ``start .. stop - 1`` of a scene."""
     from dataclasses import replace
@@ -160,7 +146,7 @@ def streaming(config: HPNetConfig, scene: Scene, label: str, threads: int) -> No
     steps = config.history_steps
     stream_ms, window_ms, stream_cpu, window_cpu, counts = [], [], [], [], []
     for t in tqdm(range(scene.num_frames), desc="  stream", leave=False):
-        frame = _frame(scene, t)
+        frame = StreamFrame.at(scene, t)
         start, cpu_start = time.perf_counter(), time.process_time()
         stream.step(frame)
         elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
@@ -188,7 +174,7 @@ def streaming(config: HPNetConfig, scene: Scene, label: str, threads: int) -> No
     )
     # machine-independent work per frame (matmul FLOPs), on the last frame
     with FlopCounterMode(display=False) as counter:
-        stream.step(_frame(scene, scene.num_frames - 1))
+        stream.step(StreamFrame.at(scene))
     stream_flops = counter.get_total_flops()
     with FlopCounterMode(display=False) as counter:
         model(batch)

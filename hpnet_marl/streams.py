@@ -147,17 +147,7 @@ class HPNetStream:
             empty = np.zeros((self.num_modes, 0, self.horizon, 2), dtype=np.float32)
             probs = np.full(self.num_modes, 1.0 / self.num_modes, dtype=np.float32)
             return JointForecast((), empty, probs, np.zeros(0, dtype=bool))
-        out = self.streaming.step(
-            StreamFrame(
-                track_ids=track_ids,
-                position=agents.position[now, -1],
-                velocity=agents.velocity[now, -1],
-                heading=agents.heading[now, -1],
-                length=agents.length[now],
-                width=agents.width[now],
-                agent_type=agents.agent_type[now],
-            )
-        )
+        out = self.streaming.step(StreamFrame.at(scene))
         return JointForecast(
             track_ids=track_ids,
             trajectory=out.trajectory.numpy().astype(np.float32),

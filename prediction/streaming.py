@@ -22,6 +22,7 @@ import torch
 from tensordict import TensorDict
 
 from envs.lanegraph import LaneGraph
+from envs.scene import Scene
 from prediction.data import lane_table
 from prediction.model import HPNet
 
@@ -49,6 +50,22 @@ class StreamFrame:
     length: np.ndarray | torch.Tensor
     width: np.ndarray | torch.Tensor
     agent_type: np.ndarray | torch.Tensor
+
+    @classmethod
+    def at(cls, scene: Scene, frame: int = -1) -> StreamFrame:
+        """The agents of ``scene`` observed at frame index ``frame`` (default: the last one),
+        in the scene's agent order."""
+        agents = scene.agents
+        present = np.flatnonzero(agents.valid[:, frame])
+        return cls(
+            track_ids=[agents.track_ids[i] for i in present],
+            position=agents.position[present, frame],
+            velocity=agents.velocity[present, frame],
+            heading=agents.heading[present, frame],
+            length=agents.length[present],
+            width=agents.width[present],
+            agent_type=agents.agent_type[present],
+        )
 
 
 @dataclass(frozen=True)

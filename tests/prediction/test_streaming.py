@@ -46,18 +46,8 @@ def _churning_scene(seed: int) -> Scene:
 
 
 def _frame(scene: Scene, t: int) -> tuple[np.ndarray, StreamFrame]:
-    a = scene.agents
-    idx = np.flatnonzero(a.valid[:, t])
-    frame = StreamFrame(
-        track_ids=[a.track_ids[i] for i in idx],
-        position=a.position[idx, t],
-        velocity=a.velocity[idx, t],
-        heading=a.heading[idx, t],
-        length=a.length[idx],
-        width=a.width[idx],
-        agent_type=a.agent_type[idx],
-    )
-    return idx, frame
+    """The scene's agent indices observed at frame ``t`` and that frame."""
+    return np.flatnonzero(scene.agents.valid[:, t]), StreamFrame.at(scene, t)
 
 
 def _stream_for(model: HPNet, sample: TensorDict) -> StreamingHPNet:
