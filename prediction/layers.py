@@ -11,7 +11,8 @@ same as projecting the concatenation ``[node, edge]`` but never builds per-edge 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TypeVar
 
 import torch
 from torch import nn
@@ -19,6 +20,26 @@ from torch.nn import functional
 
 _MASKED = -1e9
 """Score given to masked keys; its softmax weight is exactly 0 in float32."""
+
+_Folded = TypeVar("_Folded")
+
+
+def folded(
+    owner: nn.Module, key: str, params: Sequence[torch.Tensor], fold: Callable[[], _Folded]
+) -> _Folded:
+    """``fold()``, a function of the ``params`` only (stacked or rescaled weights), cached on
+    ``owner`` while autograd is off (inference, streaming); recomputed when a parameter changes
+    (an optimiser step or ``load_state_dict`` bumps its version counter, ``.to()`` moves it).
+    With autograd on it is always recomputed, so gradients flow to the parameters.
+    """
+    if torch.is_grad_enabled():
+        return fold()
+    stamp = tuple((p.data_ptr(), p._version) for p in params)
+    cache = owner.__dict__.setdefault("_folded_cache", {})
+    hit = cache.get(key)
+    if hit is None or hit[0] != stamp:
+        hit = cache[key] = (stamp, fold())
+    return hit[1]
 
 
 class MLP(nn.Module):
@@ -141,15 +162,23 @@ class AttentionBlock(nn.Module):
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """Self-attention: :meth:`query` and :meth:`source` of the same ``x`` ``[..., D]`` with one
         normalisation and one matmul (the weights of ``to_q`` and ``to_kv`` stacked)."""
-        scale = 1.0 / math.sqrt(self.head_dim)
-        weight = torch.cat([self.to_q.weight * scale, self.to_kv.weight])  # [3D, D]
-        bias = torch.cat(
-            [self.to_q.bias * scale, self.to_q.bias.new_zeros(2 * self.to_q.bias.shape[0])]
-        )
+        weight, bias = folded(
+            self, "query_source", (self.to_q.weight, self.to_q.bias, self.to_kv.weight),
+            self._stacked_qkv,
+        )  # fmt: skip
         q, key, value = self._heads(functional.linear(self.norm_query(x), weight, bias)).chunk(
             3, dim=-2
         )
         return q, (key, value)
+
+    def _stacked_qkv(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``to_q`` (scaled by ``1 / sqrt(d)``) and ``to_kv`` stacked: ``([3D, D], [3D])``."""
+        scale = 1.0 / math.sqrt(self.head_dim)
+        weight = torch.cat([self.to_q.weight * scale, self.to_kv.weight])
+        bias = torch.cat(
+            [self.to_q.bias * scale, self.to_q.bias.new_zeros(2 * self.to_q.bias.shape[0])]
+        )
+        return weight, bias
 
     def forward(
         self,
@@ -209,19 +238,35 @@ class SparseEdges:
         self.mask = mask
         self.index = mask.nonzero(as_tuple=True)
         self.values = values
+        self._cells: dict[int, torch.Tensor] = {}
+
+    def cells(self, heads: int) -> torch.Tensor:
+        """``[E * H]`` int64: where each (edge, head) row lands in the flattened dense layout
+        ``[*mask.shape[:-1], H, S]`` (heads before the source dim), edge-major."""
+        if heads not in self._cells:
+            *outer_shape, sources = self.mask.shape
+            outer = torch.zeros_like(self.index[-1])
+            for index, size in zip(self.index[:-1], outer_shape, strict=True):
+                outer = outer * size + index
+            head = torch.arange(heads, device=outer.device)
+            cells = (outer[:, None] * heads + head) * sources + self.index[-1][:, None]
+            self._cells[heads] = cells.reshape(-1)
+        return self._cells[heads]
 
     def dense(self, rows: torch.Tensor) -> torch.Tensor:
         """Per-head rows ``[G, E, H, d]`` at the edges, 0 elsewhere: ``[G, *mask.shape, H, d]``.
 
         The result is a view whose memory puts the heads before the last (source) mask dim,
         ``[G, *mask.shape[:-1], H, S, d]``: the attention's batched matmuls over
-        ``(*mask.shape[:-1], H)`` read it without a copy.
+        ``(*mask.shape[:-1], H)`` read it without a copy. One ``index_copy_`` of whole
+        ``d``-rows at precomputed flat positions (:meth:`cells`), several times faster than an
+        ``index_put_`` with one index tensor per dim.
         """
-        groups, _, heads, head_dim = rows.shape
+        groups, edges, heads, head_dim = rows.shape
         *outer, sources = self.mask.shape
-        out = rows.new_zeros((groups, *outer, heads, sources, head_dim)).transpose(-3, -2)
-        group = torch.arange(groups, device=rows.device).unsqueeze(1)  # [G, 1]
-        return out.index_put_((group, *(i.unsqueeze(0) for i in self.index)), rows)
+        out = rows.new_zeros((groups, self.mask[..., 0].numel() * heads * sources, head_dim))
+        out.index_copy_(1, self.cells(heads), rows.reshape(groups, edges * heads, head_dim))
+        return out.view(groups, *outer, heads, sources, head_dim).transpose(-3, -2)
 
 
 def edge_terms(
@@ -235,8 +280,15 @@ def edge_terms(
     """
     first = blocks[0].norm_edge
     normed = functional.layer_norm(edges.values, first.normalized_shape, eps=first.eps)
-    weight = torch.cat([b.to_kv_edge.weight * b.norm_edge.weight for b in blocks])  # [2DG, D]
-    bias = torch.cat([b.to_kv_edge.weight @ b.norm_edge.bias for b in blocks])
+
+    def fold() -> tuple[torch.Tensor, torch.Tensor]:
+        weight = torch.cat([b.to_kv_edge.weight * b.norm_edge.weight for b in blocks])  # [2DG, D]
+        bias = torch.cat([b.to_kv_edge.weight @ b.norm_edge.bias for b in blocks])  # [2DG]
+        return weight, bias
+
+    params = [p for b in blocks for p in (b.to_kv_edge.weight, *b.norm_edge.parameters())]
+    key = "edge_terms:" + ",".join(str(id(b)) for b in blocks)
+    weight, bias = folded(blocks[0], key, params, fold)
     heads, head_dim = blocks[0].num_heads, blocks[0].head_dim
     rows = functional.linear(normed, weight, bias)  # [E, 2 G H d]
     rows = rows.unflatten(-1, (2 * len(blocks), heads, head_dim)).transpose(0, 1)  # [2G, E, H, d]

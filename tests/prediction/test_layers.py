@@ -1,0 +1,50 @@
+"""The attention layers' inference shortcuts: cached folded weights and the edge scatter."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+
+from prediction import HPNet, HPNetConfig
+from prediction.layers import SparseEdges
+
+
+def test_dense_edges_put_every_row_at_its_mask_entry() -> None:
+    torch.manual_seed(0)
+    mask = torch.rand(2, 3, 4, 5) > 0.4  # [B, T, N, S]
+    groups, heads, head_dim = 3, 2, 4
+    rows = torch.randn(groups, int(mask.sum()), heads, head_dim)
+    dense = SparseEdges(mask, torch.empty(0)).dense(rows)  # [G, B, T, N, S, H, d]
+    expected = torch.zeros(groups, *mask.shape, heads, head_dim)
+    expected[:, mask] = rows
+    assert dense.shape == expected.shape
+    assert torch.equal(dense, expected)
+    # heads before sources in memory, as the attention's batched matmuls read it
+    assert dense.transpose(-3, -2).is_contiguous()
+
+
+def test_dense_edges_pass_gradients_to_their_rows() -> None:
+    mask = torch.tensor([[True, False], [True, True]])
+    rows = torch.randn(1, 3, 1, 2, requires_grad=True)
+    weight = torch.randn(1, 2, 2, 1, 2)
+    (SparseEdges(mask, torch.empty(0)).dense(rows) * weight).sum().backward()
+    assert torch.equal(rows.grad, weight[:, mask])
+
+
+def test_inference_weight_cache_follows_parameter_updates(
+    small_config: HPNetConfig, batch: TensorDict
+) -> None:
+    torch.manual_seed(0)
+    model = HPNet(small_config).eval()
+    with torch.no_grad():
+        before = model(batch)["trajectory"]  # fills the folded-weight caches
+    with_grad = model(batch)["trajectory"]  # autograd on: folded afresh
+    assert torch.allclose(before, with_grad.detach(), atol=1e-5)
+    optimiser = torch.optim.SGD(model.parameters(), lr=0.1)
+    with_grad.abs().mean().backward()
+    optimiser.step()  # changes every weight in place: the caches must notice
+    with torch.no_grad():
+        cached = model(batch)["trajectory"]
+    fresh = model(batch)["trajectory"].detach()
+    assert not torch.allclose(before, cached, atol=1e-3)
+    assert torch.allclose(cached, fresh, atol=1e-5)
