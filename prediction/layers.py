@@ -24,6 +24,18 @@ _MASKED = -1e9
 _Folded = TypeVar("_Folded")
 
 
+def layer_norm(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
+    """``norm(x)`` without the module-call machinery (hooks are not run): a streamed frame makes
+    a few hundred such calls, and at the small configuration's size their overhead is a sizeable
+    part of the frame."""
+    return functional.layer_norm(x, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
+
+
+def linear(layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+    """``layer(x)`` without the module-call machinery (see :func:`layer_norm`)."""
+    return functional.linear(x, layer.weight, layer.bias)
+
+
 def folded(
     owner: nn.Module, key: str, params: Sequence[torch.Tensor], fold: Callable[[], _Folded]
 ) -> _Folded:
@@ -58,7 +70,8 @@ class MLP(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
+        first, norm, _, last = self.net
+        return linear(last, functional.relu_(layer_norm(norm, linear(first, x))))
 
 
 def align(tensor: torch.Tensor, pattern: str, target: str) -> torch.Tensor:
@@ -150,12 +163,13 @@ class AttentionBlock(nn.Module):
     def source(self, src: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Keys and values ``([..., H, d], [..., H, d])`` of source nodes ``[..., D]``."""
         norm = self.norm_query if self.norm_source is None else self.norm_source
-        key, value = self.to_kv(norm(src)).chunk(2, dim=-1)
+        key, value = functional.linear(layer_norm(norm, src), self.to_kv.weight).chunk(2, dim=-1)
         return self._heads(key), self._heads(value)
 
     def query(self, x: torch.Tensor) -> torch.Tensor:
         """Scaled queries ``[..., H, d]`` of ``x`` ``[..., D]``."""
-        return self._heads(self.to_q(self.norm_query(x))) * (1.0 / math.sqrt(self.head_dim))
+        q = linear(self.to_q, layer_norm(self.norm_query, x))
+        return self._heads(q) * (1.0 / math.sqrt(self.head_dim))
 
     def query_source(
         self, x: torch.Tensor
@@ -166,9 +180,8 @@ class AttentionBlock(nn.Module):
             self, "query_source", (self.to_q.weight, self.to_q.bias, self.to_kv.weight),
             self._stacked_qkv,
         )  # fmt: skip
-        q, key, value = self._heads(functional.linear(self.norm_query(x), weight, bias)).chunk(
-            3, dim=-2
-        )
+        projected = functional.linear(layer_norm(self.norm_query, x), weight, bias)
+        q, key, value = self._heads(projected).chunk(3, dim=-2)
         return q, (key, value)
 
     def _stacked_qkv(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -219,8 +232,14 @@ class AttentionBlock(nn.Module):
         out = torch.einsum(f"{scores_pattern},{sp}hd->{qp}hd", weights, value)
         if edge is not None:
             out = out + torch.einsum(f"{scores_pattern},{ep}hd->{qp}hd", weights, edge[1])
-        x = x + self.dropout(self.to_out(out.flatten(-2)))
-        return x + self.dropout(self.ff(self.norm_ff(x)))
+        x = x + self._drop(linear(self.to_out, out.flatten(-2)))
+        ff_in, _, ff_out = self.ff
+        hidden = functional.relu_(linear(ff_in, layer_norm(self.norm_ff, x)))
+        return x + self._drop(linear(ff_out, hidden))
+
+    def _drop(self, x: torch.Tensor) -> torch.Tensor:
+        """:attr:`dropout` of ``x``, not even called in eval mode."""
+        return self.dropout(x) if self.training else x
 
 
 class SparseEdges:
