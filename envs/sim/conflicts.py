@@ -21,6 +21,9 @@ from scipy.spatial import cKDTree
 
 from envs.sim.paths import DS, PathSet
 
+_FAR = 1e9
+"""Metres, the zone start stored for pairs of paths that do not conflict."""
+
 
 def conflict_table(paths: PathSet, threshold: float = 2.5, max_zone: float = 12.0,
                    merge_angle: float = np.pi / 4) -> np.ndarray:
@@ -102,13 +105,16 @@ class PairTables:
 
     Attributes:
         cs, ce: ``[V, V]`` metres, where the zone of the row vehicle's path shared with the column
-            vehicle's path begins and ends on the row's path (NaN: no conflict).
+            vehicle's path begins and ends on the row's path (``_FAR``, 1e9 m: no conflict).
         ce_margin: ``[V, V]`` ``ce + stop_margin``.  ce_margin_t: its transpose.
         pair: ``[V, V]`` bool, two different active vehicles whose paths conflict.
         cross: ``pair`` at a crossing.  merge: ``pair`` at a merge.
         lower: ``[V, V]`` bool, the column index is below the row index.
         accel, accel2: ``[V, 1]`` m/s², ``max_accel`` and twice it.
         stop_margin: metres, the margin the tables were built with.
+        any_cross, any_merge: whether ``cross`` (``merge``) holds anywhere; without crossings
+            nobody stops and the arrival times are not needed, without merges nobody follows.
+        row_start: ``[V]`` int, ``V * row``, the flat index of each row's first entry.
     """
 
     cs: np.ndarray
@@ -122,6 +128,9 @@ class PairTables:
     accel: np.ndarray
     accel2: np.ndarray
     stop_margin: float
+    any_cross: bool
+    any_merge: bool
+    row_start: np.ndarray
 
 
 def pair_tables(conflict: np.ndarray, path: np.ndarray, active: np.ndarray,
@@ -139,15 +148,21 @@ def pair_tables(conflict: np.ndarray, path: np.ndarray, active: np.ndarray,
     if zone is None:
         zone = conflict[path[:, None], path[None, :]]  # [V, V, 3] zone on the row's path
     cs, ce = zone[..., 0], zone[..., 1]
-    pair = active[:, None] & active[None, :] & ~np.eye(v, dtype=bool) & np.isfinite(cs)
+    conflicting = np.isfinite(cs)
+    pair = active[:, None] & active[None, :] & ~np.eye(v, dtype=bool) & conflicting
     is_merge = zone[..., 2] == 1.0
+    # every use of the zones is masked by ``pair``; a finite stand-in for NaN keeps the
+    # arithmetic free of NaN (numpy's floating-point error checks make NaN operands slow)
+    cs = np.where(conflicting, cs, _FAR)
+    ce = np.where(conflicting, ce, _FAR)
     ce_margin = ce + stop_margin
     a = np.broadcast_to(np.asarray(max_accel, dtype=np.float64), (v,))[:, None]
     order = np.arange(v)
+    cross, merge = pair & ~is_merge, pair & is_merge
     return PairTables(cs=cs, ce=ce, ce_margin=ce_margin, ce_margin_t=ce_margin.T, pair=pair,
-                      cross=pair & ~is_merge, merge=pair & is_merge,
-                      lower=order[None, :] < order[:, None], accel=a, accel2=2.0 * a,
-                      stop_margin=stop_margin)
+                      cross=cross, merge=merge, lower=order[None, :] < order[:, None], accel=a,
+                      accel2=2.0 * a, stop_margin=stop_margin, any_cross=bool(cross.any()),
+                      any_merge=bool(merge.any()), row_start=order * v)
 
 
 def yield_gaps(
@@ -213,42 +228,52 @@ def yield_gaps(
     rear = s - half
     d = t.cs - front[:, None]  # row vehicle's front to the zone start
     d_other = d.T  # the column vehicle's distance to the same zone
-    reached = d <= 0.0
     ahead_of = d > 0.0
-    inside = cross & reached & (rear[:, None] <= t.ce_margin)  # row is in that zone
-    committed = inside.any(axis=1)  # in a crossing: finishes it, gives way no more
-    entered_other = reached.T | committed[None, :]
-    # time to reach the zone accelerating from the current speed, minus the time waited
-    vv = speed[:, None]
-    eta = (np.sqrt(vv * vv + t.accel2 * np.maximum(d, 0.0)) - vv) / t.accel
-    # one priority key per vehicle (a total order, so waits never go round in a circle): the
-    # arrival time at its nearest zone ahead, less the time it has waited; ties go to the
-    # lower index, so the column goes first where its (key, index) ranks below the row's
-    key = np.where(t.pair & ahead_of, eta, np.inf).min(axis=1)
-    key = np.where(key < np.inf, key, 0.0)
-    if waited is not None:
-        key = key - waited
-    rank = np.empty(v, dtype=np.int64)
-    rank[np.argsort(key, kind="stable")] = np.arange(v)
-    other_first = entered_other | (rank[None, :] < rank[:, None])
-    if blocked_at is not None:
-        other_first &= entered_other | (blocked_at[None, :] > d_other)
     near = d < horizon
-    gives = yields[:, None] & ahead_of & near & (rear[None, :] <= t.ce_margin_t)
-    eta_other = eta.T
-    must = cross & gives & other_first & (eta_other < time_horizon) & ~committed[:, None]
-    before = d - margin
-    stop = np.where(must, before, np.inf).min(axis=1)
-    # never stand inside a crossing zone: stop before the first one the body would reach
-    end = stop + margin
-    blocking = (cross & ahead_of & (d < end[:, None])
-                & ((t.ce - front[:, None]) > (end - length)[:, None]))
-    stop = np.minimum(stop, np.where(blocking, before, np.inf).min(axis=1))
-    # merges: follow whoever is nearer the merge point
-    ahead = (d_other < d) | ((d_other == d) & t.lower)
-    follow = t.merge & gives & ahead & near.T
-    fgap = np.where(follow, d - d_other - length[None, :], np.inf)
-    j = np.argmin(fgap, axis=1)
-    follow_gap = fgap[np.arange(v), j]
-    follow_speed = np.where(follow_gap < np.inf, speed[j], 0.0)
-    return stop, follow_gap, follow_speed, must | follow
+    gives = ahead_of & near & yields[:, None] & (rear[None, :] <= t.ce_margin_t)
+    stop, follow_gap = np.full(v, np.inf), np.full(v, np.inf)
+    follow_speed = np.zeros(v)
+    gives_way = None
+    if t.any_cross:
+        reached = d <= 0.0
+        inside = cross & reached & (rear[:, None] <= t.ce_margin)  # row is in that zone
+        committed = inside.any(axis=1)  # in a crossing: finishes it, gives way no more
+        entered_other = reached.T | committed[None, :]
+        # time to reach the zone accelerating from the current speed, minus the time waited
+        vv = speed[:, None]
+        eta = (np.sqrt(vv * vv + t.accel2 * np.maximum(d, 0.0)) - vv) / t.accel
+        # one priority key per vehicle (a total order, so waits never go round in a circle):
+        # the arrival time at its nearest zone ahead, less the time it has waited; ties go to
+        # the lower index, so the column goes first where its (key, index) ranks below the row's
+        key = np.where(t.pair & ahead_of, eta, np.inf).min(axis=1)
+        key = np.where(key < np.inf, key, 0.0)
+        if waited is not None:
+            key = key - waited
+        kr, kc = key[:, None], key[None, :]
+        other_first = (kc < kr) | ((kc == kr) & t.lower)
+        if blocked_at is not None:
+            other_first &= blocked_at[None, :] > d_other
+        other_first |= entered_other
+        eta_other = eta.T
+        must = cross & gives & other_first & (eta_other < time_horizon)
+        must &= ~committed[:, None]
+        before = d - margin
+        stop = np.where(must, before, np.inf).min(axis=1)
+        # never stand inside a crossing zone: stop before the first one the body would reach
+        end = stop + margin
+        blocking = (cross & ahead_of & (d < end[:, None])
+                    & ((t.ce - front[:, None]) > (end - length)[:, None]))
+        stop = np.minimum(stop, np.where(blocking, before, np.inf).min(axis=1))
+        gives_way = must
+    if t.any_merge:
+        # merges: follow whoever is nearer the merge point
+        ahead = (d_other < d) | ((d_other == d) & t.lower)
+        follow = t.merge & gives & ahead & near.T
+        fgap = np.where(follow, d - d_other - length[None, :], np.inf)
+        j = np.argmin(fgap, axis=1)
+        follow_gap = fgap.ravel()[t.row_start + j]
+        follow_speed = np.where(follow_gap < np.inf, speed[j], 0.0)
+        gives_way = follow if gives_way is None else gives_way | follow
+    if gives_way is None:
+        gives_way = np.zeros((v, v), dtype=bool)
+    return stop, follow_gap, follow_speed, gives_way

@@ -17,6 +17,7 @@ def idm_acceleration(
     min_gap: np.ndarray | float,
     max_decel: float = 9.0,
     exponent: float = 4.0,
+    root: np.ndarray | float | None = None,
 ) -> np.ndarray:
     """IDM acceleration of ``N`` followers, m/s².
 
@@ -31,15 +32,16 @@ def idm_acceleration(
         min_gap: metres (``s0``), the standstill gap.
         max_decel: physical braking limit, m/s²; the result is clipped to ``>= -max_decel``.
         exponent: ``delta`` of IDM.
+        root: ``2 * sqrt(max_accel * comfort_decel)`` if the caller keeps it.
 
     Returns:
         ``[N]`` accelerations in ``[-max_decel, max_accel]``.
     """
+    if root is None:
+        root = 2.0 * np.sqrt(max_accel * comfort_decel)
     free = 1.0 - (speed / desired_speed) ** exponent
     closing = speed - leader_speed
-    s_star = min_gap + np.maximum(
-        0.0, speed * time_headway + speed * closing / (2.0 * np.sqrt(max_accel * comfort_decel))
-    )
+    s_star = min_gap + np.maximum(0.0, speed * time_headway + speed * closing / root)
     safe_gap = np.maximum(gap, 0.1)
     interaction = np.where(np.isfinite(gap), (s_star / safe_gap) ** 2, 0.0)
-    return np.clip(max_accel * (free - interaction), -max_decel, max_accel)
+    return np.minimum(np.maximum(max_accel * (free - interaction), -max_decel), max_accel)

@@ -28,10 +28,12 @@ field                 size       meaning
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
+from envs.sim.paths import DS
 from envs.sim.world import World
 
 EGO_FIELDS = ("speed", "heading_cos", "heading_sin", "lateral", "length", "width",
@@ -89,9 +91,18 @@ def _to_ego(vec: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
     """Rotate ``[C, ..., 2]`` vectors by ``-heading`` (``cos``/``sin`` ``[C]``)."""
     shape = (-1,) + (1,) * (vec.ndim - 2)
     c, s = cos.reshape(shape), sin.reshape(shape)
+    x, y = vec[..., 0], vec[..., 1]
     out = np.empty(vec.shape)
-    out[..., 0] = c * vec[..., 0] + s * vec[..., 1]
-    out[..., 1] = c * vec[..., 1] - s * vec[..., 0]
+    out[..., 0] = c * x + s * y
+    out[..., 1] = c * y - s * x
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _lane_offsets(num_points: int, spacing: float) -> np.ndarray:
+    """``[1, K]`` metres ahead of the ego's projection of the lane points (read-only)."""
+    out = spacing * np.arange(1, num_points + 1)[None, :]
+    out.flags.writeable = False
     return out
 
 
@@ -102,45 +113,48 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     n = len(c)
     pos, hdg, p, s = world.position[c], world.heading[c], world.path[c], world.s[c]
     cos, sin = np.cos(hdg), np.sin(hdg)
-    route_hdg = paths.heading[p, paths.index(p, s)]
+    # controlled vehicles' arc lengths are projections, never negative
+    last = paths.last_point[p]
+    route_hdg = paths.heading[p, np.minimum(np.rint(s * (1.0 / DS)).astype(np.int64), last)]
     total = paths.length[p]
-    out = np.zeros((n, layout.size), dtype=np.float32)
+    out = np.empty((n, layout.size), dtype=np.float32)
     dh = hdg - route_hdg
     out[:, 0], out[:, 1], out[:, 2] = world.speed[c], np.cos(dh), np.sin(dh)
     out[:, 3], out[:, 4], out[:, 5] = world.lateral[c], world.length[c], world.width[c]
     out[:, 6] = np.minimum(np.maximum(s / total, 0.0), 1.0)
     out[:, 7] = np.maximum(total - s, 0.0)
     k = layout.num_lane_points
-    s_pts = s[:, None] + layout.lane_spacing * np.arange(1, k + 1)[None, :]
-    pts, _ = paths.interpolate(np.repeat(p, k), s_pts.ravel())
+    # lane points: PathSet.interpolate at s + spacing, 2 spacing, ... (all positive)
+    s_pts = np.minimum(s[:, None] + _lane_offsets(k, layout.lane_spacing), total[:, None])
+    i0 = np.minimum((s_pts * (1.0 / DS)).astype(np.int64), paths.last_segment[p][:, None])
+    frac = (s_pts - i0 * DS) * (1.0 / DS)
+    ps = paths.point_segment[p[:, None], i0]  # [C, K, 4] point and segment to the next
     k0 = len(EGO_FIELDS)
 
     m = layout.num_neighbours
     act = world.active_slots()  # the other vehicles, compact: [O]
     diff, d2 = world.pairwise()
-    row = np.searchsorted(act, c)
-    rel = diff[row]  # [C, O, 2]
-    dist = np.sqrt(d2[row])
-    ok = (dist < layout.radius) & (act[None, :] != c[:, None])
-    dist = np.where(ok, dist, np.inf)
-    near = np.argsort(dist, axis=1, kind="stable")[:, :m]  # [C, m'] into act
+    row = world.active_rows(c)
+    dist = np.sqrt(d2[row])  # [C, O]
+    ok = dist < layout.radius
+    ok[np.arange(n), row] = False  # not oneself
+    near = np.argsort(np.where(ok, dist, np.inf), axis=1, kind="stable")[:, :m]  # [C, m']
+    rows = np.arange(n)[:, None]
+    valid = ok[rows, near]
     if near.shape[1] < m:  # fewer vehicles than neighbour rows: pad with invalid ones
         pad = m - near.shape[1]
-        valid = np.concatenate([np.take_along_axis(ok, near, 1), np.zeros((n, pad), bool)], 1)
+        valid = np.concatenate([valid, np.zeros((n, pad), bool)], 1)
         near = np.concatenate([near, np.zeros((n, pad), dtype=np.int64)], 1)
-    else:
-        valid = ok[np.arange(n)[:, None], near]
     order = act[near]  # [C, m] slots
-    rows = np.arange(n)[:, None]
     # lane points, neighbour offsets and velocities turned into the ego frame at once
-    ego = _to_ego(np.concatenate([pts.reshape(n, k, 2) - pos[:, None], rel[rows, near],
+    lane = ps[..., :2] + ps[..., 2:] * frac[..., None]
+    ego = _to_ego(np.concatenate([lane - pos[:, None], diff[row[:, None], near],
                                   world.velocity[order]], axis=1), cos, sin)  # [C, K + 2m, 2]
     out[:, k0 : k0 + 2 * k] = ego[:, :k].reshape(n, -1)
-    nrel, nvel = ego[:, k : k + m], ego[:, k + m :]
     dh = world.heading[order] - hdg[:, None]
     nb = np.empty((n, m, len(NEIGHBOUR_FIELDS)))
     nb[..., 0] = 1.0
-    nb[..., 1:3], nb[..., 3:5] = nrel, nvel
+    nb[..., 1:3], nb[..., 3:5] = ego[:, k : k + m], ego[:, k + m :]
     nb[..., 5], nb[..., 6] = np.cos(dh), np.sin(dh)
     nb[..., 7], nb[..., 8] = world.length[order], world.width[order]
     nb *= valid[..., None]

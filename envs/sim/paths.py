@@ -66,6 +66,11 @@ class PathSet:
         segment: ``[R, P, 2]`` metres, point ``k + 1`` minus point ``k`` (zero at the last).
         num_points: ``[R]`` int, real points per path.
         last_segment: ``[R]`` int, index of each path's last segment, ``max(num_points - 2, 0)``.
+        last_point: ``[R]`` int, index of each path's last point, ``num_points - 1``.
+        point_segment: ``[R, P, 4]`` metres, ``points`` and ``segment`` side by side (one gather
+            fetches both).
+        direction: ``[R, P, 2]`` the cosine and sine of ``heading``.
+        minus_two_points: ``[R, P, 2]`` metres, ``-2 * points``.
         length: ``[R]`` metres, ``(num_points - 1) * DS``.
         lanelets: per path the lanelet ids it was built from (empty for logged paths).
     """
@@ -77,6 +82,10 @@ class PathSet:
     segment: np.ndarray
     num_points: np.ndarray
     last_segment: np.ndarray
+    last_point: np.ndarray
+    point_segment: np.ndarray
+    direction: np.ndarray
+    minus_two_points: np.ndarray
     length: np.ndarray
     lanelets: tuple[tuple[int, ...], ...]
 
@@ -111,15 +120,20 @@ class PathSet:
         padded = np.concatenate([kappa, np.zeros((len(dense), window))], axis=1)
         ahead = np.lib.stride_tricks.sliding_window_view(padded, window, axis=1)[:, :width].max(-1)
         curvature_speed = np.sqrt(lateral_accel / np.maximum(ahead, 1e-6))
+        segment = np.concatenate([points[:, 1:] - points[:, :-1], np.zeros((len(dense), 1, 2))],
+                                 axis=1)
         return cls(
             points=points,
             heading=heading,
             curvature_speed=curvature_speed,
             square_norm=(points * points).sum(-1),
-            segment=np.concatenate([points[:, 1:] - points[:, :-1],
-                                    np.zeros((len(dense), 1, 2))], axis=1),
+            segment=segment,
             num_points=num,
             last_segment=np.maximum(num - 2, 0),
+            last_point=num - 1,
+            point_segment=np.concatenate([points, segment], axis=-1),
+            direction=np.stack([np.cos(heading), np.sin(heading)], axis=-1),
+            minus_two_points=-2.0 * points,
             length=(num - 1) * DS,
             lanelets=tuple(lanelets) if lanelets is not None else tuple(() for _ in dense),
         )

@@ -116,12 +116,16 @@ class _Population:
     is_idm_o: np.ndarray  # [O] bool
     tables: PairTables  # giving way between the O vehicles
     idm_path: np.ndarray  # [B]
+    idm_path_col: np.ndarray  # [B, 1] the same
     window: np.ndarray  # [1, W] point offsets of the obstacle search
     last_point: np.ndarray  # [B, 1] last point index of each IDM path
+    last_point_b: np.ndarray  # [B] the same
+    row_start: np.ndarray  # [B] O * arange: flat index of each row of a [B, O] array
     lane: np.ndarray  # [B, O] metres, half the two widths + 0.3
     half_lengths: np.ndarray  # [B, O] metres, half the two lengths
     not_self: np.ndarray  # [B, O] bool
     idm_params: np.ndarray  # [5, B] desired speed, headway, min gap, max accel, comfort decel
+    idm_root: np.ndarray  # [B] 2 sqrt(max accel * comfort decel), m/s²
     half_o: np.ndarray  # [O, 2] metres, half length and half width
     reach2: np.ndarray  # [O, O] m², squared sum of half diagonals above the diagonal, else -inf
 
@@ -139,17 +143,21 @@ class _Population:
         win = int(world.config.lookahead / (stride * DS)) + 1
         idm_path = path_o[at]
         zone = world.conflicts[path_o[:, None], path_o[None, :]]
+        idm_params = np.ascontiguousarray(world.idm[i].T)
         tables = pair_tables(world.conflicts, path_o, np.ones(len(others), dtype=bool),
                              world.idm[others, 3], zone=zone)
         return cls(
             others=others, idm=i, at=at, rows=np.arange(len(i))[:, None], path_o=path_o,
             length_o=length_o, all_o=np.ones(len(others), dtype=bool), is_idm_o=is_idm_o,
-            tables=tables, idm_path=idm_path, window=stride * np.arange(win)[None, :],
+            tables=tables, idm_path=idm_path, idm_path_col=idm_path[:, None],
+            window=stride * np.arange(win)[None, :],
             last_point=world.paths.num_points[idm_path][:, None] - 1,
+            last_point_b=world.paths.last_point[idm_path],
+            row_start=len(others) * np.arange(len(i)),
             lane=0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
             not_self=others[None, :] != i[:, None],
-            idm_params=np.ascontiguousarray(world.idm[i].T),
+            idm_params=idm_params, idm_root=2.0 * np.sqrt(idm_params[3] * idm_params[4]),
             half_o=0.5 * np.stack([length_o, width_o], -1),
             reach2=np.where(np.triu(np.ones((len(others),) * 2, dtype=bool), 1),
                             (reach[:, None] + reach[None]) ** 2, -np.inf))
@@ -190,6 +198,7 @@ class World:
         self.waited = np.zeros(v)  # seconds stood still
         self.blocked_at = np.full(v, np.inf)  # last step's gap to the vehicle ahead (IDM)
         self._active: np.ndarray | None = None  # cached active_slots()
+        self._rows: np.ndarray | None = None  # cached inverse of active_slots(), [V]
         self._pop: _Population | None = None  # cached tables of the active vehicles
         self._pairs: tuple[np.ndarray, np.ndarray] | None = None  # cached pairwise()
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
@@ -246,7 +255,7 @@ class World:
         self.action[slots] = 0.0
         self.waited[slots] = 0.0
         self.blocked_at[slots] = np.inf
-        self._active = self._pop = self._pairs = None
+        self._active = self._rows = self._pop = self._pairs = None
         idm = idm or IDMParams()  # defaults also for agents: their max_accel enters priorities
         params = np.broadcast_arrays(idm.desired_speed, idm.time_headway, idm.min_gap,
                                      idm.max_accel, idm.comfort_decel, np.zeros(n))[:5]
@@ -261,7 +270,7 @@ class World:
             return  # nobody left: the cached tables stay valid
         self.active[slots] = False
         self.track_id[slots] = -1
-        self._active = self._pop = self._pairs = None
+        self._active = self._rows = self._pop = self._pairs = None
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance in metres from each point (``[N, 2]``) to the nearest active vehicle centre
@@ -279,6 +288,14 @@ class World:
         if self._active is None:
             self._active = np.flatnonzero(self.active)
         return self._active
+
+    def active_rows(self, slots: np.ndarray) -> np.ndarray:
+        """``[N]`` int, the positions of active ``slots`` (``[N]``) in :meth:`active_slots`."""
+        if self._rows is None:
+            self._rows = np.full(self.capacity, -1, dtype=np.int64)
+            act = self.active_slots()
+            self._rows[act] = np.arange(len(act))
+        return self._rows[slots]
 
     def pairwise(self) -> tuple[np.ndarray, np.ndarray]:
         """Offsets between the active vehicles now, over :meth:`active_slots` (``O``):
@@ -333,25 +350,25 @@ class World:
             pop.is_idm_o & (waited_o < cfg.patience), waited_o, blocked_at=self.blocked_at[others],
             tables=pop.tables)
         s_i = s_o[at]
-        k0 = paths.index(p, s_i)
+        # PathSet.index: IDM vehicles' arc lengths are never negative
+        k0 = np.minimum(np.rint(s_i * (1.0 / DS)).astype(np.int64), pop.last_point_b)
         idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
-        ahead_pts = paths.points[p[:, None], idx]  # [B, W, 2]
+        pc = pop.idm_path_col
         opos = self.position[others]
-        # nearest sample of each path to each vehicle: argmin over W of |a - o|^2, i.e. of
-        # |a|^2 - 2 a.o (|o|^2 is the same for every sample); one matrix product
-        flat = ahead_pts.reshape(-1, 2)
-        d2 = (paths.square_norm[p[:, None], idx].reshape(-1, 1)
-              - 2.0 * (flat @ opos.T)).reshape(len(i), pop.window.shape[1], -1)
+        # nearest sample of each path to each vehicle: argmin over W of |a|^2 - 2 a.o (|o|^2 is
+        # the same for every sample); one matrix product (of -2 a: scaling by 2 is exact)
+        d2 = (paths.square_norm[pc, idx].reshape(-1, 1)
+              + paths.minus_two_points[pc, idx].reshape(-1, 2) @ opos.T
+              ).reshape(len(i), pop.window.shape[1], -1)
         k = np.argmin(d2, axis=1)  # [B, O] nearest sample
-        rows = pop.rows
-        kidx = idx[rows, k]  # [B, O] path point index
-        hd = paths.heading[p[:, None], kidx]
-        dk = opos[None] - ahead_pts[rows, k]  # [B, O, 2] from that sample to the vehicle
-        c, s = np.cos(hd), np.sin(hd)
+        kidx = idx[pop.rows, k]  # [B, O] path point index
+        direction = paths.direction[pc, kidx]  # [B, O, 2] cos, sin of the path heading there
+        dk = opos - paths.points[pc, kidx]  # [B, O, 2] from that sample to the vehicle
+        c, s = direction[..., 0], direction[..., 1]
         dkx, dky = dk[..., 0], dk[..., 1]
         along = (kidx - k0[:, None]) * DS + c * dkx + s * dky
         lateral = np.abs(c * dky - s * dkx)
-        rel = opos[None] - opos[at][:, None]
+        rel = opos - opos[at][:, None]
         hdg_i = self.heading[i]
         in_front = (rel[..., 0] * np.cos(hdg_i)[:, None] + rel[..., 1] * np.sin(hdg_i)[:, None]
                     ) > 0.0
@@ -359,11 +376,12 @@ class World:
         hit &= ~gives_way.T[at]  # others waiting for me are not in my way
         gap = np.where(hit, along - pop.half_lengths, np.inf)
         j = np.argmin(gap, axis=1)
-        r = pop.rows[:, 0]
-        lead_gap = gap[r, j]
+        flat_j = pop.row_start + j
+        lead_gap = gap.ravel()[flat_j]
         self.blocked_at[i] = lead_gap
         lead_speed = np.maximum(
-            speed_o[j] * np.cos(self.heading[others[j]] - hd[r, j]), 0.0)
+            speed_o[j] * np.cos(self.heading[others[j]] - paths.heading[p, kidx.ravel()[flat_j]]),
+            0.0)
         ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
         gap = np.where(use_follow, fgap, lead_gap)
@@ -371,10 +389,11 @@ class World:
         use_yield = ygap < gap
         gap = np.where(use_yield, ygap, gap)
         lead_speed = np.where(use_yield, 0.0, lead_speed)
-        desired = np.maximum(np.minimum(pop.idm_params[0], paths.curvature_speed[p, k0]), 1.0)
-        return idm_acceleration(speed_o[at], desired, gap, lead_speed,
-                                max_accel=pop.idm_params[3], comfort_decel=pop.idm_params[4],
-                                time_headway=pop.idm_params[1], min_gap=pop.idm_params[2])
+        prm = pop.idm_params
+        desired = np.maximum(np.minimum(prm[0], paths.curvature_speed[p, k0]), 1.0)
+        return idm_acceleration(speed_o[at], desired, gap, lead_speed, max_accel=prm[3],
+                                comfort_decel=prm[4], time_headway=prm[1], min_gap=prm[2],
+                                root=pop.idm_root)
 
     def step(self, controlled: np.ndarray, actions: np.ndarray,
              replay: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
