@@ -251,11 +251,17 @@ class SparseEdges:
     Args:
         mask: ``[*shape]`` bool, which (target, source) pairs are edges.
         values: ``[E, D]`` one row per True entry of ``mask`` in row-major order.
+        index: ``mask.nonzero(as_tuple=True)`` when already computed (edge sets sharing a mask).
     """
 
-    def __init__(self, mask: torch.Tensor, values: torch.Tensor) -> None:
+    def __init__(
+        self,
+        mask: torch.Tensor,
+        values: torch.Tensor,
+        index: tuple[torch.Tensor, ...] | None = None,
+    ) -> None:
         self.mask = mask
-        self.index = mask.nonzero(as_tuple=True)
+        self.index = mask.nonzero(as_tuple=True) if index is None else index
         self.values = values
         self._cells: dict[int, torch.Tensor] = {}
 

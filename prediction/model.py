@@ -315,7 +315,9 @@ class HPNet(nn.Module):
         lag = times[-num_queries:].unsqueeze(1) - times.unsqueeze(0)  # [T, S] steps, >= 0 past
         pair_valid = valid.unsqueeze(-1) & valid_s.permute(0, 2, 1).unsqueeze(1)  # [B, T, N, S]
 
-        def history_edges(span: int, mlp: nn.Module) -> SparseEdges:
+        def history_features(span: int) -> tuple[torch.Tensor, torch.Tensor]:
+            """The mask ``[B, T, N, S]`` of own-history edges within ``span`` steps and their
+            features ``[E, TEMPORAL_EDGE_FEATURES]``."""
             window = (lag >= 0) & (lag <= span)
             mask = pair_valid & window[None, :, None, :]
             b, t, n, s = mask.nonzero(as_tuple=True)
@@ -326,14 +328,17 @@ class HPNet(nn.Module):
                 head[b, t, n],
                 -lag[t, s].to(pos.dtype) * DT,
             )
-            return SparseEdges(mask, mlp(features))
+            return mask, features
 
-        temporal = history_edges(cfg.temporal_span, self.temporal_edges)
-        history = (
-            history_edges(cfg.hp_span, self.history_edges)
-            if self.history_edges is not None
-            else temporal
-        )
+        mask, features = history_features(cfg.temporal_span)
+        temporal = SparseEdges(mask, self.temporal_edges(features))
+        if self.history_edges is None:
+            history = temporal
+        elif cfg.hp_span == cfg.temporal_span:  # the same edges (I1 = I2), their own MLP
+            history = SparseEdges(mask, self.history_edges(features), index=temporal.index)
+        else:
+            hp_mask, hp_features = history_features(cfg.hp_span)
+            history = SparseEdges(hp_mask, self.history_edges(hp_features))
 
         # agent -> agent within R2, same step, no self edge: [B, T, N(target), N(source)]
         if self.agent_edges is not None:
