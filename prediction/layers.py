@@ -196,7 +196,7 @@ class AttentionBlock(nn.Module):
     def forward(
         self,
         x: torch.Tensor,
-        source: tuple[torch.Tensor, torch.Tensor],
+        source: tuple[torch.Tensor, torch.Tensor] | None,
         edge: tuple[torch.Tensor, torch.Tensor] | None,
         mask: torch.Tensor | None,
         *,
@@ -210,7 +210,8 @@ class AttentionBlock(nn.Module):
 
         Args:
             x: queries.
-            source: keys and values of :meth:`source`.
+            source: keys and values of :meth:`source` (None when :func:`with_node_terms` has
+                added them to ``edge``).
             edge: key and value terms of :func:`edge_terms` (None for a block without edges).
             mask: bool, True where a query attends a source; None: every pair attends.
             q: :meth:`query` of ``x`` when already computed (``[*query, H, d]``, or any shape
@@ -219,19 +220,22 @@ class AttentionBlock(nn.Module):
         qp, sp, ep = query_pattern, source_pattern, edge_pattern
         scores_pattern = qp + "hs"
         q = self.query(x) if q is None else q
-        key, value = source
-        scores = torch.einsum(f"{qp}hd,{sp}hd->{scores_pattern}", q, key)
-        if edge is not None:
-            scores = scores + torch.einsum(f"{qp}hd,{ep}hd->{scores_pattern}", q, edge[0])
+        if source is None and edge is None:
+            raise ValueError("AttentionBlock: needs source keys/values, edge terms, or both")
+        terms = [] if source is None else [(sp, source)]
+        terms += [] if edge is None else [(ep, edge)]
+        scores = torch.einsum(f"{qp}hd,{terms[0][0]}hd->{scores_pattern}", q, terms[0][1][0])
+        for pattern, (key, _) in terms[1:]:
+            scores = scores + torch.einsum(f"{qp}hd,{pattern}hd->{scores_pattern}", q, key)
         if mask is not None:
             mask = align(mask, mask_pattern, scores_pattern)
             scores = scores.masked_fill(~mask, _MASKED)
         weights = torch.softmax(scores, dim=-1)
         if mask is not None:
             weights = weights * mask
-        out = torch.einsum(f"{scores_pattern},{sp}hd->{qp}hd", weights, value)
-        if edge is not None:
-            out = out + torch.einsum(f"{scores_pattern},{ep}hd->{qp}hd", weights, edge[1])
+        out = torch.einsum(f"{scores_pattern},{terms[0][0]}hd->{qp}hd", weights, terms[0][1][1])
+        for pattern, (_, value) in terms[1:]:
+            out = out + torch.einsum(f"{scores_pattern},{pattern}hd->{qp}hd", weights, value)
         x = x + self._drop(linear(self.to_out, out.flatten(-2)))
         ff_in, _, ff_out = self.ff
         hidden = functional.relu_(linear(ff_in, layer_norm(self.norm_ff, x)))
@@ -292,6 +296,27 @@ class SparseEdges:
         out = rows.new_zeros((groups, self.mask[..., 0].numel() * heads * sources, head_dim))
         out.index_copy_(1, self.cells(heads), rows.reshape(groups, edges * heads, head_dim))
         return out.view(groups, *outer, heads, sources, head_dim).transpose(-3, -2)
+
+
+def with_node_terms(
+    source: tuple[torch.Tensor, torch.Tensor],
+    edge: tuple[torch.Tensor, torch.Tensor],
+    source_pattern: str,
+    edge_pattern: str,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Source keys / values added into dense edge terms of the same attention:
+    ``q·k_node + q·k_edge = q·(k_node + k_edge)``, one contraction instead of two. Only for a
+    source whose letters are all in ``edge_pattern`` (it is broadcast over the others, e.g. the
+    lanes' keys ``[B, S, H, d]`` over the query agents of ``[B, T, N, S, H, d]``); a slot that is
+    not an edge then holds the bare node key, so the attention's mask must exclude it.
+    The sums keep the edge terms' memory layout (heads before sources).
+    """
+    target = edge_pattern + "hd"
+    (node_key, node_value), (edge_key, edge_value) = source, edge
+    return (
+        edge_key + align(node_key, source_pattern + "hd", target),
+        edge_value + align(node_value, source_pattern + "hd", target),
+    )
 
 
 def edge_terms(

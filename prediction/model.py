@@ -29,7 +29,7 @@ from envs.scene import DT
 from prediction.config import HPNetConfig
 from prediction.encoders import AgentEncoder, LaneEncoder
 from prediction.geometry import EDGE_FEATURES, TEMPORAL_EDGE_FEATURES, edge_features, rotate
-from prediction.layers import MLP, AttentionBlock, SparseEdges, edge_terms
+from prediction.layers import MLP, AttentionBlock, SparseEdges, edge_terms, with_node_terms
 
 
 class SourceMemory(Protocol):
@@ -197,21 +197,24 @@ class Stage(nn.Module):
         batch, steps, agents = context.valid.shape
         modes, heads = query.shape[-2], self.spatial.num_heads
         shape = (batch, steps, agents, modes, heads, self.spatial.head_dim)
+        # Every lane / history step these queries read is an edge slot (the masks are the edge
+        # masks), so the node keys/values are added into the dense edge terms.
         spatial = self.spatial(
             query,
-            edges.lane,
-            edges.spatial,
+            None,
+            with_node_terms(edges.lane, edges.spatial, "bs", "btns"),
             context.spatial.mask,
-            source_pattern="bs",
+            source_pattern="",
             q=self.spatial.query(query).expand(shape),
             **_BTNK,
         )
+        history = memory.extend(f"{name}.temporal", *self.temporal.source(context.agent_embedding))
         temporal = self.temporal(
             query,
-            memory.extend(f"{name}.temporal", *self.temporal.source(context.agent_embedding)),
-            edges.temporal,
+            None,
+            with_node_terms(history, edges.temporal, "bsn", "btns"),
             context.temporal.mask,
-            source_pattern="bsn",
+            source_pattern="",
             q=self.temporal.query(query).expand(shape),
             **_BTNK,
         )
