@@ -1,8 +1,10 @@
-# A small HPNet for CPU work: the quickstart and the tests. Same structure as
-# interaction.yaml, narrower (D = 32) and shallower (2 TFA layers).
+# A small HPNet for CPU work: the quickstart, the packaged checkpoint and the tests. Same
+# structure as interaction.yaml, narrower (D = 32) and shallower (1 TFA layer: streamed in
+# intersection_v0 it takes about 14 ms a frame against 20 ms with 2 layers, and the quickstart
+# reaches nearly the same accuracy, minJointFDE 1.310 m against 1.284 m; docs/model.md).
 hidden_dim: 32
 num_heads: 4
-num_tfa_layers: 2
+num_tfa_layers: 1
 num_lane_layers: 1
 ff_multiplier: 2
 spatial_radius: 80.0

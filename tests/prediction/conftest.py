@@ -21,7 +21,7 @@ def model_config_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def small_config(model_config_dir: Path) -> HPNetConfig:
-    """``configs/model/small.yaml`` (D = 32, 2 TFA layers)."""
+    """``configs/model/small.yaml`` (D = 32, 1 TFA layer)."""
     return HPNetConfig.from_yaml(model_config_dir / "small.yaml")
 
 
