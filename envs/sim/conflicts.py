@@ -231,7 +231,9 @@ def yield_gaps(
     ahead_of = d > 0.0
     near = d < horizon
     gives = ahead_of & near & yields[:, None] & (rear[None, :] <= t.ce_margin_t)
-    stop, follow_gap = np.full(v, np.inf), np.full(v, np.inf)
+    stop, follow_gap = np.empty(v), np.empty(v)
+    stop.fill(np.inf)
+    follow_gap.fill(np.inf)
     follow_speed = np.zeros(v)
     gives_way = None
     if t.any_cross:
@@ -270,7 +272,7 @@ def yield_gaps(
         ahead = (d_other < d) | ((d_other == d) & t.lower)
         follow = t.merge & gives & ahead & near.T
         fgap = np.where(follow, d - d_other - length[None, :], np.inf)
-        j = np.argmin(fgap, axis=1)
+        j = fgap.argmin(axis=1)
         follow_gap = fgap.ravel()[t.row_start + j]
         follow_speed = np.where(follow_gap < np.inf, speed[j], 0.0)
         gives_way = follow if gives_way is None else gives_way | follow

@@ -180,18 +180,19 @@ class DrivingEnv(ParallelEnv):
         term = col | off | goal
         trunc = self.num_steps >= self.max_cycles
         agents = self.agents
-        observations = {a: obs[i] for i, a in enumerate(agents)}
-        reward = {a: float(rew[i]) for i, a in enumerate(agents)}
-        terminations = {a: bool(term[i]) for i, a in enumerate(agents)}
-        truncations = {a: bool(trunc and not term[i]) for i, a in enumerate(agents)}
-        infos = {a: {"collision": bool(col[i]), "offroad": bool(off[i]), "goal": bool(goal[i])}
-                 for i, a in enumerate(agents)}
+        observations = dict(zip(agents, obs, strict=True))
+        reward = dict(zip(agents, rew.tolist(), strict=True))
+        term_l, col_l, off_l, goal_l = term.tolist(), col.tolist(), off.tolist(), goal.tolist()
+        terminations = dict(zip(agents, term_l, strict=True))
+        truncations = {a: trunc and not t for a, t in zip(agents, term_l, strict=True)}
+        infos = {a: {"collision": c, "offroad": o, "goal": g}
+                 for a, c, o, g in zip(agents, col_l, off_l, goal_l, strict=True)}
         gone = slots[term] if not trunc else slots
-        if ev.collided.any():  # background vehicles that crashed leave too
-            gone = np.concatenate([gone, np.flatnonzero(ev.collided & world.active
-                                                        & (world.kind == int(Kind.IDM)))])
+        if np.count_nonzero(ev.collided):  # background vehicles that crashed leave too
+            gone = np.concatenate([gone, (ev.collided & world.active
+                                          & (world.kind == int(Kind.IDM))).nonzero()[0]])
         world.remove(gone)
-        self.agents = [] if trunc else [a for i, a in enumerate(agents) if not term[i]]
+        self.agents = [] if trunc else [a for a, t in zip(agents, term_l, strict=True) if not t]
         self.scenario.maintain(world, self._rng)
         self.history.record(world)
         return observations, reward, terminations, truncations, infos

@@ -87,17 +87,6 @@ class ObservationLayout:
         return out
 
 
-def _to_ego(vec: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
-    """Rotate ``[C, ..., 2]`` vectors by ``-heading`` (``cos``/``sin`` ``[C]``)."""
-    shape = (-1,) + (1,) * (vec.ndim - 2)
-    c, s = cos.reshape(shape), sin.reshape(shape)
-    x, y = vec[..., 0], vec[..., 1]
-    out = np.empty(vec.shape)
-    out[..., 0] = c * x + s * y
-    out[..., 1] = c * y - s * x
-    return out
-
-
 @functools.lru_cache(maxsize=8)
 def _lane_offsets(num_points: int, spacing: float) -> np.ndarray:
     """``[1, K]`` metres ahead of the ego's projection of the lane points (read-only)."""
@@ -107,15 +96,21 @@ def _lane_offsets(num_points: int, spacing: float) -> np.ndarray:
 
 
 def build_observations(world: World, slots: np.ndarray, layout: ObservationLayout) -> np.ndarray:
-    """Observations of the vehicles in ``slots`` (``[C]``), ``[C, layout.size]`` float32."""
+    """Observations of the vehicles in ``slots`` (``[C]``), ``[C, layout.size]`` float32.
+
+    Vectors are kept as separate ``x`` and ``y`` arrays (numpy loops over a trailing axis of
+    two are slow) and gathered by flat index (:class:`~envs.sim.paths.PathSet`'s flat tables).
+    """
     paths = world.paths
     c = np.asarray(slots, dtype=np.int64)
     n = len(c)
     pos, hdg, p, s = world.position[c], world.heading[c], world.path[c], world.s[c]
     cos, sin = np.cos(hdg), np.sin(hdg)
+    base = p * paths.stride
     # controlled vehicles' arc lengths are projections, never negative
     last = paths.last_point[p]
-    route_hdg = paths.heading[p, np.minimum(np.rint(s * (1.0 / DS)).astype(np.int64), last)]
+    route_hdg = paths.flat_heading.take(
+        base + np.minimum(np.rint(s * (1.0 / DS)).astype(np.int64), last))
     total = paths.length[p]
     out = np.empty((n, layout.size), dtype=np.float32)
     dh = hdg - route_hdg
@@ -128,17 +123,16 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     s_pts = np.minimum(s[:, None] + _lane_offsets(k, layout.lane_spacing), total[:, None])
     i0 = np.minimum((s_pts * (1.0 / DS)).astype(np.int64), paths.last_segment[p][:, None])
     frac = (s_pts - i0 * DS) * (1.0 / DS)
-    ps = paths.point_segment[p[:, None], i0]  # [C, K, 4] point and segment to the next
-    k0 = len(EGO_FIELDS)
+    lx, ly, sx, sy = paths.flat_segment.take(base[:, None] + i0, axis=1)  # [C, K] each
 
     m = layout.num_neighbours
     act = world.active_slots()  # the other vehicles, compact: [O]
-    diff, d2 = world.pairwise()
+    dx, dy, d2 = world.pairwise()
     row = world.active_rows(c)
     dist = np.sqrt(d2[row])  # [C, O]
     ok = dist < layout.radius
     ok[np.arange(n), row] = False  # not oneself
-    near = np.argsort(np.where(ok, dist, np.inf), axis=1, kind="stable")[:, :m]  # [C, m']
+    near = np.where(ok, dist, np.inf).argsort(axis=1, kind="stable")[:, :m]  # [C, m']
     rows = np.arange(n)[:, None]
     valid = ok[rows, near]
     if near.shape[1] < m:  # fewer vehicles than neighbour rows: pad with invalid ones
@@ -146,15 +140,22 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
         valid = np.concatenate([valid, np.zeros((n, pad), bool)], 1)
         near = np.concatenate([near, np.zeros((n, pad), dtype=np.int64)], 1)
     order = act[near]  # [C, m] slots
+    pair = row[:, None] * len(act) + near  # [C, m] flat index into the [O, O] offsets
+    vel = world.velocity[order]
     # lane points, neighbour offsets and velocities turned into the ego frame at once
-    lane = ps[..., :2] + ps[..., 2:] * frac[..., None]
-    ego = _to_ego(np.concatenate([lane - pos[:, None], diff[row[:, None], near],
-                                  world.velocity[order]], axis=1), cos, sin)  # [C, K + 2m, 2]
-    out[:, k0 : k0 + 2 * k] = ego[:, :k].reshape(n, -1)
+    vx = np.concatenate([(lx + sx * frac) - pos[:, 0:1], dx.take(pair), vel[..., 0]], axis=1)
+    vy = np.concatenate([(ly + sy * frac) - pos[:, 1:2], dy.take(pair), vel[..., 1]], axis=1)
+    cc, ss = cos[:, None], sin[:, None]
+    ex = cc * vx + ss * vy  # [C, K + 2m]
+    ey = cc * vy - ss * vx
+    k0 = len(EGO_FIELDS)
+    out[:, k0 : k0 + 2 * k : 2] = ex[:, :k]
+    out[:, k0 + 1 : k0 + 2 * k : 2] = ey[:, :k]
     dh = world.heading[order] - hdg[:, None]
     nb = np.empty((n, m, len(NEIGHBOUR_FIELDS)))
     nb[..., 0] = 1.0
-    nb[..., 1:3], nb[..., 3:5] = ego[:, k : k + m], ego[:, k + m :]
+    nb[..., 1], nb[..., 2] = ex[:, k : k + m], ey[:, k : k + m]
+    nb[..., 3], nb[..., 4] = ex[:, k + m :], ey[:, k + m :]
     nb[..., 5], nb[..., 6] = np.cos(dh), np.sin(dh)
     nb[..., 7], nb[..., 8] = world.length[order], world.width[order]
     nb *= valid[..., None]

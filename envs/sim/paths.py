@@ -67,10 +67,16 @@ class PathSet:
         num_points: ``[R]`` int, real points per path.
         last_segment: ``[R]`` int, index of each path's last segment, ``max(num_points - 2, 0)``.
         last_point: ``[R]`` int, index of each path's last point, ``num_points - 1``.
-        point_segment: ``[R, P, 4]`` metres, ``points`` and ``segment`` side by side (one gather
-            fetches both).
-        direction: ``[R, P, 2]`` the cosine and sine of ``heading``.
-        minus_two_points: ``[R, P, 2]`` metres, ``-2 * points``.
+        flat_segment: ``[4, R * P]`` the points' ``x``, ``y`` and their segments' ``x``, ``y``
+            (metres), component by component, point ``k`` of path ``r`` at ``r * P + k``.
+        flat_direction: ``[4, R * P]`` the points' ``x``, ``y`` (metres) and the cosine and sine
+            of their ``heading``, laid out as ``flat_segment``.
+        flat_minus_two_points: ``[R * P, 2]`` metres, ``-2 * points``.
+        flat_square_norm, flat_heading, flat_curvature_speed: ``[R * P]`` views of those tables.
+
+    The flat tables serve the simulator's gathers: one index ``r * P + k`` per sample (numpy's
+    ``take``) costs a fraction of indexing with a path and a point array, and component-major
+    rows keep the arithmetic on contiguous arrays.
         length: ``[R]`` metres, ``(num_points - 1) * DS``.
         lanelets: per path the lanelet ids it was built from (empty for logged paths).
     """
@@ -83,15 +89,23 @@ class PathSet:
     num_points: np.ndarray
     last_segment: np.ndarray
     last_point: np.ndarray
-    point_segment: np.ndarray
-    direction: np.ndarray
-    minus_two_points: np.ndarray
+    flat_segment: np.ndarray
+    flat_direction: np.ndarray
+    flat_minus_two_points: np.ndarray
+    flat_square_norm: np.ndarray
+    flat_heading: np.ndarray
+    flat_curvature_speed: np.ndarray
     length: np.ndarray
     lanelets: tuple[tuple[int, ...], ...]
 
     @property
     def num_paths(self) -> int:
         return int(self.points.shape[0])
+
+    @property
+    def stride(self) -> int:
+        """``P``: the flat index of point ``k`` of path ``r`` is ``r * P + k``."""
+        return int(self.points.shape[1])
 
     @classmethod
     def from_polylines(
@@ -122,18 +136,24 @@ class PathSet:
         curvature_speed = np.sqrt(lateral_accel / np.maximum(ahead, 1e-6))
         segment = np.concatenate([points[:, 1:] - points[:, :-1], np.zeros((len(dense), 1, 2))],
                                  axis=1)
+        square_norm = (points * points).sum(-1)
+        xy = points.reshape(-1, 2).T
         return cls(
             points=points,
             heading=heading,
             curvature_speed=curvature_speed,
-            square_norm=(points * points).sum(-1),
+            square_norm=square_norm,
             segment=segment,
             num_points=num,
             last_segment=np.maximum(num - 2, 0),
             last_point=num - 1,
-            point_segment=np.concatenate([points, segment], axis=-1),
-            direction=np.stack([np.cos(heading), np.sin(heading)], axis=-1),
-            minus_two_points=-2.0 * points,
+            flat_segment=np.ascontiguousarray(np.concatenate([xy, segment.reshape(-1, 2).T])),
+            flat_direction=np.ascontiguousarray(np.concatenate(
+                [xy, np.cos(heading).reshape(1, -1), np.sin(heading).reshape(1, -1)])),
+            flat_minus_two_points=(-2.0 * points).reshape(-1, 2),
+            flat_square_norm=square_norm.reshape(-1),
+            flat_heading=heading.reshape(-1),
+            flat_curvature_speed=curvature_speed.reshape(-1),
             length=(num - 1) * DS,
             lanelets=tuple(lanelets) if lanelets is not None else tuple(() for _ in dense),
         )
@@ -147,12 +167,14 @@ class PathSet:
         """Position ``[N, 2]`` and heading ``[N]`` at arc lengths ``s`` ``[N]`` (clipped to the
         path)."""
         s = np.minimum(np.maximum(s, 0.0), self.length[path])
-        last = self.last_segment[path]
-        i0 = np.minimum(np.maximum((s * (1.0 / DS)).astype(np.int64), 0), last)
+        i0 = np.minimum((s * (1.0 / DS)).astype(np.int64), self.last_segment[path])
         frac = (s - i0 * DS) * (1.0 / DS)
-        p0 = self.points[path, i0]
-        p1 = self.points[path, i0 + 1] if self.points.shape[1] > 1 else p0
-        return p0 + (p1 - p0) * frac[:, None], self.heading[path, i0]
+        flat = path * self.stride + i0
+        x, y, sx, sy = self.flat_segment.take(flat, axis=1)  # point i0, segment to i0 + 1
+        out = np.empty((len(flat), 2))
+        out[:, 0] = x + sx * frac
+        out[:, 1] = y + sy * frac
+        return out, self.flat_heading.take(flat)
 
     def project(
         self, path: np.ndarray, position: np.ndarray, s_guess: np.ndarray,
@@ -174,22 +196,19 @@ class PathSet:
         centre = np.rint(s_guess / DS).astype(np.int64)
         last = self.last_segment[path]
         idx = np.minimum(np.maximum(centre[:, None] + offsets, 0), last[:, None])  # [N, W]
-        rows = path[:, None]
-        p0 = self.points[rows, idx]
-        seg = self.segment[rows, idx]
-        rel = position[:, None, :] - p0
-        dot = rel[..., 0] * seg[..., 0] + rel[..., 1] * seg[..., 1]
-        t = np.minimum(np.maximum(dot * (1.0 / (DS * DS)), 0.0), 1.0)
-        off = rel - seg * t[..., None]
-        dist = np.sqrt(off[..., 0] ** 2 + off[..., 1] ** 2)
-        best = np.argmin(dist, axis=1)
-        n = np.arange(len(path))
-        k = idx[n, best]
-        s = (k + t[n, best]) * DS
-        segb = seg[n, best]
-        relb = rel[n, best]
-        cross = segb[:, 0] * relb[:, 1] - segb[:, 1] * relb[:, 0]
-        lateral = np.sign(cross) * dist[n, best]
+        flat = (path * self.stride)[:, None] + idx  # [N, W]
+        x, y, sx, sy = self.flat_segment.take(flat, axis=1)  # [N, W] each
+        rx = position[:, 0:1] - x
+        ry = position[:, 1:2] - y
+        t = np.minimum(np.maximum((rx * sx + ry * sy) * (1.0 / (DS * DS)), 0.0), 1.0)
+        ox = rx - sx * t
+        oy = ry - sy * t
+        dist = np.sqrt(ox * ox + oy * oy)
+        best = dist.argmin(axis=1)
+        b = best + offsets.shape[1] * np.arange(len(path))  # [N] into the [N, W] arrays
+        s = (idx.take(b) + t.take(b)) * DS
+        cross = sx.take(b) * ry.take(b) - sy.take(b) * rx.take(b)
+        lateral = np.sign(cross) * dist.take(b)
         return s, lateral
 
 

@@ -36,5 +36,6 @@ def rewards(weights: RewardWeights, progress: np.ndarray, goal: np.ndarray, coll
         max_accel, max_steer: the action bounds used to normalise the comfort term.
     """
     jerk = (action - previous_action) / np.array([max_accel, max_steer])
+    jerk *= jerk
     return (weights.progress * progress + weights.goal * goal - weights.collision * collided
-            - weights.offroad * offroad - weights.comfort * (jerk ** 2).sum(-1))
+            - weights.offroad * offroad - weights.comfort * (jerk[:, 0] + jerk[:, 1]))

@@ -116,11 +116,13 @@ class _Population:
     is_idm_o: np.ndarray  # [O] bool
     tables: PairTables  # giving way between the O vehicles
     idm_path: np.ndarray  # [B]
-    idm_path_col: np.ndarray  # [B, 1] the same
+    idm_base: np.ndarray  # [B, 1] flat index of each IDM path's first point (PathSet.stride)
     window: np.ndarray  # [1, W] point offsets of the obstacle search
     last_point: np.ndarray  # [B, 1] last point index of each IDM path
     last_point_b: np.ndarray  # [B] the same
+    idm_length: np.ndarray  # [B] metres, length of each IDM path
     row_start: np.ndarray  # [B] O * arange: flat index of each row of a [B, O] array
+    window_rows: np.ndarray  # [B, 1] W * arange: the same for a [B, W] array
     lane: np.ndarray  # [B, O] metres, half the two widths + 0.3
     half_lengths: np.ndarray  # [B, O] metres, half the two lengths
     not_self: np.ndarray  # [B, O] bool
@@ -149,10 +151,10 @@ class _Population:
         return cls(
             others=others, idm=i, at=at, rows=np.arange(len(i))[:, None], path_o=path_o,
             length_o=length_o, all_o=np.ones(len(others), dtype=bool), is_idm_o=is_idm_o,
-            tables=tables, idm_path=idm_path, idm_path_col=idm_path[:, None],
-            window=stride * np.arange(win)[None, :],
+            tables=tables, idm_path=idm_path, idm_base=(idm_path * world.paths.stride)[:, None],
+            window=stride * np.arange(win)[None, :], window_rows=win * np.arange(len(i))[:, None],
             last_point=world.paths.num_points[idm_path][:, None] - 1,
-            last_point_b=world.paths.last_point[idm_path],
+            last_point_b=world.paths.last_point[idm_path], idm_length=world.paths.length[idm_path],
             row_start=len(others) * np.arange(len(i)),
             lane=0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
@@ -200,10 +202,11 @@ class World:
         self._active: np.ndarray | None = None  # cached active_slots()
         self._rows: np.ndarray | None = None  # cached inverse of active_slots(), [V]
         self._pop: _Population | None = None  # cached tables of the active vehicles
-        self._pairs: tuple[np.ndarray, np.ndarray] | None = None  # cached pairwise()
+        self._pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # pairwise()
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
         self.next_track_id = 1
         self._action_high = np.array([self.config.max_accel, self.config.max_steer])
+        self._action_low = -self._action_high
         self.frame = 0
 
     # ------------------------------------------------------------------ population
@@ -286,7 +289,7 @@ class World:
         """``[O]`` int, the active slots in increasing order (cached until vehicles come or go;
         do not modify)."""
         if self._active is None:
-            self._active = np.flatnonzero(self.active)
+            self._active = self.active.nonzero()[0]
         return self._active
 
     def active_rows(self, slots: np.ndarray) -> np.ndarray:
@@ -297,15 +300,16 @@ class World:
             self._rows[act] = np.arange(len(act))
         return self._rows[slots]
 
-    def pairwise(self) -> tuple[np.ndarray, np.ndarray]:
+    def pairwise(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Offsets between the active vehicles now, over :meth:`active_slots` (``O``):
-        ``diff [O, O, 2]`` metres from the row vehicle to the column vehicle and ``d2 [O, O]``
+        ``dx, dy [O, O]`` metres from the row vehicle to the column vehicle and ``d2 [O, O]``
         their squared distances, m² (cached until a step or a vehicle comes or goes; do not
         modify)."""
         if self._pairs is None:
-            pos = self.position[self.active_slots()]
-            diff = pos[None] - pos[:, None]
-            self._pairs = (diff, diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
+            act = self.active_slots()
+            x, y = self.position[act, 0], self.position[act, 1]
+            dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]
+            self._pairs = (dx, dy, dx * dx + dy * dy)
         return self._pairs
 
     def _collisions(self) -> np.ndarray:
@@ -314,11 +318,13 @@ class World:
         diagonals)."""
         collided = np.zeros(self.capacity, dtype=bool)
         pop = self._population()
-        diff, d2 = self.pairwise()
-        a, b = np.nonzero(d2 < pop.reach2)
-        if len(a):
+        dx, dy, d2 = self.pairwise()
+        f = (d2 < pop.reach2).ravel().nonzero()[0]  # the near pairs, flat over [O, O]
+        if len(f):
+            a, b = f // len(pop.others), f % len(pop.others)
             axes = box_axes(self.heading[pop.others])
-            hit = pair_overlaps(diff[a, b], axes[a], axes[b], pop.half_o[a], pop.half_o[b])
+            offset = np.stack([dx.take(f), dy.take(f)], -1)
+            hit = pair_overlaps(offset, axes[a], axes[b], pop.half_o[a], pop.half_o[b])
             collided[pop.others[a[hit]]] = True
             collided[pop.others[b[hit]]] = True
         return collided
@@ -341,7 +347,7 @@ class World:
         stops for whatever is in its path.
         """
         paths, cfg = self.paths, self.config
-        i, p, others, at = pop.idm, pop.idm_path, pop.others, pop.at
+        i, others, at = pop.idm, pop.others, pop.at
         # giving way, over the active slots only (compact arrays, ``O`` of them)
         waited_o = self.waited[others]
         s_o, speed_o = self.s[others], self.speed[others]
@@ -353,34 +359,34 @@ class World:
         # PathSet.index: IDM vehicles' arc lengths are never negative
         k0 = np.minimum(np.rint(s_i * (1.0 / DS)).astype(np.int64), pop.last_point_b)
         idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
-        pc = pop.idm_path_col
+        flat = pop.idm_base + idx  # [B, W] into the flat path tables
         opos = self.position[others]
+        ox, oy = opos[:, 0], opos[:, 1]
         # nearest sample of each path to each vehicle: argmin over W of |a|^2 - 2 a.o (|o|^2 is
         # the same for every sample); one matrix product (of -2 a: scaling by 2 is exact)
-        d2 = (paths.square_norm[pc, idx].reshape(-1, 1)
-              + paths.minus_two_points[pc, idx].reshape(-1, 2) @ opos.T
+        d2 = (paths.flat_square_norm.take(flat).reshape(-1, 1)
+              + paths.flat_minus_two_points.take(flat.reshape(-1), axis=0) @ opos.T
               ).reshape(len(i), pop.window.shape[1], -1)
-        k = np.argmin(d2, axis=1)  # [B, O] nearest sample
-        kidx = idx[pop.rows, k]  # [B, O] path point index
-        direction = paths.direction[pc, kidx]  # [B, O, 2] cos, sin of the path heading there
-        dk = opos - paths.points[pc, kidx]  # [B, O, 2] from that sample to the vehicle
-        c, s = direction[..., 0], direction[..., 1]
-        dkx, dky = dk[..., 0], dk[..., 1]
+        k = d2.argmin(axis=1)  # [B, O] nearest sample
+        kidx = idx.take(pop.window_rows + k)  # [B, O] path point index
+        # the sample's position and the cosine and sine of the path heading there
+        px, py, c, s = paths.flat_direction.take(pop.idm_base + kidx, axis=1)  # [B, O] each
+        dkx, dky = ox - px, oy - py  # from that sample to the vehicle
         along = (kidx - k0[:, None]) * DS + c * dkx + s * dky
         lateral = np.abs(c * dky - s * dkx)
-        rel = opos - opos[at][:, None]
         hdg_i = self.heading[i]
-        in_front = (rel[..., 0] * np.cos(hdg_i)[:, None] + rel[..., 1] * np.sin(hdg_i)[:, None]
-                    ) > 0.0
+        in_front = ((ox - ox[at][:, None]) * np.cos(hdg_i)[:, None]
+                    + (oy - oy[at][:, None]) * np.sin(hdg_i)[:, None]) > 0.0
         hit = (lateral < pop.lane) & in_front & pop.not_self
         hit &= ~gives_way.T[at]  # others waiting for me are not in my way
         gap = np.where(hit, along - pop.half_lengths, np.inf)
-        j = np.argmin(gap, axis=1)
+        j = gap.argmin(axis=1)
         flat_j = pop.row_start + j
-        lead_gap = gap.ravel()[flat_j]
+        lead_gap = gap.take(flat_j)
         self.blocked_at[i] = lead_gap
         lead_speed = np.maximum(
-            speed_o[j] * np.cos(self.heading[others[j]] - paths.heading[p, kidx.ravel()[flat_j]]),
+            speed_o[j] * np.cos(self.heading[others[j]]
+                                - paths.flat_heading.take(pop.idm_base[:, 0] + kidx.take(flat_j))),
             0.0)
         ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
@@ -390,7 +396,8 @@ class World:
         gap = np.where(use_yield, ygap, gap)
         lead_speed = np.where(use_yield, 0.0, lead_speed)
         prm = pop.idm_params
-        desired = np.maximum(np.minimum(prm[0], paths.curvature_speed[p, k0]), 1.0)
+        desired = np.maximum(np.minimum(prm[0], paths.flat_curvature_speed.take(
+            pop.idm_base[:, 0] + k0)), 1.0)
         return idm_acceleration(speed_o[at], desired, gap, lead_speed, max_accel=prm[3],
                                 comfort_decel=prm[4], time_headway=prm[1], min_gap=prm[2],
                                 root=pop.idm_root)
@@ -415,56 +422,66 @@ class World:
         self._pairs = None  # everyone moves
         pop = self._population()
         idm_slots = pop.idm
-        accel = self._idm_accel(pop) if len(idm_slots) else np.zeros(0)
         progress = np.zeros(self.capacity)
+        left = np.zeros(self.capacity, dtype=bool)
+
+        # IDM: on rails (accelerations from the state before anyone moves)
+        if len(idm_slots):
+            i = idm_slots
+            accel = self._idm_accel(pop)
+            spd = np.maximum(self.speed[i] + accel * dt, 0.0)
+            self.action[i, 0] = accel
+            ds = spd * dt
+            progress[i] = ds
+            s_i = self.s[i] + ds
+            self.s[i] = s_i
+            self.speed[i] = spd
+            waited = np.where(spd < 0.5, self.waited[i] + dt, 0.0)
+            self.waited[i] = waited
+            pos, hdg = paths.interpolate(pop.idm_path, s_i)
+            self.position[i], self.heading[i] = pos, hdg
+            vel = np.empty((len(i), 2))
+            vel[:, 0] = spd * np.cos(hdg)
+            vel[:, 1] = spd * np.sin(hdg)
+            self.velocity[i] = vel
+            gone = (s_i >= pop.idm_length) | (waited > cfg.stuck_timeout)
+            if np.count_nonzero(gone):
+                left[i] = gone
 
         # controlled: bicycles
         c = np.asarray(controlled, dtype=np.int64)
+        goal = np.zeros(self.capacity, dtype=bool)
+        offroad = np.zeros(self.capacity, dtype=bool)
         if len(c):
-            act = np.minimum(np.maximum(actions, -self._action_high), self._action_high)
-            pos, hdg, spd = bicycle_step(self.position[c], self.heading[c], self.speed[c],
-                                         act[:, 0], act[:, 1], self.length[c], dt, cfg.v_max)
-            move = pos - self.position[c]
+            act = np.minimum(np.maximum(actions, self._action_low), self._action_high)
+            old = self.position[c]
+            pos, hdg, spd = bicycle_step(old, self.heading[c], self.speed[c], act[:, 0],
+                                         act[:, 1], self.length[c], dt, cfg.v_max)
+            move = pos - old
             motion = np.arctan2(move[:, 1], move[:, 0])
-            self.velocity[c, 0] = spd * np.cos(motion)
-            self.velocity[c, 1] = spd * np.sin(motion)
+            vel = np.empty((len(c), 2))
+            vel[:, 0] = spd * np.cos(motion)
+            vel[:, 1] = spd * np.sin(motion)
+            self.velocity[c] = vel
             self.position[c], self.heading[c], self.speed[c] = pos, hdg, spd
             self.action[c] = act
-            s_new, self.lateral[c] = paths.project(self.path[c], pos, self.s[c])
-            progress[c] = s_new - self.s[c]
+            path_c, s_c = self.path[c], self.s[c]
+            s_new, self.lateral[c] = paths.project(path_c, pos, s_c)
+            progress[c] = s_new - s_c
             self.s[c] = s_new
-
-        # IDM: on rails
-        if len(idm_slots):
-            i = idm_slots
-            spd = np.maximum(self.speed[i] + accel * dt, 0.0)
-            self.action[i, 0] = accel
-            progress[i] = spd * dt
-            self.s[i] += spd * dt
-            self.speed[i] = spd
-            self.waited[i] = np.where(spd < 0.5, self.waited[i] + dt, 0.0)
-            self.position[i], self.heading[i] = paths.interpolate(self.path[i], self.s[i])
-            self.velocity[i, 0] = spd * np.cos(self.heading[i])
-            self.velocity[i, 1] = spd * np.sin(self.heading[i])
+            goal[c] = s_new >= paths.length[path_c] - cfg.goal_tolerance
+            if self.drivable is not None:
+                offroad[c] = ~self.drivable.contains(pos)
 
         if replay is not None:
             q, qpos, qhdg, qvel = replay
             self.position[q], self.heading[q], self.velocity[q] = qpos, qhdg, qvel
-            self.speed[q] = np.linalg.norm(qvel, axis=-1)
+            self.speed[q] = np.sqrt(qvel[:, 0] * qvel[:, 0] + qvel[:, 1] * qvel[:, 1])
 
-        left = np.zeros(self.capacity, dtype=bool)
-        left[idm_slots] = ((self.s[idm_slots] >= paths.length[self.path[idm_slots]])
-                           | (self.waited[idm_slots] > cfg.stuck_timeout))
-        if left.any():
-            self.remove(np.flatnonzero(left))
+        if len(idm_slots) and np.count_nonzero(left):
+            self.remove(left.nonzero()[0])
 
         collided = self._collisions()
-        is_c = np.zeros(self.capacity, dtype=bool)
-        is_c[c] = True
-        offroad = np.zeros(self.capacity, dtype=bool)
-        if self.drivable is not None and len(c):
-            offroad[c] = ~self.drivable.contains(self.position[c])
-        goal = is_c & (self.s >= paths.length[self.path] - cfg.goal_tolerance)
         self.frame += 1
         return StepEvents(collided=collided, offroad=offroad, goal=goal, progress=progress,
                           left=left)
