@@ -16,9 +16,10 @@ goal) are masked out by the environment; the episode ends when all are done or t
 
 The CSV (``<output>/marl_<forecasts>_seed<seed>.csv``) has one row per collected batch:
 ``iteration, frames, seconds, episodes, episode_return, collision_rate, goal_rate,
-offroad_rate, loss_objective, loss_critic, loss_entropy``. ``episodes`` counts agent-episodes
-that ended in the batch; the rates are fractions of them; ``episode_return`` is their mean
-summed reward (empty when none ended).
+offroad_rate, speed, loss_objective, loss_critic, loss_entropy``. ``episodes`` counts
+agent-episodes that ended in the batch; the rates are fractions of them (the rest ran out of
+time); ``episode_return`` is their mean summed reward (empty when none ended); ``speed`` is the
+mean speed (m/s) over the live agent-steps of the batch.
 """
 
 from __future__ import annotations
@@ -44,13 +45,15 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm import tqdm
 
+from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
+from envs.sim.reward import RewardWeights
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.torchrl_env import make_env
 
 GROUP = "agents"
 CSV_FIELDS = (
     "iteration", "frames", "seconds", "episodes", "episode_return", "collision_rate",
-    "goal_rate", "offroad_rate", "loss_objective", "loss_critic", "loss_entropy",
+    "goal_rate", "offroad_rate", "speed", "loss_objective", "loss_critic", "loss_entropy",
 )  # fmt: skip
 
 
@@ -76,10 +79,23 @@ class Args:
     lmbda: float = 0.95
     clip_epsilon: float = 0.2
     entropy_coef: float = 1e-3
+    critic_loss: str = "smooth_l1"  # l1 | l2 | smooth_l1
     max_grad_norm: float = 1.0
     hidden: int = 128
     init_scale: float = 0.3  # policy std (pre-tanh) at initialisation
+    reward_progress: float = 0.1  # per metre along the route
+    reward_goal: float = 10.0
+    reward_collision: float = 10.0
+    reward_offroad: float = 5.0
+    reward_comfort: float = 0.05
     output: str = "runs/marl"
+
+    @property
+    def reward(self) -> RewardWeights:
+        """The environment's reward weights."""
+        return RewardWeights(progress=self.reward_progress, goal=self.reward_goal,
+                             collision=self.reward_collision, offroad=self.reward_offroad,
+                             comfort=self.reward_comfort)  # fmt: skip
 
     def __post_init__(self) -> None:
         if self.forecasts not in ("hpnet", "cv", "off"):
@@ -107,6 +123,7 @@ def build_env(args: Args) -> TransformedEnv:
         streaming=args.streaming,
         num_agents=args.num_agents,
         max_cycles=args.max_cycles,
+        reward=args.reward,
     )
     env.append_transform(
         RewardSum(in_keys=[(GROUP, "reward")], out_keys=[(GROUP, "episode_reward")])
@@ -115,16 +132,35 @@ def build_env(args: Args) -> TransformedEnv:
 
 
 # ----------------------------------------------------------------------------- networks
-class PolicyInput(nn.Module):
-    """Per-agent input vector ``[*, A, D]``: the observation ``[*, A, O]`` and, when forecasts
-    are on, the forecast ``[*, A, K, M, F, 2]`` (subsampled, scaled, flattened), its mask
-    ``[*, A, M]`` and the mode probabilities ``[*, A, K]``."""
+def observation_scale(layout: ObservationLayout) -> torch.Tensor:
+    """``[O]`` divisors that bring every field of the environment's observation
+    (:mod:`envs.sim.observation`) to order one: speeds by 10 m/s, the distance left by 100 m,
+    lane points by their reach (``K * spacing`` m), neighbour offsets by half the radius, sizes by
+    5 m (length) and 2 m (width and lateral offset); cosines, sines, progress and flags as they
+    are. Raw, the distance left (up to ~140 m) and the offsets (up to 60 m) saturate the tanh
+    layers and the policy does not learn."""
+    ego = {"speed": 10.0, "lateral": 2.0, "length": 5.0, "width": 2.0, "remaining": 100.0}
+    neighbour = {"x": layout.radius / 2, "y": layout.radius / 2, "vx": 10.0, "vy": 10.0,
+                 "length": 5.0, "width": 2.0}  # fmt: skip
+    lanes = [layout.num_lane_points * layout.lane_spacing] * (2 * layout.num_lane_points)
+    neighbours = [neighbour.get(f, 1.0) for f in NEIGHBOUR_FIELDS] * layout.num_neighbours
+    scale = [ego.get(f, 1.0) for f in EGO_FIELDS] + lanes + neighbours
+    return torch.tensor(scale, dtype=torch.float32)
 
-    def __init__(self, stride: int, scale: float) -> None:
+
+class PolicyInput(nn.Module):
+    """Per-agent input vector ``[*, A, D]``: the observation ``[*, A, O]`` divided by
+    ``obs_scale`` ``[O]`` and, when forecasts are on, the forecast ``[*, A, K, M, F, 2]``
+    (subsampled, scaled, flattened), its mask ``[*, A, M]`` and the mode probabilities
+    ``[*, A, K]``."""
+
+    def __init__(self, stride: int, scale: float, obs_scale: torch.Tensor) -> None:
         super().__init__()
         self.stride, self.scale = stride, scale
+        self.register_buffer("obs_scale", obs_scale)
 
     def forward(self, observation: torch.Tensor, *forecast: torch.Tensor) -> torch.Tensor:
+        observation = observation / self.obs_scale
         if not forecast:
             return observation
         trajectory, mask, probs = forecast
@@ -133,6 +169,21 @@ class PolicyInput(nn.Module):
         return torch.cat(
             [observation, kept.reshape(*lead, -1), mask.to(observation.dtype), probs], dim=-1
         )
+
+
+class AgentSpecificState(nn.Module):
+    """The centralised critic's input ``[*, A, (A + 1) * D]``: each agent's own input ``[*, A, D]``
+    followed by every agent's, in agent order.
+
+    torchrl's ``MultiAgentMLP(centralized=True, share_params=True)`` gives all agents one value
+    (the same output for every agent), which is wrong here: each agent has its own reward and
+    its own fate (one collides while another drives on). Putting the agent's own input first makes
+    the shared network's value the agent's.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        everyone = x.flatten(-2).unsqueeze(-2).expand(*x.shape[:-1], -1)
+        return torch.cat([x, everyone], dim=-1)
 
 
 def input_keys(args: Args) -> list[tuple[str, str]]:
@@ -144,8 +195,9 @@ def input_keys(args: Args) -> list[tuple[str, str]]:
 
 def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor, nn.Module]:
     """The shared policy (TanhNormal over the action box) and the centralised critic."""
+    layout = env.base_env._env.unwrapped.config.observation
     features = TensorDictModule(
-        PolicyInput(args.forecast_stride, args.forecast_scale),
+        PolicyInput(args.forecast_stride, args.forecast_scale, observation_scale(layout)),
         in_keys=input_keys(args),
         out_keys=[(GROUP, "policy_input")],
     )
@@ -154,18 +206,25 @@ def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor,
     action_spec = env.full_action_spec_unbatched[GROUP, "action"]
     action_dim = action_spec.shape[-1]
 
+    policy_mlp = MultiAgentMLP(
+        n_agent_inputs=input_dim,
+        n_agent_outputs=2 * action_dim,
+        n_agents=num_agents,
+        centralized=False,
+        share_params=True,
+        depth=2,
+        num_cells=args.hidden,
+        activation_class=nn.Tanh,
+    )
+    # Output layer near zero: the first policy drives straight on at its start speed with std
+    # init_scale. With the default init its mean steering was a random constant of order
+    # 0.1 rad per agent, which drove most agents off the road within seconds.
+    *_, last_weight, last_bias = policy_mlp.parameters()
+    with torch.no_grad():
+        last_weight.mul_(0.01)
+        last_bias.zero_()
     policy_net = nn.Sequential(
-        MultiAgentMLP(
-            n_agent_inputs=input_dim,
-            n_agent_outputs=2 * action_dim,
-            n_agents=num_agents,
-            centralized=False,
-            share_params=True,
-            depth=2,
-            num_cells=args.hidden,
-            activation_class=nn.Tanh,
-        ),
-        NormalParamExtractor(scale_mapping=f"biased_softplus_{args.init_scale}"),
+        policy_mlp, NormalParamExtractor(scale_mapping=f"biased_softplus_{args.init_scale}")
     )
     policy_module = TensorDictSequential(
         features,
@@ -187,15 +246,18 @@ def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor,
     critic = TensorDictSequential(
         features,
         TensorDictModule(
-            MultiAgentMLP(
-                n_agent_inputs=input_dim,
-                n_agent_outputs=1,
-                n_agents=num_agents,
-                centralized=True,
-                share_params=True,
-                depth=2,
-                num_cells=args.hidden,
-                activation_class=nn.Tanh,
+            nn.Sequential(
+                AgentSpecificState(),
+                MultiAgentMLP(
+                    n_agent_inputs=(num_agents + 1) * input_dim,
+                    n_agent_outputs=1,
+                    n_agents=num_agents,
+                    centralized=False,
+                    share_params=True,
+                    depth=2,
+                    num_cells=args.hidden,
+                    activation_class=nn.Tanh,
+                ),
             ),
             in_keys=[(GROUP, "policy_input")],
             out_keys=[(GROUP, "state_value")],
@@ -215,7 +277,9 @@ def batch_stats(data: TensorDictBase) -> dict[str, float]:
     ended = live & data["next", GROUP, "done"].squeeze(-1)
     count = int(ended.sum())
     info = data["next", GROUP, "info"]
-    stats: dict[str, float] = {"episodes": float(count)}
+    speed = data[GROUP, "observation"][..., 0][live]  # the observation's first value, m/s
+    stats: dict[str, float] = {"episodes": float(count),
+                               "speed": float(speed.mean()) if speed.numel() else float("nan")}
     if count == 0:
         return {**stats, "episode_return": float("nan"), "collision_rate": float("nan"),
                 "goal_rate": float("nan"), "offroad_rate": float("nan")}  # fmt: skip
@@ -227,6 +291,19 @@ def batch_stats(data: TensorDictBase) -> dict[str, float]:
 
 
 # ----------------------------------------------------------------------------- training
+def normalize_advantage(data: TensorDictBase, key: str | tuple[str, ...]) -> None:
+    """Standardise the advantage ``[T, A, 1]`` of a batch in place over the live agent-steps
+    (``(GROUP, "mask")`` ``[T, A]``); the others are set to 0."""
+    advantage = data[key]
+    live = data[GROUP, "mask"].unsqueeze(-1).expand_as(advantage)
+    values = advantage[live]
+    if values.numel() < 2:
+        data[key] = torch.zeros_like(advantage)
+        return
+    normalised = (advantage - values.mean()) / (values.std() + 1e-8)
+    data[key] = torch.where(live, normalised, torch.zeros_like(advantage))
+
+
 def train(args: Args) -> Path:
     """One seeded MAPPO run; returns the CSV path."""
     torch.manual_seed(args.seed)
@@ -251,8 +328,12 @@ def train(args: Args) -> Path:
         critic_network=critic,
         clip_epsilon=args.clip_epsilon,
         entropy_coeff=args.entropy_coef,
-        normalize_advantage=False,
+        loss_critic_type=args.critic_loss,
+        normalize_advantage=False,  # done by normalize_advantage(), over live agents only
     )
+    # agents that are done (masked out by the env) see zeros and get no reward: keep their
+    # steps out of the loss
+    loss_module.loss_mask_key = (GROUP, "mask")
     loss_module.set_keys(
         reward=(GROUP, "reward"),
         action=(GROUP, "action"),
@@ -281,6 +362,7 @@ def train(args: Args) -> Path:
                     params=loss_module.critic_network_params,
                     target_params=loss_module.target_critic_network_params,
                 )
+            normalize_advantage(data, loss_module.tensor_keys.advantage)
             buffer.extend(data.reshape(-1))
             losses: dict[str, list[float]] = {"loss_objective": [], "loss_critic": [],
                                               "loss_entropy": []}  # fmt: skip
@@ -293,7 +375,7 @@ def train(args: Args) -> Path:
                     optimizer.step()
                     optimizer.zero_grad()
                     for key in losses:
-                        losses[key].append(float(loss[key]))
+                        losses[key].append(loss[key].item())
             collector.update_policy_weights_()
             row = {
                 "iteration": iteration,

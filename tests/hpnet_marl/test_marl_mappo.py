@@ -1,4 +1,5 @@
-"""training/marl.py: the policy input, the per-batch episode statistics, a tiny seeded run."""
+"""training/marl.py: the observation scale, the policy input, the advantage normalisation, the
+per-batch episode statistics, a tiny seeded run."""
 
 from __future__ import annotations
 
@@ -10,11 +11,25 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from envs.sim.observation import ObservationLayout
 from training import marl
 
 
+def test_observation_scale_matches_the_layout() -> None:
+    layout = ObservationLayout(num_lane_points=3, lane_spacing=2.0, num_neighbours=2, radius=40.0)
+    scale = marl.observation_scale(layout)
+    assert scale.shape == (layout.size,) == (8 + 6 + 18,)
+    # ego: speed, cos, sin, lateral, length, width, progress, remaining
+    torch.testing.assert_close(scale[:8], torch.tensor([10.0, 1, 1, 2, 5, 2, 1, 100]))
+    torch.testing.assert_close(scale[8:14], torch.full((6,), 6.0))  # 3 points * 2 m reach
+    # each neighbour: valid, x, y, vx, vy, cos, sin, length, width
+    row = torch.tensor([1.0, 20, 20, 10, 10, 1, 1, 5, 2])
+    torch.testing.assert_close(scale[14:], torch.cat([row, row]))
+
+
 def test_policy_input_subsamples_scales_and_concatenates() -> None:
-    layer = marl.PolicyInput(stride=10, scale=2.0)
+    obs_scale = torch.tensor([1.0, 2.0, 4.0, 1.0, 1.0])
+    layer = marl.PolicyInput(stride=10, scale=2.0, obs_scale=obs_scale)
     obs = torch.zeros(3, 2, 5)  # [T, A, O]
     forecast = (
         torch.arange(30, dtype=torch.float32).view(1, 1, 1, 1, 30, 1).expand(3, 2, 6, 4, 30, 2)
@@ -26,6 +41,18 @@ def test_policy_input_subsamples_scales_and_concatenates() -> None:
     # frames 9, 19, 29 (1, 2 and 3 s ahead) divided by 2
     torch.testing.assert_close(out[0, 0, 5:11], torch.tensor([4.5, 4.5, 9.5, 9.5, 14.5, 14.5]))
     assert torch.equal(layer(obs), obs)  # forecasts off
+    scaled = layer(torch.full((1, 1, 5), 4.0))
+    torch.testing.assert_close(scaled, torch.tensor([[[4.0, 2, 1, 4, 4]]]))
+
+
+def test_advantage_is_standardised_over_live_agent_steps_only() -> None:
+    advantage = torch.tensor([[1.0, 100.0], [3.0, -50.0]]).unsqueeze(-1)  # [T=2, A=2, 1]
+    mask = torch.tensor([[True, False], [True, False]])
+    data = TensorDict({"advantage": advantage, "agents": {"mask": mask}}, batch_size=[2])
+    marl.normalize_advantage(data, "advantage")
+    # live values 1 and 3: mean 2, (unbiased) std sqrt(2)
+    expected = torch.tensor([[-1 / 2**0.5, 0.0], [1 / 2**0.5, 0.0]]).unsqueeze(-1)
+    torch.testing.assert_close(data["advantage"], expected)
 
 
 def test_batch_stats_counts_agent_episodes_that_end() -> None:
@@ -35,9 +62,11 @@ def test_batch_stats_counts_agent_episodes_that_end() -> None:
     collision = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0]])
     goal = torch.tensor([[0.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
     episode_reward = torch.tensor([[1.0, 2.0], [-9.0, 3.0], [-9.0, 14.0]]).unsqueeze(-1)
+    speed = torch.tensor([[2.0, 4.0], [6.0, 8.0], [100.0, 10.0]])  # agent 0 gone at step 2
+    observation = torch.stack([speed, torch.zeros(3, 2)], dim=-1)  # speed is the first value
     data = TensorDict(
         {
-            "agents": {"mask": mask},
+            "agents": {"mask": mask, "observation": observation},
             "next": {
                 "agents": {
                     "done": done,
@@ -53,6 +82,7 @@ def test_batch_stats_counts_agent_episodes_that_end() -> None:
     assert stats["collision_rate"] == 0.5 and stats["goal_rate"] == 0.5
     assert stats["offroad_rate"] == 0.0
     assert stats["episode_return"] == pytest.approx((-9.0 + 14.0) / 2)
+    assert stats["speed"] == pytest.approx((2 + 4 + 6 + 8 + 10) / 5)
     data["next", "agents", "done"] = torch.zeros(3, 2, 1, dtype=torch.bool)
     assert math.isnan(marl.batch_stats(data)["episode_return"])
 
