@@ -29,7 +29,9 @@ def box_axes(heading: np.ndarray) -> np.ndarray:
     """``[N, 2, 2]`` unit axes of ``N`` boxes (radians ``[N]``): row 0 along the heading, row 1
     to its left."""
     c, s = np.cos(heading), np.sin(heading)
-    return np.stack([c, s, -s, c], -1).reshape(-1, 2, 2)
+    out = np.empty((len(c), 2, 2))
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = c, s, -s, c
+    return out
 
 
 def pair_overlaps(offset: np.ndarray, axes_a: np.ndarray, axes_b: np.ndarray,
@@ -54,6 +56,30 @@ def pair_overlaps(offset: np.ndarray, axes_a: np.ndarray, axes_b: np.ndarray,
     apart_a = off_a > half_a + (rot @ half_b[:, :, None])[..., 0]
     apart_b = off_b > half_b + (rot.transpose(0, 2, 1) @ half_a[:, :, None])[..., 0]
     return ~(apart_a | apart_b).any(-1)
+
+
+def stacked_overlaps(offset: np.ndarray, axes: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """:func:`pair_overlaps` of ``P`` pairs given as stacked arrays (the same arithmetic, four
+    matrix products instead of five).
+
+    Args:
+        offset: ``[2P, 2]`` metres, centre of box b minus centre of box a, twice (rows ``p`` and
+            ``P + p`` hold the same offset).
+        axes: ``[2P, 2, 2]`` from :func:`box_axes`, the a boxes then the b boxes.
+        half: ``[2P, 2]`` metres, half length and half width, the a boxes then the b boxes.
+
+    Returns:
+        ``[P]`` bool.
+    """
+    p = len(offset) // 2
+    axes_a, axes_b = axes[:p], axes[p:]
+    rot = np.abs(axes_a @ axes_b.transpose(0, 2, 1))  # [P, 2, 2] |u_a,i . u_b,j|
+    off = np.abs(axes @ offset[:, :, None])[..., 0]  # [2P, 2] offset on a's, then b's axes
+    reach = np.concatenate([(rot @ half[p:, :, None])[..., 0],
+                            (rot.transpose(0, 2, 1) @ half[:p, :, None])[..., 0]])
+    apart = off > half + reach
+    apart = apart[:p] | apart[p:]
+    return ~(apart[:, 0] | apart[:, 1])
 
 
 def box_overlaps(position: np.ndarray, heading: np.ndarray, length: np.ndarray,

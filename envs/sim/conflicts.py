@@ -21,9 +21,6 @@ from scipy.spatial import cKDTree
 
 from envs.sim.paths import DS, PathSet
 
-_FAR = 1e9
-"""Metres, the zone start stored for pairs of paths that do not conflict."""
-
 
 def conflict_table(paths: PathSet, threshold: float = 2.5, max_zone: float = 12.0,
                    merge_angle: float = np.pi / 4) -> np.ndarray:
@@ -101,36 +98,50 @@ def conflict_table(paths: PathSet, threshold: float = 2.5, max_zone: float = 12.
 
 @dataclass(frozen=True, eq=False)
 class PairTables:
-    """What :func:`yield_gaps` needs that changes only when vehicles come or go (``V`` vehicles).
+    """What :func:`yield_gaps` needs that changes only when vehicles come or go, over the ``P``
+    *pairs* of ``V`` vehicles: ordered pairs (row vehicle, column vehicle) of two different
+    active vehicles whose paths conflict, in row-major order. Giving way is decided on these
+    ``[P]`` arrays only (no other pair ever gives way), with per-row results reduced over each
+    row's run of pairs.
 
     Attributes:
-        cs, ce: ``[V, V]`` metres, where the zone of the row vehicle's path shared with the column
-            vehicle's path begins and ends on the row's path (``_FAR``, 1e9 m: no conflict).
-        ce_margin: ``[V, V]`` ``ce + stop_margin``.  ce_margin_t: its transpose.
-        pair: ``[V, V]`` bool, two different active vehicles whose paths conflict.
-        cross: ``pair`` at a crossing.  merge: ``pair`` at a merge.
-        lower: ``[V, V]`` bool, the column index is below the row index.
-        accel, accel2: ``[V, 1]`` m/s², ``max_accel`` and twice it.
+        size: ``V``.
+        index: ``[P]`` int, ``row * V + column``.  row, col: ``[P]`` int.
+        transpose: ``[P]`` int, the position of the pair (column, row) (the relation is
+            symmetric).
+        cs, ce: ``[P]`` metres, where the zone of the row vehicle's path shared with the column
+            vehicle's path begins and ends on the row's path.
+        ce_margin: ``[P]`` ``ce + stop_margin``.
+        cross: ``[P]`` bool, the zone is a crossing.  merge: it is a merge.
+        lower: ``[P]`` bool, the column index is below the row index.
+        accel, accel2: ``[P]`` m/s², the row vehicle's ``max_accel`` and twice it.
+        rows: ``[R]`` int, the rows that have pairs.  starts: ``[R]`` int, each one's first pair.
+        row_start: ``[V]`` int, ``V * row``, the flat index of each row of a ``[V, V]`` array.
+        order: ``[V]`` int, ``arange(V)``.
         stop_margin: metres, the margin the tables were built with.
-        any_cross, any_merge: whether ``cross`` (``merge``) holds anywhere; without crossings
-            nobody stops and the arrival times are not needed, without merges nobody follows.
-        row_start: ``[V]`` int, ``V * row``, the flat index of each row's first entry.
+        any_cross, any_merge: whether ``cross`` (``merge``) holds anywhere.
     """
 
+    size: int
+    index: np.ndarray
+    row: np.ndarray
+    col: np.ndarray
+    transpose: np.ndarray
     cs: np.ndarray
     ce: np.ndarray
     ce_margin: np.ndarray
-    ce_margin_t: np.ndarray
-    pair: np.ndarray
     cross: np.ndarray
     merge: np.ndarray
     lower: np.ndarray
     accel: np.ndarray
     accel2: np.ndarray
+    rows: np.ndarray
+    starts: np.ndarray
+    row_start: np.ndarray
+    order: np.ndarray
     stop_margin: float
     any_cross: bool
     any_merge: bool
-    row_start: np.ndarray
 
 
 def pair_tables(conflict: np.ndarray, path: np.ndarray, active: np.ndarray,
@@ -148,21 +159,29 @@ def pair_tables(conflict: np.ndarray, path: np.ndarray, active: np.ndarray,
     if zone is None:
         zone = conflict[path[:, None], path[None, :]]  # [V, V, 3] zone on the row's path
     cs, ce = zone[..., 0], zone[..., 1]
-    conflicting = np.isfinite(cs)
-    pair = active[:, None] & active[None, :] & ~np.eye(v, dtype=bool) & conflicting
-    is_merge = zone[..., 2] == 1.0
-    # every use of the zones is masked by ``pair``; a finite stand-in for NaN keeps the
-    # arithmetic free of NaN (numpy's floating-point error checks make NaN operands slow)
-    cs = np.where(conflicting, cs, _FAR)
-    ce = np.where(conflicting, ce, _FAR)
-    ce_margin = ce + stop_margin
-    a = np.broadcast_to(np.asarray(max_accel, dtype=np.float64), (v,))[:, None]
-    order = np.arange(v)
-    cross, merge = pair & ~is_merge, pair & is_merge
-    return PairTables(cs=cs, ce=ce, ce_margin=ce_margin, ce_margin_t=ce_margin.T, pair=pair,
-                      cross=cross, merge=merge, lower=order[None, :] < order[:, None], accel=a,
-                      accel2=2.0 * a, stop_margin=stop_margin, any_cross=bool(cross.any()),
-                      any_merge=bool(merge.any()), row_start=order * v)
+    pair = active[:, None] & active[None, :] & ~np.eye(v, dtype=bool) & np.isfinite(cs)
+    index = pair.ravel().nonzero()[0]
+    row, col = index // max(v, 1), index % max(v, 1)
+    position = np.full(v * v, -1, dtype=np.int64)
+    position[index] = np.arange(len(index))
+    is_merge = zone[..., 2].ravel()[index] == 1.0
+    a = np.broadcast_to(np.asarray(max_accel, dtype=np.float64), (v,))[row]
+    rows, starts = np.unique(row, return_index=True)
+    ce_p = ce.ravel()[index]
+    return PairTables(
+        size=v, index=index, row=row, col=col, transpose=position[col * v + row],
+        cs=cs.ravel()[index], ce=ce_p, ce_margin=ce_p + stop_margin, cross=~is_merge,
+        merge=is_merge, lower=col < row, accel=a, accel2=2.0 * a, rows=rows, starts=starts,
+        row_start=v * np.arange(v), order=np.arange(v), stop_margin=stop_margin,
+        any_cross=bool(np.count_nonzero(~is_merge)), any_merge=bool(np.count_nonzero(is_merge)))
+
+
+def _row_min(t: PairTables, values: np.ndarray) -> np.ndarray:
+    """``[V]`` the minimum of ``values`` (``[P]``) over each row's pairs (inf without any)."""
+    out = np.empty(t.size)
+    out.fill(np.inf)
+    out[t.rows] = np.minimum.reduceat(values, t.starts)
+    return out
 
 
 def yield_gaps(
@@ -218,64 +237,73 @@ def yield_gaps(
         column vehicle.
     """
     v = len(s)
-    if v == 0:
-        empty = np.zeros(0)
-        return empty, empty, empty, np.zeros((0, 0), dtype=bool)
     t = tables or pair_tables(conflict, path, active, max_accel, stop_margin)
-    cross, margin = t.cross, t.stop_margin
-    half = 0.5 * length
-    front = s + half
-    rear = s - half
-    d = t.cs - front[:, None]  # row vehicle's front to the zone start
-    d_other = d.T  # the column vehicle's distance to the same zone
-    ahead_of = d > 0.0
-    near = d < horizon
-    gives = ahead_of & near & yields[:, None] & (rear[None, :] <= t.ce_margin_t)
     stop, follow_gap = np.empty(v), np.empty(v)
     stop.fill(np.inf)
     follow_gap.fill(np.inf)
     follow_speed = np.zeros(v)
-    gives_way = None
+    gives_way = np.zeros(v * v, dtype=bool)
+    if not len(t.index):
+        return stop, follow_gap, follow_speed, gives_way.reshape(v, v)
+    row, col, tr, margin = t.row, t.col, t.transpose, t.stop_margin
+    half = 0.5 * length
+    front = s + half
+    rear = s - half
+    front_r = front.take(row)
+    d = t.cs - front_r  # row vehicle's front to the zone start
+    d_other = d.take(tr)  # the column vehicle's distance to the same zone
+    ahead_of = d > 0.0
+    near = d < horizon
+    not_left = rear.take(row) <= t.ce_margin  # the row's rear has not left that zone
+    gives = ahead_of & near & yields.take(row) & not_left.take(tr)
     if t.any_cross:
         reached = d <= 0.0
-        inside = cross & reached & (rear[:, None] <= t.ce_margin)  # row is in that zone
-        committed = inside.any(axis=1)  # in a crossing: finishes it, gives way no more
-        entered_other = reached.T | committed[None, :]
-        # time to reach the zone accelerating from the current speed, minus the time waited
-        vv = speed[:, None]
-        eta = (np.sqrt(vv * vv + t.accel2 * np.maximum(d, 0.0)) - vv) / t.accel
-        # one priority key per vehicle (a total order, so waits never go round in a circle):
-        # the arrival time at its nearest zone ahead, less the time it has waited; ties go to
-        # the lower index, so the column goes first where its (key, index) ranks below the row's
-        key = np.where(t.pair & ahead_of, eta, np.inf).min(axis=1)
-        key = np.where(key < np.inf, key, 0.0)
-        if waited is not None:
-            key = key - waited
-        kr, kc = key[:, None], key[None, :]
-        other_first = (kc < kr) | ((kc == kr) & t.lower)
-        if blocked_at is not None:
-            other_first &= blocked_at[None, :] > d_other
-        other_first |= entered_other
-        eta_other = eta.T
-        must = cross & gives & other_first & (eta_other < time_horizon)
-        must &= ~committed[:, None]
-        before = d - margin
-        stop = np.where(must, before, np.inf).min(axis=1)
-        # never stand inside a crossing zone: stop before the first one the body would reach
-        end = stop + margin
-        blocking = (cross & ahead_of & (d < end[:, None])
-                    & ((t.ce - front[:, None]) > (end - length)[:, None]))
-        stop = np.minimum(stop, np.where(blocking, before, np.inf).min(axis=1))
-        gives_way = must
+        inside = t.cross & reached & not_left  # row is in that zone
+        committed = np.zeros(v, dtype=bool)  # in a crossing: finishes it, gives way no more
+        committed[t.rows] = np.logical_or.reduceat(inside, t.starts)
+        must = t.cross & gives
+        must &= ~committed.take(row)
+        if np.count_nonzero(must):  # else nobody stops (and no stop makes a body block)
+            # time to reach the zone accelerating from the current speed
+            vv = speed.take(row)
+            eta = (np.sqrt(vv * vv + t.accel2 * np.maximum(d, 0.0)) - vv) / t.accel
+            # one priority key per vehicle (a total order, so waits never go round in a
+            # circle): the arrival time at its nearest zone ahead, less the time it has waited;
+            # ties go to the lower index, so the column goes first where its (key, index)
+            # ranks below the row's
+            key = _row_min(t, np.where(ahead_of, eta, np.inf))
+            key = np.where(key < np.inf, key, 0.0)
+            if waited is not None:
+                key = key - waited
+            rank = np.empty(v, dtype=np.int64)
+            rank[key.argsort(kind="stable")] = t.order
+            other_first = rank.take(col) < rank.take(row)
+            if blocked_at is not None:
+                other_first &= blocked_at.take(col) > d_other
+            other_first |= reached.take(tr)  # the column has entered the zone
+            other_first |= committed.take(col)  # or any crossing
+            must &= other_first
+            must &= eta.take(tr) < time_horizon
+            before = d - margin
+            stop = _row_min(t, np.where(must, before, np.inf))
+            # never stand inside a crossing zone: stop before the first one the body would
+            # reach
+            end = stop + margin
+            blocking = (t.cross & ahead_of & (d < end.take(row))
+                        & ((t.ce - front_r) > (end - length).take(row)))
+            stop = np.minimum(stop, _row_min(t, np.where(blocking, before, np.inf)))
+            gives_way[t.index] = must
     if t.any_merge:
         # merges: follow whoever is nearer the merge point
-        ahead = (d_other < d) | ((d_other == d) & t.lower)
-        follow = t.merge & gives & ahead & near.T
-        fgap = np.where(follow, d - d_other - length[None, :], np.inf)
-        j = fgap.argmin(axis=1)
-        follow_gap = fgap.ravel()[t.row_start + j]
-        follow_speed = np.where(follow_gap < np.inf, speed[j], 0.0)
-        gives_way = follow if gives_way is None else gives_way | follow
-    if gives_way is None:
-        gives_way = np.zeros((v, v), dtype=bool)
-    return stop, follow_gap, follow_speed, gives_way
+        follow = t.merge & gives
+        if np.count_nonzero(follow):
+            follow &= (d_other < d) | ((d_other == d) & t.lower)
+            follow &= near.take(tr)
+            fgap = np.empty(v * v)
+            fgap.fill(np.inf)
+            fgap[t.index] = np.where(follow, d - d_other - length.take(col), np.inf)
+            j = fgap.reshape(v, v).argmin(axis=1)
+            follow_gap = fgap.take(t.row_start + j)
+            follow_speed = np.where(follow_gap < np.inf, speed[j], 0.0)
+            gives_way[t.index[follow]] = True
+    return stop, follow_gap, follow_speed, gives_way.reshape(v, v)

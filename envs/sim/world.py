@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.sim.collision import box_axes, pair_overlaps
+from envs.sim.collision import box_axes, stacked_overlaps
 from envs.sim.conflicts import PairTables, conflict_table, pair_tables, yield_gaps
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
@@ -321,12 +321,15 @@ class World:
         dx, dy, d2 = self.pairwise()
         f = (d2 < pop.reach2).ravel().nonzero()[0]  # the near pairs, flat over [O, O]
         if len(f):
-            a, b = f // len(pop.others), f % len(pop.others)
-            axes = box_axes(self.heading[pop.others])
-            offset = np.stack([dx.take(f), dy.take(f)], -1)
-            hit = pair_overlaps(offset, axes[a], axes[b], pop.half_o[a], pop.half_o[b])
-            collided[pop.others[a[hit]]] = True
-            collided[pop.others[b[hit]]] = True
+            o = len(pop.others)
+            ab = np.concatenate([f // o, f % o])  # [2P] the a vehicles, then the b vehicles
+            offset = np.empty((len(ab), 2))
+            offset[: len(f), 0] = offset[len(f) :, 0] = dx.take(f)
+            offset[: len(f), 1] = offset[len(f) :, 1] = dy.take(f)
+            hit = stacked_overlaps(offset, box_axes(self.heading[pop.others[ab]]),
+                                   pop.half_o.take(ab, axis=0))
+            if np.count_nonzero(hit):
+                collided[pop.others[ab[np.concatenate([hit, hit])]]] = True
         return collided
 
     def _population(self) -> _Population:
