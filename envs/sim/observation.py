@@ -152,12 +152,11 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     out[:, k0 : k0 + 2 * k : 2] = ex[:, :k]
     out[:, k0 + 1 : k0 + 2 * k : 2] = ey[:, :k]
     dh = world.heading[order] - hdg[:, None]
-    nb = np.empty((n, m, len(NEIGHBOUR_FIELDS)))
+    nb = out[:, k0 + 2 * k :].reshape(n, m, len(NEIGHBOUR_FIELDS))  # a view
     nb[..., 0] = 1.0
     nb[..., 1], nb[..., 2] = ex[:, k : k + m], ey[:, k : k + m]
     nb[..., 3], nb[..., 4] = ex[:, k + m :], ey[:, k + m :]
     nb[..., 5], nb[..., 6] = np.cos(dh), np.sin(dh)
     nb[..., 7], nb[..., 8] = world.length[order], world.width[order]
-    nb *= valid[..., None]
-    out[:, k0 + 2 * k :] = nb.reshape(n, -1)
+    nb *= valid[..., None]  # float32 x * 1 and x * 0 as the float64 products would round
     return out

@@ -161,6 +161,11 @@ class LogScenario:
         self.slot_of = np.zeros(0, dtype=np.int64)  # world slot of each track, -1 if none
         self.path_of = np.zeros(0, dtype=np.int64)  # path index of agents and IDM tracks
         self.idm_first = np.zeros(0, dtype=np.int64)  # frame an IDM track enters, -1 entered
+        self._next_due = 0  # the earliest idm_first still waiting to enter
+        self._generation = -1  # world.generation when the slots were last checked
+        self._here = np.zeros((0, 0), dtype=bool)  # [replayed, frame - start] logged there
+        self._same = [False]  # per frame - start: the same replayed tracks as the frame before
+        self._current: tuple[np.ndarray, np.ndarray] | None = None  # replayed tracks, slots
 
     def _start_index(self, rng: np.random.Generator) -> int:
         if self.start_frame is not None:
@@ -214,22 +219,33 @@ class LogScenario:
                           log.length[agents], log.width[agents], position=log.position[agents, f],
                           heading=log.heading[agents, f], track_id=log.track_ids[agents])
         self.slot_of[agents] = slots
+        # which replayed tracks are logged at each frame of the episode, and where that set
+        # changes (the replay has nothing to add or remove in between)
+        frames = np.arange(f, f + self.max_cycles + 2)
+        frames = frames[frames < log.num_frames]
+        self._here = log.valid[self.replayed[:, None], frames[None, :]]
+        self._same = [False, *(self._here[:, 1:] == self._here[:, :-1]).all(0).tolist()]
+        self._current = None
         self._enter_idm(world, f)
         self._sync_replay(world, f, apply=False)
+        self._generation = world.generation
         return world, slots
 
     def _enter_idm(self, world: World, f: int) -> None:
         """Add the IDM tracks whose first frame is ``f`` (or overdue) where their spot is clear."""
         log = self.log
-        due = np.flatnonzero((self.idm_first >= 0) & (self.idm_first <= f) & (self.slot_of < 0))
-        if not len(due):
-            return
-        start = self.idm_first[due]
-        pos = log.position[due, start]
-        clear = world.clearance(pos) >= 0.5 * (log.length[due] + 4.5)
-        due, start, pos = due[clear], start[clear], pos[clear]
-        if not len(due):
-            return
+        due = ((self.idm_first >= 0) & (self.idm_first <= f) & (self.slot_of < 0)).nonzero()[0]
+        if len(due):
+            start = self.idm_first[due]
+            clear = world.clearance(log.position[due, start]) >= 0.5 * (log.length[due] + 4.5)
+            if np.count_nonzero(clear):
+                self._enter(world, due[clear], start[clear])
+        waiting = self.idm_first[self.idm_first >= 0]
+        self._next_due = int(waiting.min()) if len(waiting) else log.num_frames + self.max_cycles
+
+    def _enter(self, world: World, due: np.ndarray, start: np.ndarray) -> None:
+        """Add IDM tracks ``due`` at their frames ``start`` (``[N]`` each)."""
+        log = self.log
         speed = np.linalg.norm(log.velocity[due, start], axis=-1)
         top = np.max(np.linalg.norm(log.velocity[due], axis=-1), axis=1)
         idm = IDMParams(desired_speed=np.maximum(top, 3.0))
@@ -243,7 +259,14 @@ class LogScenario:
         """Make the replayed vehicles those logged at frame index ``f``."""
         log = self.log
         rep = self.replayed
-        here = log.valid[rep, f] if f < log.num_frames else np.zeros(len(rep), dtype=bool)
+        j = f - self.start
+        if apply and self._current is not None and j < len(self._same) and self._same[j]:
+            cur, slots = self._current  # nobody to add or remove
+            return slots, log.position[cur, f], log.heading[cur, f], log.velocity[cur, f]
+        if j < self._here.shape[1]:
+            here = self._here[:, j]
+        else:
+            here = log.valid[rep, f] if f < log.num_frames else np.zeros(len(rep), dtype=bool)
         gone = rep[~here & (self.slot_of[rep] >= 0)]
         if len(gone):
             world.remove(self.slot_of[gone])
@@ -259,19 +282,23 @@ class LogScenario:
         if not apply:
             return None
         cur = rep[here]
+        self._current = cur, self.slot_of[cur]
         g = min(f, log.num_frames - 1)  # past the recording's end nobody is replayed
-        return (self.slot_of[cur], log.position[cur, g], log.heading[cur, g],
+        return (self._current[1], log.position[cur, g], log.heading[cur, g],
                 log.velocity[cur, g])
 
     def replay(self, world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         f = self.start + world.frame + 1
-        # slots freed by the world (IDM vehicles that left, terminated agents) are forgotten
-        stale = (self.slot_of >= 0)
-        stale[stale] = world.track_id[self.slot_of[stale]] != self.log.track_ids[stale]
-        self.slot_of[stale] = -1
-        if self.background == "idm":
+        if world.generation != self._generation:
+            # slots freed by the world (IDM vehicles that left, terminated agents) are forgotten
+            stale = (self.slot_of >= 0)
+            stale[stale] = world.track_id[self.slot_of[stale]] != self.log.track_ids[stale]
+            self.slot_of[stale] = -1
+        if self.background == "idm" and f >= self._next_due:
             self._enter_idm(world, f)
-        return self._sync_replay(world, f, apply=True)
+        out = self._sync_replay(world, f, apply=True)
+        self._generation = world.generation
+        return out
 
     def maintain(self, world: World, rng: np.random.Generator) -> None:
         return None

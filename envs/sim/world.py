@@ -205,6 +205,7 @@ class World:
         self._pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # pairwise()
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
         self.next_track_id = 1
+        self.generation = 0  # counts add() and remove() calls that changed the population
         self._action_high = np.array([self.config.max_accel, self.config.max_steer])
         self._action_low = -self._action_high
         self.frame = 0
@@ -259,6 +260,7 @@ class World:
         self.waited[slots] = 0.0
         self.blocked_at[slots] = np.inf
         self._active = self._rows = self._pop = self._pairs = None
+        self.generation += 1
         idm = idm or IDMParams()  # defaults also for agents: their max_accel enters priorities
         params = np.broadcast_arrays(idm.desired_speed, idm.time_headway, idm.min_gap,
                                      idm.max_accel, idm.comfort_decel, np.zeros(n))[:5]
@@ -274,6 +276,7 @@ class World:
         self.active[slots] = False
         self.track_id[slots] = -1
         self._active = self._rows = self._pop = self._pairs = None
+        self.generation += 1
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance in metres from each point (``[N, 2]``) to the nearest active vehicle centre
