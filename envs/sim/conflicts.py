@@ -158,21 +158,25 @@ def pair_tables(conflict: np.ndarray, path: np.ndarray, active: np.ndarray,
     v = len(path)
     if zone is None:
         zone = conflict[path[:, None], path[None, :]]  # [V, V, 3] zone on the row's path
-    cs, ce = zone[..., 0], zone[..., 1]
-    pair = active[:, None] & active[None, :] & ~np.eye(v, dtype=bool) & np.isfinite(cs)
-    index = pair.ravel().nonzero()[0]
+    zone = zone.reshape(-1, 3)
+    cs = zone[:, 0]
+    order = np.arange(v)
+    pair = (active[:, None] & active[None, :] & (order[:, None] != order[None, :])).ravel()
+    pair &= cs == cs  # not NaN: the paths conflict
+    index = pair.nonzero()[0]
     row, col = index // max(v, 1), index % max(v, 1)
-    position = np.full(v * v, -1, dtype=np.int64)
+    position = np.empty(v * v, dtype=np.int64)
     position[index] = np.arange(len(index))
-    is_merge = zone[..., 2].ravel()[index] == 1.0
+    is_merge = zone[index, 2] == 1.0
     a = np.broadcast_to(np.asarray(max_accel, dtype=np.float64), (v,))[row]
-    rows, starts = np.unique(row, return_index=True)
-    ce_p = ce.ravel()[index]
+    starts = (np.concatenate([[True], row[1:] != row[:-1]]) if len(row) else row).nonzero()[0]
+    rows = row[starts]
+    ce_p = zone[index, 1]
     return PairTables(
         size=v, index=index, row=row, col=col, transpose=position[col * v + row],
-        cs=cs.ravel()[index], ce=ce_p, ce_margin=ce_p + stop_margin, cross=~is_merge,
+        cs=cs[index], ce=ce_p, ce_margin=ce_p + stop_margin, cross=~is_merge,
         merge=is_merge, lower=col < row, accel=a, accel2=2.0 * a, rows=rows, starts=starts,
-        row_start=v * np.arange(v), order=np.arange(v), stop_margin=stop_margin,
+        row_start=v * order, order=order, stop_margin=stop_margin,
         any_cross=bool(np.count_nonzero(~is_merge)), any_merge=bool(np.count_nonzero(is_merge)))
 
 

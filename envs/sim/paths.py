@@ -19,6 +19,13 @@ DS = 0.5
 """Arc-length spacing of path points, metres."""
 
 
+def segment_lengths(points: np.ndarray) -> np.ndarray:
+    """``[P - 1]`` metres between consecutive points of a ``[P, 2]`` polyline (the values of
+    ``np.linalg.norm(np.diff(points, axis=0), axis=-1)``, without its overhead)."""
+    dx, dy = points[1:, 0] - points[:-1, 0], points[1:, 1] - points[:-1, 1]
+    return np.sqrt(dx * dx + dy * dy)
+
+
 def resample_polyline(points: np.ndarray, spacing: float = DS) -> np.ndarray:
     """Resample a polyline at equal arc-length steps.
 
@@ -30,17 +37,21 @@ def resample_polyline(points: np.ndarray, spacing: float = DS) -> np.ndarray:
         ``[Q, 2]`` points from the first to (within ``spacing`` of) the last, ``Q >= 2``.
     """
     points = np.asarray(points, dtype=np.float64)
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=-1)
-    keep = np.concatenate([[True], seg > 1e-9])
-    points = points[keep]
+    seg = segment_lengths(points)
+    keep = seg > 1e-9
+    if not keep.all():
+        points = points[np.concatenate([[True], keep])]
+        seg = segment_lengths(points)
     if len(points) < 2:
         raise ValueError(f"a path needs two distinct points, got {len(points)}")
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=-1))])
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
     samples = np.arange(0.0, arc[-1] + 1e-9, spacing)
     if len(samples) < 2:
         samples = np.array([0.0, arc[-1]])
-    return np.stack([np.interp(samples, arc, points[:, 0]), np.interp(samples, arc, points[:, 1])],
-                    axis=-1)
+    out = np.empty((len(samples), 2))
+    out[:, 0] = np.interp(samples, arc, points[:, 0])
+    out[:, 1] = np.interp(samples, arc, points[:, 1])
+    return out
 
 
 @functools.lru_cache(maxsize=8)

@@ -23,7 +23,7 @@ import numpy as np
 from envs.lanegraph import LaneGraph
 from envs.scene import AgentType
 from envs.sim.drivable import DrivableArea
-from envs.sim.paths import PathSet
+from envs.sim.paths import PathSet, segment_lengths
 from envs.sim.world import IDMParams, Kind, World, WorldConfig
 
 MIN_PATH = 2.0
@@ -109,8 +109,7 @@ def logged_path(log: LogData, track: int, start: int) -> np.ndarray:
     1 m is extended along the heading to 1 m."""
     end = int(log.last[track])
     pts = log.position[track, start : end + 1][log.valid[track, start : end + 1]]
-    step = np.linalg.norm(np.diff(pts, axis=0), axis=-1)
-    pts = np.concatenate([pts[:1], pts[1:][step > 0.05]])
+    pts = np.concatenate([pts[:1], pts[1:][segment_lengths(pts) > 0.05]])
     if len(pts) < 2 or np.linalg.norm(pts[-1] - pts[0]) < 1.0:
         h = log.heading[track, start]
         pts = np.stack([pts[0], pts[0] + np.array([np.cos(h), np.sin(h)])])

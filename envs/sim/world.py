@@ -136,7 +136,7 @@ class _Population:
         others = world.active_slots()
         kind_o = world.kind[others]
         is_idm_o = kind_o == _IDM
-        at = np.flatnonzero(is_idm_o)
+        at = is_idm_o.nonzero()[0]
         i = others[at]
         path_o = world.path[others]
         length_o, width_o = world.length[others], world.width[others]
@@ -144,8 +144,13 @@ class _Population:
         stride = 8
         win = int(world.config.lookahead / (stride * DS)) + 1
         idm_path = path_o[at]
-        zone = world.conflicts[path_o[:, None], path_o[None, :]]
+        r = world.conflicts.shape[0]
+        zone = world.conflicts.reshape(-1, 3).take(path_o[:, None] * r + path_o[None, :], axis=0)
         idm_params = np.ascontiguousarray(world.idm[i].T)
+        order = np.arange(len(others))
+        half_o = np.empty((len(others), 2))
+        half_o[:, 0], half_o[:, 1] = length_o, width_o
+        half_o *= 0.5
         tables = pair_tables(world.conflicts, path_o, np.ones(len(others), dtype=bool),
                              world.idm[others, 3], zone=zone)
         return cls(
@@ -160,9 +165,8 @@ class _Population:
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
             not_self=others[None, :] != i[:, None],
             idm_params=idm_params, idm_root=2.0 * np.sqrt(idm_params[3] * idm_params[4]),
-            half_o=0.5 * np.stack([length_o, width_o], -1),
-            reach2=np.where(np.triu(np.ones((len(others),) * 2, dtype=bool), 1),
-                            (reach[:, None] + reach[None]) ** 2, -np.inf))
+            half_o=half_o, reach2=np.where(order[None, :] > order[:, None],  # above the diagonal
+                                           (reach[:, None] + reach[None]) ** 2, -np.inf))
 
 
 class World:
