@@ -65,12 +65,12 @@ class Args:
     checkpoint: str | None = None  # HPNet checkpoint; None: the packaged default
     streaming: bool = True  # HPNet fed one frame per step (False: recompute its window)
     num_agents: int = 4
-    max_cycles: int = 150  # steps per episode (15 s)
+    max_cycles: int = 200  # steps per episode (20 s): time to drive a route at ~7 m/s
     num_neighbors: int = 4
     forecast_stride: int = 5  # keep future frames stride-1, 2*stride-1, ... (0.5 s apart)
     forecast_scale: float = 10.0  # metres per unit of the forecast features
     seed: int = 0
-    total_frames: int = 6000  # environment steps
+    total_frames: int = 24000  # environment steps
     frames_per_batch: int = 600
     epochs: int = 4
     minibatch_size: int = 150
@@ -83,7 +83,7 @@ class Args:
     max_grad_norm: float = 1.0
     hidden: int = 128
     init_scale: float = 0.3  # policy std (pre-tanh) at initialisation
-    reward_progress: float = 0.1  # per metre along the route
+    reward_progress: float = 0.3  # per metre along the route (the env's default: 0.1)
     reward_goal: float = 10.0
     reward_collision: float = 10.0
     reward_offroad: float = 5.0
@@ -395,32 +395,82 @@ def train(args: Args) -> Path:
     return csv_path
 
 
-# ----------------------------------------------------------------------------- plot
-def plot_runs(csv_paths: Sequence[str | Path], png: str | Path) -> None:
-    """Episode return, collision rate and goal rate against frames, one line per CSV (runs of
-    the same forecasts setting share a colour)."""
+# ----------------------------------------------------------------------------- plot, summary
+SUMMARY_KEYS = ("episode_return", "collision_rate", "goal_rate", "offroad_rate")
+
+
+def read_runs(csv_paths: Sequence[str | Path]) -> dict[str, list[dict[str, np.ndarray]]]:
+    """The CSVs grouped by forecasts setting (the ``<setting>`` of ``marl_<setting>_seed<s>``),
+    each run as ``column -> [batches]`` float arrays (NaN where a batch had no value)."""
+    runs: dict[str, list[dict[str, np.ndarray]]] = {}
+    for path in csv_paths:
+        with open(path, encoding="utf-8") as handle:
+            rows = list(csv.DictReader(handle))
+        columns = {
+            key: np.array([float(r[key]) if r[key] not in ("", "nan") else np.nan for r in rows])
+            for key in ("frames", *SUMMARY_KEYS)
+        }
+        runs.setdefault(Path(path).stem.split("_")[1], []).append(columns)
+    return runs
+
+
+def summarise(csv_paths: Sequence[str | Path], last: int) -> dict[str, dict[str, tuple]]:
+    """Per setting and :data:`SUMMARY_KEYS` column: ``(mean, std, seeds)`` over the runs of the
+    mean over each run's last ``last`` batches (std with ``ddof=0``)."""
+    out: dict[str, dict[str, tuple]] = {}
+    for setting, runs in read_runs(csv_paths).items():
+        out[setting] = {}
+        for key in SUMMARY_KEYS:
+            per_run = np.array([np.nanmean(run[key][-last:]) for run in runs])
+            out[setting][key] = (float(per_run.mean()), float(per_run.std()), len(runs))
+    return out
+
+
+def summary_table(csv_paths: Sequence[str | Path], last: int) -> str:
+    """:func:`summarise` as a markdown table, mean ± std over the seeds."""
+    lines = ["| forecasts | seeds | " + " | ".join(k.replace("_", " ") for k in SUMMARY_KEYS)
+             + " |", "|---|---|" + "---|" * len(SUMMARY_KEYS)]  # fmt: skip
+    for setting, stats in summarise(csv_paths, last).items():
+        seeds = next(iter(stats.values()))[2]
+        cells = [f"{m:.2f} ± {sd:.2f}" for m, sd, _ in stats.values()]
+        lines.append(f"| {setting} | {seeds} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot_runs(csv_paths: Sequence[str | Path], png: str | Path, smooth: int = 3) -> None:
+    """Episode return and the collision, goal and off-road rates against environment steps: per
+    forecasts setting the mean over its runs (line) and the standard deviation over them
+    (band), each run first smoothed by a moving mean over ``smooth`` batches."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    colours: dict[str, str] = {}
-    for path in csv_paths:
-        with open(path, encoding="utf-8") as handle:
-            rows = list(csv.DictReader(handle))
-        setting = Path(path).stem.split("_")[1]
-        colour = colours.setdefault(setting, f"C{len(colours)}")
-        frames = [int(r["frames"]) for r in rows]
-        for ax, key in zip(axes, ("episode_return", "collision_rate", "goal_rate"), strict=True):
-            values = [float(r[key]) if r[key] not in ("", "nan") else np.nan for r in rows]
-            ax.plot(frames, values, color=colour, alpha=0.8, label=Path(path).stem)
+    fig, axes = plt.subplots(1, len(SUMMARY_KEYS), figsize=(18, 4))
+    for i, (setting, runs) in enumerate(read_runs(csv_paths).items()):
+        length = min(len(run["frames"]) for run in runs)
+        frames = runs[0]["frames"][:length]
+        for ax, key in zip(axes, SUMMARY_KEYS, strict=True):
+            curves = np.stack([_moving_mean(run[key][:length], smooth) for run in runs])
+            mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
+            ax.plot(frames, mean, color=f"C{i}", label=f"{setting} ({len(runs)} runs)")
+            ax.fill_between(frames, mean - std, mean + std, color=f"C{i}", alpha=0.2)
             ax.set_xlabel("environment steps")
             ax.set_title(key.replace("_", " "))
-    axes[0].legend(fontsize=7)
+    axes[0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)
+
+
+def _moving_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean of ``[N]`` values over up to ``window`` entries, NaNs skipped."""
+    out = np.full(len(values), np.nan)
+    for i in range(len(values)):
+        part = values[max(0, i - window + 1) : i + 1]
+        if np.isfinite(part).any():
+            out[i] = np.nanmean(part)
+    return out
 
 
 def parse_args(argv: Sequence[str] | None = None) -> tuple[Args, argparse.Namespace]:
@@ -437,8 +487,11 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Args, argparse.Namesp
             parser.add_argument(flag, type=kind, default=value, help=f"(default {value})")
     parser.add_argument("--plot", nargs="+", metavar="CSV", help="plot these runs and exit")
     parser.add_argument("--png", default="marl_curves.png", help="the --plot output")
+    parser.add_argument("--summary", nargs="+", metavar="CSV",
+                        help="print mean ± std over seeds of these runs' last batches and exit")
+    parser.add_argument("--last", type=int, default=5, help="batches --summary averages")
     namespace = parser.parse_args(argv)
-    if namespace.plot:
+    if namespace.plot or namespace.summary:
         return defaults, namespace
     values = {f.name: getattr(namespace, f.name) for f in dataclasses.fields(Args)}
     return Args(**values), namespace
@@ -449,6 +502,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if namespace.plot:
         plot_runs(namespace.plot, namespace.png)
         print(f"wrote {namespace.png}")
+        return 0
+    if namespace.summary:
+        print(summary_table(namespace.summary, namespace.last))
         return 0
     csv_path = train(args)
     print(f"wrote {csv_path}")

@@ -109,3 +109,25 @@ def test_a_tiny_run_is_seeded_and_logs_every_batch(tmp_path: Path) -> None:
     png = tmp_path / "curves.png"
     assert marl.main(["--plot", str(tmp_path / "a" / "marl_cv_seed3.csv"), "--png", str(png)]) == 0
     assert png.stat().st_size > 1000
+
+
+def _write_run(path: Path, returns: list[float], goals: list[float]) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.DictWriter(handle, fieldnames=marl.CSV_FIELDS, restval="0")
+        writer.writeheader()
+        for i, (ret, goal) in enumerate(zip(returns, goals, strict=True)):
+            writer.writerow({"frames": 100 * (i + 1), "episode_return": ret, "goal_rate": goal})
+
+
+def test_summary_averages_the_last_batches_then_the_seeds(tmp_path: Path) -> None:
+    _write_run(tmp_path / "marl_off_seed0.csv", [-9.0, 1.0, 3.0], [0.0, 0.0, 0.5])
+    _write_run(tmp_path / "marl_off_seed1.csv", [-9.0, 5.0, float("nan")], [0.0, 0.2, 0.2])
+    _write_run(tmp_path / "marl_cv_seed0.csv", [0.0, 0.0, 4.0], [0.0, 0.0, 0.0])
+    paths = sorted(tmp_path.glob("*.csv"))
+    stats = marl.summarise(paths, last=2)
+    # off: per-run means of the last 2 batches 2.0 and 5.0 (NaN skipped) -> 3.5 ± 1.5
+    assert stats["off"]["episode_return"] == pytest.approx((3.5, 1.5, 2))
+    assert stats["off"]["goal_rate"] == pytest.approx((0.225, 0.025, 2))
+    assert stats["cv"]["episode_return"] == pytest.approx((2.0, 0.0, 1))
+    table = marl.summary_table(paths, last=2)
+    assert "| off | 2 | 3.50 ± 1.50 |" in table
