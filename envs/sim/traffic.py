@@ -79,14 +79,24 @@ def procedural_map_data(kind: str, params: tuple[tuple[str, float], ...] = ()) -
     return map_data(procedural_lane_graph(kind, **dict(params)))
 
 
-def _point(paths: PathSet, r: int, s: float) -> np.ndarray:
-    """``[2]`` the point at ``s`` metres along path ``r``, as :meth:`PathSet.interpolate`
-    computes it (scalar arithmetic: a placement try costs a few microseconds)."""
-    s = min(max(s, 0.0), float(paths.length[r]))
-    i0 = min(max(int(s * (1.0 / DS)), 0), max(int(paths.num_points[r]) - 2, 0))
-    frac = (s - i0 * DS) * (1.0 / DS)
-    (x0, y0), (x1, y1) = paths.points[r, i0].tolist(), paths.points[r, i0 + 1].tolist()
-    return np.array([x0 + (x1 - x0) * frac, y0 + (y1 - y0) * frac])
+class _ScalarPaths:
+    """A :class:`PathSet` as Python lists, for placement tries one at a time (scalar
+    arithmetic on Python floats: a try costs a few microseconds)."""
+
+    def __init__(self, paths: PathSet) -> None:
+        self.num_paths = paths.num_paths
+        self.length = paths.length.tolist()
+        self.last_segment = paths.last_segment.tolist()
+        self.points = paths.points.tolist()
+
+    def point(self, r: int, s: float) -> tuple[float, float]:
+        """The point at ``s`` metres along path ``r``, as :meth:`PathSet.interpolate` computes
+        it."""
+        s = min(max(s, 0.0), self.length[r])
+        i0 = min(max(int(s * (1.0 / DS)), 0), self.last_segment[r])
+        frac = (s - i0 * DS) * (1.0 / DS)
+        (x0, y0), (x1, y1) = self.points[r][i0], self.points[r][i0 + 1]
+        return x0 + (x1 - x0) * frac, y0 + (y1 - y0) * frac
 
 
 _IDM = int(Kind.IDM)  # plain int: comparing arrays with an IntEnum member is slow
@@ -112,6 +122,7 @@ class RouteTraffic:
         self.world_config = world
         # [G, 2] first point of each group of routes with the same start (the spawn points)
         self._start_points = data.paths.points[[g[0] for g in data.starts], 0]
+        self._scalar_paths = _ScalarPaths(data.paths)
 
     def _empty_world(self) -> World:
         d = self.data
@@ -128,12 +139,18 @@ class RouteTraffic:
                          rng.uniform(*t.min_gap, n), rng.uniform(*t.max_accel, n),
                          rng.uniform(*t.comfort_decel, n))
 
+    @staticmethod
+    def _occupied(world: World) -> tuple[np.ndarray, np.ndarray]:
+        """``x [O]``, ``y [O]`` metres: the active vehicles' centres."""
+        act = world.active_slots()
+        return world.position[act, 0], world.position[act, 1]
+
     def _place(self, world: World, rng: np.random.Generator, kind: Kind, count: int,
                s_range: tuple[float, float] | None, tries: int = 30) -> np.ndarray:
         """Place up to ``count`` vehicles one by one where they are clear of the others."""
-        paths, t = self.data.paths, self.traffic
-        lengths = paths.length.tolist()
-        occupied = world.position[world.active_slots()]  # [O, 2], renewed after each add
+        paths, t = self._scalar_paths, self.traffic
+        lengths = paths.length
+        ox, oy = self._occupied(world)  # renewed after each add
         slots = []
         for _ in range(count * tries):
             if len(slots) == count:
@@ -141,9 +158,10 @@ class RouteTraffic:
             r = int(rng.integers(paths.num_paths))
             hi = lengths[r] - 10.0 if s_range is None else min(s_range[1], lengths[r])
             s = float(rng.uniform(0.0 if s_range is None else s_range[0], max(hi, 0.0)))
-            if len(occupied):
-                d = occupied - _point(paths, r, s)
-                if math.sqrt(float((d * d).sum(1).min())) < t.spawn_clearance:
+            if len(ox):
+                x, y = paths.point(r, s)
+                dx, dy = ox - x, oy - y
+                if math.sqrt(float((dx * dx + dy * dy).min())) < t.spawn_clearance:
                     continue
             length, width = self._sizes(rng, 1)
             if kind == Kind.CONTROLLED:
@@ -153,7 +171,7 @@ class RouteTraffic:
                 speed = 0.7 * np.asarray(idm.desired_speed)
             slots.append(int(world.add(kind, np.array([r]), np.array([s]), speed, length, width,
                                        idm=idm)[0]))
-            occupied = world.position[world.active_slots()]
+            ox, oy = self._occupied(world)
         return np.array(slots, dtype=np.int64)
 
     def reset(self, rng: np.random.Generator) -> tuple[World, np.ndarray]:

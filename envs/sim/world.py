@@ -345,7 +345,8 @@ class World:
             self._pop = _Population.build(self)
         return self._pop
 
-    def _idm_accel(self, pop: _Population) -> np.ndarray:
+    def _idm_accel(self, pop: _Population,
+                   pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """IDM accelerations of the IDM slots ``pop.idm`` from the current state, ``[B]`` m/s².
 
         The obstacle ahead is the nearest active vehicle whose centre lies within half the two
@@ -355,6 +356,8 @@ class World:
         way (:func:`yield_gaps`), whichever is nearest. A vehicle that has stood for
         ``patience`` seconds stops giving way (this breaks the rare circular waits); it still
         stops for whatever is in its path.
+
+        ``pairs`` is :meth:`pairwise` of the current positions when it is known.
         """
         paths, cfg = self.paths, self.config
         i, others, at = pop.idm, pop.others, pop.at
@@ -385,8 +388,11 @@ class World:
         along = (kidx - k0[:, None]) * DS + c * dkx + s * dky
         lateral = np.abs(c * dky - s * dkx)
         hdg_i = self.heading[i]
-        in_front = ((ox - ox[at][:, None]) * np.cos(hdg_i)[:, None]
-                    + (oy - oy[at][:, None]) * np.sin(hdg_i)[:, None]) > 0.0
+        if pairs is None:
+            rel_x, rel_y = ox - ox[at][:, None], oy - oy[at][:, None]
+        else:  # the same offsets, kept from the last step (positions change only in a step)
+            rel_x, rel_y = pairs[0].take(at, axis=0), pairs[1].take(at, axis=0)
+        in_front = (rel_x * np.cos(hdg_i)[:, None] + rel_y * np.sin(hdg_i)[:, None]) > 0.0
         hit = (lateral < pop.lane) & in_front & pop.not_self
         hit &= ~gives_way.T[at]  # others waiting for me are not in my way
         gap = np.where(hit, along - pop.half_lengths, np.inf)
@@ -429,7 +435,7 @@ class World:
         """
         cfg, paths = self.config, self.paths
         dt = cfg.dt
-        self._pairs = None  # everyone moves
+        pairs, self._pairs = self._pairs, None  # offsets before the step, if known; all move
         pop = self._population()
         idm_slots = pop.idm
         progress = np.zeros(self.capacity)
@@ -438,7 +444,7 @@ class World:
         # IDM: on rails (accelerations from the state before anyone moves)
         if len(idm_slots):
             i = idm_slots
-            accel = self._idm_accel(pop)
+            accel = self._idm_accel(pop, pairs)
             spd = np.maximum(self.speed[i] + accel * dt, 0.0)
             self.action[i, 0] = accel
             ds = spd * dt
