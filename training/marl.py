@@ -3,16 +3,26 @@ observations (torchrl: ``Collector``, ``ClipPPOLoss``, GAE, ``MultiAgentMLP``).
 
 Read top to bottom: arguments, environment, networks, loss, the collect / learn loop, the log.
 
-    python training/marl.py --forecasts hpnet --seed 0 --total-frames 6000 --output runs/marl
+    python training/marl.py --forecasts hpnet --seed 0 --output runs/marl
     python training/marl.py --plot runs/marl/*.csv --png runs/marl/curves.png
+    python training/marl.py --summary runs/marl/*.csv --last 5
 
 All agents share one policy (decentralised: each agent's own observation) and one centralised
-critic (all agents' observations), the MAPPO recipe. The policy input is the environment's
-observation, plus, with ``--forecasts hpnet|cv``, the :class:`hpnet_marl.ForecastObservation`
-features: the ``M`` nearest vehicles' joint forecasts in the agent's frame, subsampled in time
-(every ``--forecast-stride``-th future frame), divided by ``--forecast-scale`` metres, with the
-neighbour mask and the mode probabilities. Agents that are done (collided, off the road, at the
-goal) are masked out by the environment; the episode ends when all are done or truncated.
+critic (each agent's own input followed by all agents', :class:`AgentSpecificState`), the MAPPO
+recipe. The policy input is the environment's observation divided by per-field scales
+(:func:`observation_scale`), plus, with ``--forecasts hpnet|cv``, the
+:class:`hpnet_marl.ForecastObservation` features: the ``M`` nearest vehicles' joint forecasts in
+the agent's frame, subsampled in time (every ``--forecast-stride``-th future frame), divided by
+``--forecast-scale`` metres, with the neighbour mask and the mode probabilities. Agents that are
+done (collided, off the road, at the goal) are masked out by the environment and kept out of the
+loss; the episode ends when all are done or truncated.
+
+Why the defaults are what they are (measured with ``--forecasts off``, ``docs/marl.md``):
+the policy's output layer starts near zero, so the first policy drives straight on instead of
+steering every agent off the road; 200-step episodes, because routes are 132-146 m and agents
+start at 3-8 m/s, so in 150 steps only a fast agent could reach its goal; 0.3 reward per metre of
+progress instead of the environment's 0.1, because at 0.1 or 0.2 a collision (10) outweighed a
+whole route's progress and the agents learned to stand still until the time ran out.
 
 The CSV (``<output>/marl_<forecasts>_seed<seed>.csv``) has one row per collected batch:
 ``iteration, frames, seconds, episodes, episode_return, collision_rate, goal_rate,
@@ -439,8 +449,9 @@ def summary_table(csv_paths: Sequence[str | Path], last: int) -> str:
 
 def plot_runs(csv_paths: Sequence[str | Path], png: str | Path, smooth: int = 3) -> None:
     """Episode return and the collision, goal and off-road rates against environment steps: per
-    forecasts setting the mean over its runs (line) and the standard deviation over them
-    (band), each run first smoothed by a moving mean over ``smooth`` batches."""
+    forecasts setting the mean over its runs (line) and mean ± the standard deviation over them
+    (band; rates not below 0), each run first smoothed by a moving mean over ``smooth``
+    batches."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -454,7 +465,8 @@ def plot_runs(csv_paths: Sequence[str | Path], png: str | Path, smooth: int = 3)
             curves = np.stack([_moving_mean(run[key][:length], smooth) for run in runs])
             mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
             ax.plot(frames, mean, color=f"C{i}", label=f"{setting} ({len(runs)} runs)")
-            ax.fill_between(frames, mean - std, mean + std, color=f"C{i}", alpha=0.2)
+            low = mean - std if key == "episode_return" else np.maximum(mean - std, 0.0)
+            ax.fill_between(frames, low, mean + std, color=f"C{i}", alpha=0.2)
             ax.set_xlabel("environment steps")
             ax.set_title(key.replace("_", " "))
     axes[0].legend(fontsize=8)
