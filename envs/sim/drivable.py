@@ -57,12 +57,17 @@ class DrivableArea:
         cell = np.floor((np.asarray(points) - self.origin) / self.resolution).astype(np.int64)
         # cells outside the raster land on the False border of the padded grid
         cell = np.minimum(np.maximum(cell, -1), self._cell_max) + 1
-        return self._padded[cell[..., 1], cell[..., 0]]
+        return self._padded_flat.take(cell[..., 1] * self._padded.shape[1] + cell[..., 0])
 
     @functools.cached_property
     def _padded(self) -> np.ndarray:
         """``[H + 2, W + 2]`` the grid with a border of False cells."""
         return np.pad(self.grid, 1)
+
+    @functools.cached_property
+    def _padded_flat(self) -> np.ndarray:
+        """``[(H + 2) * (W + 2)]`` the padded grid, row by row."""
+        return self._padded.ravel()
 
     @functools.cached_property
     def _cell_max(self) -> np.ndarray:

@@ -106,6 +106,7 @@ class DrivingEnv(ParallelEnv):
         self.history: History | None = None
         self._rng = np.random.default_rng()
         self._slot: dict[str, int] = {}
+        self._slots = np.zeros(0, dtype=np.int64)
         self._track: dict[str, str] = {}
         self.num_steps = 0
         wc = config.world
@@ -135,6 +136,7 @@ class DrivingEnv(ParallelEnv):
         self.history = History(self.world.capacity, self.config.history_frames)
         self.agents = self.possible_agents[: len(slots)]
         self._slot = dict(zip(self.agents, (int(s) for s in slots), strict=True))
+        self._slots = np.asarray(slots, dtype=np.int64)  # of the live agents, in agent order
         self._track = {a: str(self.world.track_id[s]) for a, s in self._slot.items()}
         self.num_steps = 0
         self.history.record(self.world)
@@ -149,7 +151,8 @@ class DrivingEnv(ParallelEnv):
             out = np.array([actions[a] for a in self.agents], dtype=np.float64)
         except (KeyError, ValueError):
             out = None
-        if out is None or out.shape != (len(self.agents), 2) or not np.isfinite(out).all():
+        if (out is None or out.shape != (len(self.agents), 2)
+                or np.count_nonzero(np.isfinite(out)) != out.size):
             for agent in self.agents:  # find the culprit for the message
                 if agent not in actions:
                     raise ValueError(f"no action given for live agent {agent!r}")
@@ -169,7 +172,7 @@ class DrivingEnv(ParallelEnv):
         assert self.world is not None and self.history is not None
         act = self._actions(actions)
         world, cfg = self.world, self.config
-        slots = np.array([self._slot[a] for a in self.agents], dtype=np.int64)
+        slots = self._slots
         previous = world.action[slots]  # a copy (fancy indexing)
         ev = world.step(slots, act, self.scenario.replay(world))
         self.num_steps += 1
@@ -193,6 +196,7 @@ class DrivingEnv(ParallelEnv):
                                           & (world.kind == int(Kind.IDM))).nonzero()[0]])
         world.remove(gone)
         self.agents = [] if trunc else [a for a, t in zip(agents, term_l, strict=True) if not t]
+        self._slots = slots[~term] if not trunc else slots[:0]
         self.scenario.maintain(world, self._rng)
         self.history.record(world)
         return observations, reward, terminations, truncations, infos

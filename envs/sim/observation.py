@@ -104,17 +104,34 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     paths = world.paths
     c = np.asarray(slots, dtype=np.int64)
     n = len(c)
+    m = layout.num_neighbours
+    # the M nearest other vehicles within the radius (padded with invalid rows)
+    act = world.active_slots()  # the other vehicles, compact: [O]
+    dx, dy, d2 = world.pairwise()
+    row = world.active_rows(c)
+    dist = np.sqrt(d2[row])  # [C, O]
+    ok = dist < layout.radius
+    ok[np.arange(n), row] = False  # not oneself
+    near = np.where(ok, dist, np.inf).argsort(axis=1, kind="stable")[:, :m]  # [C, m']
+    valid = ok[np.arange(n)[:, None], near]
+    if near.shape[1] < m:  # fewer vehicles than neighbour rows: pad with invalid ones
+        pad = m - near.shape[1]
+        valid = np.concatenate([valid, np.zeros((n, pad), bool)], 1)
+        near = np.concatenate([near, np.zeros((n, pad), dtype=np.int64)], 1)
+    order = act[near]  # [C, m] slots
+
     pos, hdg, p, s = world.position[c], world.heading[c], world.path[c], world.s[c]
-    cos, sin = np.cos(hdg), np.sin(hdg)
     base = p * paths.stride
     # controlled vehicles' arc lengths are projections, never negative
     last = paths.last_point[p]
     route_hdg = paths.flat_heading.take(
         base + np.minimum(np.rint(s * (1.0 / DS)).astype(np.int64), last))
+    # every angle at once: own heading, heading relative to the route, neighbours' relative
+    angle = np.concatenate([hdg, hdg - route_hdg, (world.heading[order] - hdg[:, None]).ravel()])
+    cos_a, sin_a = np.cos(angle), np.sin(angle)
     total = paths.length[p]
     out = np.empty((n, layout.size), dtype=np.float32)
-    dh = hdg - route_hdg
-    out[:, 0], out[:, 1], out[:, 2] = world.speed[c], np.cos(dh), np.sin(dh)
+    out[:, 0], out[:, 1], out[:, 2] = world.speed[c], cos_a[n : 2 * n], sin_a[n : 2 * n]
     out[:, 3], out[:, 4], out[:, 5] = world.lateral[c], world.length[c], world.width[c]
     out[:, 6] = np.minimum(np.maximum(s / total, 0.0), 1.0)
     out[:, 7] = np.maximum(total - s, 0.0)
@@ -125,38 +142,22 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     frac = (s_pts - i0 * DS) * (1.0 / DS)
     lx, ly, sx, sy = paths.flat_segment.take(base[:, None] + i0, axis=1)  # [C, K] each
 
-    m = layout.num_neighbours
-    act = world.active_slots()  # the other vehicles, compact: [O]
-    dx, dy, d2 = world.pairwise()
-    row = world.active_rows(c)
-    dist = np.sqrt(d2[row])  # [C, O]
-    ok = dist < layout.radius
-    ok[np.arange(n), row] = False  # not oneself
-    near = np.where(ok, dist, np.inf).argsort(axis=1, kind="stable")[:, :m]  # [C, m']
-    rows = np.arange(n)[:, None]
-    valid = ok[rows, near]
-    if near.shape[1] < m:  # fewer vehicles than neighbour rows: pad with invalid ones
-        pad = m - near.shape[1]
-        valid = np.concatenate([valid, np.zeros((n, pad), bool)], 1)
-        near = np.concatenate([near, np.zeros((n, pad), dtype=np.int64)], 1)
-    order = act[near]  # [C, m] slots
-    pair = row[:, None] * len(act) + near  # [C, m] flat index into the [O, O] offsets
+    pair = (row * len(act))[:, None] + near  # [C, m] flat index into the [O, O] offsets
     vel = world.velocity[order]
     # lane points, neighbour offsets and velocities turned into the ego frame at once
     vx = np.concatenate([(lx + sx * frac) - pos[:, 0:1], dx.take(pair), vel[..., 0]], axis=1)
     vy = np.concatenate([(ly + sy * frac) - pos[:, 1:2], dy.take(pair), vel[..., 1]], axis=1)
-    cc, ss = cos[:, None], sin[:, None]
+    cc, ss = cos_a[:n, None], sin_a[:n, None]
     ex = cc * vx + ss * vy  # [C, K + 2m]
     ey = cc * vy - ss * vx
     k0 = len(EGO_FIELDS)
     out[:, k0 : k0 + 2 * k : 2] = ex[:, :k]
     out[:, k0 + 1 : k0 + 2 * k : 2] = ey[:, :k]
-    dh = world.heading[order] - hdg[:, None]
     nb = out[:, k0 + 2 * k :].reshape(n, m, len(NEIGHBOUR_FIELDS))  # a view
     nb[..., 0] = 1.0
     nb[..., 1], nb[..., 2] = ex[:, k : k + m], ey[:, k : k + m]
     nb[..., 3], nb[..., 4] = ex[:, k + m :], ey[:, k + m :]
-    nb[..., 5], nb[..., 6] = np.cos(dh), np.sin(dh)
+    nb[..., 5], nb[..., 6] = cos_a[2 * n :].reshape(n, m), sin_a[2 * n :].reshape(n, m)
     nb[..., 7], nb[..., 8] = world.length[order], world.width[order]
     nb *= valid[..., None]  # float32 x * 1 and x * 0 as the float64 products would round
     return out
