@@ -237,7 +237,7 @@ class World:
         """
         path = np.asarray(path, dtype=np.int64)
         n = len(path)
-        free = np.flatnonzero(~self.active)
+        free = (~self.active).nonzero()[0]
         if len(free) < n:
             raise ValueError(f"world capacity {self.capacity} exceeded: {n} new, {len(free)} free")
         slots = free[:n]
@@ -247,14 +247,17 @@ class World:
         hdg = path_heading if heading is None else np.asarray(heading, dtype=np.float64)
         if track_id is None:
             track_id = np.arange(self.next_track_id, self.next_track_id + n)
-        self.next_track_id = max(self.next_track_id, int(np.max(track_id, initial=0)) + 1)
+        self.next_track_id = max(self.next_track_id, max([0, *np.asarray(track_id).tolist()]) + 1)
         self.active[slots] = True
         self.kind[slots] = kind
         self.track_id[slots] = track_id
         self.position[slots] = pos
         self.heading[slots] = hdg
         self.speed[slots] = speed
-        self.velocity[slots] = np.asarray(speed)[:, None] * np.stack([np.cos(hdg), np.sin(hdg)], -1)
+        vel = np.empty((n, 2))
+        vel[:, 0], vel[:, 1] = np.cos(hdg), np.sin(hdg)
+        vel *= np.asarray(speed)[:, None]
+        self.velocity[slots] = vel
         self.length[slots] = length
         self.width[slots] = width
         self.path[slots] = path
@@ -266,9 +269,10 @@ class World:
         self._active = self._rows = self._pop = self._pairs = None
         self.generation += 1
         idm = idm or IDMParams()  # defaults also for agents: their max_accel enters priorities
-        params = np.broadcast_arrays(idm.desired_speed, idm.time_headway, idm.min_gap,
-                                     idm.max_accel, idm.comfort_decel, np.zeros(n))[:5]
-        self.idm[slots] = np.stack(params, -1)
+        prm = np.empty((n, 5))
+        prm[:, 0], prm[:, 1], prm[:, 2] = idm.desired_speed, idm.time_headway, idm.min_gap
+        prm[:, 3], prm[:, 4] = idm.max_accel, idm.comfort_decel
+        self.idm[slots] = prm
         if kind == Kind.CONTROLLED and position is not None:
             self.s[slots], self.lateral[slots] = self.paths.project(path, pos, s)
         return slots
