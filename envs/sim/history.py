@@ -35,7 +35,7 @@ class History:
         self.position[k] = world.position
         self.velocity[k] = world.velocity
         self.heading[k] = world.heading
-        self.track_id[k] = np.where(world.active, world.track_id, -1)
+        self.track_id[k] = world.track_id  # -1 in every free slot (World.add / remove keep it)
         self.frame_id[k] = world.frame
         self.count += 1
 
