@@ -218,7 +218,7 @@ class PathSet:
         best = dist.argmin(axis=1)
         b = best + offsets.shape[1] * np.arange(len(path))  # [N] into the [N, W] arrays
         s = (idx.take(b) + t.take(b)) * DS
-        cross = sx.take(b) * ry.take(b) - sy.take(b) * rx.take(b)
+        cross = (sx * ry - sy * rx).take(b)  # over the window: fewer calls than four gathers
         lateral = np.sign(cross) * dist.take(b)
         return s, lateral
 

@@ -289,11 +289,12 @@ class World:
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance in metres from each point (``[N, 2]``) to the nearest active vehicle centre
         (inf when there is none)."""
-        pos = self.position[self.active_slots()]
-        if not len(pos):
+        act = self.active_slots()
+        if not len(act):
             return np.full(len(points), np.inf)
-        diff = points[:, None, :] - pos[None]
-        return np.sqrt((diff * diff).sum(-1).min(axis=1))
+        dx = points[:, 0:1] - self.position[act, 0]
+        dy = points[:, 1:2] - self.position[act, 1]
+        return np.sqrt((dx * dx + dy * dy).min(axis=1))
 
     # ------------------------------------------------------------------ dynamics
     def active_slots(self) -> np.ndarray:
