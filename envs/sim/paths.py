@@ -54,6 +54,18 @@ def resample_polyline(points: np.ndarray, spacing: float = DS) -> np.ndarray:
     return out
 
 
+def _window_max(x: np.ndarray, w: int) -> np.ndarray:
+    """``[R, N - w + 1]`` the maximum of every ``w`` consecutive values along the rows of ``x``
+    (``[R, N]``), from maxima over power-of-two windows (overlapping windows do not change a
+    maximum)."""
+    m, size = x, 1
+    while 2 * size <= w:
+        m = np.maximum(m[:, :-size], m[:, size:])
+        size *= 2
+    n = x.shape[1] - w + 1
+    return np.maximum(m[:, :n], m[:, w - size : w - size + n])
+
+
 @functools.lru_cache(maxsize=8)
 def _window(start: int, stop: int) -> np.ndarray:
     """``[1, W]`` point offsets ``start .. stop - 1`` (cached; read-only)."""
@@ -143,7 +155,7 @@ class PathSet:
         kappa = np.concatenate([turn, np.zeros((len(dense), 1))], axis=1)
         window = max(1, round(lookahead / DS))
         padded = np.concatenate([kappa, np.zeros((len(dense), window))], axis=1)
-        ahead = np.lib.stride_tricks.sliding_window_view(padded, window, axis=1)[:, :width].max(-1)
+        ahead = _window_max(padded, window)[:, :width]
         curvature_speed = np.sqrt(lateral_accel / np.maximum(ahead, 1e-6))
         segment = np.concatenate([points[:, 1:] - points[:, :-1], np.zeros((len(dense), 1, 2))],
                                  axis=1)
