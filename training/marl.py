@@ -203,6 +203,21 @@ def input_keys(args: Args) -> list[tuple[str, str]]:
     return keys
 
 
+def shared_mlp(inputs: int, outputs: int, num_agents: int, hidden: int) -> MultiAgentMLP:
+    """One two-hidden-layer tanh MLP applied to every agent's own input (parameters shared,
+    not centralised): ``[..., A, inputs] -> [..., A, outputs]``."""
+    return MultiAgentMLP(
+        n_agent_inputs=inputs,
+        n_agent_outputs=outputs,
+        n_agents=num_agents,
+        centralized=False,
+        share_params=True,
+        depth=2,
+        num_cells=hidden,
+        activation_class=nn.Tanh,
+    )
+
+
 def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor, nn.Module]:
     """The shared policy (TanhNormal over the action box) and the centralised critic."""
     layout = env.base_env._env.unwrapped.config.observation
@@ -216,16 +231,7 @@ def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor,
     action_spec = env.full_action_spec_unbatched[GROUP, "action"]
     action_dim = action_spec.shape[-1]
 
-    policy_mlp = MultiAgentMLP(
-        n_agent_inputs=input_dim,
-        n_agent_outputs=2 * action_dim,
-        n_agents=num_agents,
-        centralized=False,
-        share_params=True,
-        depth=2,
-        num_cells=args.hidden,
-        activation_class=nn.Tanh,
-    )
+    policy_mlp = shared_mlp(input_dim, 2 * action_dim, num_agents, args.hidden)
     # Output layer near zero: the first policy drives straight on at its start speed with std
     # init_scale. With the default init its mean steering was a random constant of order
     # 0.1 rad per agent, which drove most agents off the road within seconds.
@@ -258,16 +264,7 @@ def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor,
         TensorDictModule(
             nn.Sequential(
                 AgentSpecificState(),
-                MultiAgentMLP(
-                    n_agent_inputs=(num_agents + 1) * input_dim,
-                    n_agent_outputs=1,
-                    n_agents=num_agents,
-                    centralized=False,
-                    share_params=True,
-                    depth=2,
-                    num_cells=args.hidden,
-                    activation_class=nn.Tanh,
-                ),
+                shared_mlp((num_agents + 1) * input_dim, 1, num_agents, args.hidden),
             ),
             in_keys=[(GROUP, "policy_input")],
             out_keys=[(GROUP, "state_value")],
