@@ -140,14 +140,13 @@ class HPNetStream:
         if self._map_id != id(scene.lane_graph):
             self.streaming.set_map(scene.lane_graph)  # also resets: only at a new map
             self._map_id = id(scene.lane_graph)
-        agents = scene.agents
-        now = np.flatnonzero(agents.valid[:, -1])
-        track_ids = tuple(agents.track_ids[i] for i in now)
-        if not track_ids:
+        frame = StreamFrame.at(scene)
+        if not frame.track_ids:
             empty = np.zeros((self.num_modes, 0, self.horizon, 2), dtype=np.float32)
             probs = np.full(self.num_modes, 1.0 / self.num_modes, dtype=np.float32)
             return JointForecast((), empty, probs, np.zeros(0, dtype=bool))
-        out = self.streaming.step(StreamFrame.at(scene))
+        out = self.streaming.step(frame)
+        track_ids = tuple(frame.track_ids)
         return JointForecast(
             track_ids=track_ids,
             trajectory=out.trajectory.numpy().astype(np.float32),

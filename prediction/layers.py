@@ -10,6 +10,7 @@ same as projecting the concatenation ``[node, edge]`` but never builds per-edge 
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable, Sequence
 from typing import TypeVar
@@ -101,6 +102,18 @@ class Dropout(nn.Module):
             return x
         keep = torch.empty_like(x, dtype=torch.bool).bernoulli_(1.0 - self.rate)
         return x * keep * (1.0 / (1.0 - self.rate))
+
+
+def _summed_einsum(
+    equation: str, left: torch.Tensor, terms: Sequence[tuple[str, torch.Tensor]]
+) -> torch.Tensor:
+    """``sum over (pattern, right) of einsum(equation.format(pattern), left, right)``, in order
+    (``terms`` not empty)."""
+    (pattern, right), *rest = terms
+    total = torch.einsum(equation.format(pattern), left, right)
+    for pattern, right in rest:
+        total = total + torch.einsum(equation.format(pattern), left, right)
+    return total
 
 
 class AttentionBlock(nn.Module):
@@ -220,22 +233,19 @@ class AttentionBlock(nn.Module):
         qp, sp, ep = query_pattern, source_pattern, edge_pattern
         scores_pattern = qp + "hs"
         q = self.query(x) if q is None else q
-        if source is None and edge is None:
+        terms = [(p, kv) for p, kv in ((sp, source), (ep, edge)) if kv is not None]
+        if not terms:
             raise ValueError("AttentionBlock: needs source keys/values, edge terms, or both")
-        terms = [] if source is None else [(sp, source)]
-        terms += [] if edge is None else [(ep, edge)]
-        scores = torch.einsum(f"{qp}hd,{terms[0][0]}hd->{scores_pattern}", q, terms[0][1][0])
-        for pattern, (key, _) in terms[1:]:
-            scores = scores + torch.einsum(f"{qp}hd,{pattern}hd->{scores_pattern}", q, key)
+        keys = [(pattern, key) for pattern, (key, _) in terms]
+        scores = _summed_einsum(f"{qp}hd,{{}}hd->{scores_pattern}", q, keys)
         if mask is not None:
             mask = align(mask, mask_pattern, scores_pattern)
             scores = scores.masked_fill(~mask, _MASKED)
         weights = torch.softmax(scores, dim=-1)
         if mask is not None:
             weights = weights * mask
-        out = torch.einsum(f"{scores_pattern},{terms[0][0]}hd->{qp}hd", weights, terms[0][1][1])
-        for pattern, (_, value) in terms[1:]:
-            out = out + torch.einsum(f"{scores_pattern},{pattern}hd->{qp}hd", weights, value)
+        values = [(pattern, value) for pattern, (_, value) in terms]
+        out = _summed_einsum(f"{scores_pattern},{{}}hd->{qp}hd", weights, values)
         x = x + self._drop(linear(self.to_out, out.flatten(-2)))
         ff_in, _, ff_out = self.ff
         hidden = functional.relu_(linear(ff_in, layer_norm(self.norm_ff, x)))
@@ -255,19 +265,20 @@ class SparseEdges:
     Args:
         mask: ``[*shape]`` bool, which (target, source) pairs are edges.
         values: ``[E, D]`` one row per True entry of ``mask`` in row-major order.
-        index: ``mask.nonzero(as_tuple=True)`` when already computed (edge sets sharing a mask).
     """
 
-    def __init__(
-        self,
-        mask: torch.Tensor,
-        values: torch.Tensor,
-        index: tuple[torch.Tensor, ...] | None = None,
-    ) -> None:
+    def __init__(self, mask: torch.Tensor, values: torch.Tensor) -> None:
         self.mask = mask
-        self.index = mask.nonzero(as_tuple=True) if index is None else index
+        self.index = mask.nonzero(as_tuple=True)
         self.values = values
         self._cells: dict[int, torch.Tensor] = {}
+
+    def with_values(self, values: torch.Tensor) -> SparseEdges:
+        """The same edges with other rows ``[E, D']`` (another MLP's embedding of them); the
+        index and the scatter positions of :meth:`cells` are shared, not recomputed."""
+        other = copy.copy(self)
+        other.values = values
+        return other
 
     def cells(self, heads: int) -> torch.Tensor:
         """``[E * H]`` int64: where each (edge, head) row lands in the flattened dense layout

@@ -144,7 +144,7 @@ class TFALayer(nn.Module):
         history_edge: EdgeTerm | None,
     ) -> torch.Tensor:
         """Prediction embeddings ``[B, T, N, K, D]`` -> the same shape (edge terms of the
-        agent and Historical Prediction blocks from :class:`StageEdges`)."""
+        agent and Historical Prediction blocks from :class:`StageTerms`)."""
         if self.agent is not None:
             q, source = self.agent.query_source(x)
             x = self.agent(
@@ -333,12 +333,12 @@ class HPNet(nn.Module):
             )
             return mask, features
 
-        mask, features = history_features(cfg.temporal_span)
-        temporal = SparseEdges(mask, self.temporal_edges(features))
+        temporal_mask, features = history_features(cfg.temporal_span)
+        temporal = SparseEdges(temporal_mask, self.temporal_edges(features))
         if self.history_edges is None:
             history = temporal
         elif cfg.hp_span == cfg.temporal_span:  # the same edges (I1 = I2), their own MLP
-            history = SparseEdges(mask, self.history_edges(features), index=temporal.index)
+            history = temporal.with_values(self.history_edges(features))
         else:
             hp_mask, hp_features = history_features(cfg.hp_span)
             history = SparseEdges(hp_mask, self.history_edges(hp_features))
@@ -374,9 +374,11 @@ class HPNet(nn.Module):
         """Per stage (proposal, refinement), the spatial attention's keys and values
         ``[B, M, H, d]`` of lane embeddings ``[B, M, D]`` (static for a map: a stream keeps them).
         """
-        return self.proposal_stage.spatial.source(lane_embedding), self.refine_stage.spatial.source(
-            lane_embedding
+        proposal, refine = (
+            stage.spatial.source(lane_embedding)
+            for stage in (self.proposal_stage, self.refine_stage)
         )
+        return proposal, refine
 
     def stage_terms(self, context: SceneContext) -> tuple[StageTerms, StageTerms]:
         """Lane keys/values and edge terms of both stages' blocks, one matmul per edge kind

@@ -48,3 +48,13 @@ def test_inference_weight_cache_follows_parameter_updates(
     fresh = model(batch)["trajectory"].detach()
     assert not torch.allclose(before, cached, atol=1e-3)
     assert torch.allclose(cached, fresh, atol=1e-5)
+
+
+def test_edges_with_other_values_share_index_and_scatter_positions() -> None:
+    mask = torch.tensor([[True, False, True], [False, True, True]])
+    first, second = torch.randn(4, 3), torch.randn(4, 5)
+    edges = SparseEdges(mask, first)
+    other = edges.with_values(second)
+    assert other.values is second and edges.values is first
+    assert other.index is edges.index and other.mask is edges.mask
+    assert other.cells(2) is edges.cells(2)  # computed once for both
