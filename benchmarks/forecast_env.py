@@ -14,12 +14,16 @@ in the scene, and each setting's speed as a ratio of the no-forecast baseline.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import torch
 from tqdm import tqdm
 
+# Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
+# stand in for the envs package: drop the folder from the path.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.torchrl_env import make_env

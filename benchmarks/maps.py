@@ -24,6 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+# Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
+# stand in for the envs package: drop the folder from the path.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 from envs.lanegraph import LaneGraph
 from envs.maps import load_lane_graph
 from envs.procedural import BUILDERS, procedural_lane_graph, write_osm

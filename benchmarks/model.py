@@ -24,6 +24,7 @@ import multiprocessing
 import os
 import resource
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -32,6 +33,9 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
+# Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
+# stand in for the envs package: drop the folder from the path.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 from envs.scene import Scene
 from prediction import HPNet, HPNetConfig
 from prediction.data import collate_scenes, scene_to_sample

@@ -2,7 +2,7 @@
 
 ::
 
-    python benchmarks/env_steps.py [--seconds 10] [--agents 8] [--background 20]
+    python benchmarks/envs.py [--seconds 10] [--agents 8] [--background 20]
 
 For each procedural environment (and ``interaction_v0`` when ``$HPNET_INTERACTION_ROOT`` is
 set) it runs ``--agents`` controlled agents among ``--background`` background vehicles, driven
@@ -20,11 +20,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
+# Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
+# stand in for the envs package: drop the folder from the path.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 from envs.render import lane_keeping_policy
 
 
