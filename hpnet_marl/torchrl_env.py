@@ -23,6 +23,22 @@ from hpnet_marl.transform import ForecastObservation
 ENVIRONMENTS = ("intersection_v0", "roundabout_v0", "merge_v0")
 
 
+class DirectAgentsWrapper(PettingZooWrapper):
+    """A ``PettingZooWrapper`` whose ``agents`` (the PettingZoo env's live agents) is a property.
+
+    ``PettingZooWrapper._step`` reads ``self.agents`` for every masked-out agent and in its mask
+    updates, six to seven times a step with 8 agents. The wrapper does not define it, so each
+    read goes through torchrl's ``_EnvWrapper.__getattr__``, which lists every attribute of the
+    module (``Module.__dir__``) before it falls back to the wrapped env: about 0.35 ms a read,
+    2.3 ms of a 6.2 ms ``intersection_v0`` step. The property returns the same list directly.
+    """
+
+    @property
+    def agents(self) -> list[str]:
+        """The wrapped PettingZoo env's live agents, ``self._env.agents``."""
+        return self._env.agents
+
+
 def make_parallel_env(name: str, **config: Any) -> ParallelEnv:
     """``envs.<name>.parallel_env(**config)``, ``name`` one of :data:`ENVIRONMENTS`."""
     if name not in ENVIRONMENTS:
@@ -47,7 +63,7 @@ def make_env(
         streaming: see :class:`ForecastObservation`.
         **config: the environment's config fields, e.g. ``num_agents=8``.
     """
-    base = PettingZooWrapper(
+    base = DirectAgentsWrapper(
         env=make_parallel_env(name, **config),
         group_map=MarlGroupMapType.ALL_IN_ONE_GROUP,
         use_mask=True,

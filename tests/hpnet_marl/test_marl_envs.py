@@ -9,7 +9,8 @@ import pytest
 import torch
 from pettingzoo.test import parallel_api_test
 from torchrl.envs import ParallelEnv
-from torchrl.envs.utils import check_env_specs
+from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+from torchrl.envs.utils import MarlGroupMapType, check_env_specs
 
 from envs import intersection_v0
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
@@ -48,6 +49,29 @@ def test_hpnet_streaming_transform_specs(tiny_forecaster: HPNetForecaster) -> No
     probs = env.rollout(3, break_when_any_done=False)["next", "agents", "forecast_probs"]
     torch.testing.assert_close(probs.sum(-1), torch.ones(3, 3))
     assert (probs[..., :-1] >= probs[..., 1:]).all()  # most probable first
+
+
+def test_make_env_wrapper_steps_as_torchrl_wrapper_does() -> None:
+    """make_env's DirectAgentsWrapper reads ``agents`` faster, and changes nothing else: the
+    same seeded episode as a plain PettingZooWrapper, also after agents drop out."""
+    config = {"num_agents": 4, "max_cycles": 60}
+    fast = make_env("intersection_v0", None, **config)
+    plain = PettingZooWrapper(
+        env=intersection_v0.parallel_env(**config),
+        group_map=MarlGroupMapType.ALL_IN_ONE_GROUP,
+        use_mask=True,
+        done_on_any=False,
+    )
+    runs = []
+    for env in (fast, plain):
+        env.set_seed(3)
+        torch.manual_seed(3)
+        runs.append(env.rollout(60, break_when_any_done=False))
+    assert fast.base_env.agents == fast.base_env._env.agents
+    masks = runs[0]["next", "agents", "mask"]
+    assert not masks[-1].all() and masks[0].all()  # some agents were done, masked out
+    for key in runs[1].keys(include_nested=True, leaves_only=True):
+        assert torch.equal(runs[0][key], runs[1][key]), key
 
 
 @pytest.mark.slow
