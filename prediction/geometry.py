@@ -69,5 +69,7 @@ def edge_features(
     parts.append(torch.sin(relative).unsqueeze(-1))
     if time_delta is not None:
         parts.append(time_delta.expand(distance.shape).unsqueeze(-1))
-    shape = torch.broadcast_shapes(*(p.shape[:-1] for p in parts))
-    return torch.cat([p.expand(*shape, p.shape[-1]) for p in parts], dim=-1)
+    if relative.shape != distance.shape:  # broadcast inputs (edges gathered by index are not)
+        shape = torch.broadcast_shapes(distance.shape, relative.shape)
+        parts = [p.expand(*shape, p.shape[-1]) for p in parts]
+    return torch.cat(parts, dim=-1)
