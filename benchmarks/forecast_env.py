@@ -7,8 +7,10 @@ other with the same seed and random actions (episodes restart when every agent i
 no forecasts, constant-velocity forecasts, HPNet streaming (one frame of model work per step)
 and HPNet recomputing its 10-frame window at every step. HPNet is the packaged default
 checkpoint when it exists, else a randomly initialised model of ``configs/model/small.yaml``
-(the speed does not depend on the weights). Prints steps/s, ms/step, the mean number of vehicles
-in the scene, and each setting's speed as a ratio of the no-forecast baseline.
+(the speed does not depend on the weights). A step's time is ``rand_action`` plus
+``step_and_maybe_reset`` (the forecasts come with the step). Prints steps/s, ms/step, the mean
+number of vehicles in the scene (counted outside the timing), and each setting's speed as a
+ratio of the no-forecast baseline.
 """
 
 from __future__ import annotations
@@ -54,11 +56,13 @@ def measure(name: str, forecaster, streaming: bool, args: argparse.Namespace) ->
 
     for _ in range(args.warmup):
         td = advance(td)
-    start = time.perf_counter()
+    timed = 0.0
     for _ in tqdm(range(args.steps), desc=name, leave=False):
+        start = time.perf_counter()
         td = advance(td)
-        vehicles += len(raw.vehicle_states()["track_id"])
-    seconds = (time.perf_counter() - start) / args.steps
+        timed += time.perf_counter() - start
+        vehicles += len(raw.vehicle_states()["track_id"])  # counted outside the timing
+    seconds = timed / args.steps
     env.close()
     print(
         f"{name:<22} {1.0 / seconds:8.1f} steps/s  {1000 * seconds:8.1f} ms/step  "
