@@ -13,7 +13,9 @@ recipe. The policy input is the environment's observation divided by per-field s
 (:func:`observation_scale`), plus, with ``--forecasts hpnet|cv``, the
 :class:`hpnet_marl.ForecastObservation` features: the ``M`` nearest vehicles' joint forecasts in
 the agent's frame, subsampled in time (every ``--forecast-stride``-th future frame), divided by
-``--forecast-scale`` metres, with the neighbour mask and the mode probabilities. Agents that are
+``--forecast-scale`` metres, with the neighbour mask and the mode probabilities; with
+``--forecast-modes N`` only the ``N`` most probable modes' trajectories and probabilities (the
+transform writes the modes most probable first; 0, the default, keeps all). Agents that are
 done (collided, off the road, at the goal) are masked out by the environment and kept out of the
 loss; the episode ends when all are done or truncated.
 
@@ -79,6 +81,7 @@ class Args:
     num_neighbors: int = 4
     forecast_stride: int = 5  # keep future frames stride-1, 2*stride-1, ... (0.5 s apart)
     forecast_scale: float = 10.0  # metres per unit of the forecast features
+    forecast_modes: int = 0  # keep the N most probable modes (0: all)
     seed: int = 0
     total_frames: int = 24000  # environment steps
     frames_per_batch: int = 600
@@ -110,6 +113,8 @@ class Args:
     def __post_init__(self) -> None:
         if self.forecasts not in ("hpnet", "cv", "off"):
             raise ValueError(f"--forecasts must be hpnet, cv or off, got {self.forecasts!r}")
+        if self.forecast_modes < 0:
+            raise ValueError(f"--forecast-modes must be >= 0 (0: all), got {self.forecast_modes}")
         if self.frames_per_batch % self.minibatch_size:
             raise ValueError("--frames-per-batch must be a multiple of --minibatch-size")
 
@@ -161,12 +166,17 @@ def observation_scale(layout: ObservationLayout) -> torch.Tensor:
 class PolicyInput(nn.Module):
     """Per-agent input vector ``[*, A, D]``: the observation ``[*, A, O]`` divided by
     ``obs_scale`` ``[O]`` and, when forecasts are on, the forecast ``[*, A, K, M, F, 2]``
-    (subsampled, scaled, flattened), its mask ``[*, A, M]`` and the mode probabilities
-    ``[*, A, K]``."""
+    (the first ``modes`` modes, subsampled, scaled, flattened), its mask ``[*, A, M]`` and the
+    first ``modes`` mode probabilities of ``[*, A, K]``. The modes come most probable first
+    (:class:`hpnet_marl.ForecastObservation`), so the first ``modes`` are the most probable;
+    ``modes=0`` keeps all ``K``. The probabilities kept are not renormalised (with one mode,
+    renormalised, it would always be 1)."""
 
-    def __init__(self, stride: int, scale: float, obs_scale: torch.Tensor) -> None:
+    def __init__(self, stride: int, scale: float, obs_scale: torch.Tensor, modes: int = 0) -> None:
         super().__init__()
-        self.stride, self.scale = stride, scale
+        if modes < 0:
+            raise ValueError(f"PolicyInput: modes must be >= 0 (0: all), got {modes}")
+        self.stride, self.scale, self.modes = stride, scale, modes
         self.register_buffer("obs_scale", obs_scale)
 
     def forward(self, observation: torch.Tensor, *forecast: torch.Tensor) -> torch.Tensor:
@@ -174,6 +184,11 @@ class PolicyInput(nn.Module):
         if not forecast:
             return observation
         trajectory, mask, probs = forecast
+        if self.modes:
+            if self.modes > probs.shape[-1]:
+                raise ValueError(f"PolicyInput: modes={self.modes} but the forecast has "
+                                 f"{probs.shape[-1]} modes")  # fmt: skip
+            trajectory, probs = trajectory[..., : self.modes, :, :, :], probs[..., : self.modes]
         kept = trajectory[..., self.stride - 1 :: self.stride, :] / self.scale
         lead = observation.shape[:-1]
         return torch.cat(
@@ -222,7 +237,12 @@ def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor,
     """The shared policy (TanhNormal over the action box) and the centralised critic."""
     layout = env.base_env._env.unwrapped.config.observation
     features = TensorDictModule(
-        PolicyInput(args.forecast_stride, args.forecast_scale, observation_scale(layout)),
+        PolicyInput(
+            args.forecast_stride,
+            args.forecast_scale,
+            observation_scale(layout),
+            args.forecast_modes,
+        ),
         in_keys=input_keys(args),
         out_keys=[(GROUP, "policy_input")],
     )
