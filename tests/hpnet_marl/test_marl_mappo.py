@@ -45,6 +45,51 @@ def test_policy_input_subsamples_scales_and_concatenates() -> None:
     torch.testing.assert_close(scaled, torch.tensor([[[4.0, 2, 1, 4, 4]]]))
 
 
+def test_policy_input_keeps_the_most_probable_modes_only() -> None:
+    layer = marl.PolicyInput(stride=10, scale=1.0, obs_scale=torch.ones(5), modes=2)
+    obs = torch.zeros(3, 2, 5)  # [T, A, O]
+    # mode k's trajectory is k + 1 everywhere; the modes come most probable first
+    mode_value = torch.arange(1.0, 7.0).view(1, 1, 6, 1, 1, 1)
+    forecast = mode_value.expand(3, 2, 6, 4, 30, 2)
+    mask = torch.tensor([True, True, False, False]).expand(3, 2, 4)
+    probs = torch.tensor([0.4, 0.3, 0.1, 0.1, 0.05, 0.05]).expand(3, 2, 6)
+    out = layer(obs, forecast, mask, probs)
+    assert out.shape == (3, 2, 5 + 2 * 4 * 3 * 2 + 4 + 2)
+    # [mode 0: 4 neighbours x 3 times x 2] then mode 1's, the mask, the two probabilities
+    expected = torch.cat([torch.full((24,), 1.0), torch.full((24,), 2.0),
+                          torch.tensor([1.0, 1, 0, 0, 0.4, 0.3])])  # fmt: skip
+    torch.testing.assert_close(out[2, 1, 5:], expected)
+    one = marl.PolicyInput(stride=10, scale=1.0, obs_scale=torch.ones(5), modes=1)
+    assert one(obs, forecast, mask, probs).shape[-1] == 5 + 4 * 3 * 2 + 4 + 1  # the 29 inputs
+    every = marl.PolicyInput(stride=10, scale=1.0, obs_scale=torch.ones(5), modes=0)
+    six = marl.PolicyInput(stride=10, scale=1.0, obs_scale=torch.ones(5), modes=6)
+    torch.testing.assert_close(every(obs, forecast, mask, probs), six(obs, forecast, mask, probs))
+    with pytest.raises(ValueError, match="modes=7 but the forecast has 6"):
+        marl.PolicyInput(stride=10, scale=1.0, obs_scale=torch.ones(5), modes=7)(
+            obs, forecast, mask, probs
+        )
+    with pytest.raises(ValueError, match="--forecast-modes must be >= 0"):
+        marl.parse_args(["--forecast-modes", "-1"])
+
+
+def test_one_mode_policy_input_of_the_env_is_its_most_probable_mode() -> None:
+    args, _ = marl.parse_args(["--forecasts", "cv", "--num-agents", "2", "--forecast-modes", "1",
+                               "--forecast-stride", "10"])  # fmt: skip
+    env = marl.build_env(args)
+    policy, _ = marl.build_networks(env, args)
+    data = policy(env.reset(seed=0))
+    env.close()
+    obs = data["agents", "observation"]  # [A, 100]
+    forecast = data["agents", "forecast"]  # [A, K, M, 30, 2]
+    probs = data["agents", "forecast_probs"]  # [A, K]
+    policy_input = data["agents", "policy_input"]
+    assert policy_input.shape == (2, obs.shape[-1] + 4 * 1 * 3 * 2 + 4 + 1)
+    assert forecast.shape[1] > 1 and bool((probs[:, :-1] >= probs[:, 1:]).all())
+    trajectory = policy_input[:, obs.shape[-1] : obs.shape[-1] + 24].reshape(2, 4, 3, 2)
+    torch.testing.assert_close(trajectory, forecast[:, 0, :, 9::10] / args.forecast_scale)
+    torch.testing.assert_close(policy_input[:, -1], probs.max(dim=-1).values)
+
+
 def test_advantage_is_standardised_over_live_agent_steps_only() -> None:
     advantage = torch.tensor([[1.0, 100.0], [3.0, -50.0]]).unsqueeze(-1)  # [T=2, A=2, 1]
     mask = torch.tensor([[True, False], [True, False]])
