@@ -6,6 +6,7 @@ Read top to bottom: arguments, environment, networks, loss, the collect / learn 
     python training/marl.py --forecasts hpnet --seed 0 --output runs/marl
     python training/marl.py --plot runs/marl/*.csv --png runs/marl/curves.png
     python training/marl.py --summary runs/marl/*.csv --last 5
+    python training/marl.py --summary runs/marl/*.csv --first 5
 
 All agents share one policy (decentralised: each agent's own observation) and one centralised
 critic (each agent's own input followed by all agents', :class:`AgentSpecificState`), the MAPPO
@@ -441,23 +442,27 @@ def read_runs(csv_paths: Sequence[str | Path]) -> dict[str, list[dict[str, np.nd
     return runs
 
 
-def summarise(csv_paths: Sequence[str | Path], last: int) -> dict[str, dict[str, tuple]]:
+def summarise(
+    csv_paths: Sequence[str | Path], last: int, first: bool = False
+) -> dict[str, dict[str, tuple]]:
     """Per setting and :data:`SUMMARY_KEYS` column: ``(mean, std, seeds)`` over the runs of the
-    mean over each run's last ``last`` batches (std with ``ddof=0``)."""
+    mean over each run's last ``last`` batches (its first ``last`` with ``first``; std with
+    ``ddof=0``)."""
     out: dict[str, dict[str, tuple]] = {}
+    part = slice(None, last) if first else slice(-last, None)
     for setting, runs in read_runs(csv_paths).items():
         out[setting] = {}
         for key in SUMMARY_KEYS:
-            per_run = np.array([np.nanmean(run[key][-last:]) for run in runs])
+            per_run = np.array([np.nanmean(run[key][part]) for run in runs])
             out[setting][key] = (float(per_run.mean()), float(per_run.std()), len(runs))
     return out
 
 
-def summary_table(csv_paths: Sequence[str | Path], last: int) -> str:
+def summary_table(csv_paths: Sequence[str | Path], last: int, first: bool = False) -> str:
     """:func:`summarise` as a markdown table, mean ± std over the seeds."""
     lines = ["| forecasts | seeds | " + " | ".join(k.replace("_", " ") for k in SUMMARY_KEYS)
              + " |", "|---|---|" + "---|" * len(SUMMARY_KEYS)]  # fmt: skip
-    for setting, stats in summarise(csv_paths, last).items():
+    for setting, stats in summarise(csv_paths, last, first).items():
         seeds = next(iter(stats.values()))[2]
         cells = [f"{m:.2f} ± {sd:.2f}" for m, sd, _ in stats.values()]
         lines.append(f"| {setting} | {seeds} | " + " | ".join(cells) + " |")
@@ -519,6 +524,8 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Args, argparse.Namesp
     parser.add_argument("--summary", nargs="+", metavar="CSV",
                         help="print mean ± std over seeds of these runs' last batches and exit")
     parser.add_argument("--last", type=int, default=5, help="batches --summary averages")
+    parser.add_argument("--first", type=int, metavar="N",
+                        help="--summary of the first N batches instead of the last")  # fmt: skip
     namespace = parser.parse_args(argv)
     if namespace.plot or namespace.summary:
         return defaults, namespace
@@ -533,7 +540,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"wrote {namespace.png}")
         return 0
     if namespace.summary:
-        print(summary_table(namespace.summary, namespace.last))
+        if namespace.first is not None:
+            print(summary_table(namespace.summary, namespace.first, first=True))
+        else:
+            print(summary_table(namespace.summary, namespace.last))
         return 0
     csv_path = train(args)
     print(f"wrote {csv_path}")

@@ -174,5 +174,9 @@ def test_summary_averages_the_last_batches_then_the_seeds(tmp_path: Path) -> Non
     assert stats["off"]["episode_return"] == pytest.approx((3.5, 1.5, 2))
     assert stats["off"]["goal_rate"] == pytest.approx((0.225, 0.025, 2))
     assert stats["cv"]["episode_return"] == pytest.approx((2.0, 0.0, 1))
+    # the first 2 batches instead: off per-run means -4.0 and -2.0 -> -3.0 ± 1.0
+    first = marl.summarise(paths, last=2, first=True)
+    assert first["off"]["episode_return"] == pytest.approx((-3.0, 1.0, 2))
+    assert first["cv"]["episode_return"] == pytest.approx((0.0, 0.0, 1))
     table = marl.summary_table(paths, last=2)
     assert "| off | 2 | 3.50 ± 1.50 |" in table
