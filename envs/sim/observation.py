@@ -103,46 +103,45 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     """
     paths = world.paths
     c = np.asarray(slots, dtype=np.int64)
+    t = world.slot_tables(c)
     n = len(c)
     m = layout.num_neighbours
     # the M nearest other vehicles within the radius (padded with invalid rows)
     act = world.active_slots()  # the other vehicles, compact: [O]
     dx, dy, d2 = world.pairwise()
-    row = world.active_rows(c)
-    dist = np.sqrt(d2[row])  # [C, O]
+    dist = np.sqrt(d2[t.rows])  # [C, O]
     ok = dist < layout.radius
-    ok[np.arange(n), row] = False  # not oneself
+    ok &= t.not_self
     near = np.where(ok, dist, np.inf).argsort(axis=1, kind="stable")[:, :m]  # [C, m']
-    valid = ok[np.arange(n)[:, None], near]
+    valid = ok.take(t.take_rows + near)
     if near.shape[1] < m:  # fewer vehicles than neighbour rows: pad with invalid ones
         pad = m - near.shape[1]
         valid = np.concatenate([valid, np.zeros((n, pad), bool)], 1)
         near = np.concatenate([near, np.zeros((n, pad), dtype=np.int64)], 1)
     order = act[near]  # [C, m] slots
 
-    pos, hdg, p, s = world.position[c], world.heading[c], world.path[c], world.s[c]
-    base = p * paths.stride
+    pos, hdg, s = world.position[c], world.heading[c], world.s[c]
+    base = t.base
     # controlled vehicles' arc lengths are projections, never negative
-    last = paths.last_point[p]
     route_hdg = paths.flat_heading.take(
-        base + np.minimum(np.rint(s * (1.0 / DS)).astype(np.int64), last))
+        base + np.minimum(np.rint(s * (1.0 / DS)).astype(np.int64), t.last_point))
     # every angle at once: own heading, heading relative to the route, neighbours' relative
     angle = np.concatenate([hdg, hdg - route_hdg, (world.heading[order] - hdg[:, None]).ravel()])
     cos_a, sin_a = np.cos(angle), np.sin(angle)
-    total = paths.length[p]
+    total = t.route_length
     out = np.empty((n, layout.size), dtype=np.float32)
     out[:, 0], out[:, 1], out[:, 2] = world.speed[c], cos_a[n : 2 * n], sin_a[n : 2 * n]
-    out[:, 3], out[:, 4], out[:, 5] = world.lateral[c], world.length[c], world.width[c]
+    out[:, 3], out[:, 4], out[:, 5] = world.lateral[c], t.length, t.width
     out[:, 6] = np.minimum(np.maximum(s / total, 0.0), 1.0)
     out[:, 7] = np.maximum(total - s, 0.0)
     k = layout.num_lane_points
     # lane points: PathSet.interpolate at s + spacing, 2 spacing, ... (all positive)
     s_pts = np.minimum(s[:, None] + _lane_offsets(k, layout.lane_spacing), total[:, None])
-    i0 = np.minimum((s_pts * (1.0 / DS)).astype(np.int64), paths.last_segment[p][:, None])
+    i0 = np.minimum((s_pts * (1.0 / DS)).astype(np.int64), t.last_segment[:, None])
     frac = (s_pts - i0 * DS) * (1.0 / DS)
     lx, ly, sx, sy = paths.flat_segment.take(base[:, None] + i0, axis=1)  # [C, K] each
 
-    pair = (row * len(act))[:, None] + near  # [C, m] flat index into the [O, O] offsets
+    pair = t.pair_rows + near  # [C, m] flat index into the [O, O] offsets
     vel = world.velocity[order]
     # lane points, neighbour offsets and velocities turned into the ego frame at once
     vx = np.concatenate([(lx + sx * frac) - pos[:, 0:1], dx.take(pair), vel[..., 0]], axis=1)

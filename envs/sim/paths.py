@@ -215,11 +215,19 @@ class PathSet:
             ``(s [N], lateral [N])``: arc length in metres and signed lateral offset in metres
             (positive to the left of the path).
         """
+        return self.project_flat(path * self.stride, self.last_segment[path], position, s_guess,
+                                 behind, ahead)
+
+    def project_flat(
+        self, base: np.ndarray, last_segment: np.ndarray, position: np.ndarray,
+        s_guess: np.ndarray, behind: float = 4.0, ahead: float = 16.0,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`project` given each path's flat index ``base = path * stride`` and its
+        ``last_segment`` (``[N]`` int each), for callers that keep them."""
         offsets = _window(-int(behind / DS), int(ahead / DS) + 1)
         centre = np.rint(s_guess / DS).astype(np.int64)
-        last = self.last_segment[path]
-        idx = np.minimum(np.maximum(centre[:, None] + offsets, 0), last[:, None])  # [N, W]
-        flat = (path * self.stride)[:, None] + idx  # [N, W]
+        idx = np.minimum(np.maximum(centre[:, None] + offsets, 0), last_segment[:, None])  # [N, W]
+        flat = base[:, None] + idx  # [N, W]
         x, y, sx, sy = self.flat_segment.take(flat, axis=1)  # [N, W] each
         rx = position[:, 0:1] - x
         ry = position[:, 1:2] - y
@@ -228,7 +236,7 @@ class PathSet:
         oy = ry - sy * t
         dist = np.sqrt(ox * ox + oy * oy)
         best = dist.argmin(axis=1)
-        b = best + offsets.shape[1] * np.arange(len(path))  # [N] into the [N, W] arrays
+        b = best + offsets.shape[1] * np.arange(len(base))  # [N] into the [N, W] arrays
         s = (idx.take(b) + t.take(b)) * DS
         cross = (sx * ry - sy * rx).take(b)  # over the window: fewer calls than four gathers
         lateral = np.sign(cross) * dist.take(b)

@@ -169,6 +169,42 @@ class _Population:
                                            (reach[:, None] + reach[None]) ** 2, -np.inf))
 
 
+@dataclass(frozen=True, eq=False)
+class SlotTables:
+    """What a step and the observations need of one set of ``C`` slots (the live agents) that
+    changes only when vehicles come or go: their paths' tables and static attributes, and
+    their places among the ``O`` active slots (see :meth:`World.slot_tables`)."""
+
+    key: bytes  # the slots as int64 bytes
+    path: np.ndarray  # [C] path index
+    base: np.ndarray  # [C] flat index of each path's first point (PathSet.stride)
+    last_segment: np.ndarray  # [C] index of each path's last segment
+    last_point: np.ndarray  # [C] index of each path's last point
+    route_length: np.ndarray  # [C] metres, length of each path
+    goal_at: np.ndarray  # [C] metres, route length less the goal tolerance
+    length: np.ndarray  # [C] metres
+    width: np.ndarray  # [C] metres
+    rows: np.ndarray  # [C] position of each slot in World.active_slots() (-1: inactive)
+    pair_rows: np.ndarray  # [C, 1] rows * O: flat index of each row of an [O, O] array
+    take_rows: np.ndarray  # [C, 1] O * arange(C): flat index of each row of a [C, O] array
+    not_self: np.ndarray  # [C, O] bool, the column is another vehicle
+
+    @classmethod
+    def build(cls, world: World, slots: np.ndarray, key: bytes) -> SlotTables:
+        paths = world.paths
+        path = world.path[slots]
+        total = paths.length[path]
+        rows = world.active_rows(slots)
+        o = len(world.active_slots())
+        return cls(
+            key=key, path=path, base=path * paths.stride,
+            last_segment=paths.last_segment[path], last_point=paths.last_point[path],
+            route_length=total, goal_at=total - world.config.goal_tolerance,
+            length=world.length[slots], width=world.width[slots], rows=rows,
+            pair_rows=(rows * o)[:, None], take_rows=(o * np.arange(len(slots)))[:, None],
+            not_self=np.arange(o)[None, :] != rows[:, None])
+
+
 class World:
     """Vehicles on a set of paths.
 
@@ -206,6 +242,7 @@ class World:
         self._active: np.ndarray | None = None  # cached active_slots()
         self._rows: np.ndarray | None = None  # cached inverse of active_slots(), [V]
         self._pop: _Population | None = None  # cached tables of the active vehicles
+        self._slot_tables: SlotTables | None = None  # cached slot_tables()
         self._pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # pairwise()
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
         self.next_track_id = 1
@@ -266,7 +303,7 @@ class World:
         self.action[slots] = 0.0
         self.waited[slots] = 0.0
         self.blocked_at[slots] = np.inf
-        self._active = self._rows = self._pop = self._pairs = None
+        self._active = self._rows = self._pop = self._pairs = self._slot_tables = None
         self.generation += 1
         idm = idm or IDMParams()  # defaults also for agents: their max_accel enters priorities
         prm = np.empty((n, 5))
@@ -283,7 +320,7 @@ class World:
             return  # nobody left: the cached tables stay valid
         self.active[slots] = False
         self.track_id[slots] = -1
-        self._active = self._rows = self._pop = self._pairs = None
+        self._active = self._rows = self._pop = self._pairs = self._slot_tables = None
         self.generation += 1
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
@@ -311,6 +348,16 @@ class World:
             act = self.active_slots()
             self._rows[act] = np.arange(len(act))
         return self._rows[slots]
+
+    def slot_tables(self, slots: np.ndarray) -> SlotTables:
+        """The :class:`SlotTables` of ``slots`` (``[C]`` int; cached for the last ``slots`` until
+        vehicles come or go; do not modify)."""
+        slots = np.asarray(slots, dtype=np.int64)
+        key = slots.tobytes()
+        t = self._slot_tables
+        if t is None or t.key != key:
+            t = self._slot_tables = SlotTables.build(self, slots, key)
+        return t
 
     def pairwise(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Offsets between the active vehicles now, over :meth:`active_slots` (``O``):
@@ -474,10 +521,11 @@ class World:
         goal = np.zeros(self.capacity, dtype=bool)
         offroad = np.zeros(self.capacity, dtype=bool)
         if len(c):
+            ct = self.slot_tables(c)
             act = np.minimum(np.maximum(actions, self._action_low), self._action_high)
             old = self.position[c]
             pos, hdg, spd = bicycle_step(old, self.heading[c], self.speed[c], act[:, 0],
-                                         act[:, 1], self.length[c], dt, cfg.v_max)
+                                         act[:, 1], ct.length, dt, cfg.v_max)
             move = pos - old
             motion = np.arctan2(move[:, 1], move[:, 0])
             vel = np.empty((len(c), 2))
@@ -486,11 +534,11 @@ class World:
             self.velocity[c] = vel
             self.position[c], self.heading[c], self.speed[c] = pos, hdg, spd
             self.action[c] = act
-            path_c, s_c = self.path[c], self.s[c]
-            s_new, self.lateral[c] = paths.project(path_c, pos, s_c)
+            s_c = self.s[c]
+            s_new, self.lateral[c] = paths.project_flat(ct.base, ct.last_segment, pos, s_c)
             progress[c] = s_new - s_c
             self.s[c] = s_new
-            goal[c] = s_new >= paths.length[path_c] - cfg.goal_tolerance
+            goal[c] = s_new >= ct.goal_at
             if self.drivable is not None:
                 offroad[c] = ~self.drivable.contains(pos)
 
