@@ -173,12 +173,13 @@ class DrivingEnv(ParallelEnv):
         act = self._actions(actions)
         world, cfg = self.world, self.config
         slots = self._slots
-        previous = world.action[slots]  # a copy (fancy indexing)
+        previous = world.action.take(slots, axis=0)
         ev = world.step(slots, act, self.scenario.replay(world))
         self.num_steps += 1
         col, off, goal = ev.collided[slots], ev.offroad[slots], ev.goal[slots]
-        rew = rewards(cfg.reward, ev.progress[slots], goal, col, off, world.action[slots],
-                      previous, cfg.world.max_accel, cfg.world.max_steer)
+        rew = rewards(cfg.reward, ev.progress[slots], goal, col, off,
+                      world.action.take(slots, axis=0), previous, cfg.world.max_accel,
+                      cfg.world.max_steer)
         obs = build_observations(world, slots, cfg.observation)
         term = col | off | goal
         trunc = self.num_steps >= self.max_cycles
@@ -187,16 +188,22 @@ class DrivingEnv(ParallelEnv):
         reward = dict(zip(agents, rew.tolist(), strict=True))
         term_l, col_l, off_l, goal_l = term.tolist(), col.tolist(), off.tolist(), goal.tolist()
         terminations = dict(zip(agents, term_l, strict=True))
-        truncations = {a: trunc and not t for a, t in zip(agents, term_l, strict=True)}
+        if trunc:
+            truncations = {a: not t for a, t in zip(agents, term_l, strict=True)}
+        else:
+            truncations = dict.fromkeys(agents, False)
         infos = {a: {"collision": c, "offroad": o, "goal": g}
                  for a, c, o, g in zip(agents, col_l, off_l, goal_l, strict=True)}
-        gone = slots[term] if not trunc else slots
+        ended = trunc or any(term_l)
+        gone = (slots if trunc else slots[term]) if ended else slots[:0]
         if np.count_nonzero(ev.collided):  # background vehicles that crashed leave too
             gone = np.concatenate([gone, (ev.collided & world.active
                                           & (world.kind == int(Kind.IDM))).nonzero()[0]])
         world.remove(gone)
-        self.agents = [] if trunc else [a for a, t in zip(agents, term_l, strict=True) if not t]
-        self._slots = slots[~term] if not trunc else slots[:0]
+        if ended:
+            self.agents = [] if trunc else [a for a, t in zip(agents, term_l, strict=True)
+                                            if not t]
+            self._slots = slots[:0] if trunc else slots[~term]
         self.scenario.maintain(world, self._rng)
         self.history.record(world)
         return observations, reward, terminations, truncations, infos

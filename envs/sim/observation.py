@@ -120,7 +120,7 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
         near = np.concatenate([near, np.zeros((n, pad), dtype=np.int64)], 1)
     order = act[near]  # [C, m] slots
 
-    pos, hdg, s = world.position[c], world.heading[c], world.s[c]
+    pos, hdg, s = world.position.take(c, axis=0), world.heading[c], world.s[c]
     base = t.base
     # controlled vehicles' arc lengths are projections, never negative
     route_hdg = paths.flat_heading.take(
@@ -142,7 +142,7 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     lx, ly, sx, sy = paths.flat_segment.take(base[:, None] + i0, axis=1)  # [C, K] each
 
     pair = t.pair_rows + near  # [C, m] flat index into the [O, O] offsets
-    vel = world.velocity[order]
+    vel = world.velocity.take(order, axis=0)  # [C, m, 2]
     # lane points, neighbour offsets and velocities turned into the ego frame at once
     vx = np.concatenate([(lx + sx * frac) - pos[:, 0:1], dx.take(pair), vel[..., 0]], axis=1)
     vy = np.concatenate([(ly + sy * frac) - pos[:, 1:2], dy.take(pair), vel[..., 1]], axis=1)

@@ -261,7 +261,8 @@ class LogScenario:
         j = f - self.start
         if apply and self._current is not None and j < len(self._same) and self._same[j]:
             cur, slots = self._current  # nobody to add or remove
-            return slots, log.position[cur, f], log.heading[cur, f], log.velocity[cur, f]
+            return (slots, log.position[:, f].take(cur, axis=0), log.heading[:, f].take(cur),
+                    log.velocity[:, f].take(cur, axis=0))
         if j < self._here.shape[1]:
             here = self._here[:, j]
         else:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -37,6 +38,13 @@ class Kind(enum.IntEnum):
 
 
 _IDM = int(Kind.IDM)  # plain int: comparing arrays with an IntEnum member is slow
+_XY = np.arange(2)  # the two components of a row of a [V, 2] array
+
+
+def _flat_rows(slots: np.ndarray) -> np.ndarray:
+    """``[N, 2]`` flat indices of rows ``slots`` (``[N]``) of a ``[V, 2]`` array: indexing its
+    flat view with them costs a fraction of indexing its rows."""
+    return 2 * slots[:, None] + _XY
 
 
 @dataclass(frozen=True)
@@ -81,8 +89,7 @@ class IDMParams:
     comfort_decel: np.ndarray | float = 2.5
 
 
-@dataclass(frozen=True)
-class StepEvents:
+class StepEvents(NamedTuple):
     """What happened in one step, per slot (``[V]`` arrays).
 
     Attributes:
@@ -107,7 +114,10 @@ class _Population:
     and the ``B`` IDM slots among them, their static attributes and pairwise tables."""
 
     others: np.ndarray  # [O] active slots
+    others_xy: np.ndarray  # [O, 2] flat indices of their rows of [V, 2] arrays
     idm: np.ndarray  # [B] IDM slots
+    idm_xy: np.ndarray  # [B, 2] flat indices of their rows of [V, 2] arrays
+    idm_x: np.ndarray  # [B] the first column of idm_xy
     at: np.ndarray  # [B] position of each IDM slot in ``others``
     rows: np.ndarray  # [B, 1] arange
     path_o: np.ndarray  # [O]
@@ -154,7 +164,8 @@ class _Population:
         tables = pair_tables(world.conflicts, path_o, np.ones(len(others), dtype=bool),
                              world.idm[others, 3], zone=zone)
         return cls(
-            others=others, idm=i, at=at, rows=np.arange(len(i))[:, None], path_o=path_o,
+            others=others, others_xy=_flat_rows(others), idm=i, idm_xy=_flat_rows(i),
+            idm_x=2 * i, at=at, rows=np.arange(len(i))[:, None], path_o=path_o,
             length_o=length_o, all_o=np.ones(len(others), dtype=bool), is_idm_o=is_idm_o,
             tables=tables, idm_path=idm_path, idm_base=(idm_path * world.paths.stride)[:, None],
             window=stride * np.arange(win)[None, :], window_rows=win * np.arange(len(i))[:, None],
@@ -176,6 +187,7 @@ class SlotTables:
     their places among the ``O`` active slots (see :meth:`World.slot_tables`)."""
 
     key: bytes  # the slots as int64 bytes
+    xy: np.ndarray  # [C, 2] flat indices of their rows of [V, 2] arrays
     path: np.ndarray  # [C] path index
     base: np.ndarray  # [C] flat index of each path's first point (PathSet.stride)
     last_segment: np.ndarray  # [C] index of each path's last segment
@@ -197,7 +209,7 @@ class SlotTables:
         rows = world.active_rows(slots)
         o = len(world.active_slots())
         return cls(
-            key=key, path=path, base=path * paths.stride,
+            key=key, xy=_flat_rows(slots), path=path, base=path * paths.stride,
             last_segment=paths.last_segment[path], last_point=paths.last_point[path],
             route_length=total, goal_at=total - world.config.goal_tolerance,
             length=world.length[slots], width=world.width[slots], rows=rows,
@@ -366,7 +378,7 @@ class World:
         modify)."""
         if self._pairs is None:
             act = self.active_slots()
-            x, y = self.position[act, 0], self.position[act, 1]
+            x, y = self.position[:, 0][act], self.position[:, 1][act]
             dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]
             self._pairs = (dx, dy, dx * dx + dy * dy)
         return self._pairs
@@ -425,7 +437,7 @@ class World:
         k0 = np.minimum(np.rint(s_i * (1.0 / DS)).astype(np.int64), pop.last_point_b)
         idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
         flat = pop.idm_base + idx  # [B, W] into the flat path tables
-        opos = self.position[others]
+        opos = self.position.reshape(-1)[pop.others_xy]  # [O, 2]
         ox, oy = opos[:, 0], opos[:, 1]
         # nearest sample of each path to each vehicle: argmin over W of |a|^2 - 2 a.o (|o|^2 is
         # the same for every sample); one matrix product (of -2 a: scaling by 2 is exact)
@@ -490,6 +502,9 @@ class World:
         pairs, self._pairs = self._pairs, None  # offsets before the step, if known; all move
         pop = self._population()
         idm_slots = pop.idm
+        # flat views of the [V, 2] arrays, indexed by _flat_rows
+        position, velocity = self.position.reshape(-1), self.velocity.reshape(-1)
+        action = self.action.reshape(-1)
         progress = np.zeros(self.capacity)
         left = np.zeros(self.capacity, dtype=bool)
 
@@ -498,7 +513,7 @@ class World:
             i = idm_slots
             accel = self._idm_accel(pop, pairs)
             spd = np.maximum(self.speed[i] + accel * dt, 0.0)
-            self.action[i, 0] = accel
+            action[pop.idm_x] = accel
             ds = spd * dt
             progress[i] = ds
             s_i = self.s[i] + ds
@@ -507,11 +522,12 @@ class World:
             waited = np.where(spd < 0.5, self.waited[i] + dt, 0.0)
             self.waited[i] = waited
             pos, hdg = paths.interpolate(pop.idm_path, s_i)
-            self.position[i], self.heading[i] = pos, hdg
+            position[pop.idm_xy] = pos
+            self.heading[i] = hdg
             vel = np.empty((len(i), 2))
             vel[:, 0] = spd * np.cos(hdg)
             vel[:, 1] = spd * np.sin(hdg)
-            self.velocity[i] = vel
+            velocity[pop.idm_xy] = vel
             gone = (s_i >= pop.idm_length) | (waited > cfg.stuck_timeout)
             if np.count_nonzero(gone):
                 left[i] = gone
@@ -523,7 +539,7 @@ class World:
         if len(c):
             ct = self.slot_tables(c)
             act = np.minimum(np.maximum(actions, self._action_low), self._action_high)
-            old = self.position[c]
+            old = position[ct.xy]
             pos, hdg, spd = bicycle_step(old, self.heading[c], self.speed[c], act[:, 0],
                                          act[:, 1], ct.length, dt, cfg.v_max)
             move = pos - old
@@ -531,9 +547,10 @@ class World:
             vel = np.empty((len(c), 2))
             vel[:, 0] = spd * np.cos(motion)
             vel[:, 1] = spd * np.sin(motion)
-            self.velocity[c] = vel
-            self.position[c], self.heading[c], self.speed[c] = pos, hdg, spd
-            self.action[c] = act
+            velocity[ct.xy] = vel
+            position[ct.xy] = pos
+            self.heading[c], self.speed[c] = hdg, spd
+            action[ct.xy] = act
             s_c = self.s[c]
             s_new, self.lateral[c] = paths.project_flat(ct.base, ct.last_segment, pos, s_c)
             progress[c] = s_new - s_c
@@ -552,5 +569,4 @@ class World:
 
         collided = self._collisions()
         self.frame += 1
-        return StepEvents(collided=collided, offroad=offroad, goal=goal, progress=progress,
-                          left=left)
+        return StepEvents(collided, offroad, goal, progress, left)
