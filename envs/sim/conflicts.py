@@ -168,7 +168,8 @@ def pair_tables(conflict: np.ndarray, path: np.ndarray, active: np.ndarray,
     position = np.empty(v * v, dtype=np.int64)
     position[index] = np.arange(len(index))
     is_merge = zone[index, 2] == 1.0
-    a = np.broadcast_to(np.asarray(max_accel, dtype=np.float64), (v,))[row]
+    accel = np.asarray(max_accel, dtype=np.float64)
+    a = accel[row] if accel.ndim else np.full(len(row), float(accel))  # [P]
     starts = (np.concatenate([[True], row[1:] != row[:-1]]) if len(row) else row).nonzero()[0]
     rows = row[starts]
     ce_p = zone[index, 1]
@@ -260,12 +261,12 @@ def yield_gaps(
     near = d < horizon
     not_left = rear.take(row) <= t.ce_margin  # the row's rear has not left that zone
     gives = ahead_of & near & yields.take(row) & not_left.take(tr)
-    if t.any_cross:
+    must = t.cross & gives if t.any_cross else None
+    if must is not None and np.count_nonzero(must):
         reached = d <= 0.0
         inside = t.cross & reached & not_left  # row is in that zone
         committed = np.zeros(v, dtype=bool)  # in a crossing: finishes it, gives way no more
         committed[t.rows] = np.logical_or.reduceat(inside, t.starts)
-        must = t.cross & gives
         must &= ~committed.take(row)
         if np.count_nonzero(must):  # else nobody stops (and no stop makes a body block)
             # time to reach the zone accelerating from the current speed

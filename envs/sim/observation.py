@@ -109,7 +109,7 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     # the M nearest other vehicles within the radius (padded with invalid rows)
     act = world.active_slots()  # the other vehicles, compact: [O]
     dx, dy, d2 = world.pairwise()
-    dist = np.sqrt(d2[t.rows])  # [C, O]
+    dist = np.sqrt(d2.take(t.rows, axis=0))  # [C, O]
     ok = dist < layout.radius
     ok &= t.not_self
     near = np.where(ok, dist, np.inf).argsort(axis=1, kind="stable")[:, :m]  # [C, m']

@@ -154,6 +154,7 @@ class LogScenario:
                     f"start_frame {start_frame} is outside the recording's frames "
                     f"{log.first_frame}..{log.first_frame + log.num_frames - 1}")
         self.start_frame = start_frame
+        self._top_speed = np.max(np.linalg.norm(log.velocity, axis=-1), axis=1)  # [K] m/s
         # per episode (set by reset), indexed by track row of the log:
         self.start = 0  # frame index of the reset
         self.replayed = np.zeros(0, dtype=np.int64)  # tracks replayed from the log
@@ -246,8 +247,7 @@ class LogScenario:
         """Add IDM tracks ``due`` at their frames ``start`` (``[N]`` each)."""
         log = self.log
         speed = np.linalg.norm(log.velocity[due, start], axis=-1)
-        top = np.max(np.linalg.norm(log.velocity[due], axis=-1), axis=1)
-        idm = IDMParams(desired_speed=np.maximum(top, 3.0))
+        idm = IDMParams(desired_speed=np.maximum(self._top_speed[due], 3.0))
         self.slot_of[due] = world.add(Kind.IDM, self.path_of[due], np.zeros(len(due)), speed,
                                       log.length[due], log.width[due], idm=idm,
                                       track_id=log.track_ids[due])

@@ -127,6 +127,7 @@ class _Population:
     tables: PairTables  # giving way between the O vehicles
     idm_path: np.ndarray  # [B]
     idm_base: np.ndarray  # [B, 1] flat index of each IDM path's first point (PathSet.stride)
+    idm_base_b: np.ndarray  # [B] the same
     window: np.ndarray  # [1, W] point offsets of the obstacle search
     last_point: np.ndarray  # [B, 1] last point index of each IDM path
     last_point_b: np.ndarray  # [B] the same
@@ -168,6 +169,7 @@ class _Population:
             idm_x=2 * i, at=at, rows=np.arange(len(i))[:, None], path_o=path_o,
             length_o=length_o, all_o=np.ones(len(others), dtype=bool), is_idm_o=is_idm_o,
             tables=tables, idm_path=idm_path, idm_base=(idm_path * world.paths.stride)[:, None],
+            idm_base_b=idm_path * world.paths.stride,
             window=stride * np.arange(win)[None, :], window_rows=win * np.arange(len(i))[:, None],
             last_point=world.paths.num_points[idm_path][:, None] - 1,
             last_point_b=world.paths.last_point[idm_path], idm_length=world.paths.length[idm_path],
@@ -458,7 +460,7 @@ class World:
             rel_x, rel_y = pairs[0].take(at, axis=0), pairs[1].take(at, axis=0)
         in_front = (rel_x * np.cos(hdg_i)[:, None] + rel_y * np.sin(hdg_i)[:, None]) > 0.0
         hit = (lateral < pop.lane) & in_front & pop.not_self
-        hit &= ~gives_way.T[at]  # others waiting for me are not in my way
+        hit &= ~gives_way.take(at, axis=1).T  # others waiting for me are not in my way
         gap = np.where(hit, along - pop.half_lengths, np.inf)
         j = gap.argmin(axis=1)
         flat_j = pop.row_start + j
@@ -466,18 +468,18 @@ class World:
         self.blocked_at[i] = lead_gap
         lead_speed = np.maximum(
             speed_o[j] * np.cos(self.heading[others[j]]
-                                - paths.flat_heading.take(pop.idm_base[:, 0] + kidx.take(flat_j))),
+                                - paths.flat_heading.take(pop.idm_base_b + kidx.take(flat_j))),
             0.0)
         ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
         gap = np.where(use_follow, fgap, lead_gap)
-        lead_speed = np.where(use_follow, fspeed, lead_speed)
+        lead_speed = np.where(use_follow, fspeed, lead_speed)  # a new array
         use_yield = ygap < gap
         gap = np.where(use_yield, ygap, gap)
-        lead_speed = np.where(use_yield, 0.0, lead_speed)
+        lead_speed[use_yield] = 0.0
         prm = pop.idm_params
         desired = np.maximum(np.minimum(prm[0], paths.flat_curvature_speed.take(
-            pop.idm_base[:, 0] + k0)), 1.0)
+            pop.idm_base_b + k0)), 1.0)
         return idm_acceleration(speed_o[at], desired, gap, lead_speed, max_accel=prm[3],
                                 comfort_decel=prm[4], time_headway=prm[1], min_gap=prm[2],
                                 root=pop.idm_root)
