@@ -7,21 +7,22 @@ wrapper.
 - :class:`ForecastObservation`: torchrl transform adding every agent's neighbour forecasts.
 - :class:`ForecastWrapper`: the same for plain PettingZoo parallel envs.
 - :func:`make_env`: an :mod:`envs` environment as a torchrl env, with forecasts, in a
-  :class:`DirectAgentsWrapper` (torchrl's ``PettingZooWrapper``, faster per step).
+  :class:`FastPettingZooWrapper` (torchrl's ``PettingZooWrapper`` with a cheaper step).
 
 See ``docs/marl.md``.
 """
 
+from hpnet_marl.fast_wrapper import FastPettingZooWrapper
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster, SceneForecaster
 from hpnet_marl.frames import to_agent_frame, to_map_frame
 from hpnet_marl.streams import ForecastStream, JointForecast
-from hpnet_marl.torchrl_env import DirectAgentsWrapper, make_env
+from hpnet_marl.torchrl_env import make_env
 from hpnet_marl.transform import ForecastObservation
 from hpnet_marl.wrapper import ForecastWrapper
 
 __all__ = [
     "ConstantVelocityForecaster",
-    "DirectAgentsWrapper",
+    "FastPettingZooWrapper",
     "ForecastObservation",
     "ForecastStream",
     "ForecastWrapper",

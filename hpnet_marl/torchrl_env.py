@@ -1,7 +1,7 @@
 """One call from an :mod:`envs` environment name to a torchrl env with forecast observations.
 
 ``make_env("intersection_v0", ConstantVelocityForecaster(), num_agents=8)`` builds
-``TransformedEnv(PettingZooWrapper(parallel_env(**config), ALL_IN_ONE_GROUP,
+``TransformedEnv(FastPettingZooWrapper(parallel_env(**config), ALL_IN_ONE_GROUP,
 use_mask=True, done_on_any=False), ForecastObservation(...))``: all agents in one group
 ``"agents"``, an agent that terminates is masked out (``("agents", "mask")``) while the others
 drive on, and the episode ends when every agent is done. A module-level function, so
@@ -15,28 +15,12 @@ from typing import Any
 
 from pettingzoo import ParallelEnv
 from torchrl.envs import TransformedEnv
-from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.envs.utils import MarlGroupMapType
 
+from hpnet_marl.fast_wrapper import FastPettingZooWrapper
 from hpnet_marl.transform import ForecastObservation
 
 ENVIRONMENTS = ("intersection_v0", "roundabout_v0", "merge_v0")
-
-
-class DirectAgentsWrapper(PettingZooWrapper):
-    """A ``PettingZooWrapper`` whose ``agents`` (the PettingZoo env's live agents) is a property.
-
-    ``PettingZooWrapper._step`` reads ``self.agents`` for every masked-out agent and in its mask
-    updates, six to seven times a step with 8 agents. The wrapper does not define it, so each
-    read goes through torchrl's ``_EnvWrapper.__getattr__``, which lists every attribute of the
-    module (``Module.__dir__``) before it falls back to the wrapped env: about 0.35 ms a read,
-    2.3 ms of a 6.2 ms ``intersection_v0`` step. The property returns the same list directly.
-    """
-
-    @property
-    def agents(self) -> list[str]:
-        """The wrapped PettingZoo env's live agents, ``self._env.agents``."""
-        return self._env.agents
 
 
 def make_parallel_env(name: str, **config: Any) -> ParallelEnv:
@@ -63,7 +47,7 @@ def make_env(
         streaming: see :class:`ForecastObservation`.
         **config: the environment's config fields, e.g. ``num_agents=8``.
     """
-    base = DirectAgentsWrapper(
+    base = FastPettingZooWrapper(
         env=make_parallel_env(name, **config),
         group_map=MarlGroupMapType.ALL_IN_ONE_GROUP,
         use_mask=True,

@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 import torch
 from pettingzoo.test import parallel_api_test
-from torchrl.envs import ParallelEnv
+from torchrl.envs import ParallelEnv, TransformedEnv
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.envs.utils import MarlGroupMapType, check_env_specs
 
 from envs import intersection_v0
+from hpnet_marl.fast_wrapper import FastPettingZooWrapper
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.streams import HPNetStream
 from hpnet_marl.torchrl_env import make_env
+from hpnet_marl.transform import ForecastObservation
 from hpnet_marl.wrapper import ForecastWrapper
 from prediction import HPNet, HPNetConfig
 
@@ -51,17 +53,21 @@ def test_hpnet_streaming_transform_specs(tiny_forecaster: HPNetForecaster) -> No
     assert (probs[..., :-1] >= probs[..., 1:]).all()  # most probable first
 
 
-def test_make_env_wrapper_steps_as_torchrl_wrapper_does() -> None:
-    """make_env's DirectAgentsWrapper reads ``agents`` faster, and changes nothing else: the
-    same seeded episode as a plain PettingZooWrapper, also after agents drop out."""
+@pytest.mark.parametrize("forecaster", [None, ConstantVelocityForecaster()], ids=["off", "cv"])
+def test_fast_wrapper_steps_as_torchrl_wrapper_does(forecaster) -> None:
+    """make_env's FastPettingZooWrapper changes nothing but the speed: the same seeded episode,
+    key by key, as torchrl's PettingZooWrapper, also after agents drop out."""
     config = {"num_agents": 4, "max_cycles": 60}
-    fast = make_env("intersection_v0", None, **config)
+    fast = make_env("intersection_v0", forecaster, **config)
     plain = PettingZooWrapper(
         env=intersection_v0.parallel_env(**config),
         group_map=MarlGroupMapType.ALL_IN_ONE_GROUP,
         use_mask=True,
         done_on_any=False,
     )
+    if forecaster is not None:
+        plain = TransformedEnv(plain, ForecastObservation(forecaster, num_neighbors=4))
+    assert fast.base_env._takes_group_step()
     runs = []
     for env in (fast, plain):
         env.set_seed(3)
@@ -70,8 +76,24 @@ def test_make_env_wrapper_steps_as_torchrl_wrapper_does() -> None:
     assert fast.base_env.agents == fast.base_env._env.agents
     masks = runs[0]["next", "agents", "mask"]
     assert not masks[-1].all() and masks[0].all()  # some agents were done, masked out
+    assert runs[0]["next", "agents", "info", "offroad"].any()  # infos are filled in
+    assert set(runs[0].keys(True, True)) == set(runs[1].keys(True, True))
     for key in runs[1].keys(include_nested=True, leaves_only=True):
         assert torch.equal(runs[0][key], runs[1][key]), key
+
+
+def test_fast_wrapper_takes_torchrl_step_for_dict_observations() -> None:
+    """Observations that are dicts (here ForecastWrapper's) are not the kind its group step
+    handles: it steps as torchrl's wrapper, and check_env_specs passes."""
+    def base():
+        return ForecastWrapper(
+            intersection_v0.parallel_env(num_agents=3, max_cycles=30), ConstantVelocityForecaster()
+        )
+
+    fast = FastPettingZooWrapper(env=base(), group_map=MarlGroupMapType.ALL_IN_ONE_GROUP,
+                                 use_mask=True, done_on_any=False)  # fmt: skip
+    assert not fast._takes_group_step()
+    check_env_specs(fast, seed=0)
 
 
 @pytest.mark.slow
