@@ -56,8 +56,8 @@ class DrivableArea:
         """Whether points (``[..., 2]`` metres) lie in the drivable area; outside the raster: no."""
         cell = np.floor((np.asarray(points) - self.origin) / self.resolution).astype(np.int64)
         # cells outside the raster land on the False border of the padded grid
-        cell = np.minimum(np.maximum(cell, -1), self._cell_max) + 1
-        return self._padded_flat.take(cell[..., 1] * self._padded.shape[1] + cell[..., 0])
+        cell = np.minimum(np.maximum(cell, -1), self._cell_max)
+        return self._padded_flat.take(cell @ self._cell_strides + self._border)
 
     @functools.cached_property
     def _padded(self) -> np.ndarray:
@@ -73,3 +73,13 @@ class DrivableArea:
     def _cell_max(self) -> np.ndarray:
         """``[2]`` (W, H): one past the last column and row."""
         return np.array(self.grid.shape[::-1])
+
+    @functools.cached_property
+    def _cell_strides(self) -> np.ndarray:
+        """``[2]`` int64: flat steps of a column and of a row in the padded grid."""
+        return np.array([1, self._padded.shape[1]], dtype=np.int64)
+
+    @functools.cached_property
+    def _border(self) -> int:
+        """Flat index in the padded grid of cell ``(0, 0)`` of the grid."""
+        return int(self._padded.shape[1]) + 1

@@ -189,15 +189,20 @@ class PathSet:
     def interpolate(self, path: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Position ``[N, 2]`` and heading ``[N]`` at arc lengths ``s`` ``[N]`` (clipped to the
         path)."""
-        s = np.minimum(np.maximum(s, 0.0), self.length[path])
-        i0 = np.minimum((s * (1.0 / DS)).astype(np.int64), self.last_segment[path])
+        return self.interpolate_flat(path * self.stride, self.length[path],
+                                     self.last_segment[path], s)
+
+    def interpolate_flat(self, base: np.ndarray, length: np.ndarray, last_segment: np.ndarray,
+                         s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`interpolate` given each path's flat index ``base = path * stride``, its
+        ``length`` (metres) and ``last_segment`` (``[N]`` each), for callers that keep them.
+        The positions are a transposed view of a ``[2, N]`` array."""
+        s = np.minimum(np.maximum(s, 0.0), length)
+        i0 = np.minimum((s * (1.0 / DS)).astype(np.int64), last_segment)
         frac = (s - i0 * DS) * (1.0 / DS)
-        flat = path * self.stride + i0
-        x, y, sx, sy = self.flat_segment.take(flat, axis=1)  # point i0, segment to i0 + 1
-        out = np.empty((len(flat), 2))
-        out[:, 0] = x + sx * frac
-        out[:, 1] = y + sy * frac
-        return out, self.flat_heading.take(flat)
+        flat = base + i0
+        g = self.flat_segment.take(flat, axis=1)  # [4, N]: point i0, segment to i0 + 1
+        return (g[:2] + g[2:] * frac).T, self.flat_heading.take(flat)
 
     def project(
         self, path: np.ndarray, position: np.ndarray, s_guess: np.ndarray,
@@ -228,17 +233,18 @@ class PathSet:
         centre = np.rint(s_guess / DS).astype(np.int64)
         idx = np.minimum(np.maximum(centre[:, None] + offsets, 0), last_segment[:, None])  # [N, W]
         flat = base[:, None] + idx  # [N, W]
-        x, y, sx, sy = self.flat_segment.take(flat, axis=1)  # [N, W] each
-        rx = position[:, 0:1] - x
-        ry = position[:, 1:2] - y
-        t = np.minimum(np.maximum((rx * sx + ry * sy) * (1.0 / (DS * DS)), 0.0), 1.0)
-        ox = rx - sx * t
-        oy = ry - sy * t
-        dist = np.sqrt(ox * ox + oy * oy)
+        g = self.flat_segment.take(flat, axis=1)  # [4, N, W]: points x, y, segments x, y
+        seg = g[2:]
+        r = position.T[:, :, None] - g[:2]  # [2, N, W] from each point to the position
+        rs = r * seg
+        t = np.minimum(np.maximum((rs[0] + rs[1]) * (1.0 / (DS * DS)), 0.0), 1.0)
+        o = r - seg * t  # from the nearest point of each segment
+        o *= o
+        dist = np.sqrt(o[0] + o[1])
         best = dist.argmin(axis=1)
         b = best + offsets.shape[1] * np.arange(len(base))  # [N] into the [N, W] arrays
         s = (idx.take(b) + t.take(b)) * DS
-        cross = (sx * ry - sy * rx).take(b)  # over the window: fewer calls than four gathers
+        cross = (seg[0] * r[1] - seg[1] * r[0]).take(b)  # over the window: fewer calls
         lateral = np.sign(cross) * dist.take(b)
         return s, lateral
 

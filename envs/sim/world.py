@@ -125,13 +125,13 @@ class _Population:
     all_o: np.ndarray  # [O] True
     is_idm_o: np.ndarray  # [O] bool
     tables: PairTables  # giving way between the O vehicles
-    idm_path: np.ndarray  # [B]
     idm_base: np.ndarray  # [B, 1] flat index of each IDM path's first point (PathSet.stride)
     idm_base_b: np.ndarray  # [B] the same
     window: np.ndarray  # [1, W] point offsets of the obstacle search
     last_point: np.ndarray  # [B, 1] last point index of each IDM path
     last_point_b: np.ndarray  # [B] the same
     idm_length: np.ndarray  # [B] metres, length of each IDM path
+    idm_last_segment: np.ndarray  # [B] index of each IDM path's last segment
     row_start: np.ndarray  # [B] O * arange: flat index of each row of a [B, O] array
     window_rows: np.ndarray  # [B, 1] W * arange: the same for a [B, W] array
     lane: np.ndarray  # [B, O] metres, half the two widths + 0.3
@@ -168,11 +168,12 @@ class _Population:
             others=others, others_xy=_flat_rows(others), idm=i, idm_xy=_flat_rows(i),
             idm_x=2 * i, at=at, rows=np.arange(len(i))[:, None], path_o=path_o,
             length_o=length_o, all_o=np.ones(len(others), dtype=bool), is_idm_o=is_idm_o,
-            tables=tables, idm_path=idm_path, idm_base=(idm_path * world.paths.stride)[:, None],
+            tables=tables, idm_base=(idm_path * world.paths.stride)[:, None],
             idm_base_b=idm_path * world.paths.stride,
             window=stride * np.arange(win)[None, :], window_rows=win * np.arange(len(i))[:, None],
             last_point=world.paths.num_points[idm_path][:, None] - 1,
             last_point_b=world.paths.last_point[idm_path], idm_length=world.paths.length[idm_path],
+            idm_last_segment=world.paths.last_segment[idm_path],
             row_start=len(others) * np.arange(len(i)),
             lane=0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
@@ -523,7 +524,8 @@ class World:
             self.speed[i] = spd
             waited = np.where(spd < 0.5, self.waited[i] + dt, 0.0)
             self.waited[i] = waited
-            pos, hdg = paths.interpolate(pop.idm_path, s_i)
+            pos, hdg = paths.interpolate_flat(pop.idm_base_b, pop.idm_length,
+                                              pop.idm_last_segment, s_i)
             position[pop.idm_xy] = pos
             self.heading[i] = hdg
             vel = np.empty((len(i), 2))
