@@ -108,7 +108,7 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     m = layout.num_neighbours
     # the M nearest other vehicles within the radius (padded with invalid rows)
     act = world.active_slots()  # the other vehicles, compact: [O]
-    dx, dy, d2 = world.pairwise()
+    dxy, d2 = world.pair_offsets()
     dist = np.sqrt(d2.take(t.rows, axis=0))  # [C, O]
     ok = dist < layout.radius
     ok &= t.not_self
@@ -139,23 +139,24 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     s_pts = np.minimum(s[:, None] + _lane_offsets(k, layout.lane_spacing), total[:, None])
     i0 = np.minimum((s_pts * (1.0 / DS)).astype(np.int64), t.last_segment[:, None])
     frac = (s_pts - i0 * DS) * (1.0 / DS)
-    lx, ly, sx, sy = paths.flat_segment.take(base[:, None] + i0, axis=1)  # [C, K] each
+    g = paths.flat_segment.take(base[:, None] + i0, axis=1)  # [4, C, K] points, segments
 
     pair = t.pair_rows + near  # [C, m] flat index into the [O, O] offsets
-    vel = world.velocity.take(order, axis=0)  # [C, m, 2]
-    # lane points, neighbour offsets and velocities turned into the ego frame at once
-    vx = np.concatenate([(lx + sx * frac) - pos[:, 0:1], dx.take(pair), vel[..., 0]], axis=1)
-    vy = np.concatenate([(ly + sy * frac) - pos[:, 1:2], dy.take(pair), vel[..., 1]], axis=1)
-    cc, ss = cos_a[:n, None], sin_a[:n, None]
-    ex = cc * vx + ss * vy  # [C, K + 2m]
-    ey = cc * vy - ss * vx
+    # lane points, neighbour offsets and velocities, [2, C, K + 2m] (x then y), turned into
+    # the ego frame at once
+    v = np.concatenate([g[:2] + g[2:] * frac - pos.T[:, :, None],
+                        dxy.reshape(2, -1).take(pair, axis=1),
+                        world.velocity.take(order, axis=0).transpose(2, 0, 1)], axis=2)
+    vc, vs = v * cos_a[:n, None], v * sin_a[:n, None]
+    e = np.empty_like(v)
+    np.add(vc[0], vs[1], out=e[0])  # cos x + sin y
+    np.subtract(vc[1], vs[0], out=e[1])  # cos y - sin x
     k0 = len(EGO_FIELDS)
-    out[:, k0 : k0 + 2 * k : 2] = ex[:, :k]
-    out[:, k0 + 1 : k0 + 2 * k : 2] = ey[:, :k]
+    out[:, k0 : k0 + 2 * k].reshape(n, k, 2)[...] = e[:, :, :k].transpose(1, 2, 0)  # a view
     nb = out[:, k0 + 2 * k :].reshape(n, m, len(NEIGHBOUR_FIELDS))  # a view
     nb[..., 0] = 1.0
-    nb[..., 1], nb[..., 2] = ex[:, k : k + m], ey[:, k : k + m]
-    nb[..., 3], nb[..., 4] = ex[:, k + m :], ey[:, k + m :]
+    # x, y, vx, vy: e[:, :, k:] is [xy, C, (offset, velocity), m]
+    nb[..., 1:5].reshape(n, m, 2, 2)[...] = e[:, :, k:].reshape(2, n, 2, m).transpose(1, 3, 2, 0)
     nb[..., 5], nb[..., 6] = cos_a[2 * n :].reshape(n, m), sin_a[2 * n :].reshape(n, m)
     nb[..., 7], nb[..., 8] = world.length[order], world.width[order]
     nb *= valid[..., None]  # float32 x * 1 and x * 0 as the float64 products would round

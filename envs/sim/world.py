@@ -258,7 +258,7 @@ class World:
         self._rows: np.ndarray | None = None  # cached inverse of active_slots(), [V]
         self._pop: _Population | None = None  # cached tables of the active vehicles
         self._slot_tables: SlotTables | None = None  # cached slot_tables()
-        self._pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # pairwise()
+        self._pairs: tuple[np.ndarray, np.ndarray] | None = None  # pair_offsets()
         self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
         self.next_track_id = 1
         self.generation = 0  # counts add() and remove() calls that changed the population
@@ -379,11 +379,17 @@ class World:
         ``dx, dy [O, O]`` metres from the row vehicle to the column vehicle and ``d2 [O, O]``
         their squared distances, m² (cached until a step or a vehicle comes or goes; do not
         modify)."""
+        dxy, d2 = self.pair_offsets()
+        return dxy[0], dxy[1], d2
+
+    def pair_offsets(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`pairwise` as ``dxy [2, O, O]`` (``dx`` then ``dy``) and ``d2 [O, O]`` (cached
+        alike; do not modify)."""
         if self._pairs is None:
-            act = self.active_slots()
-            x, y = self.position[:, 0][act], self.position[:, 1][act]
-            dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]
-            self._pairs = (dx, dy, dx * dx + dy * dy)
+            xy = self.position.take(self.active_slots(), axis=0).T  # [2, O]
+            dxy = xy[:, None, :] - xy[:, :, None]
+            sq = dxy * dxy
+            self._pairs = (dxy, sq[0] + sq[1])
         return self._pairs
 
     def _collisions(self) -> np.ndarray:
@@ -392,14 +398,13 @@ class World:
         diagonals)."""
         collided = np.zeros(self.capacity, dtype=bool)
         pop = self._population()
-        dx, dy, d2 = self.pairwise()
+        dxy, d2 = self.pair_offsets()
         f = (d2 < pop.reach2).ravel().nonzero()[0]  # the near pairs, flat over [O, O]
         if len(f):
             o = len(pop.others)
             ab = np.concatenate([f // o, f % o])  # [2P] the a vehicles, then the b vehicles
-            offset = np.empty((len(ab), 2))
-            offset[: len(f), 0] = offset[len(f) :, 0] = dx.take(f)
-            offset[: len(f), 1] = offset[len(f) :, 1] = dy.take(f)
+            offset = dxy.reshape(2, -1).take(f, axis=1)  # [2, P]
+            offset = np.concatenate([offset, offset], axis=1).T  # [2P, 2]
             hit = stacked_overlaps(offset, box_axes(self.heading[pop.others[ab]]),
                                    pop.half_o.take(ab, axis=0))
             if np.count_nonzero(hit):
@@ -413,7 +418,7 @@ class World:
         return self._pop
 
     def _idm_accel(self, pop: _Population,
-                   pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                   pairs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """IDM accelerations of the IDM slots ``pop.idm`` from the current state, ``[B]`` m/s².
 
         The obstacle ahead is the nearest active vehicle whose centre lies within half the two
@@ -424,7 +429,7 @@ class World:
         ``patience`` seconds stops giving way (this breaks the rare circular waits); it still
         stops for whatever is in its path.
 
-        ``pairs`` is :meth:`pairwise` of the current positions when it is known.
+        ``pairs`` is :meth:`pair_offsets` of the current positions when it is known.
         """
         paths, cfg = self.paths, self.config
         i, others, at = pop.idm, pop.others, pop.at
@@ -458,7 +463,7 @@ class World:
         if pairs is None:
             rel_x, rel_y = ox - ox[at][:, None], oy - oy[at][:, None]
         else:  # the same offsets, kept from the last step (positions change only in a step)
-            rel_x, rel_y = pairs[0].take(at, axis=0), pairs[1].take(at, axis=0)
+            rel_x, rel_y = pairs[0].take(at, axis=1)  # [B, O] each
         in_front = (rel_x * np.cos(hdg_i)[:, None] + rel_y * np.sin(hdg_i)[:, None]) > 0.0
         hit = (lateral < pop.lane) & in_front & pop.not_self
         hit &= ~gives_way.take(at, axis=1).T  # others waiting for me are not in my way
