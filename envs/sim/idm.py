@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.sim.scalars import ONE, ZERO, const
+
+_TENTH = const(0.1)
+
 
 def idm_acceleration(
     speed: np.ndarray,
@@ -39,9 +43,10 @@ def idm_acceleration(
     """
     if root is None:
         root = 2.0 * np.sqrt(max_accel * comfort_decel)
-    free = 1.0 - (speed / desired_speed) ** exponent
+    free = ONE - (speed / desired_speed) ** np.asarray(exponent)
     closing = speed - leader_speed
-    s_star = min_gap + np.maximum(0.0, speed * time_headway + speed * closing / root)
-    safe_gap = np.maximum(gap, 0.1)
-    interaction = np.where(np.isfinite(gap), (s_star / safe_gap) ** 2, 0.0)
-    return np.minimum(np.maximum(max_accel * (free - interaction), -max_decel), max_accel)
+    s_star = min_gap + np.maximum(ZERO, speed * time_headway + speed * closing / root)
+    safe_gap = np.maximum(gap, _TENTH)
+    interaction = np.where(np.isfinite(gap), (s_star / safe_gap) ** 2, ZERO)
+    accel = np.maximum(max_accel * (free - interaction), np.asarray(-max_decel))
+    return np.minimum(accel, max_accel)

@@ -34,12 +34,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.sim.paths import DS
+from envs.sim.scalars import INF, ONE, ZERO, const
 from envs.sim.world import World
 
 EGO_FIELDS = ("speed", "heading_cos", "heading_sin", "lateral", "length", "width",
               "progress", "remaining")
 NEIGHBOUR_FIELDS = ("valid", "x", "y", "vx", "vy", "heading_cos", "heading_sin", "length",
                     "width")
+_DS, _INV_DS = const(DS), const(1.0 / DS)  # 0-d: see envs.sim.scalars
 
 
 @dataclass(frozen=True)
@@ -110,9 +112,9 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     act = world.active_slots()  # the other vehicles, compact: [O]
     dxy, d2 = world.pair_offsets()
     dist = np.sqrt(d2.take(t.rows, axis=0))  # [C, O]
-    ok = dist < layout.radius
+    ok = dist < np.asarray(layout.radius)
     ok &= t.not_self
-    near = np.where(ok, dist, np.inf).argsort(axis=1, kind="stable")[:, :m]  # [C, m']
+    near = np.where(ok, dist, INF).argsort(axis=1, kind="stable")[:, :m]  # [C, m']
     valid = ok.take(t.take_rows + near)
     if near.shape[1] < m:  # fewer vehicles than neighbour rows: pad with invalid ones
         pad = m - near.shape[1]
@@ -124,7 +126,7 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     base = t.base
     # controlled vehicles' arc lengths are projections, never negative
     route_hdg = paths.flat_heading.take(
-        base + np.minimum(np.rint(s * (1.0 / DS)).astype(np.int64), t.last_point))
+        base + np.minimum(np.rint(s * _INV_DS).astype(np.int64), t.last_point))
     # every angle at once: own heading, heading relative to the route, neighbours' relative
     angle = np.concatenate([hdg, hdg - route_hdg, (world.heading[order] - hdg[:, None]).ravel()])
     cos_a, sin_a = np.cos(angle), np.sin(angle)
@@ -132,13 +134,13 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     out = np.empty((n, layout.size), dtype=np.float32)
     out[:, 0], out[:, 1], out[:, 2] = world.speed[c], cos_a[n : 2 * n], sin_a[n : 2 * n]
     out[:, 3], out[:, 4], out[:, 5] = world.lateral[c], t.length, t.width
-    out[:, 6] = np.minimum(np.maximum(s / total, 0.0), 1.0)
-    out[:, 7] = np.maximum(total - s, 0.0)
+    out[:, 6] = np.minimum(np.maximum(s / total, ZERO), ONE)
+    out[:, 7] = np.maximum(total - s, ZERO)
     k = layout.num_lane_points
     # lane points: PathSet.interpolate at s + spacing, 2 spacing, ... (all positive)
     s_pts = np.minimum(s[:, None] + _lane_offsets(k, layout.lane_spacing), total[:, None])
-    i0 = np.minimum((s_pts * (1.0 / DS)).astype(np.int64), t.last_segment[:, None])
-    frac = (s_pts - i0 * DS) * (1.0 / DS)
+    i0 = np.minimum((s_pts * _INV_DS).astype(np.int64), t.last_segment[:, None])
+    frac = (s_pts - i0 * _DS) * _INV_DS
     g = paths.flat_segment.take(base[:, None] + i0, axis=1)  # [4, C, K] points, segments
 
     pair = t.pair_rows + near  # [C, m] flat index into the [O, O] offsets

@@ -14,9 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.lanegraph import LaneGraph
+from envs.sim.scalars import ONE, ZERO, const
 
 DS = 0.5
 """Arc-length spacing of path points, metres."""
+
+# DS, 1 / DS and 1 / DS² as 0-d arrays for the per-step arithmetic (see envs.sim.scalars)
+_DS, _INV_DS, _INV_DS2 = const(DS), const(1.0 / DS), const(1.0 / (DS * DS))
 
 
 def segment_lengths(points: np.ndarray) -> np.ndarray:
@@ -197,9 +201,9 @@ class PathSet:
         """:meth:`interpolate` given each path's flat index ``base = path * stride``, its
         ``length`` (metres) and ``last_segment`` (``[N]`` each), for callers that keep them.
         The positions are a transposed view of a ``[2, N]`` array."""
-        s = np.minimum(np.maximum(s, 0.0), length)
-        i0 = np.minimum((s * (1.0 / DS)).astype(np.int64), last_segment)
-        frac = (s - i0 * DS) * (1.0 / DS)
+        s = np.minimum(np.maximum(s, ZERO), length)
+        i0 = np.minimum((s * _INV_DS).astype(np.int64), last_segment)
+        frac = (s - i0 * _DS) * _INV_DS
         flat = base + i0
         g = self.flat_segment.take(flat, axis=1)  # [4, N]: point i0, segment to i0 + 1
         return (g[:2] + g[2:] * frac).T, self.flat_heading.take(flat)
@@ -230,20 +234,20 @@ class PathSet:
         """:meth:`project` given each path's flat index ``base = path * stride`` and its
         ``last_segment`` (``[N]`` int each), for callers that keep them."""
         offsets = _window(-int(behind / DS), int(ahead / DS) + 1)
-        centre = np.rint(s_guess / DS).astype(np.int64)
+        centre = np.rint(s_guess / _DS).astype(np.int64)
         idx = np.minimum(np.maximum(centre[:, None] + offsets, 0), last_segment[:, None])  # [N, W]
         flat = base[:, None] + idx  # [N, W]
         g = self.flat_segment.take(flat, axis=1)  # [4, N, W]: points x, y, segments x, y
         seg = g[2:]
         r = position.T[:, :, None] - g[:2]  # [2, N, W] from each point to the position
         rs = r * seg
-        t = np.minimum(np.maximum((rs[0] + rs[1]) * (1.0 / (DS * DS)), 0.0), 1.0)
+        t = np.minimum(np.maximum((rs[0] + rs[1]) * _INV_DS2, ZERO), ONE)
         o = r - seg * t  # from the nearest point of each segment
         o *= o
         dist = np.sqrt(o[0] + o[1])
         best = dist.argmin(axis=1)
         b = best + offsets.shape[1] * np.arange(len(base))  # [N] into the [N, W] arrays
-        s = (idx.take(b) + t.take(b)) * DS
+        s = (idx.take(b) + t.take(b)) * _DS
         cross = (seg[0] * r[1] - seg[1] * r[0]).take(b)  # over the window: fewer calls
         lateral = np.sign(cross) * dist.take(b)
         return s, lateral

@@ -27,6 +27,7 @@ from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
 from envs.sim.kinematics import bicycle_step
 from envs.sim.paths import DS, PathSet
+from envs.sim.scalars import HALF, INF, ONE, ZERO, const
 
 
 class Kind(enum.IntEnum):
@@ -39,6 +40,7 @@ class Kind(enum.IntEnum):
 
 _IDM = int(Kind.IDM)  # plain int: comparing arrays with an IntEnum member is slow
 _XY = np.arange(2)  # the two components of a row of a [V, 2] array
+_DS, _INV_DS = const(DS), const(1.0 / DS)
 
 
 def _flat_rows(slots: np.ndarray) -> np.ndarray:
@@ -134,9 +136,8 @@ class _Population:
     idm_last_segment: np.ndarray  # [B] index of each IDM path's last segment
     row_start: np.ndarray  # [B] O * arange: flat index of each row of a [B, O] array
     window_rows: np.ndarray  # [B, 1] W * arange: the same for a [B, W] array
-    lane: np.ndarray  # [B, O] metres, half the two widths + 0.3
+    lane: np.ndarray  # [B, O] metres, half the two widths + 0.3 (-inf: the vehicle itself)
     half_lengths: np.ndarray  # [B, O] metres, half the two lengths
-    not_self: np.ndarray  # [B, O] bool
     idm_params: np.ndarray  # [5, B] desired speed, headway, min gap, max accel, comfort decel
     idm_root: np.ndarray  # [B] 2 sqrt(max accel * comfort decel), m/s²
     half_o: np.ndarray  # [O, 2] metres, half length and half width
@@ -175,9 +176,9 @@ class _Population:
             last_point_b=world.paths.last_point[idm_path], idm_length=world.paths.length[idm_path],
             idm_last_segment=world.paths.last_segment[idm_path],
             row_start=len(others) * np.arange(len(i)),
-            lane=0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
+            lane=np.where(others[None, :] != i[:, None],
+                          0.5 * (width_o[at][:, None] + width_o[None]) + 0.3, -np.inf),
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
-            not_self=others[None, :] != i[:, None],
             idm_params=idm_params, idm_root=2.0 * np.sqrt(idm_params[3] * idm_params[4]),
             half_o=half_o, reach2=np.where(order[None, :] > order[:, None],  # above the diagonal
                                            (reach[:, None] + reach[None]) ** 2, -np.inf))
@@ -436,17 +437,16 @@ class World:
         # giving way, over the active slots only (compact arrays, ``O`` of them)
         waited_o = self.waited[others]
         s_o, speed_o = self.s[others], self.speed[others]
+        yields = pop.is_idm_o & (waited_o < np.asarray(cfg.patience))
         ygap, fgap, fspeed, gives_way = yield_gaps(
-            self.conflicts, pop.path_o, s_o, speed_o, pop.length_o, pop.all_o,
-            pop.is_idm_o & (waited_o < cfg.patience), waited_o, blocked_at=self.blocked_at[others],
-            tables=pop.tables)
+            self.conflicts, pop.path_o, s_o, speed_o, pop.length_o, pop.all_o, yields, waited_o,
+            blocked_at=self.blocked_at[others], tables=pop.tables)
         s_i = s_o[at]
         # PathSet.index: IDM vehicles' arc lengths are never negative
-        k0 = np.minimum(np.rint(s_i * (1.0 / DS)).astype(np.int64), pop.last_point_b)
+        k0 = np.minimum(np.rint(s_i * _INV_DS).astype(np.int64), pop.last_point_b)
         idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
         flat = pop.idm_base + idx  # [B, W] into the flat path tables
         opos = self.position.reshape(-1)[pop.others_xy]  # [O, 2]
-        ox, oy = opos[:, 0], opos[:, 1]
         # nearest sample of each path to each vehicle: argmin over W of |a|^2 - 2 a.o (|o|^2 is
         # the same for every sample); one matrix product (of -2 a: scaling by 2 is exact)
         d2 = (paths.flat_square_norm.take(flat).reshape(-1, 1)
@@ -454,20 +454,23 @@ class World:
               ).reshape(len(i), pop.window.shape[1], -1)
         k = d2.argmin(axis=1)  # [B, O] nearest sample
         kidx = idx.take(pop.window_rows + k)  # [B, O] path point index
-        # the sample's position and the cosine and sine of the path heading there
-        px, py, c, s = paths.flat_direction.take(pop.idm_base + kidx, axis=1)  # [B, O] each
-        dkx, dky = ox - px, oy - py  # from that sample to the vehicle
-        along = (kidx - k0[:, None]) * DS + c * dkx + s * dky
-        lateral = np.abs(c * dky - s * dkx)
+        # the sample's position and the cosine and sine of the path heading there, [4, B, O]
+        g = paths.flat_direction.take(pop.idm_base + kidx, axis=1)
+        dk = opos.T[:, None, :] - g[:2]  # [2, B, O] from that sample to the vehicle
+        on = dk * g[2:]  # cos dx, sin dy
+        across = dk[::-1] * g[2:]  # cos dy, sin dx
+        along = (kidx - k0[:, None]) * _DS + on[0] + on[1]
+        lateral = np.abs(across[0] - across[1])
         hdg_i = self.heading[i]
         if pairs is None:
+            ox, oy = opos[:, 0], opos[:, 1]
             rel_x, rel_y = ox - ox[at][:, None], oy - oy[at][:, None]
         else:  # the same offsets, kept from the last step (positions change only in a step)
             rel_x, rel_y = pairs[0].take(at, axis=1)  # [B, O] each
-        in_front = (rel_x * np.cos(hdg_i)[:, None] + rel_y * np.sin(hdg_i)[:, None]) > 0.0
-        hit = (lateral < pop.lane) & in_front & pop.not_self
-        hit &= ~gives_way.take(at, axis=1).T  # others waiting for me are not in my way
-        gap = np.where(hit, along - pop.half_lengths, np.inf)
+        in_front = (rel_x * np.cos(hdg_i)[:, None] + rel_y * np.sin(hdg_i)[:, None]) > ZERO
+        hit = (lateral < pop.lane) & in_front  # (never oneself: lane is -inf there)
+        hit = hit > gives_way.take(at, axis=1).T  # and not waiting for me: not in my way
+        gap = np.where(hit, along - pop.half_lengths, INF)
         j = gap.argmin(axis=1)
         flat_j = pop.row_start + j
         lead_gap = gap.take(flat_j)
@@ -475,7 +478,7 @@ class World:
         lead_speed = np.maximum(
             speed_o[j] * np.cos(self.heading[others[j]]
                                 - paths.flat_heading.take(pop.idm_base_b + kidx.take(flat_j))),
-            0.0)
+            ZERO)
         ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
         gap = np.where(use_follow, fgap, lead_gap)
@@ -485,7 +488,7 @@ class World:
         lead_speed[use_yield] = 0.0
         prm = pop.idm_params
         desired = np.maximum(np.minimum(prm[0], paths.flat_curvature_speed.take(
-            pop.idm_base_b + k0)), 1.0)
+            pop.idm_base_b + k0)), ONE)
         return idm_acceleration(speed_o[at], desired, gap, lead_speed, max_accel=prm[3],
                                 comfort_decel=prm[4], time_headway=prm[1], min_gap=prm[2],
                                 root=pop.idm_root)
@@ -506,7 +509,7 @@ class World:
             The step's events; IDM vehicles that reached their path's end have been removed.
         """
         cfg, paths = self.config, self.paths
-        dt = cfg.dt
+        dt = np.asarray(cfg.dt)  # 0-d, as the constants below: see envs.sim.scalars
         pairs, self._pairs = self._pairs, None  # offsets before the step, if known; all move
         pop = self._population()
         idm_slots = pop.idm
@@ -520,14 +523,14 @@ class World:
         if len(idm_slots):
             i = idm_slots
             accel = self._idm_accel(pop, pairs)
-            spd = np.maximum(self.speed[i] + accel * dt, 0.0)
+            spd = np.maximum(self.speed[i] + accel * dt, ZERO)
             action[pop.idm_x] = accel
             ds = spd * dt
             progress[i] = ds
             s_i = self.s[i] + ds
             self.s[i] = s_i
             self.speed[i] = spd
-            waited = np.where(spd < 0.5, self.waited[i] + dt, 0.0)
+            waited = np.where(spd < HALF, self.waited[i] + dt, ZERO)
             self.waited[i] = waited
             pos, hdg = paths.interpolate_flat(pop.idm_base_b, pop.idm_length,
                                               pop.idm_last_segment, s_i)
@@ -537,7 +540,7 @@ class World:
             vel[:, 0] = spd * np.cos(hdg)
             vel[:, 1] = spd * np.sin(hdg)
             velocity[pop.idm_xy] = vel
-            gone = (s_i >= pop.idm_length) | (waited > cfg.stuck_timeout)
+            gone = (s_i >= pop.idm_length) | (waited > np.asarray(cfg.stuck_timeout))
             if np.count_nonzero(gone):
                 left[i] = gone
 
