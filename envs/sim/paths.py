@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.lanegraph import LaneGraph
-from envs.sim.scalars import ONE, ZERO, const
+from envs.sim.scalars import ONE, ZERO, ZERO_INDEX, const
 
 DS = 0.5
 """Arc-length spacing of path points, metres."""
@@ -68,6 +68,15 @@ def _window_max(x: np.ndarray, w: int) -> np.ndarray:
         size *= 2
     n = x.shape[1] - w + 1
     return np.maximum(m[:, :n], m[:, w - size : w - size + n])
+
+
+@functools.lru_cache(maxsize=64)
+def _row_starts(rows: int, width: int) -> np.ndarray:
+    """``[rows]`` flat index of the first element of each row of a ``[rows, width]`` array
+    (cached; read-only)."""
+    out = width * np.arange(rows)
+    out.flags.writeable = False
+    return out
 
 
 @functools.lru_cache(maxsize=8)
@@ -235,7 +244,8 @@ class PathSet:
         ``last_segment`` (``[N]`` int each), for callers that keep them."""
         offsets = _window(-int(behind / DS), int(ahead / DS) + 1)
         centre = np.rint(s_guess / _DS).astype(np.int64)
-        idx = np.minimum(np.maximum(centre[:, None] + offsets, 0), last_segment[:, None])  # [N, W]
+        idx = np.minimum(np.maximum(centre[:, None] + offsets, ZERO_INDEX),
+                         last_segment[:, None])  # [N, W]
         flat = base[:, None] + idx  # [N, W]
         g = self.flat_segment.take(flat, axis=1)  # [4, N, W]: points x, y, segments x, y
         seg = g[2:]
@@ -246,10 +256,10 @@ class PathSet:
         o *= o
         dist = np.sqrt(o[0] + o[1])
         best = dist.argmin(axis=1)
-        b = best + offsets.shape[1] * np.arange(len(base))  # [N] into the [N, W] arrays
+        b = best + _row_starts(len(base), offsets.shape[1])  # [N] into the [N, W] arrays
         s = (idx.take(b) + t.take(b)) * _DS
-        cross = (seg[0] * r[1] - seg[1] * r[0]).take(b)  # over the window: fewer calls
-        lateral = np.sign(cross) * dist.take(b)
+        rb, sb = r.reshape(2, -1).take(b, axis=1), seg.reshape(2, -1).take(b, axis=1)  # [2, N]
+        lateral = np.sign(sb[0] * rb[1] - sb[1] * rb[0]) * dist.take(b)
         return s, lateral
 
 

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
+
+from envs.sim.scalars import const
 
 
 @dataclass(frozen=True)
@@ -35,7 +38,19 @@ def rewards(weights: RewardWeights, progress: np.ndarray, goal: np.ndarray, coll
         action, previous_action: ``[C, 2]`` clipped actions (m/s², radians).
         max_accel, max_steer: the action bounds used to normalise the comfort term.
     """
-    jerk = (action - previous_action) / np.array([max_accel, max_steer])
+    w_progress, w_goal, w_collision, w_offroad, w_comfort, scale = _constants(
+        weights, max_accel, max_steer)
+    jerk = (action - previous_action) / scale
     jerk *= jerk
-    return (weights.progress * progress + weights.goal * goal - weights.collision * collided
-            - weights.offroad * offroad - weights.comfort * (jerk[:, 0] + jerk[:, 1]))
+    return (w_progress * progress + w_goal * goal - w_collision * collided
+            - w_offroad * offroad - w_comfort * (jerk[:, 0] + jerk[:, 1]))
+
+
+@functools.lru_cache(maxsize=8)
+def _constants(weights: RewardWeights, max_accel: float, max_steer: float
+               ) -> tuple[np.ndarray, ...]:
+    """The weights as 0-d float64 arrays (see :mod:`envs.sim.scalars`) and the ``[2]`` action
+    scale ``(max_accel, max_steer)``."""
+    return (*(const(w) for w in (weights.progress, weights.goal, weights.collision,
+                                 weights.offroad, weights.comfort)),
+            np.array([max_accel, max_steer]))

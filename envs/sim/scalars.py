@@ -18,6 +18,8 @@ def const(value: float) -> np.ndarray:
     return out
 
 
+ZERO_INDEX = np.zeros((), dtype=np.int64)
+ZERO_INDEX.flags.writeable = False
 ZERO = const(0.0)
 HALF = const(0.5)
 ONE = const(1.0)
