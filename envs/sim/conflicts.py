@@ -162,21 +162,25 @@ def pair_tables(conflict: np.ndarray, path: np.ndarray, active: np.ndarray,
     zone = zone.reshape(-1, 3)
     cs = zone[:, 0]
     order = np.arange(v)
-    pair = (active[:, None] & active[None, :] & (order[:, None] != order[None, :])).ravel()
-    pair &= cs == cs  # not NaN: the paths conflict
+    pair = cs == cs  # not NaN: the paths conflict
+    pair[:: v + 1] = False  # a vehicle and itself
+    if np.count_nonzero(active) < v:
+        pair &= (active[:, None] & active[None, :]).ravel()
     index = pair.nonzero()[0]
-    row, col = index // max(v, 1), index % max(v, 1)
+    row, col = np.divmod(index, max(v, 1))
     position = np.empty(v * v, dtype=np.int64)
     position[index] = np.arange(len(index))
-    is_merge = zone[index, 2] == 1.0
+    cs_p, ce_p, kind = zone.take(index, axis=0).T.copy()  # [P] each
+    is_merge = kind == 1.0
     accel = np.asarray(max_accel, dtype=np.float64)
     a = accel[row] if accel.ndim else np.full(len(row), float(accel))  # [P]
-    starts = (np.concatenate([[True], row[1:] != row[:-1]]) if len(row) else row).nonzero()[0]
+    first = np.ones(len(row), dtype=bool)  # the first pair of each row (rows are sorted)
+    np.not_equal(row[1:], row[:-1], out=first[1:])
+    starts = first.nonzero()[0]
     rows = row[starts]
-    ce_p = zone[index, 1]
     return PairTables(
         size=v, index=index, row=row, col=col, transpose=position[col * v + row],
-        cs=cs[index], ce=ce_p, ce_margin=ce_p + stop_margin, cross=~is_merge,
+        cs=cs_p, ce=ce_p, ce_margin=ce_p + stop_margin, cross=~is_merge,
         merge=is_merge, lower=col < row, accel=a, accel2=2.0 * a, rows=rows, starts=starts,
         row_start=v * order, order=order, stop_margin=stop_margin,
         any_cross=bool(np.count_nonzero(~is_merge)), any_merge=bool(np.count_nonzero(is_merge)))
