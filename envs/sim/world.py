@@ -403,7 +403,7 @@ class World:
         f = (d2 < pop.reach2).ravel().nonzero()[0]  # the near pairs, flat over [O, O]
         if len(f):
             o = len(pop.others)
-            ab = np.concatenate([f // o, f % o])  # [2P] the a vehicles, then the b vehicles
+            ab = np.concatenate(np.divmod(f, o))  # [2P] the a vehicles, then the b vehicles
             offset = dxy.reshape(2, -1).take(f, axis=1)  # [2, P]
             offset = np.concatenate([offset, offset], axis=1).T  # [2P, 2]
             hit = stacked_overlaps(offset, box_axes(self.heading[pop.others[ab]]),
@@ -573,7 +573,8 @@ class World:
 
         if replay is not None:
             q, qpos, qhdg, qvel = replay
-            self.position[q], self.heading[q], self.velocity[q] = qpos, qhdg, qvel
+            xy = _flat_rows(q)
+            position[xy], velocity[xy], self.heading[q] = qpos, qvel, qhdg
             self.speed[q] = np.sqrt(qvel[:, 0] * qvel[:, 0] + qvel[:, 1] * qvel[:, 1])
 
         if len(idm_slots) and np.count_nonzero(left):
