@@ -7,10 +7,11 @@ other with the same seed and random actions (episodes restart when every agent i
 no forecasts, constant-velocity forecasts, HPNet streaming (one frame of model work per step)
 and HPNet recomputing its 10-frame window at every step. HPNet is the packaged default
 checkpoint when it exists, else a randomly initialised model of ``configs/model/small.yaml``
-(the speed does not depend on the weights). A step's time is ``rand_action`` plus
-``step_and_maybe_reset`` (the forecasts come with the step). Prints steps/s, ms/step, the mean
-number of vehicles in the scene (counted outside the timing), and each setting's speed as a
-ratio of the no-forecast baseline.
+(the speed does not depend on the weights). A step's time is that of ``step_and_maybe_reset``
+(the forecasts come with the step); drawing the random actions (``rand_action``, standing in for
+a policy) is timed apart and printed beside it, with the steps/s it would leave. Prints steps/s,
+ms/step, the mean number of vehicles in the scene (counted outside the timing), and each
+setting's speed as a ratio of the no-forecast baseline.
 """
 
 from __future__ import annotations
@@ -42,31 +43,32 @@ def hpnet_forecaster() -> tuple[HPNetForecaster, str]:
 
 
 def measure(name: str, forecaster, streaming: bool, args: argparse.Namespace) -> float:
-    """Seconds per environment step over ``args.steps`` steps after ``args.warmup``."""
+    """Seconds per environment step (``step_and_maybe_reset``, forecasts included) over
+    ``args.steps`` steps after ``args.warmup``; prints them with the time of drawing the random
+    actions (``rand_action``, the stand-in for a policy), which is not counted."""
     env = make_env("intersection_v0", forecaster, streaming=streaming, num_agents=args.agents)
     env.set_seed(args.seed)
+    torch.manual_seed(args.seed)  # rand_action draws from torch's generator: the same actions
     td = env.reset()
     vehicles = 0
     raw = env.base_env._env.unwrapped
-
-    def advance(td):
-        td = env.rand_action(td)
-        _, td = env.step_and_maybe_reset(td)
-        return td
-
     for _ in range(args.warmup):
-        td = advance(td)
-    timed = 0.0
+        _, td = env.step_and_maybe_reset(env.rand_action(td))
+    stepping = acting = 0.0
     for _ in tqdm(range(args.steps), desc=name, leave=False):
         start = time.perf_counter()
-        td = advance(td)
-        timed += time.perf_counter() - start
+        td = env.rand_action(td)
+        drawn = time.perf_counter()
+        _, td = env.step_and_maybe_reset(td)
+        stepping += time.perf_counter() - drawn
+        acting += drawn - start
         vehicles += len(raw.vehicle_states()["track_id"])  # counted outside the timing
-    seconds = timed / args.steps
+    seconds = stepping / args.steps
     env.close()
     print(
         f"{name:<22} {1.0 / seconds:8.1f} steps/s  {1000 * seconds:8.1f} ms/step  "
-        f"{vehicles / args.steps:5.1f} vehicles"
+        f"{vehicles / args.steps:5.1f} vehicles  (+{1000 * acting / args.steps:.2f} ms/step "
+        f"drawing random actions: {args.steps / (stepping + acting):.1f} steps/s with it)"
     )
     return seconds
 
