@@ -121,7 +121,6 @@ class _Population:
     idm_xy: np.ndarray  # [B, 2] flat indices of their rows of [V, 2] arrays
     idm_x: np.ndarray  # [B] the first column of idm_xy
     at: np.ndarray  # [B] position of each IDM slot in ``others``
-    rows: np.ndarray  # [B, 1] arange
     path_o: np.ndarray  # [O]
     length_o: np.ndarray  # [O]
     all_o: np.ndarray  # [O] True
@@ -167,7 +166,7 @@ class _Population:
                              world.idm[others, 3], zone=zone)
         return cls(
             others=others, others_xy=_flat_rows(others), idm=i, idm_xy=_flat_rows(i),
-            idm_x=2 * i, at=at, rows=np.arange(len(i))[:, None], path_o=path_o,
+            idm_x=2 * i, at=at, path_o=path_o,
             length_o=length_o, all_o=np.ones(len(others), dtype=bool), is_idm_o=is_idm_o,
             tables=tables, idm_base=(idm_path * world.paths.stride)[:, None],
             idm_base_b=idm_path * world.paths.stride,
