@@ -126,11 +126,11 @@ class _Population:
     all_o: np.ndarray  # [O] True
     is_idm_o: np.ndarray  # [O] bool
     tables: PairTables  # giving way between the O vehicles
-    idm_base: np.ndarray  # [B, 1] flat index of each IDM path's first point (PathSet.stride)
-    idm_base_b: np.ndarray  # [B] the same
+    idm_base_b: np.ndarray  # [B] flat index of each IDM path's first point (PathSet.stride)
+    idm_base: np.ndarray  # [B, 1] view of idm_base_b
     window: np.ndarray  # [1, W] point offsets of the obstacle search
-    last_point: np.ndarray  # [B, 1] last point index of each IDM path
-    last_point_b: np.ndarray  # [B] the same
+    last_point_b: np.ndarray  # [B] last point index of each IDM path
+    last_point: np.ndarray  # [B, 1] view of last_point_b
     idm_length: np.ndarray  # [B] metres, length of each IDM path
     idm_last_segment: np.ndarray  # [B] index of each IDM path's last segment
     row_start: np.ndarray  # [B] O * arange: flat index of each row of a [B, O] array
@@ -155,6 +155,8 @@ class _Population:
         stride = 8
         win = int(world.config.lookahead / (stride * DS)) + 1
         idm_path = path_o[at]
+        idm_base_b = idm_path * world.paths.stride
+        last_point_b = world.paths.last_point[idm_path]
         r = world.conflicts.shape[0]
         zone = world.conflicts.reshape(-1, 3).take(path_o[:, None] * r + path_o[None, :], axis=0)
         idm_params = np.ascontiguousarray(world.idm[i].T)
@@ -168,11 +170,10 @@ class _Population:
             others=others, others_xy=_flat_rows(others), idm=i, idm_xy=_flat_rows(i),
             idm_x=2 * i, at=at, path_o=path_o,
             length_o=length_o, all_o=np.ones(len(others), dtype=bool), is_idm_o=is_idm_o,
-            tables=tables, idm_base=(idm_path * world.paths.stride)[:, None],
-            idm_base_b=idm_path * world.paths.stride,
+            tables=tables, idm_base_b=idm_base_b, idm_base=idm_base_b[:, None],
             window=stride * np.arange(win)[None, :], window_rows=win * np.arange(len(i))[:, None],
-            last_point=world.paths.num_points[idm_path][:, None] - 1,
-            last_point_b=world.paths.last_point[idm_path], idm_length=world.paths.length[idm_path],
+            last_point_b=last_point_b, last_point=last_point_b[:, None],
+            idm_length=world.paths.length[idm_path],
             idm_last_segment=world.paths.last_segment[idm_path],
             row_start=len(others) * np.arange(len(i)),
             lane=np.where(others[None, :] != i[:, None],
