@@ -100,8 +100,11 @@ def _lane_offsets(num_points: int, spacing: float) -> np.ndarray:
 def build_observations(world: World, slots: np.ndarray, layout: ObservationLayout) -> np.ndarray:
     """Observations of the vehicles in ``slots`` (``[C]``), ``[C, layout.size]`` float32.
 
-    Vectors are kept as separate ``x`` and ``y`` arrays (numpy loops over a trailing axis of
-    two are slow) and gathered by flat index (:class:`~envs.sim.paths.PathSet`'s flat tables).
+    Vectors are kept as ``[2, ...]`` stacks, ``x`` then ``y`` on the leading axis (numpy loops
+    over a trailing axis of two are slow), and gathered by flat index
+    (:class:`~envs.sim.paths.PathSet`'s flat tables, :meth:`World.slot_tables`). The live
+    agents' lane points, neighbour offsets and neighbour velocities are turned into the ego
+    frame as one ``[2, C, K + 2M]`` stack.
     """
     paths = world.paths
     c = np.asarray(slots, dtype=np.int64)
