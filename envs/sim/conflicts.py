@@ -266,8 +266,7 @@ def yield_gaps(
     near = d < np.asarray(horizon)
     not_left = rear.take(row) <= t.ce_margin  # the row's rear has not left that zone
     gives = ahead_of & near & yields.take(row) & not_left.take(tr)
-    must = t.cross & gives if t.any_cross else None
-    if must is not None and np.count_nonzero(must):
+    if t.any_cross and np.count_nonzero(must := t.cross & gives):
         reached = d <= ZERO
         inside = t.cross & reached & not_left  # row is in that zone
         committed = np.zeros(v, dtype=bool)  # in a crossing: finishes it, gives way no more
