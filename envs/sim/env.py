@@ -194,13 +194,12 @@ class DrivingEnv(ParallelEnv):
             truncations = dict.fromkeys(agents, False)
         infos = {a: {"collision": c, "offroad": o, "goal": g}
                  for a, c, o, g in zip(agents, col_l, off_l, goal_l, strict=True)}
-        ended = trunc or any(term_l)
-        gone = (slots if trunc else slots[term]) if ended else slots[:0]
+        gone = slots if trunc else slots[term]
         if np.count_nonzero(ev.collided):  # background vehicles that crashed leave too
             gone = np.concatenate([gone, (ev.collided & world.active
                                           & (world.kind == int(Kind.IDM))).nonzero()[0]])
         world.remove(gone)
-        if ended:
+        if trunc or any(term_l):  # someone ended: update the agent list and slots
             self.agents = [] if trunc else [a for a, t in zip(agents, term_l, strict=True)
                                             if not t]
             self._slots = slots[:0] if trunc else slots[~term]
