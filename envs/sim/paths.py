@@ -109,12 +109,12 @@ class PathSet:
             of their ``heading``, laid out as ``flat_segment``.
         flat_minus_two_points: ``[R * P, 2]`` metres, ``-2 * points``.
         flat_square_norm, flat_heading, flat_curvature_speed: ``[R * P]`` views of those tables.
+        length: ``[R]`` metres, ``(num_points - 1) * DS``.
+        lanelets: per path the lanelet ids it was built from (empty for logged paths).
 
     The flat tables serve the simulator's gathers: one index ``r * P + k`` per sample (numpy's
     ``take``) costs a fraction of indexing with a path and a point array, and component-major
     rows keep the arithmetic on contiguous arrays.
-        length: ``[R]`` metres, ``(num_points - 1) * DS``.
-        lanelets: per path the lanelet ids it was built from (empty for logged paths).
     """
 
     points: np.ndarray
