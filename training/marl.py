@@ -33,6 +33,14 @@ offroad_rate, speed, loss_objective, loss_critic, loss_entropy``. ``episodes`` c
 agent-episodes that ended in the batch; the rates are fractions of them (the rest ran out of
 time); ``episode_return`` is their mean summed reward (empty when none ended); ``speed`` is the
 mean speed (m/s) over the live agent-steps of the batch.
+
+After every batch the policy and critic are saved, atomically, to
+``<output>/marl_<forecasts>_seed<seed>.pt`` (``policy``, ``critic``: ``state_dict`` s; ``args``:
+the run's :class:`Args`); :func:`load_policy` rebuilds the environment and the trained policy
+from it::
+
+    policy, env, args = load_policy("runs/marl/marl_hpnet_seed0.pt")
+    rollout = env.rollout(200, policy, break_when_any_done=False)
 """
 
 from __future__ import annotations
@@ -62,6 +70,7 @@ from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
 from envs.sim.reward import RewardWeights
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.torchrl_env import make_env
+from training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 GROUP = "agents"
 CSV_FIELDS = (
@@ -375,6 +384,7 @@ def train(args: Args) -> Path:
     output = Path(args.output)
     output.mkdir(parents=True, exist_ok=True)
     csv_path = output / f"marl_{args.forecasts}_seed{args.seed}.csv"
+    policy_path = csv_path.with_suffix(".pt")
     start = time.perf_counter()
     frames = 0
     with open(csv_path, "w", newline="", encoding="utf-8") as handle:
@@ -405,6 +415,7 @@ def train(args: Args) -> Path:
                     for key in losses:
                         losses[key].append(loss[key].item())
             collector.update_policy_weights_()
+            save_policy(policy_path, policy, critic, args)
             row = {
                 "iteration": iteration,
                 "frames": frames,
@@ -421,6 +432,33 @@ def train(args: Args) -> Path:
     collector.shutdown()
     env.close()
     return csv_path
+
+
+def save_policy(
+    path: str | Path, policy: ProbabilisticActor, critic: TensorDictSequential, args: Args
+) -> None:
+    """Write the policy and critic weights and the run's :class:`Args` to ``path``
+    atomically (:func:`training.checkpoint.save_checkpoint`)."""
+    save_checkpoint(path, {"policy": policy.state_dict(), "critic": critic.state_dict(),
+                           "args": dataclasses.asdict(args)})  # fmt: skip
+
+
+def load_policy(path: str | Path) -> tuple[ProbabilisticActor, TransformedEnv, Args]:
+    """The trained policy of a :func:`save_policy` file, with a new environment built from the
+    run's :class:`Args` (its forecasts included) and those args.
+
+    Raises:
+        training.checkpoint.CheckpointError: ``path`` is missing, unreadable or not a policy
+            checkpoint.
+    """
+    state = load_checkpoint(path)
+    if "policy" not in state or "args" not in state:
+        raise CheckpointError(f"{path}: not a MAPPO policy checkpoint (no 'policy' or 'args')")
+    args = Args(**state["args"])
+    env = build_env(args)
+    policy, _ = build_networks(env, args)
+    policy.load_state_dict(state["policy"])
+    return policy, env, args
 
 
 # ----------------------------------------------------------------------------- plot, summary

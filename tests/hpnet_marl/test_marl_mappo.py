@@ -1,5 +1,5 @@
 """training/marl.py: the observation scale, the policy input, the advantage normalisation, the
-per-batch episode statistics, a tiny seeded run."""
+per-batch episode statistics, a tiny seeded run and its saved policy."""
 
 from __future__ import annotations
 
@@ -13,6 +13,9 @@ from tensordict import TensorDict
 
 from envs.sim.observation import ObservationLayout
 from training import marl
+from training.checkpoint import CheckpointError, save_checkpoint
+
+GROUP = marl.GROUP
 
 
 def test_observation_scale_matches_the_layout() -> None:
@@ -154,6 +157,31 @@ def test_a_tiny_run_is_seeded_and_logs_every_batch(tmp_path: Path) -> None:
     png = tmp_path / "curves.png"
     assert marl.main(["--plot", str(tmp_path / "a" / "marl_cv_seed3.csv"), "--png", str(png)]) == 0
     assert png.stat().st_size > 1000
+
+    # the trained policy is saved, seeded, and loads back into a working policy
+    policy, env, args = marl.load_policy(tmp_path / "a" / "marl_cv_seed3.pt")
+    again, _, _ = marl.load_policy(tmp_path / "b" / "marl_cv_seed3.pt")
+    assert args.seed == 3 and args.forecasts == "cv" and args.total_frames == 40
+    trained = policy.state_dict()
+    for key, value in again.state_dict().items():
+        assert torch.equal(value, trained[key]), key
+    saved = torch.load(tmp_path / "a" / "marl_cv_seed3.pt", weights_only=True)["policy"]
+    assert set(saved) == set(trained)
+    for key, value in saved.items():
+        assert torch.equal(value, trained[key]), key  # the loaded policy is the saved one
+    out = policy(env.reset())
+    space = env.full_action_spec[GROUP, "action"].space
+    action = out[GROUP, "action"]
+    low, high = space.low, space.high
+    assert action.shape == (2, 2) and (action >= low).all() and (action <= high).all()
+
+
+def test_load_policy_rejects_other_files(tmp_path: Path) -> None:
+    save_checkpoint(tmp_path / "model.pt", {"model": {}})
+    with pytest.raises(CheckpointError, match="not a MAPPO policy checkpoint"):
+        marl.load_policy(tmp_path / "model.pt")
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        marl.load_policy(tmp_path / "missing.pt")
 
 
 def _write_run(path: Path, returns: list[float], goals: list[float]) -> None:
