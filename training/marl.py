@@ -112,6 +112,7 @@ class Args:
     reward_offroad: float = 5.0
     reward_comfort: float = 0.05
     output: str = "runs/marl"
+    init_from: str | None = None  # a saved policy (.pt) to start from: warm_start()
 
     @property
     def reward(self) -> RewardWeights:
@@ -303,6 +304,62 @@ def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor,
     return policy, critic
 
 
+def warm_start(
+    policy: ProbabilisticActor, critic: TensorDictSequential, path: str | Path, args: Args
+) -> None:
+    """Start ``policy`` and ``critic`` from the weights a run saved at ``path``
+    (:func:`save_policy`).
+
+    A run with the same input takes the weights as they are. A run without forecasts can seed a
+    run with them: its input is the observation part of the new input. Each first-layer weight
+    column of that part is copied, and the forecast columns start at zero, so the new policy
+    begins as the old one and learns what the forecasts add. The critic's blocks (its own input,
+    then every agent's) are mapped the same way. The optimiser starts afresh.
+
+    Raises:
+        ValueError: a different number of agents or hidden width, or a source run with another
+            forecast input.
+    """
+    state = load_checkpoint(path)
+    if "policy" not in state or "args" not in state:
+        raise CheckpointError(f"{path}: not a MAPPO policy checkpoint (no 'policy' or 'args')")
+    source = Args(**state["args"])
+    if (source.num_agents, source.hidden) != (args.num_agents, args.hidden):
+        raise ValueError(
+            f"--init-from {path}: saved with {source.num_agents} agents and hidden width "
+            f"{source.hidden}, this run has {args.num_agents} and {args.hidden}"
+        )
+    same_input = [getattr(source, f) for f in _INPUT_FIELDS] == [
+        getattr(args, f) for f in _INPUT_FIELDS
+    ]
+    if not same_input and source.forecasts != "off":
+        raise ValueError(
+            f"--init-from {path}: its forecast input ({source.forecasts}) differs from this "
+            "run's; only a run without forecasts can seed a run with another input"
+        )
+    blocks = {"policy": 1, "critic": args.num_agents + 1}
+    for name, module in (("policy", policy), ("critic", critic)):
+        target = module.state_dict()
+        for key, value in state[name].items():
+            if target[key].shape != value.shape:  # the first layer: [hidden, blocks * width]
+                value = _widen_columns(value, target[key].shape[1], blocks[name])
+            target[key] = value
+        module.load_state_dict(target)
+
+
+_INPUT_FIELDS = ("forecasts", "num_neighbors", "forecast_stride", "forecast_modes")
+"""The :class:`Args` fields that set the policy input's layout."""
+
+
+def _widen_columns(weight: torch.Tensor, columns: int, blocks: int) -> torch.Tensor:
+    """``weight`` ``[H, blocks * w]`` spread into ``[H, columns]`` (``columns = blocks * w'``,
+    ``w' >= w``): each block's ``w`` columns go to the start of its ``w'``, the rest are 0."""
+    old, new = weight.shape[1] // blocks, columns // blocks
+    out = weight.new_zeros(weight.shape[0], blocks, new)
+    out[:, :, :old] = weight.view(weight.shape[0], blocks, old)
+    return out.view(weight.shape[0], columns)
+
+
 # ----------------------------------------------------------------------------- logging
 def batch_stats(data: TensorDictBase) -> dict[str, float]:
     """Agent-episodes that ended in a collected batch ``[T]``: count, mean return and rates.
@@ -348,6 +405,8 @@ def train(args: Args) -> Path:
     env = build_env(args)
     env.set_seed(args.seed)
     policy, critic = build_networks(env, args)
+    if args.init_from is not None:
+        warm_start(policy, critic, args.init_from, args)
 
     collector = Collector(
         env,

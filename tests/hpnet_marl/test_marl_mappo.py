@@ -208,3 +208,36 @@ def test_summary_averages_the_last_batches_then_the_seeds(tmp_path: Path) -> Non
     assert first["cv"]["episode_return"] == pytest.approx((0.0, 0.0, 1))
     table = marl.summary_table(paths, last=2)
     assert "| off | 2 | 3.50 ± 1.50 |" in table
+
+
+def test_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path) -> None:
+    """A policy without forecasts seeds one with forecasts: same actions and values at the
+    start (the forecast columns start at zero), and the forecast columns are zero."""
+    tiny = ["--num-agents", "2", "--max-cycles", "12", "--total-frames", "20",
+            "--frames-per-batch", "20", "--minibatch-size", "10", "--epochs", "1"]  # fmt: skip
+    assert marl.main(["--forecasts", "off", *tiny, "--output", str(tmp_path)]) == 0
+    saved = tmp_path / "marl_off_seed0.pt"
+    old_policy, old_env, old_args = marl.load_policy(saved)
+    _, old_critic = marl.build_networks(old_env, old_args)
+    old_critic.load_state_dict(torch.load(saved, weights_only=True)["critic"])
+
+    args = marl.Args(forecasts="cv", num_agents=2, max_cycles=12, forecast_modes=1,
+                     forecast_stride=10)  # fmt: skip
+    env = marl.build_env(args)
+    policy, critic = marl.build_networks(env, args)
+    marl.warm_start(policy, critic, saved, args)
+    td = env.reset()
+    new_out, old_out = policy.module[0](td.clone()), old_policy.module[0](td.clone())
+    for key in ("loc", "scale"):
+        torch.testing.assert_close(new_out[GROUP, key], old_out[GROUP, key], atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        critic(td.clone())[GROUP, "state_value"], old_critic(td.clone())[GROUP, "state_value"],
+        atol=1e-6, rtol=0,
+    )
+    first = next(v for k, v in policy.state_dict().items() if k.endswith("params.0.weight"))
+    assert first.shape[1] == 129 and first[:, 100:].abs().sum() == 0
+    assert first[:, :100].abs().sum() > 0
+
+    with pytest.raises(ValueError, match="2 agents"):
+        other = marl.Args(forecasts="cv", num_agents=3, max_cycles=12)
+        marl.warm_start(*marl.build_networks(marl.build_env(other), other), saved, other)
