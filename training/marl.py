@@ -320,9 +320,7 @@ def warm_start(
         ValueError: a different number of agents or hidden width, or a source run with another
             forecast input.
     """
-    state = load_checkpoint(path)
-    if "policy" not in state or "args" not in state:
-        raise CheckpointError(f"{path}: not a MAPPO policy checkpoint (no 'policy' or 'args')")
+    state = _read_policy_file(path)
     source = Args(**state["args"])
     if (source.num_agents, source.hidden) != (args.num_agents, args.hidden):
         raise ValueError(
@@ -502,6 +500,18 @@ def save_policy(
                            "args": dataclasses.asdict(args)})  # fmt: skip
 
 
+def _read_policy_file(path: str | Path) -> dict:
+    """The :func:`save_policy` dict at ``path``.
+
+    Raises:
+        training.checkpoint.CheckpointError: missing, unreadable, or not a policy checkpoint.
+    """
+    state = load_checkpoint(path)
+    if "policy" not in state or "args" not in state:
+        raise CheckpointError(f"{path}: not a MAPPO policy checkpoint (no 'policy' or 'args')")
+    return state
+
+
 def load_policy(path: str | Path) -> tuple[ProbabilisticActor, TransformedEnv, Args]:
     """The trained policy of a :func:`save_policy` file, with a new environment built from the
     run's :class:`Args` (its forecasts included) and those args.
@@ -510,9 +520,7 @@ def load_policy(path: str | Path) -> tuple[ProbabilisticActor, TransformedEnv, A
         training.checkpoint.CheckpointError: ``path`` is missing, unreadable or not a policy
             checkpoint.
     """
-    state = load_checkpoint(path)
-    if "policy" not in state or "args" not in state:
-        raise CheckpointError(f"{path}: not a MAPPO policy checkpoint (no 'policy' or 'args')")
+    state = _read_policy_file(path)
     args = Args(**state["args"])
     env = build_env(args)
     policy, _ = build_networks(env, args)
