@@ -180,13 +180,11 @@ class PolicyInput(nn.Module):
     (the first ``modes`` modes, subsampled, scaled, flattened), its mask ``[*, A, M]`` and the
     first ``modes`` mode probabilities of ``[*, A, K]``. The modes come most probable first
     (:class:`hpnet_marl.ForecastObservation`), so the first ``modes`` are the most probable;
-    ``modes=0`` keeps all ``K``. The probabilities kept are not renormalised (with one mode,
-    renormalised, it would always be 1)."""
+    ``modes=0`` keeps all ``K`` (``modes >= 0`` is checked by :class:`Args`). The probabilities
+    kept are not renormalised (with one mode, renormalised, it would always be 1)."""
 
     def __init__(self, stride: int, scale: float, obs_scale: torch.Tensor, modes: int = 0) -> None:
         super().__init__()
-        if modes < 0:
-            raise ValueError(f"PolicyInput: modes must be >= 0 (0: all), got {modes}")
         self.stride, self.scale, self.modes = stride, scale, modes
         self.register_buffer("obs_scale", obs_scale)
 
