@@ -176,7 +176,7 @@ class AttentionBlock(nn.Module):
     def source(self, src: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Keys and values ``([..., H, d], [..., H, d])`` of source nodes ``[..., D]``."""
         norm = self.norm_query if self.norm_source is None else self.norm_source
-        key, value = functional.linear(layer_norm(norm, src), self.to_kv.weight).chunk(2, dim=-1)
+        key, value = linear(self.to_kv, layer_norm(norm, src)).chunk(2, dim=-1)
         return self._heads(key), self._heads(value)
 
     def query(self, x: torch.Tensor) -> torch.Tensor:
@@ -214,7 +214,7 @@ class AttentionBlock(nn.Module):
         mask: torch.Tensor | None,
         *,
         query_pattern: str,
-        source_pattern: str,
+        source_pattern: str = "",
         edge_pattern: str = "",
         mask_pattern: str = "",
         q: torch.Tensor | None = None,

@@ -204,7 +204,6 @@ class Stage(nn.Module):
             None,
             with_node_terms(edges.lane, edges.spatial, "bs", "btns"),
             context.spatial.mask,
-            source_pattern="",
             q=self.spatial.query(query).expand(shape),
             **_BTNK,
         )
@@ -214,7 +213,6 @@ class Stage(nn.Module):
             None,
             with_node_terms(history, edges.temporal, "bsn", "btns"),
             context.temporal.mask,
-            source_pattern="",
             q=self.temporal.query(query).expand(shape),
             **_BTNK,
         )
