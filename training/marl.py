@@ -546,13 +546,13 @@ def read_runs(csv_paths: Sequence[str | Path]) -> dict[str, list[dict[str, np.nd
 
 
 def summarise(
-    csv_paths: Sequence[str | Path], last: int, first: bool = False
+    csv_paths: Sequence[str | Path], batches: int, from_start: bool = False
 ) -> dict[str, dict[str, tuple]]:
     """Per setting and :data:`SUMMARY_KEYS` column: ``(mean, std, seeds)`` over the runs of the
-    mean over each run's last ``last`` batches (its first ``last`` with ``first``; std with
-    ``ddof=0``)."""
+    mean over each run's last ``batches`` batches (its first ``batches`` with ``from_start``;
+    std with ``ddof=0``)."""
     out: dict[str, dict[str, tuple]] = {}
-    part = slice(None, last) if first else slice(-last, None)
+    part = slice(None, batches) if from_start else slice(-batches, None)
     for setting, runs in read_runs(csv_paths).items():
         out[setting] = {}
         for key in SUMMARY_KEYS:
@@ -561,11 +561,13 @@ def summarise(
     return out
 
 
-def summary_table(csv_paths: Sequence[str | Path], last: int, first: bool = False) -> str:
+def summary_table(
+    csv_paths: Sequence[str | Path], batches: int, from_start: bool = False
+) -> str:
     """:func:`summarise` as a markdown table, mean ± std over the seeds."""
     lines = ["| forecasts | seeds | " + " | ".join(k.replace("_", " ") for k in SUMMARY_KEYS)
              + " |", "|---|---|" + "---|" * len(SUMMARY_KEYS)]  # fmt: skip
-    for setting, stats in summarise(csv_paths, last, first).items():
+    for setting, stats in summarise(csv_paths, batches, from_start).items():
         seeds = next(iter(stats.values()))[2]
         cells = [f"{m:.2f} ± {sd:.2f}" for m, sd, _ in stats.values()]
         lines.append(f"| {setting} | {seeds} | " + " | ".join(cells) + " |")
@@ -643,10 +645,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"wrote {namespace.png}")
         return 0
     if namespace.summary:
-        if namespace.first is not None:
-            print(summary_table(namespace.summary, namespace.first, first=True))
-        else:
-            print(summary_table(namespace.summary, namespace.last))
+        from_start = namespace.first is not None
+        batches = namespace.first if from_start else namespace.last
+        print(summary_table(namespace.summary, batches, from_start=from_start))
         return 0
     csv_path = train(args)
     print(f"wrote {csv_path}")

@@ -197,16 +197,16 @@ def test_summary_averages_the_last_batches_then_the_seeds(tmp_path: Path) -> Non
     _write_run(tmp_path / "marl_off_seed1.csv", [-9.0, 5.0, float("nan")], [0.0, 0.2, 0.2])
     _write_run(tmp_path / "marl_cv_seed0.csv", [0.0, 0.0, 4.0], [0.0, 0.0, 0.0])
     paths = sorted(tmp_path.glob("*.csv"))
-    stats = marl.summarise(paths, last=2)
+    stats = marl.summarise(paths, batches=2)
     # off: per-run means of the last 2 batches 2.0 and 5.0 (NaN skipped) -> 3.5 ± 1.5
     assert stats["off"]["episode_return"] == pytest.approx((3.5, 1.5, 2))
     assert stats["off"]["goal_rate"] == pytest.approx((0.225, 0.025, 2))
     assert stats["cv"]["episode_return"] == pytest.approx((2.0, 0.0, 1))
     # the first 2 batches instead: off per-run means -4.0 and -2.0 -> -3.0 ± 1.0
-    first = marl.summarise(paths, last=2, first=True)
+    first = marl.summarise(paths, batches=2, from_start=True)
     assert first["off"]["episode_return"] == pytest.approx((-3.0, 1.0, 2))
     assert first["cv"]["episode_return"] == pytest.approx((0.0, 0.0, 1))
-    table = marl.summary_table(paths, last=2)
+    table = marl.summary_table(paths, batches=2)
     assert "| off | 2 | 3.50 ± 1.50 |" in table
 
 
