@@ -367,7 +367,7 @@ def batch_stats(data: TensorDictBase) -> dict[str, float]:
     ended = live & data["next", GROUP, "done"].squeeze(-1)
     count = int(ended.sum())
     info = data["next", GROUP, "info"]
-    speed = data[GROUP, "observation"][..., 0][live]  # the observation's first value, m/s
+    speed = data[GROUP, "observation"][..., EGO_FIELDS.index("speed")][live]  # m/s
     stats: dict[str, float] = {"episodes": float(count),
                                "speed": float(speed.mean()) if speed.numel() else float("nan")}
     if count == 0:
