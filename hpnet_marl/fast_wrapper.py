@@ -17,6 +17,8 @@ simulation itself (figures in ``docs/marl.md``):
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -33,7 +35,7 @@ class FastPettingZooWrapper(PettingZooWrapper):
         return self._env.agents
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if not self._takes_group_step():
+        if not self.takes_group_step:
             return super()._step(tensordict)
         observations, rewards, terminations, truncations, infos = self._step_parallel(tensordict)
         out = self.cached_step_output_zero.clone()
@@ -84,9 +86,11 @@ class FastPettingZooWrapper(PettingZooWrapper):
         out.set("truncated", truncated)
         return out
 
-    def _takes_group_step(self) -> bool:
+    @functools.cached_property
+    def takes_group_step(self) -> bool:
         """Whether this env is the kind the group-at-a-time step handles (module docstring):
-        parallel, masked, without action masks or state, array observations per group."""
+        parallel, masked, without action masks or state, array observations per group. Fixed
+        when the specs are made, so worked out once (about 8 us a call)."""
         if not (self.parallel and self.use_mask) or self.return_state:
             return False
         if any(self.has_action_mask.values()):

@@ -67,7 +67,7 @@ def test_fast_wrapper_steps_as_torchrl_wrapper_does(forecaster) -> None:
     )
     if forecaster is not None:
         plain = TransformedEnv(plain, ForecastObservation(forecaster, num_neighbors=4))
-    assert fast.base_env._takes_group_step()
+    assert fast.base_env.takes_group_step
     runs = []
     for env in (fast, plain):
         env.set_seed(3)
@@ -92,7 +92,7 @@ def test_fast_wrapper_takes_torchrl_step_for_dict_observations() -> None:
 
     fast = FastPettingZooWrapper(env=base(), group_map=MarlGroupMapType.ALL_IN_ONE_GROUP,
                                  use_mask=True, done_on_any=False)  # fmt: skip
-    assert not fast._takes_group_step()
+    assert not fast.takes_group_step
     check_env_specs(fast, seed=0)
 
 
