@@ -302,6 +302,10 @@ def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor,
     return policy, critic
 
 
+_INPUT_FIELDS = ("forecasts", "num_neighbors", "forecast_stride", "forecast_modes")
+"""The :class:`Args` fields that set the policy input's layout."""
+
+
 def warm_start(
     policy: ProbabilisticActor, critic: TensorDictSequential, path: str | Path, args: Args
 ) -> None:
@@ -325,9 +329,7 @@ def warm_start(
             f"--init-from {path}: saved with {source.num_agents} agents and hidden width "
             f"{source.hidden}, this run has {args.num_agents} and {args.hidden}"
         )
-    same_input = [getattr(source, f) for f in _INPUT_FIELDS] == [
-        getattr(args, f) for f in _INPUT_FIELDS
-    ]
+    same_input = all(getattr(source, f) == getattr(args, f) for f in _INPUT_FIELDS)
     if not same_input and source.forecasts != "off":
         raise ValueError(
             f"--init-from {path}: its forecast input ({source.forecasts}) differs from this "
@@ -341,10 +343,6 @@ def warm_start(
                 value = _widen_columns(value, target[key].shape[1], blocks[name])
             target[key] = value
         module.load_state_dict(target)
-
-
-_INPUT_FIELDS = ("forecasts", "num_neighbors", "forecast_stride", "forecast_modes")
-"""The :class:`Args` fields that set the policy input's layout."""
 
 
 def _widen_columns(weight: torch.Tensor, columns: int, blocks: int) -> torch.Tensor:
