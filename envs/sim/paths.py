@@ -194,11 +194,6 @@ class PathSet:
             lanelets=tuple(lanelets) if lanelets is not None else tuple(() for _ in dense),
         )
 
-    def index(self, path: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """Nearest point index at arc length ``s`` (metres, ``[N]``) on paths ``path`` ``[N]``."""
-        k = np.rint(s * (1.0 / DS)).astype(np.int64)
-        return np.minimum(np.maximum(k, 0), self.num_points[path] - 1)
-
     def interpolate(self, path: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Position ``[N, 2]`` and heading ``[N]`` at arc lengths ``s`` ``[N]`` (clipped to the
         path)."""

@@ -442,7 +442,7 @@ class World:
             self.conflicts, pop.path_o, s_o, speed_o, pop.length_o, pop.all_o, yields, waited_o,
             blocked_at=self.blocked_at[others], tables=pop.tables)
         s_i = s_o[at]
-        # PathSet.index: IDM vehicles' arc lengths are never negative
+        # nearest path point (no clipping below: IDM vehicles' arc lengths are never negative)
         k0 = np.minimum(np.rint(s_i * _INV_DS).astype(np.int64), pop.last_point_b)
         idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
         flat = pop.idm_base + idx  # [B, W] into the flat path tables
