@@ -33,15 +33,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.sim.paths import DS
-from envs.sim.scalars import INF, ONE, ZERO, const
+from envs.sim.paths import DS_0D, INV_DS
+from envs.sim.scalars import INF, ONE, ZERO
 from envs.sim.world import World
 
 EGO_FIELDS = ("speed", "heading_cos", "heading_sin", "lateral", "length", "width",
               "progress", "remaining")
 NEIGHBOUR_FIELDS = ("valid", "x", "y", "vx", "vy", "heading_cos", "heading_sin", "length",
                     "width")
-_DS, _INV_DS = const(DS), const(1.0 / DS)  # 0-d: see envs.sim.scalars
 
 
 @dataclass(frozen=True)
@@ -129,7 +128,7 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     base = t.base
     # controlled vehicles' arc lengths are projections, never negative
     route_hdg = paths.flat_heading.take(
-        base + np.minimum(np.rint(s * _INV_DS).astype(np.int64), t.last_point))
+        base + np.minimum(np.rint(s * INV_DS).astype(np.int64), t.last_point))
     # every angle at once: own heading, heading relative to the route, neighbours' relative
     angle = np.concatenate([hdg, hdg - route_hdg, (world.heading[order] - hdg[:, None]).ravel()])
     cos_a, sin_a = np.cos(angle), np.sin(angle)
@@ -142,8 +141,8 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     k = layout.num_lane_points
     # lane points: PathSet.interpolate at s + spacing, 2 spacing, ... (all positive)
     s_pts = np.minimum(s[:, None] + _lane_offsets(k, layout.lane_spacing), total[:, None])
-    i0 = np.minimum((s_pts * _INV_DS).astype(np.int64), t.last_segment[:, None])
-    frac = (s_pts - i0 * _DS) * _INV_DS
+    i0 = np.minimum((s_pts * INV_DS).astype(np.int64), t.last_segment[:, None])
+    frac = (s_pts - i0 * DS_0D) * INV_DS
     g = paths.flat_segment.take(base[:, None] + i0, axis=1)  # [4, C, K] points, segments
 
     pair = t.pair_rows + near  # [C, m] flat index into the [O, O] offsets

@@ -19,8 +19,9 @@ from envs.sim.scalars import ONE, ZERO, ZERO_INDEX, const
 DS = 0.5
 """Arc-length spacing of path points, metres."""
 
-# DS, 1 / DS and 1 / DS² as 0-d arrays for the per-step arithmetic (see envs.sim.scalars)
-_DS, _INV_DS, _INV_DS2 = const(DS), const(1.0 / DS), const(1.0 / (DS * DS))
+DS_0D, INV_DS, INV_DS2 = const(DS), const(1.0 / DS), const(1.0 / (DS * DS))
+"""``DS``, ``1 / DS`` and ``1 / DS²`` as 0-d arrays for the per-step arithmetic (see
+:mod:`envs.sim.scalars`)."""
 
 
 def segment_lengths(points: np.ndarray) -> np.ndarray:
@@ -206,8 +207,8 @@ class PathSet:
         ``length`` (metres) and ``last_segment`` (``[N]`` each), for callers that keep them.
         The positions are a transposed view of a ``[2, N]`` array."""
         s = np.minimum(np.maximum(s, ZERO), length)
-        i0 = np.minimum((s * _INV_DS).astype(np.int64), last_segment)
-        frac = (s - i0 * _DS) * _INV_DS
+        i0 = np.minimum((s * INV_DS).astype(np.int64), last_segment)
+        frac = (s - i0 * DS_0D) * INV_DS
         flat = base + i0
         g = self.flat_segment.take(flat, axis=1)  # [4, N]: point i0, segment to i0 + 1
         return (g[:2] + g[2:] * frac).T, self.flat_heading.take(flat)
@@ -238,7 +239,7 @@ class PathSet:
         """:meth:`project` given each path's flat index ``base = path * stride`` and its
         ``last_segment`` (``[N]`` int each), for callers that keep them."""
         offsets = _window(-int(behind / DS), int(ahead / DS) + 1)
-        centre = np.rint(s_guess / _DS).astype(np.int64)
+        centre = np.rint(s_guess / DS_0D).astype(np.int64)
         idx = np.minimum(np.maximum(centre[:, None] + offsets, ZERO_INDEX),
                          last_segment[:, None])  # [N, W]
         flat = base[:, None] + idx  # [N, W]
@@ -246,13 +247,13 @@ class PathSet:
         seg = g[2:]
         r = position.T[:, :, None] - g[:2]  # [2, N, W] from each point to the position
         rs = r * seg
-        t = np.minimum(np.maximum((rs[0] + rs[1]) * _INV_DS2, ZERO), ONE)
+        t = np.minimum(np.maximum((rs[0] + rs[1]) * INV_DS2, ZERO), ONE)
         o = r - seg * t  # from the nearest point of each segment
         o *= o
         dist = np.sqrt(o[0] + o[1])
         best = dist.argmin(axis=1)
         b = best + _row_starts(len(base), offsets.shape[1])  # [N] into the [N, W] arrays
-        s = (idx.take(b) + t.take(b)) * _DS
+        s = (idx.take(b) + t.take(b)) * DS_0D
         rb, sb = r.reshape(2, -1).take(b, axis=1), seg.reshape(2, -1).take(b, axis=1)  # [2, N]
         lateral = np.sign(sb[0] * rb[1] - sb[1] * rb[0]) * dist.take(b)
         return s, lateral

@@ -26,8 +26,8 @@ from envs.sim.conflicts import PairTables, conflict_table, pair_tables, yield_ga
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
 from envs.sim.kinematics import bicycle_step
-from envs.sim.paths import DS, PathSet
-from envs.sim.scalars import HALF, INF, ONE, ZERO, const
+from envs.sim.paths import DS, DS_0D, INV_DS, PathSet
+from envs.sim.scalars import HALF, INF, ONE, ZERO
 
 
 class Kind(enum.IntEnum):
@@ -40,7 +40,6 @@ class Kind(enum.IntEnum):
 
 _IDM = int(Kind.IDM)  # plain int: comparing arrays with an IntEnum member is slow
 _XY = np.arange(2)  # the two components of a row of a [V, 2] array
-_DS, _INV_DS = const(DS), const(1.0 / DS)
 
 
 def _flat_rows(slots: np.ndarray) -> np.ndarray:
@@ -443,7 +442,7 @@ class World:
             blocked_at=self.blocked_at[others], tables=pop.tables)
         s_i = s_o[at]
         # nearest path point (no clipping below: IDM vehicles' arc lengths are never negative)
-        k0 = np.minimum(np.rint(s_i * _INV_DS).astype(np.int64), pop.last_point_b)
+        k0 = np.minimum(np.rint(s_i * INV_DS).astype(np.int64), pop.last_point_b)
         idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
         flat = pop.idm_base + idx  # [B, W] into the flat path tables
         opos = self.position.reshape(-1)[pop.others_xy]  # [O, 2]
@@ -459,7 +458,7 @@ class World:
         dk = opos.T[:, None, :] - g[:2]  # [2, B, O] from that sample to the vehicle
         on = dk * g[2:]  # cos dx, sin dy
         across = dk[::-1] * g[2:]  # cos dy, sin dx
-        along = (kidx - k0[:, None]) * _DS + on[0] + on[1]
+        along = (kidx - k0[:, None]) * DS_0D + on[0] + on[1]
         lateral = np.abs(across[0] - across[1])
         hdg_i = self.heading[i]
         if pairs is None:
