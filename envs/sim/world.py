@@ -394,8 +394,8 @@ class World:
 
     def _collisions(self) -> np.ndarray:
         """``[V]`` bool, active vehicles whose box overlaps another's (separating axes,
-        :func:`~envs.sim.collision.pair_overlaps`, on the pairs closer than their half
-        diagonals)."""
+        :func:`~envs.sim.collision.stacked_overlaps`, on the pairs closer than the sum of their
+        half diagonals)."""
         collided = np.zeros(self.capacity, dtype=bool)
         pop = self._population()
         dxy, d2 = self.pair_offsets()
