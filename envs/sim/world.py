@@ -374,17 +374,11 @@ class World:
             t = self._slot_tables = SlotTables.build(self, slots, key)
         return t
 
-    def pairwise(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Offsets between the active vehicles now, over :meth:`active_slots` (``O``):
-        ``dx, dy [O, O]`` metres from the row vehicle to the column vehicle and ``d2 [O, O]``
-        their squared distances, m² (cached until a step or a vehicle comes or goes; do not
-        modify)."""
-        dxy, d2 = self.pair_offsets()
-        return dxy[0], dxy[1], d2
-
     def pair_offsets(self) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`pairwise` as ``dxy [2, O, O]`` (``dx`` then ``dy``) and ``d2 [O, O]`` (cached
-        alike; do not modify)."""
+        """Offsets between the active vehicles now, over :meth:`active_slots` (``O``):
+        ``dxy [2, O, O]`` metres from the row vehicle to the column vehicle (``dx`` then ``dy``)
+        and ``d2 [O, O]`` their squared distances, m² (cached until a step or a vehicle comes or
+        goes; do not modify)."""
         if self._pairs is None:
             xy = self.position.take(self.active_slots(), axis=0).T  # [2, O]
             dxy = xy[:, None, :] - xy[:, :, None]

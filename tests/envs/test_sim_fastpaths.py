@@ -129,7 +129,7 @@ def test_population_counter_and_row_map() -> None:
     assert world.generation == g0 + 2
     assert world.active_slots().tolist() == [slots[0], slots[2]]
     assert world.active_rows(np.array([slots[2], slots[0]])).tolist() == [1, 0]
-    dx, dy, d2 = world.pairwise()
+    (dx, dy), d2 = world.pair_offsets()
     offset = world.position[slots[2]] - world.position[slots[0]]
     assert (dx[0, 1], dy[0, 1]) == tuple(offset) and dx[1, 0] == -offset[0]
     assert d2[0, 1] == offset[0] ** 2 + offset[1] ** 2 and d2[0, 0] == 0.0
