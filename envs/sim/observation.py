@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.sim.paths import DS_0D, INV_DS
+from envs.sim.paths import DS_0D, INV_DS, nearest_point
 from envs.sim.scalars import INF, ONE, ZERO
 from envs.sim.world import World
 
@@ -127,8 +127,7 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     pos, hdg, s = world.position.take(c, axis=0), world.heading[c], world.s[c]
     base = t.base
     # controlled vehicles' arc lengths are projections, never negative
-    route_hdg = paths.flat_heading.take(
-        base + np.minimum(np.rint(s * INV_DS).astype(np.int64), t.last_point))
+    route_hdg = paths.flat_heading.take(base + nearest_point(s, t.last_point))
     # every angle at once: own heading, heading relative to the route, neighbours' relative
     angle = np.concatenate([hdg, hdg - route_hdg, (world.heading[order] - hdg[:, None]).ravel()])
     cos_a, sin_a = np.cos(angle), np.sin(angle)

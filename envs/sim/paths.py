@@ -24,6 +24,12 @@ DS_0D, INV_DS, INV_DS2 = const(DS), const(1.0 / DS), const(1.0 / (DS * DS))
 :mod:`envs.sim.scalars`)."""
 
 
+def nearest_point(s: np.ndarray, last_point: np.ndarray) -> np.ndarray:
+    """``[N]`` int, the index of the path point nearest arc length ``s`` (``[N]`` metres, never
+    negative: no clip below) on paths whose last point has index ``last_point`` (``[N]``)."""
+    return np.minimum(np.rint(s * INV_DS).astype(np.int64), last_point)
+
+
 def segment_lengths(points: np.ndarray) -> np.ndarray:
     """``[P - 1]`` metres between consecutive points of a ``[P, 2]`` polyline (the values of
     ``np.linalg.norm(np.diff(points, axis=0), axis=-1)``, without its overhead)."""

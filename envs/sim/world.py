@@ -26,7 +26,7 @@ from envs.sim.conflicts import PairTables, conflict_table, pair_tables, yield_ga
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
 from envs.sim.kinematics import bicycle_step
-from envs.sim.paths import DS, DS_0D, INV_DS, PathSet
+from envs.sim.paths import DS, DS_0D, PathSet, nearest_point
 from envs.sim.scalars import HALF, INF, ONE, ZERO
 
 
@@ -435,8 +435,7 @@ class World:
             self.conflicts, pop.path_o, s_o, speed_o, pop.length_o, pop.all_o, yields, waited_o,
             blocked_at=self.blocked_at[others], tables=pop.tables)
         s_i = s_o[at]
-        # nearest path point (no clipping below: IDM vehicles' arc lengths are never negative)
-        k0 = np.minimum(np.rint(s_i * INV_DS).astype(np.int64), pop.last_point_b)
+        k0 = nearest_point(s_i, pop.last_point_b)  # IDM arc lengths are never negative
         idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
         flat = pop.idm_base + idx  # [B, W] into the flat path tables
         opos = self.position.reshape(-1)[pop.others_xy]  # [O, 2]

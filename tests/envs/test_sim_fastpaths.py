@@ -10,6 +10,7 @@ import pytest
 
 from envs.sim.collision import box_axes, pair_overlaps, stacked_overlaps
 from envs.sim.conflicts import yield_gaps
+from envs.sim.paths import nearest_point
 from envs.sim.traffic import procedural_map_data
 from envs.sim.world import Kind, World
 
@@ -114,6 +115,14 @@ def test_flat_path_tables_hold_the_path_tables() -> None:
     assert np.array_equal(s, np.sin(paths.heading).ravel())
     assert np.array_equal(paths.flat_minus_two_points, -2.0 * paths.points.reshape(-1, 2))
     assert np.array_equal(paths.flat_heading.take(flat), paths.heading.ravel())
+
+
+def test_nearest_point_rounds_to_the_grid_and_stops_at_the_last_point() -> None:
+    # points every 0.5 m: 0.24 m -> 0, 0.26 m -> 1, 0.75 m (1.5 points, to even) -> 2; 100 m is
+    # past the last point (index 10 on the first path, 3 on the second)
+    s = np.array([0.0, 0.24, 0.26, 0.75, 100.0, 100.0])
+    last = np.array([10, 10, 10, 10, 10, 3])
+    assert nearest_point(s, last).tolist() == [0, 0, 1, 2, 10, 3]
 
 
 def test_population_counter_and_row_map() -> None:
