@@ -228,7 +228,8 @@ class World:
         capacity: number of vehicle slots ``V``.
         config: physics settings.
         drivable: the drivable area for off-road tests (None: never off-road).
-        conflicts: ``[R, R]`` conflict table (None: computed from ``paths``).
+        conflicts: ``[R, R, 3]`` from :func:`~envs.sim.conflicts.conflict_table` (None: computed
+            from ``paths``).
     """
 
     def __init__(self, paths: PathSet, capacity: int, config: WorldConfig | None = None,

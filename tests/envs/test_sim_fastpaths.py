@@ -1,7 +1,7 @@
 """The simulator's fast paths against plain reference computations: the sparse giving-way
 rules against the dense ``[V, V]`` formulation they replaced, the stacked collision test against
-:func:`pair_overlaps`, the flat path tables against the ``[R, P]`` ones, and the world's
-population counter."""
+:func:`pair_overlaps`, the flat path tables against the ``[R, P]`` ones, the nearest-point
+index by hand, and the world's population counter."""
 
 from __future__ import annotations
 
