@@ -1,7 +1,7 @@
 """The simulator's fast paths against plain reference computations: the sparse giving-way
 rules against the dense ``[V, V]`` formulation they replaced, the stacked collision test against
-:func:`pair_overlaps`, the flat path tables against the ``[R, P]`` ones, the nearest-point
-index by hand, and the world's population counter."""
+:func:`pair_overlaps`, the flat path tables against the ``[R, P]`` ones, free slots in the
+giving-way arrays, the nearest-point index by hand, and the world's population counter."""
 
 from __future__ import annotations
 
@@ -88,6 +88,34 @@ def test_sparse_giving_way_matches_the_dense_rules(kind: str) -> None:
     # the cases were exercised (the merge map has no crossing)
     assert stops > 0 or kind == "merge"
     assert follows > 0 or kind == "intersection"
+
+
+@pytest.mark.parametrize("kind", ["intersection", "merge"])
+def test_inactive_slots_neither_give_way_nor_are_given_way_to(kind: str) -> None:
+    # free slots in the arrays change nothing for the others: the results over the active
+    # slots are those of the active vehicles alone, and a free slot gives way to no one
+    data = procedural_map_data(kind)
+    rng = np.random.default_rng(11)
+    gave = 0
+    for _ in range(40):
+        v = int(rng.integers(3, 25))
+        path = rng.integers(data.paths.num_paths, size=v)
+        s = rng.uniform(0.0, data.paths.length[path])
+        speed, length = rng.uniform(0.0, 12.0, v), rng.uniform(4.0, 5.0, v)
+        yields, waited = rng.random(v) < 0.8, rng.uniform(0.0, 3.0, v)
+        active = rng.random(v) < 0.6
+        got = yield_gaps(data.conflicts, path, s, speed, length, active, yields, waited)
+        a = active.nonzero()[0]
+        alone = yield_gaps(data.conflicts, path[a], s[a], speed[a], length[a],
+                           np.ones(len(a), dtype=bool), yields[a], waited[a])
+        for g, w in zip(got[:3], alone[:3], strict=True):
+            assert np.array_equal(g[a], w)
+        assert np.array_equal(got[3][np.ix_(a, a)], alone[3])
+        free = ~active
+        assert np.all(np.isinf(got[0][free])) and np.all(np.isinf(got[1][free]))
+        assert not got[3][free].any() and not got[3][:, free].any()
+        gave += int(alone[3].sum())
+    assert gave > 0  # someone gave way among the active vehicles
 
 
 def test_stacked_overlaps_match_pair_overlaps() -> None:
