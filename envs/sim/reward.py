@@ -50,7 +50,8 @@ def rewards(weights: RewardWeights, progress: np.ndarray, goal: np.ndarray, coll
 def _constants(weights: RewardWeights, max_accel: float, max_steer: float
                ) -> tuple[np.ndarray, ...]:
     """The weights as 0-d float64 arrays (see :mod:`envs.sim.scalars`) and the ``[2]`` action
-    scale ``(max_accel, max_steer)``."""
+    scale ``(max_accel, max_steer)``, all read-only (cached and shared between calls)."""
+    scale = np.array([max_accel, max_steer])
+    scale.flags.writeable = False
     return (*(const(w) for w in (weights.progress, weights.goal, weights.collision,
-                                 weights.offroad, weights.comfort)),
-            np.array([max_accel, max_steer]))
+                                 weights.offroad, weights.comfort)), scale)
