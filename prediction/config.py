@@ -38,6 +38,16 @@ class HPNetConfig:
         use_agent_attention: ablation switch for Agent attention.
         use_hp_attention: ablation switch for Historical Prediction attention.
         use_mode_attention: ablation switch for Mode attention.
+        refine_frame: where the refinement stage (stage 2) relates its queries to the scene.
+            ``"current"``: stage 1's edges, built at the agents' poses at ``t``, and the
+            refinement decoded in the agent's frame at ``t`` (the model before issue 11, and the
+            default, so checkpoints saved without this field load and behave as before).
+            ``"midpoint"``: every stage-2 edge is rebuilt per mode around the proposal's
+            midpoint pose (point ``F/2 - 1``, t + 1.5 s for F = 30, heading along the
+            proposal there): lanes within R1 of it, own history, the same agent and mode's
+            midpoints at ``t - I2 .. t``, the other agents' midpoints of the same mode within
+            R2, the agent's other modes' midpoints (edge-aware Mode attention); the
+            refinement is decoded in that frame. Adds the ``refine_*_edges`` MLPs.
         num_agent_types: size of the agent type vocabulary (:class:`envs.AgentType`).
         num_lane_types: size of the lane type vocabulary (:data:`prediction.batch.LANE_SUBTYPES`).
         num_lane_relations: lane relation codes (:mod:`prediction.batch`), 0 = none.
@@ -60,6 +70,7 @@ class HPNetConfig:
     use_agent_attention: bool = True
     use_hp_attention: bool = True
     use_mode_attention: bool = True
+    refine_frame: Literal["current", "midpoint"] = "current"
     num_agent_types: int = 2
     num_lane_types: int = len(LANE_SUBTYPES)
     num_lane_relations: int = NUM_RELATIONS
@@ -83,6 +94,11 @@ class HPNetConfig:
         if self.output_mode not in ("joint", "marginal"):
             raise ValueError(
                 f"HPNetConfig.output_mode must be 'joint' or 'marginal', got {self.output_mode!r}"
+            )
+        if self.refine_frame not in ("current", "midpoint"):
+            raise ValueError(
+                "HPNetConfig.refine_frame must be 'current' or 'midpoint', got "
+                f"{self.refine_frame!r}"
             )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"HPNetConfig.dropout must be in [0, 1), got {self.dropout}")

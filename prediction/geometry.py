@@ -73,3 +73,36 @@ def edge_features(
         shape = torch.broadcast_shapes(distance.shape, relative.shape)
         parts = [p.expand(*shape, p.shape[-1]) for p in parts]
     return torch.cat(parts, dim=-1)
+
+
+STANDING_DISPLACEMENT = 0.05
+"""Metres: a path whose central difference at a point (over 0.2 s) is shorter than this has no
+direction of travel there (a standing agent); :func:`path_pose` then keeps the path frame's
+orientation."""
+
+
+def path_pose(path: torch.Tensor, index: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pose of point ``index`` of paths given in their own frame (origin: the point before the
+    first, i.e. the agent's current position; x along the agent's heading).
+
+    Args:
+        path: ``[..., F, 2]`` metres, the path points at ``dt`` spacing.
+        index: the point, ``0 <= index < F``.
+
+    Returns:
+        The point ``[..., 2]`` metres and its direction of travel ``[...]`` radians in the path's
+        frame: the angle of the central difference ``path[index + 1] - path[index - 1]`` (the
+        origin before the first point; a one-sided difference at the last point), and 0 (the
+        frame's own orientation) where that difference is below :data:`STANDING_DISPLACEMENT`.
+        Both are unchanged when the scene is rotated or translated, as the path's frame moves
+        with it.
+    """
+    steps = path.shape[-2]
+    if not 0 <= index < steps:
+        raise ValueError(f"path_pose: index {index} outside 0..{steps - 1}")
+    before = path[..., index - 1, :] if index > 0 else torch.zeros_like(path[..., 0, :])
+    after = path[..., min(index + 1, steps - 1), :]
+    difference = after - before
+    moving = torch.linalg.vector_norm(difference, dim=-1) >= STANDING_DISPLACEMENT
+    angle = torch.atan2(difference[..., 1], difference[..., 0])
+    return path[..., index, :], torch.where(moving, angle, torch.zeros_like(angle))

@@ -13,11 +13,15 @@ Pipeline per step ``t`` (everything causal: nothing at step ``t`` reads a later 
    Factorized Attention (Agent → Historical Prediction → Mode) × ``num_tfa_layers``; MLP decoder
    → proposal ``L¹`` in the agent's frame at ``t``;
 3. stage 2: the (detached) proposal re-encoded by an MLP as mode queries; the same pipeline
-   with its own weights → refinement ``ΔL``, ``L² = L¹ + ΔL``, and scores.
+   with its own weights → refinement ``ΔL``, ``L² = L¹ + ΔL``, and scores. With
+   ``refine_frame="midpoint"`` stage 2 reads edges rebuilt per mode around the proposal's
+   midpoint pose (:meth:`HPNet.refine_context`), and ``ΔL`` is decoded in that frame.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -28,7 +32,13 @@ from torch import nn
 from envs.scene import DT
 from prediction.config import HPNetConfig
 from prediction.encoders import AgentEncoder, LaneEncoder
-from prediction.geometry import EDGE_FEATURES, TEMPORAL_EDGE_FEATURES, edge_features, rotate
+from prediction.geometry import (
+    EDGE_FEATURES,
+    TEMPORAL_EDGE_FEATURES,
+    edge_features,
+    path_pose,
+    rotate,
+)
 from prediction.layers import MLP, AttentionBlock, SparseEdges, edge_terms, with_node_terms
 
 
@@ -56,7 +66,13 @@ class _NoMemory:
 
 @dataclass
 class SceneContext:
-    """What both stages read, for ``T`` query steps and ``S`` source steps.
+    """What a stage reads, for ``T`` query steps and ``S`` source steps.
+
+    :meth:`HPNet.context` gives stage 1's (and, with ``refine_frame="current"``, stage 2's)
+    context, whose edge sets have no mode axis (``[B, T, N, source]``, shared by the K modes);
+    :meth:`HPNet.refine_context` gives stage 2's in the midpoint frame, whose edge sets
+    ``spatial``, ``temporal``, ``agent``, ``history`` are ``[B, T, N, K, source]``
+    (``per_mode``) and which has ``mode`` edges.
 
     Attributes:
         agent_embedding: ``[B, T, N, D]`` agent embeddings at the query steps.
@@ -70,6 +86,15 @@ class SceneContext:
         valid: ``[B, T, N]`` bool, agent observed at the query step.
         position: ``[B, T, N, 2]`` metres, agent position at the query step.
         heading: ``[B, T, N]`` radians, agent heading at the query step.
+        source_position: ``[B, S, N, 2]`` metres, agent position at the source steps.
+        source_heading: ``[B, S, N]`` radians, agent heading at the source steps.
+        lag: ``[T, S]`` int64, query step minus source step (>= 0 for past sources).
+        lane_position: ``[B, M, 2]`` metres, lane midpoints.
+        lane_heading: ``[B, M]`` radians.
+        lane_mask: ``[B, M]`` bool, real lanes.
+        mode: mode → mode edges ``[B, T, N, K, K]`` (target mode, source mode), or None: the
+            Mode attention has no edges.
+        per_mode: the edge sets have a mode axis (``[B, T, N, K, source]``).
     """
 
     agent_embedding: torch.Tensor
@@ -82,6 +107,19 @@ class SceneContext:
     valid: torch.Tensor
     position: torch.Tensor
     heading: torch.Tensor
+    source_position: torch.Tensor
+    source_heading: torch.Tensor
+    lag: torch.Tensor
+    lane_position: torch.Tensor
+    lane_heading: torch.Tensor
+    lane_mask: torch.Tensor
+    mode: SparseEdges | None = None
+    per_mode: bool = False
+
+    @property
+    def edge_pattern(self) -> str:
+        """Einsum letters of the edge sets (``s`` the source axis): ``"btns"`` or ``"btnks"``."""
+        return "btnks" if self.per_mode else "btns"
 
 
 EdgeTerm = tuple[torch.Tensor, torch.Tensor]
@@ -99,6 +137,10 @@ class StageTerms:
         temporal: own history ``[B, T, N, S, H, d]`` pair.
         agent: per TFA layer, agent → agent ``[B, T, N, N, H, d]`` (None without the block).
         history: per TFA layer, own predictions ``[B, T, N, S, H, d]`` (None without it).
+        mode: per TFA layer, mode → mode ``[B, T, N, K, K, H, d]`` (None: no mode edges).
+
+    In the midpoint frame (:attr:`SceneContext.per_mode`) the spatial, temporal, agent and
+    history terms have a mode axis after ``N``: ``[B, T, N, K, source, H, d]``.
     """
 
     lane: EdgeTerm
@@ -106,16 +148,26 @@ class StageTerms:
     temporal: EdgeTerm
     agent: list[EdgeTerm | None]
     history: list[EdgeTerm | None]
+    mode: list[EdgeTerm | None]
 
 
-_BTNK = {"query_pattern": "btnk", "edge_pattern": "btns", "mask_pattern": "btns"}
+def _layout(context: SceneContext) -> dict[str, str]:
+    """The attention blocks' query / edge / mask letters for a context's edge sets."""
+    pattern = context.edge_pattern
+    return {"query_pattern": "btnk", "edge_pattern": pattern, "mask_pattern": pattern}
 
 
 class TFALayer(nn.Module):
     """One Triple Factorized Attention layer: Agent → Historical Prediction → Mode attention,
-    each present unless switched off."""
+    each present unless switched off.
 
-    def __init__(self, config: HPNetConfig) -> None:
+    Args:
+        config: the model's configuration.
+        mode_edges: the Mode attention takes mode → mode edge embeddings (stage 2 in the
+            midpoint frame).
+    """
+
+    def __init__(self, config: HPNetConfig, mode_edges: bool = False) -> None:
         super().__init__()
         args = (config.hidden_dim, config.num_heads, config.dropout, config.ff_multiplier)
         self.agent = (
@@ -129,7 +181,7 @@ class TFALayer(nn.Module):
             else None
         )
         self.mode = (
-            AttentionBlock(*args, edges=False, self_attention=True)
+            AttentionBlock(*args, edges=mode_edges, self_attention=True)
             if config.use_mode_attention
             else None
         )
@@ -142,13 +194,15 @@ class TFALayer(nn.Module):
         name: str,
         agent_edge: EdgeTerm | None,
         history_edge: EdgeTerm | None,
+        mode_edge: EdgeTerm | None,
     ) -> torch.Tensor:
         """Prediction embeddings ``[B, T, N, K, D]`` -> the same shape (edge terms of the
-        agent and Historical Prediction blocks from :class:`StageTerms`)."""
+        agent, Historical Prediction and Mode blocks from :class:`StageTerms`)."""
+        layout = _layout(context)
         if self.agent is not None:
             q, source = self.agent.query_source(x)
             x = self.agent(
-                x, source, agent_edge, context.agent.mask, source_pattern="btsk", q=q, **_BTNK
+                x, source, agent_edge, context.agent.mask, source_pattern="btsk", q=q, **layout
             )
         if self.history is not None:
             q, source = self.history.query_source(x)
@@ -159,11 +213,22 @@ class TFALayer(nn.Module):
                 context.history.mask,
                 source_pattern="bsnk",
                 q=q,
-                **_BTNK,
+                **layout,
             )
         if self.mode is not None:
             q, source = self.mode.query_source(x)
-            x = self.mode(x, source, None, None, query_pattern="btnk", source_pattern="btns", q=q)
+            edges = context.mode  # None: every mode attends every mode, no edge term
+            x = self.mode(
+                x,
+                source,
+                mode_edge,
+                None if edges is None else edges.mask,
+                query_pattern="btnk",
+                source_pattern="btns",
+                edge_pattern="btnks",
+                mask_pattern="btnks",
+                q=q,
+            )
         return x
 
 
@@ -173,14 +238,17 @@ class Stage(nn.Module):
     Args:
         config: the model's configuration.
         out_dim: decoder output width (``F * 2``).
+        mode_edges: the Mode attention blocks take mode → mode edges.
     """
 
-    def __init__(self, config: HPNetConfig, out_dim: int) -> None:
+    def __init__(self, config: HPNetConfig, out_dim: int, mode_edges: bool = False) -> None:
         super().__init__()
         args = (config.hidden_dim, config.num_heads, config.dropout, config.ff_multiplier)
         self.spatial = AttentionBlock(*args, edges=True, self_attention=False)
         self.temporal = AttentionBlock(*args, edges=True, self_attention=False)
-        self.layers = nn.ModuleList(TFALayer(config) for _ in range(config.num_tfa_layers))
+        self.layers = nn.ModuleList(
+            TFALayer(config, mode_edges) for _ in range(config.num_tfa_layers)
+        )
         self.decoder = MLP(config.hidden_dim, config.hidden_dim, out_dim)
 
     def forward(
@@ -199,26 +267,36 @@ class Stage(nn.Module):
         shape = (batch, steps, agents, modes, heads, self.spatial.head_dim)
         # Every lane / history step these queries read is an edge slot (the masks are the edge
         # masks), so the node keys/values are added into the dense edge terms.
+        layout = _layout(context)
+        pattern = layout["edge_pattern"]
         spatial = self.spatial(
             query,
             None,
-            with_node_terms(edges.lane, edges.spatial, "bs", "btns"),
+            with_node_terms(edges.lane, edges.spatial, "bs", pattern),
             context.spatial.mask,
             q=self.spatial.query(query).expand(shape),
-            **_BTNK,
+            **layout,
         )
         history = memory.extend(f"{name}.temporal", *self.temporal.source(context.agent_embedding))
         temporal = self.temporal(
             query,
             None,
-            with_node_terms(history, edges.temporal, "bsn", "btns"),
+            with_node_terms(history, edges.temporal, "bsn", pattern),
             context.temporal.mask,
             q=self.temporal.query(query).expand(shape),
-            **_BTNK,
+            **layout,
         )
         x = spatial + temporal
         for i, layer in enumerate(self.layers):
-            x = layer(x, context, memory, f"{name}.history{i}", edges.agent[i], edges.history[i])
+            x = layer(
+                x,
+                context,
+                memory,
+                f"{name}.history{i}",
+                edges.agent[i],
+                edges.history[i],
+                edges.mode[i],
+            )
         return x
 
 
@@ -254,8 +332,21 @@ class HPNet(nn.Module):
         self.mode_queries = nn.Parameter(torch.randn(config.num_modes, dim))
         self.proposal_stage = Stage(config, future * 2)
         self.proposal_encoder = MLP(future * 2, dim, dim)
-        self.refine_stage = Stage(config, future * 2)
+        midpoint = config.refine_frame == "midpoint"
+        self.refine_stage = Stage(config, future * 2, mode_edges=midpoint)
         self.score_head = MLP(dim, dim, 1, bias=False)
+        if midpoint:  # stage 2's own edge MLPs: its edges are rebuilt around the midpoints
+            self.refine_spatial_edges = MLP(EDGE_FEATURES, dim, dim)
+            self.refine_temporal_edges = MLP(TEMPORAL_EDGE_FEATURES, dim, dim)
+            self.refine_agent_edges = (
+                MLP(EDGE_FEATURES, dim, dim) if config.use_agent_attention else None
+            )
+            self.refine_history_edges = (
+                MLP(TEMPORAL_EDGE_FEATURES, dim, dim) if config.use_hp_attention else None
+            )
+            self.refine_mode_edges = (
+                MLP(EDGE_FEATURES, dim, dim) if config.use_mode_attention else None
+            )
 
     # ----------------------------------------------------------------------------- context
     def encode_lanes(self, lane: TensorDict | dict[str, torch.Tensor]) -> torch.Tensor:
@@ -365,7 +456,127 @@ class HPNet(nn.Module):
             valid=valid,
             position=pos,
             heading=head,
+            source_position=pos_s,
+            source_heading=head_s,
+            lag=lag,
+            lane_position=lane_pos,
+            lane_heading=lane_head,
+            lane_mask=lane["mask"],
         )
+
+    def refine_context(
+        self, context: SceneContext, proposal: torch.Tensor, memory: SourceMemory
+    ) -> tuple[SceneContext, torch.Tensor, torch.Tensor]:
+        """Stage 2's context in the midpoint frame (``refine_frame="midpoint"``).
+
+        Every mode's proposal is given a pose at its midpoint, point ``F/2 - 1`` (t + 1.5 s for
+        F = 30), heading along the proposal there (:func:`prediction.geometry.path_pose`: the
+        agent's heading where it stands), and every edge of stage 2 is rebuilt in that frame,
+        per mode: lanes within R1 of the midpoint; the agent's own history (time differences
+        measured to the midpoint's time); the same agent and mode's midpoints at
+        ``t - I2 .. t`` (the past ones from ``memory``, name ``"refine.midpoint"``); the other
+        agents' midpoints of the same mode within R2; the agent's K midpoints (Mode attention).
+
+        Args:
+            context: :meth:`context` (stage 1's).
+            proposal: ``[B, T, N, K, F, 2]`` metres, the detached proposal in the agent's frame
+                at ``t``.
+            memory: supplies the past midpoints.
+
+        Returns:
+            The context (``per_mode``), the midpoint ``[B, T, N, K, 2]`` metres and heading
+            ``[B, T, N, K]`` radians in the agent's frame at ``t``.
+        """
+        cfg = self.config
+        index = max(cfg.future_steps // 2 - 1, 0)
+        local_point, local_angle = path_pose(proposal, index)  # agent frame at t
+        angle = context.heading.unsqueeze(-1)  # [B, T, N, 1]
+        mid_pos = rotate(local_point, angle) + context.position.unsqueeze(-2)  # [B, T, N, K, 2]
+        mid_head = local_angle + angle  # [B, T, N, K]
+        valid = context.valid
+        modes = mid_head.shape[-1]
+
+        def per_mode(mask: torch.Tensor) -> torch.Tensor:
+            """A mode-independent ``[B, T, N, S]`` mask repeated over the modes."""
+            return mask.unsqueeze(3).expand(*mask.shape[:3], modes, mask.shape[3])
+
+        # lane -> (agent, mode) within R1 of the midpoint: [B, T, N, K, M]
+        lane_pos, lane_head = context.lane_position, context.lane_heading
+        near = (mid_pos.unsqueeze(-2) - lane_pos[:, None, None, None]).norm(dim=-1)
+        lanes = context.lane_mask[:, None, None, None]
+        mask = (near <= cfg.spatial_radius) & valid[..., None, None] & lanes
+        b, t, n, k, m = mask.nonzero(as_tuple=True)
+        features = edge_features(
+            lane_pos[b, m], lane_head[b, m], mid_pos[b, t, n, k], mid_head[b, t, n, k]
+        )
+        spatial = SparseEdges(mask, self.refine_spatial_edges(features))
+
+        # own history, seen from the midpoint: [B, T, N, K, S]
+        shift = index + 1  # steps from t to the midpoint
+        mask = per_mode(context.temporal.mask)
+        b, t, n, k, s = mask.nonzero(as_tuple=True)
+        features = edge_features(
+            context.source_position[b, s, n],
+            context.source_heading[b, s, n],
+            mid_pos[b, t, n, k],
+            mid_head[b, t, n, k],
+            -(context.lag[t, s] + shift).to(mid_pos.dtype) * DT,
+        )
+        temporal = SparseEdges(mask, self.refine_temporal_edges(features))
+
+        # the same agent and mode's midpoints at t - I2 .. t: [B, T, N, K, S]
+        direction = torch.stack([torch.cos(mid_head), torch.sin(mid_head)], dim=-1)
+        past_pos, past_dir = memory.extend("refine.midpoint", mid_pos, direction)
+        if self.refine_history_edges is None:
+            history = temporal
+        else:
+            past_head = torch.atan2(past_dir[..., 1], past_dir[..., 0])  # [B, S, N, K]
+            mask = per_mode(context.history.mask)
+            b, t, n, k, s = mask.nonzero(as_tuple=True)
+            features = edge_features(
+                past_pos[b, s, n, k],
+                past_head[b, s, n, k],
+                mid_pos[b, t, n, k],
+                mid_head[b, t, n, k],
+                -context.lag[t, s].to(mid_pos.dtype) * DT,
+            )
+            history = SparseEdges(mask, self.refine_history_edges(features))
+
+        # the other agents' midpoints of the same mode within R2: [B, T, N, K, N(source)]
+        if self.refine_agent_edges is None:
+            agent = temporal
+        else:
+            by_mode = mid_pos.transpose(2, 3)  # [B, T, K, N, 2]
+            near = (by_mode.unsqueeze(4) - by_mode.unsqueeze(3)).norm(dim=-1).transpose(2, 3)
+            count = valid.shape[-1]
+            eye = torch.eye(count, dtype=torch.bool, device=valid.device)
+            pair = valid.unsqueeze(-1) & valid.unsqueeze(-2) & ~eye  # [B, T, N, N]
+            mask = (near <= cfg.agent_radius) & pair.unsqueeze(3)
+            b, t, n, k, j = mask.nonzero(as_tuple=True)
+            features = edge_features(
+                mid_pos[b, t, j, k], mid_head[b, t, j, k], mid_pos[b, t, n, k], mid_head[b, t, n, k]
+            )
+            agent = SparseEdges(mask, self.refine_agent_edges(features))
+
+        # the agent's K midpoints (self included): [B, T, N, K, K]
+        mode = None
+        if self.refine_mode_edges is not None:
+            mask = valid[..., None, None].expand(*valid.shape, modes, modes)
+            b, t, n, k, j = mask.nonzero(as_tuple=True)
+            features = edge_features(
+                mid_pos[b, t, n, j], mid_head[b, t, n, j], mid_pos[b, t, n, k], mid_head[b, t, n, k]
+            )
+            mode = SparseEdges(mask, self.refine_mode_edges(features))
+        refined = dataclasses.replace(
+            context,
+            spatial=spatial,
+            temporal=temporal,
+            agent=agent,
+            history=history,
+            mode=mode,
+            per_mode=True,
+        )
+        return refined, local_point, local_angle
 
     # ----------------------------------------------------------------------------- decoding
     def lane_sources(self, lane_embedding: torch.Tensor) -> tuple[EdgeTerm, EdgeTerm]:
@@ -378,31 +589,40 @@ class HPNet(nn.Module):
         )
         return proposal, refine
 
-    def stage_terms(self, context: SceneContext) -> tuple[StageTerms, StageTerms]:
-        """Lane keys/values and edge terms of both stages' blocks, one matmul per edge kind
-        (:func:`prediction.layers.edge_terms`): (proposal stage, refinement stage)."""
-        stages = (self.proposal_stage, self.refine_stage)
+    def stage_terms(self, context: SceneContext, which: Sequence[int] = (0, 1)) -> list[StageTerms]:
+        """Lane keys/values and edge terms of the blocks of the stages ``which`` (0: proposal,
+        1: refinement) that read ``context``'s edges, one matmul per edge kind
+        (:func:`prediction.layers.edge_terms`), in the order of ``which``."""
+        stages = [(self.proposal_stage, self.refine_stage)[i] for i in which]
         spatial = edge_terms([stage.spatial for stage in stages], context.spatial)
         temporal = edge_terms([stage.temporal for stage in stages], context.temporal)
         layers = len(self.proposal_stage.layers)
-        per_layer: dict[str, list[EdgeTerm | None]] = {}
-        for kind, edges in (("agent", context.agent), ("history", context.history)):
+        kinds = [("agent", context.agent), ("history", context.history)]
+        if context.mode is not None:
+            kinds.append(("mode", context.mode))
+        per_layer: dict[str, list[EdgeTerm | None]] = {"mode": [None] * layers * len(stages)}
+        for kind, edges in kinds:
             blocks = [getattr(layer, kind) for stage in stages for layer in stage.layers]
             present = [block for block in blocks if block is not None]
             per_layer[kind] = edge_terms(present, edges) if present else [None] * len(blocks)
-        return tuple(
+        return [
             StageTerms(
-                lane=context.lane_sources[i],
+                lane=context.lane_sources[stage],
                 spatial=spatial[i],
                 temporal=temporal[i],
                 agent=per_layer["agent"][i * layers : (i + 1) * layers],
                 history=per_layer["history"][i * layers : (i + 1) * layers],
+                mode=per_layer["mode"][i * layers : (i + 1) * layers],
             )
-            for i in range(len(stages))
-        )
+            for i, stage in enumerate(which)
+        ]
 
     def decode(self, context: SceneContext, memory: SourceMemory | None = None) -> TensorDict:
         """Both stages on a context; outputs per query step in the scene frame.
+
+        With ``refine_frame="midpoint"`` stage 2 reads :meth:`refine_context` instead of
+        ``context``, its queries encode the proposal in the midpoint frame, and its ``ΔL`` is
+        decoded in that frame and rotated back.
 
         Returns:
             TensorDict (batch ``[B]``): ``proposal`` and ``trajectory`` ``[B, T, K, N, F, 2]``
@@ -413,7 +633,11 @@ class HPNet(nn.Module):
         cfg = self.config
         valid = context.valid
         batch = valid.shape[0]
-        proposal_terms, refine_terms = self.stage_terms(context)
+        midpoint = cfg.refine_frame == "midpoint"
+        if midpoint:
+            (proposal_terms,) = self.stage_terms(context, (0,))
+        else:
+            proposal_terms, refine_terms = self.stage_terms(context)
         modes = self.mode_queries  # [K, D]
         # The mode query is added again before each decoder and to the refinement queries: the
         # attention blocks' shared context grows over training and would otherwise wash out the
@@ -423,9 +647,17 @@ class HPNet(nn.Module):
             -1, (cfg.future_steps, 2)
         )
         fixed = proposal.detach()  # the refinement stage learns a correction of it
-        query = self.proposal_encoder(fixed.flatten(-2)) + modes
-        embedding = self.refine_stage(query, context, memory, "refine", refine_terms)
+        if midpoint:
+            refine_context, point, angle = self.refine_context(context, fixed, memory)
+            (refine_terms,) = self.stage_terms(refine_context, (1,))
+            seen = rotate(fixed - point.unsqueeze(-2), -angle.unsqueeze(-1))  # midpoint frame
+        else:
+            refine_context, seen = context, fixed
+        query = self.proposal_encoder(seen.flatten(-2)) + modes
+        embedding = self.refine_stage(query, refine_context, memory, "refine", refine_terms)
         delta = self.refine_stage.decoder(embedding + modes).unflatten(-1, (cfg.future_steps, 2))
+        if midpoint:  # midpoint frame -> the agent's frame at t
+            delta = rotate(delta, angle.unsqueeze(-1))
         if cfg.output_mode == "joint":
             weight = valid.to(embedding.dtype)[..., None, None]  # [B, T, N, 1, 1]
             pooled = (embedding * weight).sum(2) / weight.sum(2).clamp_min(1.0)

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
-from prediction.geometry import edge_features
+from prediction.geometry import edge_features, path_pose, rotate
 
 
 def test_edge_features_hand_computed() -> None:
@@ -47,3 +48,27 @@ def test_broadcast_inputs_equal_expanded_ones() -> None:
     )
     assert broadcast.shape == (3, 4, 6)
     assert torch.equal(broadcast, expanded)
+
+
+def test_path_pose_direction_of_travel_and_standing_fallback() -> None:
+    # a path along +y after a left turn: the central difference around point 2 points along +y
+    path = torch.tensor([[1.0, 0.0], [2.0, 0.0], [2.0, 1.0], [2.0, 2.0]])
+    point, angle = path_pose(path, 2)
+    torch.testing.assert_close(point, torch.tensor([2.0, 1.0]))
+    torch.testing.assert_close(angle, torch.tensor(math.pi / 2))
+    # the first point's predecessor is the path frame's origin; the last point's difference
+    # is one-sided
+    assert torch.isclose(path_pose(path, 0)[1], torch.tensor(0.0))
+    assert torch.isclose(path_pose(path[1:], 0)[1], torch.tensor(math.atan2(1.0, 2.0)))
+    assert torch.isclose(path_pose(path, 3)[1], torch.tensor(math.pi / 2))
+    # a standing path (jitter below the threshold) keeps the frame's orientation, 0
+    jitter = torch.tensor([[0.0, 0.0], [0.01, 0.0], [0.02, 0.01], [0.0, 0.02]])
+    assert path_pose(torch.full((4, 2), 3.0) + jitter, 1)[1] == 0.0
+    assert torch.isclose(path_pose(10 * jitter, 1)[1], torch.tensor(math.atan2(0.1, 0.2)))
+    assert path_pose(torch.zeros(5, 2), 2)[1] == 0.0
+    # batched, and rotating the path rotates its direction of travel
+    paths = torch.stack([path, rotate(path, torch.tensor(0.4))])
+    angles = path_pose(paths, 2)[1]
+    torch.testing.assert_close(angles, torch.tensor([math.pi / 2, math.pi / 2 + 0.4]))
+    with pytest.raises(ValueError, match="index"):
+        path_pose(path, 4)

@@ -113,17 +113,37 @@ def _param_names(config: HPNetConfig) -> set[str]:
         ("use_mode_attention", "mode."),
     ],
 )
+@pytest.mark.parametrize("refine_frame", ["current", "midpoint"])
 def test_ablation_switch_removes_exactly_its_blocks(
-    tiny_config: HPNetConfig, switch: str, fragment: str
+    tiny_config: HPNetConfig, switch: str, fragment: str, refine_frame: str
 ) -> None:
-    full = _param_names(tiny_config)
-    ablated = _param_names(dataclasses.replace(tiny_config, **{switch: False}))
+    config = dataclasses.replace(tiny_config, refine_frame=refine_frame)
+    full = _param_names(config)
+    ablated = _param_names(dataclasses.replace(config, **{switch: False}))
     removed = full - ablated
     assert ablated < full  # nothing new appears
     layer_blocks = {n for n in full if f".{fragment}" in n and ".layers." in n}
     assert layer_blocks and layer_blocks <= removed
-    extra = removed - layer_blocks  # the edge MLP of that attention, if it has edges
-    assert all(n.startswith(("agent_edges.", "history_edges.")) for n in extra)
+    extra = removed - layer_blocks  # the edge MLPs of that attention, if it has edges
+    kind = fragment.rstrip(".")
+    allowed = (f"{kind}_edges.", f"refine_{kind}_edges.")
+    assert all(n.startswith(allowed) for n in extra), extra
+
+
+def test_midpoint_frame_adds_only_new_modules(tiny_config: HPNetConfig) -> None:
+    """The midpoint frame adds stage-2 edge MLPs and the Mode blocks' edge projections of
+    stage 2; every parameter of the current-frame model keeps its name and shape."""
+    current = dict(HPNet(tiny_config).named_parameters())
+    config = dataclasses.replace(tiny_config, refine_frame="midpoint")
+    midpoint = dict(HPNet(config).named_parameters())
+    assert {n: p.shape for n, p in current.items()} == {n: midpoint[n].shape for n in current}
+    new = set(midpoint) - set(current)
+    prefixes = ("refine_spatial_edges.", "refine_temporal_edges.", "refine_agent_edges.")
+    prefixes += ("refine_history_edges.", "refine_mode_edges.")
+    mode_edges = {n for n in new if n.startswith("refine_stage.layers.") and ".mode." in n}
+    parts = {n.split(".mode.")[1].split(".")[0] for n in mode_edges}
+    assert parts == {"norm_edge", "to_kv_edge"}
+    assert all(n.startswith(prefixes) for n in new - mode_edges)
 
 
 def test_interaction_config_parameter_count(model_config_dir: Path) -> None:
@@ -135,10 +155,16 @@ def test_interaction_config_parameter_count(model_config_dir: Path) -> None:
     assert 0.85 * 5.3e6 <= count <= 1.15 * 5.3e6, count
 
 
-@pytest.mark.parametrize("mode", ["joint", "marginal"])
-def test_every_parameter_gets_a_gradient(tiny_config: HPNetConfig, mode: str) -> None:
+@pytest.mark.parametrize(
+    ("mode", "refine_frame"), [("joint", "current"), ("marginal", "current"), ("joint", "midpoint")]
+)
+def test_every_parameter_gets_a_gradient(
+    tiny_config: HPNetConfig, mode: str, refine_frame: str
+) -> None:
     torch.manual_seed(0)
-    config = dataclasses.replace(tiny_config, output_mode=mode, dropout=0.1)
+    config = dataclasses.replace(
+        tiny_config, output_mode=mode, dropout=0.1, refine_frame=refine_frame
+    )
     model = HPNet(config).train()
     batch = random_batch(
         np.random.default_rng(5), batch_size=2, num_agents=(3, 5), pedestrian_fraction=0.5
@@ -255,3 +281,68 @@ def test_modes_are_distinct_at_initialisation(
     spread = endpoint.std(dim=2).norm(dim=-1)[out["valid"]].mean()
     assert spread >= 0.2
     assert out["logits"].std(dim=-1).mean() >= 0.1
+
+
+def _shifted_proposal(model: HPNet, agent: int, mode: int, shift: tuple[float, float]):
+    """A forward hook that moves one agent's stage-1 proposal of one mode by ``shift`` metres
+    (every point, in the agent's frame) before stage 2 reads it."""
+
+    def hook(module: torch.nn.Module, args: tuple, output: torch.Tensor) -> torch.Tensor:
+        output = output.clone()
+        moved = output[..., agent, mode, :].unflatten(-1, (-1, 2)) + torch.tensor(shift)
+        output[..., agent, mode, :] = moved.flatten(-2)
+        return output
+
+    return model.proposal_stage.decoder.register_forward_hook(hook)
+
+
+@pytest.mark.parametrize("refine_frame", ["current", "midpoint"])
+def test_agents_see_each_others_proposals_in_the_midpoint_frame(
+    tiny_config: HPNetConfig, refine_frame: str
+) -> None:
+    """Moving agent 0's proposal of mode 2 changes the other agents' refinement of mode 2 (and
+    of no other mode) in the midpoint frame, where agent edges join the modes' midpoints; in
+    the current frame stage 2's edges do not depend on the proposals. Mode attention is off (it
+    would pass the change to the other modes) and the proposal encoder's output layer is
+    zeroed, so agent 0's proposal reaches the others through the edges only."""
+    config = dataclasses.replace(tiny_config, refine_frame=refine_frame, use_mode_attention=False)
+    torch.manual_seed(0)
+    model = HPNet(config).eval()
+    with torch.no_grad():
+        last = model.proposal_encoder.net[-1]
+        last.weight.zero_()
+        last.bias.zero_()
+    batch = random_batch(np.random.default_rng(3), batch_size=1, num_agents=3, num_frames=4)
+    with torch.no_grad():
+        before = model(batch)
+        handle = _shifted_proposal(model, agent=0, mode=2, shift=(4.0, -3.0))
+        after = model(batch)
+        handle.remove()
+    refinement = [out["trajectory"] - out["proposal"] for out in (before, after)]
+    change = (refinement[1] - refinement[0]).abs().amax(dim=(0, 1, 4, 5))  # [K, N]
+    others = [k for k in range(config.num_modes) if k != 2]
+    if refine_frame == "midpoint":
+        assert change[2, 1:].max() > 1e-3, change
+        assert change[others, 1:].max() < 1e-6, change
+    else:
+        assert change[:, 1:].max() < 1e-6, change
+
+
+def test_checkpoint_without_refine_frame_loads_in_the_old_mode(tiny_config: HPNetConfig) -> None:
+    """A config saved before ``refine_frame`` existed gives the current-frame model, which takes
+    that model's state dict strictly and computes the same outputs."""
+    torch.manual_seed(0)
+    old = HPNet(tiny_config).eval()
+    saved = tiny_config.to_dict()
+    del saved["refine_frame"]
+    config = HPNetConfig.from_dict(saved)
+    assert config.refine_frame == "current"
+    loaded = HPNet(config).eval()
+    loaded.load_state_dict(old.state_dict(), strict=True)
+    batch = random_batch(np.random.default_rng(1), batch_size=1, num_agents=3, num_frames=4)
+    with torch.no_grad():
+        a, b = old(batch), loaded(batch)
+    assert torch.equal(a["trajectory"], b["trajectory"])
+    assert torch.equal(a["logits"], b["logits"])
+    with pytest.raises(ValueError, match="refine_frame"):
+        HPNetConfig(refine_frame="proposal")  # type: ignore[arg-type]

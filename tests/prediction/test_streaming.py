@@ -68,6 +68,11 @@ def _stream_for(model: HPNet, sample: TensorDict) -> StreamingHPNet:
         {"temporal_span": 3, "hp_span": 6},
         {"temporal_span": 7, "hp_span": 2, "use_mode_attention": False},
         {"use_hp_attention": False, "output_mode": "marginal"},
+        {"refine_frame": "midpoint"},
+        {"refine_frame": "midpoint", "temporal_span": 3, "hp_span": 6},
+        {"refine_frame": "midpoint", "temporal_span": 7, "hp_span": 2, "use_mode_attention": False},
+        {"refine_frame": "midpoint", "use_hp_attention": False, "output_mode": "marginal"},
+        {"refine_frame": "midpoint", "use_agent_attention": False, "temporal_span": 0},
     ],
 )
 def test_stream_equals_batched_forward_every_frame(
@@ -97,9 +102,10 @@ def test_stream_equals_batched_forward_every_frame(
     assert worst <= 1e-4
 
 
-def test_small_config_stream_equals_batched(small_config: HPNetConfig) -> None:
+@pytest.mark.parametrize("refine_frame", ["current", "midpoint"])
+def test_small_config_stream_equals_batched(small_config: HPNetConfig, refine_frame: str) -> None:
     torch.manual_seed(2)
-    model = HPNet(small_config).eval()
+    model = HPNet(dataclasses.replace(small_config, refine_frame=refine_frame)).eval()
     scene = _churning_scene(seed=5)
     sample = scene_to_sample(scene, with_future=False)
     with torch.no_grad():
