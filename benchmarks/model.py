@@ -15,11 +15,15 @@ time (with one thread) is the closer figure for an idle machine. Scenes are real
 cases when ``$HPNET_INTERACTION_ROOT`` (or ``--data-root``) is set, synthetic otherwise. Run::
 
     OMP_NUM_THREADS=2 python benchmarks/model.py [--config PATH ...] [--data-root PATH]
+
+``--refine-frame current midpoint`` measures every configuration in both refinement frames
+(:attr:`prediction.HPNetConfig.refine_frame`), one after the other in the same invocation.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import multiprocessing
 import os
 import resource
@@ -215,6 +219,12 @@ def main() -> None:
     parser.add_argument("--stream-agents", type=int, default=30)
     parser.add_argument("--stream-frames", type=int, default=40)
     parser.add_argument("--skip-training", action="store_true")
+    parser.add_argument(
+        "--refine-frame",
+        nargs="+",
+        choices=["current", "midpoint"],
+        help="measure each configuration with these refine_frame values (default: its own)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(
@@ -223,19 +233,27 @@ def main() -> None:
     )
     scenes = _stream_scenes(args.data_root, args.stream_agents, args.stream_frames)
     for path in args.config:
-        config = HPNetConfig.from_yaml(path)
-        count = sum(p.numel() for p in HPNet(config).parameters())
-        print(f"{Path(path).name}: {count / 1e6:.3f} M parameters")
-        if not args.skip_training:
-            training(config, args)
-        rows = args.stream_agents * config.num_modes
-        print(
-            f"  matmul ceiling: [{rows}, {config.hidden_dim}] x [{config.hidden_dim}, "
-            f"{4 * config.hidden_dim}] linear at "
-            f"{matmul_rate(rows, config.hidden_dim, args.threads):.1f} GFLOP per CPU-second"
-        )
-        for label, scene in scenes.items():
-            streaming(config, scene, label, args.threads)
+        loaded = HPNetConfig.from_yaml(path)
+        for frame in args.refine_frame or [loaded.refine_frame]:
+            measure(dataclasses.replace(loaded, refine_frame=frame), Path(path).name, scenes, args)
+
+
+def measure(
+    config: HPNetConfig, name: str, scenes: dict[str, Scene], args: argparse.Namespace
+) -> None:
+    """Print every figure of one configuration."""
+    count = sum(p.numel() for p in HPNet(config).parameters())
+    print(f"{name} (refine_frame {config.refine_frame}): {count / 1e6:.3f} M parameters")
+    if not args.skip_training:
+        training(config, args)
+    rows = args.stream_agents * config.num_modes
+    print(
+        f"  matmul ceiling: [{rows}, {config.hidden_dim}] x [{config.hidden_dim}, "
+        f"{4 * config.hidden_dim}] linear at "
+        f"{matmul_rate(rows, config.hidden_dim, args.threads):.1f} GFLOP per CPU-second"
+    )
+    for label, scene in scenes.items():
+        streaming(config, scene, label, args.threads)
 
 
 if __name__ == "__main__":
