@@ -266,26 +266,32 @@ class Stage(nn.Module):
         modes, heads = query.shape[-2], self.spatial.num_heads
         shape = (batch, steps, agents, modes, heads, self.spatial.head_dim)
         # Every lane / history step these queries read is an edge slot (the masks are the edge
-        # masks), so the node keys/values are added into the dense edge terms.
+        # masks), so the node keys/values can be added into the dense edge terms; not where the
+        # edge sets have a mode axis: the node terms would be copied K times (and their gradient
+        # summed back), two contractions are cheaper there.
         layout = _layout(context)
-        pattern = layout["edge_pattern"]
-        spatial = self.spatial(
-            query,
-            None,
-            with_node_terms(edges.lane, edges.spatial, "bs", pattern),
-            context.spatial.mask,
-            q=self.spatial.query(query).expand(shape),
-            **layout,
-        )
         history = memory.extend(f"{name}.temporal", *self.temporal.source(context.agent_embedding))
-        temporal = self.temporal(
-            query,
-            None,
-            with_node_terms(history, edges.temporal, "bsn", pattern),
-            context.temporal.mask,
-            q=self.temporal.query(query).expand(shape),
-            **layout,
-        )
+        nodes = ((edges.lane, "bs", edges.spatial), (history, "bsn", edges.temporal))
+        out = []
+        for block, mask, (node, node_pattern, edge) in zip(
+            (self.spatial, self.temporal), (context.spatial, context.temporal), nodes, strict=True
+        ):
+            source, terms = node, edge
+            if not context.per_mode:
+                source = None
+                terms = with_node_terms(node, edge, node_pattern, layout["edge_pattern"])
+            out.append(
+                block(
+                    query,
+                    source,
+                    terms,
+                    mask.mask,
+                    q=block.query(query).expand(shape),
+                    source_pattern=node_pattern,
+                    **layout,
+                )
+            )
+        spatial, temporal = out
         x = spatial + temporal
         for i, layer in enumerate(self.layers):
             x = layer(

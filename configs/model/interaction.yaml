@@ -18,3 +18,7 @@ output_mode: joint
 use_agent_attention: true
 use_hp_attention: true
 use_mode_attention: true
+# Stage 2 (refinement) frame: "current" reads stage 1's edges at the agents' poses (the model
+# before issue 11; absent from older checkpoints), "midpoint" rebuilds them per mode around each
+# proposal's midpoint pose (docs/model.md, "Architecture").
+refine_frame: current
