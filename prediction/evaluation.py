@@ -11,6 +11,7 @@ definition: ``track_to_predict``, fully observed, the ``interesting_agent`` excl
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping
 
 import torch
@@ -32,6 +33,19 @@ JOINT_METRICS: tuple[str, ...] = (
     "brier_min_fde",
 )
 """The keys of :func:`joint_metrics`, in order; :func:`evaluate` adds ``"stability"``."""
+
+QUALITY_METRICS: tuple[str, ...] = (
+    "mode_spread",
+    "top_probability",
+    "top_accuracy",
+    "calibration_error",
+)
+"""The keys :func:`summarize` gives for :func:`forecast_quality`: mode spread (metres), mean
+top-mode probability, top-mode accuracy and expected calibration error (joint logits only; NaN
+for marginal ones)."""
+
+_GAP_PREFIX = "_calibration_gap_"
+"""Per-scene entries from which :func:`summarize` sums the expected calibration error."""
 
 
 def _check_output(trajectory: Tensor, logits: Tensor, batch: TensorDict) -> tuple[int, int]:
@@ -131,6 +145,69 @@ def joint_metrics(
         "miss_rate": metrics.miss_rate(pred, gt, mask),
         "brier_min_fde": metrics.brier_min_fde(pred, gt, probs, mask),
     }
+
+
+def forecast_quality(
+    trajectory: Tensor, logits: Tensor, batch: TensorDict, step: int = -1
+) -> dict[str, Tensor]:
+    """Per-scene mode spread and score calibration of the forecast made at one history step.
+
+    ``mode_spread`` is :func:`prediction.metrics.mode_spread` over the scored agents;
+    ``top_probability`` and ``top_accuracy`` are the columns of
+    :func:`prediction.metrics.top_mode_calibration` (joint logits; NaN with marginal ones). The
+    entries ``_calibration_gap_<b>`` hold ``correct - confidence`` for a scene whose top
+    probability falls in bin ``b`` of :data:`prediction.metrics.CALIBRATION_BINS` and 0 for the
+    others: the mean of one over all scenes is that bin's share of the expected calibration
+    error, so the error survives averaging (and summing over processes); :func:`summarize`
+    turns them into ``calibration_error``.
+
+    Args:
+        trajectory, logits, batch, step: as :func:`joint_metrics`.
+
+    Returns:
+        name -> ``[B]``; NaN for a scene without scored agents.
+    """
+    steps, _ = _check_output(trajectory, logits, batch)
+    t = _history_step(step, steps)
+    mask = scored_agents(batch, t)
+    pred = trajectory[:, t]
+    values = {"mode_spread": metrics.mode_spread(pred, mask)}
+    nan = torch.full_like(values["mode_spread"], math.nan)
+    if logits.ndim != 3:  # marginal scores: no scene-level mode to calibrate
+        values.update(top_probability=nan, top_accuracy=nan)
+        return values
+    probs = torch.softmax(logits[:, t].to(pred.dtype), dim=-1)
+    gt = batch["agent", "target"][:, :, t]
+    calibration = metrics.top_mode_calibration(pred, gt, probs, mask)
+    confidence, correct = calibration.unbind(-1)
+    values.update(top_probability=confidence, top_accuracy=correct)
+    scored = ~confidence.isnan()
+    bins = metrics.calibration_bins(confidence.nan_to_num(0.0))
+    for b in range(metrics.CALIBRATION_BINS):
+        gap = torch.where(bins == b, correct - confidence, torch.zeros_like(confidence))
+        values[f"{_GAP_PREFIX}{b}"] = torch.where(scored, gap, nan)
+    return values
+
+
+def scene_metrics(
+    trajectory: Tensor, logits: Tensor, batch: TensorDict, step: int = -1
+) -> dict[str, Tensor]:
+    """:func:`joint_metrics`, ``stability`` (:func:`stability`) and :func:`forecast_quality`
+    per scene: what :class:`MetricAccumulator` sums and :func:`summarize` finishes."""
+    values = joint_metrics(trajectory, logits, batch, step)
+    values["stability"] = stability(trajectory, batch)
+    values.update(forecast_quality(trajectory, logits, batch, step))
+    return values
+
+
+def summarize(means: Mapping[str, float]) -> dict[str, float]:
+    """Mean values of :func:`scene_metrics` -> the reported figures: the calibration-gap
+    entries summed into ``calibration_error`` (NaN when there were none)."""
+    out = {name: value for name, value in means.items() if not name.startswith(_GAP_PREFIX)}
+    gaps = [value for name, value in means.items() if name.startswith(_GAP_PREFIX)]
+    finite = [value for value in gaps if not math.isnan(value)]
+    out["calibration_error"] = sum(abs(v) for v in finite) if finite else math.nan
+    return out
 
 
 def stability(trajectory: Tensor, batch: TensorDict) -> Tensor:
@@ -239,14 +316,13 @@ def evaluate(
         progress: show a tqdm progress bar.
 
     Returns:
-        :data:`JOINT_METRICS` and ``"stability"`` (:func:`stability`) -> mean over the scenes
-        that have scored agents.
+        :data:`JOINT_METRICS`, ``"stability"`` (:func:`stability`) and
+        :data:`QUALITY_METRICS` -> mean over the scenes that have scored agents (see
+        :func:`summarize`).
     """
     accumulator = MetricAccumulator(reduce, device)
     with torch.no_grad():
         for batch in tqdm(batches, desc="evaluate", unit="batch", disable=not progress):
             out = forecast(batch)
-            values = joint_metrics(out["trajectory"], out["logits"], batch, step)
-            values["stability"] = stability(out["trajectory"], batch)
-            accumulator.update(values)
-    return accumulator.compute()
+            accumulator.update(scene_metrics(out["trajectory"], out["logits"], batch, step))
+    return summarize(accumulator.compute())

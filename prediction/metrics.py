@@ -26,6 +26,10 @@ Marginal metrics (each agent picks its own best mode): :func:`min_ade`, :func:`m
 :func:`miss_rate`, :func:`brier_min_fde`.
 
 Stability (the HPNet paper's ablation): :func:`prediction_stability`.
+
+Mode diversity and score calibration: :func:`mode_spread` (mean pairwise endpoint distance of the
+modes), :func:`top_mode_calibration` (top-mode probability and whether that mode is the one
+minJointFDE picks) and :func:`expected_calibration_error` over many scenes.
 """
 
 from __future__ import annotations
@@ -58,6 +62,9 @@ MAX_CIRCLES = 5
 STATIONARY_STEP = 0.05
 """Metres: a predicted step shorter than this keeps the previous heading (0.5 m/s at 10 Hz)."""
 
+
+CALIBRATION_BINS = 10
+"""Equal-width confidence bins of :func:`expected_calibration_error`."""
 
 def _check_pred_mask(pred: Tensor, mask: Tensor) -> tuple[int, int, int, int]:
     """Validate ``pred [B, K, N, F, 2]`` and ``mask [B, N]``; return ``(B, K, N, F)``."""
@@ -464,3 +471,78 @@ def prediction_stability(prev: Tensor, cur: Tensor, mask: Tensor) -> Tensor:
         rows, cols = linear_sum_assignment(matrices[scene])
         out[scene] = matrices[scene][rows, cols].sum()
     return torch.as_tensor(out, dtype=prev.dtype, device=prev.device)
+
+
+def mode_spread(pred: Tensor, mask: Tensor) -> Tensor:
+    """How far apart the ``K`` modes end: per scored agent the mean distance between the
+    endpoints of every pair of distinct modes, averaged over the scene's scored agents.
+
+    A set of identical modes scores 0; a forecaster whose modes cover different futures scores
+    metres. ``K = 1`` gives 0.
+
+    Args:
+        pred: ``[B, K, N, F, 2]`` metres.
+        mask: ``[B, N]`` bool, the scored agents.
+
+    Returns:
+        ``[B]`` metres; NaN for a scene with no scored agent.
+    """
+    _, k, _, _ = _check_pred_mask(pred, mask)
+    end = pred[..., -1, :].transpose(1, 2)  # [B, N, K, 2]
+    distance = torch.linalg.vector_norm(end.unsqueeze(2) - end.unsqueeze(3), dim=-1)  # [B,N,K,K]
+    pairs = max(k * (k - 1), 1)
+    per_agent = distance.sum((-1, -2)) / pairs  # [B, N]
+    return _masked_agent_mean(per_agent, mask)
+
+
+def top_mode_calibration(pred: Tensor, gt: Tensor, probs: Tensor, mask: Tensor) -> Tensor:
+    """The top-scored joint mode's probability and whether it is the mode minJointFDE picks.
+
+    Args:
+        pred, gt, mask: as :func:`min_joint_ade`.
+        probs: ``[B, K]`` scene-level mode probabilities (each row sums to 1).
+
+    Returns:
+        ``[B, 2]``: column 0 the top probability ``max_k p_k``, column 1 is 1.0 when
+        ``argmax_k p_k`` is the mode of least mean endpoint error over the scored agents (the
+        mode minJointFDE scores), else 0.0; NaN rows for scenes with no scored agent.
+    """
+    _check_gt(pred, gt, mask)
+    b, k = pred.shape[:2]
+    if probs.shape != (b, k):
+        raise ValueError(f"probs: expected shape [B, K] = {[b, k]}, got {list(probs.shape)}")
+    joint_fde = _masked_agent_mean(_final_errors(pred, gt), mask)  # [B, K]
+    top = probs.to(pred.dtype).max(-1)
+    hit = (top.indices == joint_fde.argmin(-1)).to(pred.dtype)
+    out = torch.stack([top.values, hit], dim=-1)
+    return torch.where(joint_fde[:, :1].isnan(), torch.full_like(out, math.nan), out)
+
+
+def expected_calibration_error(
+    confidence: Tensor, correct: Tensor, num_bins: int = CALIBRATION_BINS
+) -> Tensor:
+    """Expected calibration error: ``sum_b (n_b / n) |acc_b - conf_b|`` over ``num_bins`` equal
+    confidence bins of ``[0, 1]`` (a confidence of exactly 1 falls in the last bin).
+
+    Args:
+        confidence: ``[S]`` top-mode probabilities in ``[0, 1]``.
+        correct: ``[S]`` 1.0 where the top mode was right, else 0.0.
+        num_bins: number of bins.
+
+    Returns:
+        scalar, dimensionless in ``[0, 1]``; NaN for ``S = 0``.
+    """
+    if confidence.shape != correct.shape or confidence.ndim != 1:
+        raise ValueError(f"confidence, correct: expected two [S] tensors, got "
+                         f"{list(confidence.shape)} and {list(correct.shape)}")
+    if confidence.numel() == 0:
+        return torch.tensor(math.nan, dtype=torch.float64)
+    bins = calibration_bins(confidence, num_bins)
+    gap = torch.zeros(num_bins, dtype=torch.float64)
+    gap.index_add_(0, bins, correct.double() - confidence.double())  # [bins] sum of acc - conf
+    return gap.abs().sum() / confidence.numel()
+
+
+def calibration_bins(confidence: Tensor, num_bins: int = CALIBRATION_BINS) -> Tensor:
+    """The confidence bin ``0 .. num_bins - 1`` of each value in ``[0, 1]`` (int64, same shape)."""
+    return (confidence * num_bins).long().clamp(0, num_bins - 1)

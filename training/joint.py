@@ -56,7 +56,7 @@ from prediction.augment import horizontal_flip, lane_occlusion
 from prediction.baselines import constant_velocity
 from prediction.data import collate_scenes
 from prediction.dataset import SceneDataset
-from prediction.evaluation import MetricAccumulator, joint_metrics, stability
+from prediction.evaluation import MetricAccumulator, scene_metrics, summarize
 from prediction.losses import joint_loss
 from training import checkpoint as ckpt
 from training.config import TrainConfig
@@ -80,8 +80,13 @@ METRIC_NAMES: dict[str, str] = {
     "miss_rate": "MR",
     "brier_min_fde": "brier-minFDE",
     "stability": "stability",
+    "mode_spread": "modeSpread",
+    "top_probability": "topModeProb",
+    "top_accuracy": "topModeAccuracy",
+    "calibration_error": "ECE",
 }
-"""Keys of :func:`prediction.evaluation.joint_metrics` (+ stability) -> the table's names."""
+"""Keys of :func:`prediction.evaluation.scene_metrics` (after
+:func:`prediction.evaluation.summarize`) -> the table's names."""
 
 RESUME_MAY_CHANGE = frozenset(
     {"output", "data_root", "cache_dir", "num_workers", "device", "time_budget_min",
@@ -278,17 +283,13 @@ def evaluate(
         batch = batch.to(dist.device)
         trajectory, logits = forward_all(model, batch, config, dist.device)
         num_modes = trajectory.shape[2]
-        values = joint_metrics(trajectory, logits, batch)
-        values["stability"] = stability(trajectory, batch)
-        results["HPNet"].update(values)
+        results["HPNet"].update(scene_metrics(trajectory, logits, batch))
         if with_baseline:
             cv = constant_velocity(batch, num_modes=num_modes)
-            cv_values = joint_metrics(cv["trajectory"], cv["logits"], batch)
-            cv_values["stability"] = stability(cv["trajectory"], batch)
-            results[BASELINE].update(cv_values)
+            results[BASELINE].update(scene_metrics(cv["trajectory"], cv["logits"], batch))
     out = {}
     for name, accumulator in results.items():
-        values = accumulator.compute()
+        values = summarize(accumulator.compute())
         ordered = [k for k in METRIC_NAMES if k in values] + sorted(set(values) - set(METRIC_NAMES))
         out[name] = {METRIC_NAMES.get(k, k): values[k] for k in ordered}
     return out

@@ -9,11 +9,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from prediction import metrics as M
 from prediction.baselines import constant_velocity
 from prediction.evaluation import (
     JOINT_METRICS,
+    QUALITY_METRICS,
     MetricAccumulator,
     evaluate,
+    forecast_quality,
     joint_metrics,
     scored_agents,
     stability,
@@ -184,7 +187,7 @@ def test_constant_velocity_on_synthetic_scenes_matches_a_direct_computation() ->
 def test_evaluate_averages_over_scored_scenes() -> None:
     batch = _batch()
     means = evaluate(constant_velocity, [batch, batch[:1]], step=0, progress=False)
-    assert set(means) == {*JOINT_METRICS, "stability"}
+    assert set(means) == {*JOINT_METRICS, "stability", *QUALITY_METRICS}
     # scenes 0 and 1 of the first batch, scene 0 again; scene 2 has no scored agent
     assert math.isclose(means["min_joint_ade"], (0.0 + 55 / 60 + 0.0) / 3, rel_tol=1e-5)
     # scene 1: agent 0's best endpoint is mode 1's (1 m, prior 0.15): (1 + 0.85² + 0.36) / 2
@@ -219,3 +222,48 @@ def test_accumulator_skips_nan_and_reduces() -> None:
     assert seen[0].dtype == torch.float64 and seen[0].device == torch.device("cpu")
     acc.reset()
     assert acc.compute() == {}
+
+
+def test_quality_of_the_speed_factor_modes() -> None:
+    # Three modes of a 10 m/s car over 3 s: endpoints 30 m, 21 m and 39 m ahead, pairwise
+    # 9, 9 and 18 m apart: mean spread 12 m. The priors (0.40, 0.15, 0.15) renormalised give
+    # the top mode 0.4 / 0.7; it is the factor-1 mode, the best one: accuracy 1.
+    means = evaluate(lambda b: constant_velocity(b, num_modes=3), [_batch()], progress=False)
+    assert math.isclose(means["mode_spread"], 12.0, rel_tol=1e-4)
+    assert math.isclose(means["top_probability"], 0.4 / 0.7, rel_tol=1e-5)
+    assert means["top_accuracy"] == 1.0
+    assert math.isclose(means["calibration_error"], 1.0 - 0.4 / 0.7, rel_tol=1e-5)
+
+
+def test_calibration_error_of_the_evaluation_equals_the_direct_one() -> None:
+    """The per-bin entries summed by summarize give expected_calibration_error over the scenes,
+    for batches split anyhow."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    batches = [random_batch(rng, batch_size=4) for _ in range(3)]
+    outputs = []
+    for batch in batches:
+        cv = constant_velocity(batch)
+        logits = torch.randn(cv["logits"].shape) * 2.0
+        outputs.append({"trajectory": cv["trajectory"], "logits": logits})
+    forecasts = iter(outputs)
+    means = evaluate(lambda _: next(forecasts), batches, progress=False)
+    confidence, correct = [], []
+    for batch, out in zip(batches, outputs, strict=True):
+        quality = forecast_quality(out["trajectory"], out["logits"], batch)
+        keep = ~quality["top_probability"].isnan()
+        confidence.append(quality["top_probability"][keep])
+        correct.append(quality["top_accuracy"][keep])
+    direct = M.expected_calibration_error(torch.cat(confidence), torch.cat(correct))
+    assert torch.cat(confidence).numel() >= 6
+    assert math.isclose(means["calibration_error"], float(direct), rel_tol=1e-6)
+
+
+def test_quality_is_nan_for_marginal_scores() -> None:
+    batch = _batch()
+    cv = constant_velocity(batch, num_modes=2)
+    n = batch["agent", "mask"].shape[1]
+    logits = cv["logits"].unsqueeze(2).expand(-1, -1, n, -1)
+    quality = forecast_quality(cv["trajectory"], logits, batch)
+    assert quality["top_probability"].isnan().all()
+    assert not quality["mode_spread"][:2].isnan().any()

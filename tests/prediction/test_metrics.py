@@ -349,3 +349,42 @@ def test_metrics_are_invariant_to_rotating_and_translating_the_scene(angle: floa
     for x, y in zip(before, after, strict=True):
         torch.testing.assert_close(x, y, atol=1e-9, rtol=0)
     assert before[2].any() and not before[2].all()
+
+
+def test_mode_spread() -> None:
+    # Agent 0: endpoints (0, 0), (3, 4), (6, 8): pairs 5, 10, 5 -> mean 20 / 3.
+    # Agent 1: all three equal -> 0. Agent 2: padding (NaN, not read). Scene 1: nobody scored.
+    pred = torch.zeros(2, 3, 3, 2, 2)
+    pred[0, 1, 0, -1] = torch.tensor([3.0, 4.0])
+    pred[0, 2, 0, -1] = torch.tensor([6.0, 8.0])
+    pred[0, 1, 0, 0] = 100.0  # not the endpoint: not read
+    pred[:, :, 2] = NAN
+    mask = torch.tensor([[True, True, False], [False, False, False]])
+    _close(M.mode_spread(pred, mask), [(20 / 3) / 2, NAN])
+    _close(M.mode_spread(pred[:, :1], mask), [0.0, NAN])
+
+
+def test_top_mode_calibration() -> None:
+    # Scene 0: mode 1 ends on the ground truth, mode 0 1 m off; the top probability (0.7) is
+    # mode 1's -> hit. Scene 1: the same trajectories, the top mode is mode 0 -> miss.
+    pred = torch.zeros(3, 2, 1, 2, 2)
+    pred[:, 0, 0, -1] = torch.tensor([1.0, 0.0])
+    gt = torch.zeros(3, 1, 2, 2)
+    probs = torch.tensor([[0.3, 0.7], [0.6, 0.4], [0.5, 0.5]])
+    mask = torch.tensor([[True], [True], [False]])
+    out = M.top_mode_calibration(pred, gt, probs, mask)
+    _close(out[:, 0], [0.7, 0.6, NAN])
+    _close(out[:, 1], [1.0, 0.0, NAN])
+
+
+def test_expected_calibration_error() -> None:
+    # Bins of 0.1: 0.75 and 0.72 share bin 7 (accuracy 1/2, confidence 0.735), 0.95 is alone
+    # in bin 9 and right; 1.0 goes to the last bin too. ECE = (2 |0.5 - 0.735| + 2 |1 - 0.975|)/4.
+    conf = torch.tensor([0.75, 0.72, 0.95, 1.0])
+    correct = torch.tensor([1.0, 0.0, 1.0, 1.0])
+    expected = (2 * abs(0.5 - 0.735) + 2 * abs(1.0 - 0.975)) / 4
+    assert math.isclose(float(M.expected_calibration_error(conf, correct)), expected, rel_tol=1e-6)
+    assert float(M.expected_calibration_error(torch.full((3,), 0.55), torch.zeros(3))) == (
+        pytest.approx(0.55)
+    )
+    assert math.isnan(float(M.expected_calibration_error(torch.zeros(0), torch.zeros(0))))
