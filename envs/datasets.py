@@ -92,11 +92,14 @@ def split_recording(
 
     Returns:
         The split's rows and its inclusive ``(first, last)`` frame range.
+    With ``train_fraction = 1`` train is the whole recording (a root used for training only)
+    and val is empty.
+
     Raises:
-        ValueError: ``train_fraction`` not strictly between 0 and 1.
+        ValueError: ``train_fraction`` not in (0, 1].
     """
-    if not 0.0 < train_fraction < 1.0:
-        raise ValueError(f"train_fraction must be in (0, 1), got {train_fraction}")
+    if not 0.0 < train_fraction <= 1.0:
+        raise ValueError(f"train_fraction must be in (0, 1], got {train_fraction}")
     first, last = int(table.frame_id.min()), int(table.frame_id.max())
     cut = first + int(np.floor(train_fraction * (last - first + 1)))
     after = table.frame_id >= cut
@@ -131,7 +134,8 @@ class InteractionDataset:
         source: ``"cases"``, ``"recordings"``, or ``"auto"``: cases when the split's case folder
             holds case files, else recordings.
         stride: frames between two cases cut from a recording.
-        train_fraction: share of each recording's frames given to train.
+        train_fraction: share of each recording's frames given to train, in (0, 1]; 1 gives
+            train every frame (a root that only trains) and is refused for val.
         history, future: frames per case cut from a recording.
         min_predicted: cases cut from recordings need at least this many vehicles to predict.
         scenarios: only these scenarios (all when None).
@@ -161,8 +165,8 @@ class InteractionDataset:
             raise ValueError(f"split must be 'train', 'val' or 'test', got {split!r}")
         if source not in ("auto", "cases", "recordings"):
             raise ValueError(f"source must be 'auto', 'cases' or 'recordings', got {source!r}")
-        if not 0.0 < train_fraction < 1.0:
-            raise ValueError(f"train_fraction must be in (0, 1), got {train_fraction}")
+        if not 0.0 < train_fraction <= 1.0:
+            raise ValueError(f"train_fraction must be in (0, 1], got {train_fraction}")
         if stride < 1 or history < 1 or future < 0:
             raise ValueError(
                 f"need stride >= 1, history >= 1, future >= 0; got {stride}, {history}, {future}"
@@ -188,6 +192,10 @@ class InteractionDataset:
                 raise ValueError(
                     f"{self.root}: the test split needs case files in "
                     f"{CASE_FOLDERS['test']}/; recordings give train and val only"
+                )
+            if split == "val" and train_fraction == 1.0:
+                raise ValueError(
+                    f"{self.root}: train_fraction = 1 leaves no recording frames for val"
                 )
             units = self._recording_units()
         if scenarios is not None:

@@ -41,6 +41,8 @@ class HPNetConfig:
         num_agent_types: size of the agent type vocabulary (:class:`envs.AgentType`).
         num_lane_types: size of the lane type vocabulary (:data:`prediction.batch.LANE_SUBTYPES`).
         num_lane_relations: lane relation codes (:mod:`prediction.batch`), 0 = none.
+        detach_scores: the score head reads the refinement embeddings detached, so the
+            cross-entropy trains the score head only and never the shared modules.
     """
 
     hidden_dim: int = 128
@@ -63,6 +65,7 @@ class HPNetConfig:
     num_agent_types: int = 2
     num_lane_types: int = len(LANE_SUBTYPES)
     num_lane_relations: int = NUM_RELATIONS
+    detach_scores: bool = False
 
     def __post_init__(self) -> None:
         positive = (

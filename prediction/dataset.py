@@ -208,7 +208,8 @@ def _load(path: Path) -> dict[str, Any]:
     return torch.load(path, mmap=True, weights_only=True)
 
 
-def _digest(path: Path) -> str:
+def file_digest(path: Path) -> str:
+    """The BLAKE2b-128 hex digest of a file's bytes."""
     digest = hashlib.blake2b(digest_size=16)
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -317,7 +318,7 @@ class SceneDataset(Dataset[TensorDict]):
             if not file.is_file():
                 raise _CacheError(f"cache file {file} is missing")
             if file.stat().st_size != shard["bytes"] or (
-                verify and _digest(file) != shard["digest"]
+                verify and file_digest(file) != shard["digest"]
             ):
                 raise _CacheError(f"cache file {file} is corrupted (size or digest differs)")
             try:
@@ -348,7 +349,7 @@ class SceneDataset(Dataset[TensorDict]):
                     "file": name,
                     "count": len(pending),
                     "bytes": path.stat().st_size,
-                    "digest": _digest(path),
+                    "digest": file_digest(path),
                 }
             )
             pending.clear()

@@ -8,14 +8,62 @@ over its observed target frames of the per-frame Huber loss summed over x and y 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict
 
+from envs.scene import AgentType
 
-def _targets(output: TensorDict, batch: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+WINNER_RULES = ("endpoint", "trajectory")
+SCORE_TARGETS = ("proposal", "refined")
+
+
+@dataclass(frozen=True)
+class JointObjective:
+    """Choices of :func:`joint_loss` (the defaults are the paper's rule as first built here).
+
+    Attributes:
+        winner: how the mode to regress is chosen per scene and step: ``"endpoint"`` (the
+            paper: least summed endpoint error of the proposal over the agents) or
+            ``"trajectory"`` (least summed mean displacement over each agent's observed target
+            frames).
+        score_target: the mode the cross-entropy labels: ``"proposal"`` (the regressed one) or
+            ``"refined"`` (least summed endpoint error of the refined trajectories: the mode
+            minJointFDE would pick from what is reported).
+        min_history: an agent is supervised at step ``t`` only when it is observed at the
+            ``min_history`` frames ``t - min_history + 1 .. t`` (1: whenever observed at t).
+        vehicles_only: supervise cars only (pedestrians and bicycles still feed the context).
+    """
+
+    winner: str = "endpoint"
+    score_target: str = "proposal"
+    min_history: int = 1
+    vehicles_only: bool = False
+
+    def __post_init__(self) -> None:
+        if self.winner not in WINNER_RULES:
+            raise ValueError(f"winner: expected one of {WINNER_RULES}, got {self.winner!r}")
+        if self.score_target not in SCORE_TARGETS:
+            raise ValueError(
+                f"score_target: expected one of {SCORE_TARGETS}, got {self.score_target!r}"
+            )
+        if isinstance(self.min_history, bool) or not 1 <= self.min_history <= 10:
+            raise ValueError(f"min_history: expected an integer in 1..10, got {self.min_history}")
+
+    @property
+    def selects_agents(self) -> bool:
+        """Whether some agents observed at a step go unsupervised there."""
+        return self.min_history > 1 or self.vehicles_only
+
+
+def _targets(
+    output: TensorDict, batch: TensorDict, objective: JointObjective | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Ground truth ``[B, T, N, F, 2]`` and its mask ``[B, T, N, F]`` (observed target frames
-    of agents observed at the prediction step) for the output's ``T`` steps."""
+    of the agents supervised at the prediction step: observed there, and as ``objective``
+    asks) for the output's ``T`` steps."""
     agent = batch["agent"]
     steps = output["proposal"].shape[1]
     if agent["target"].shape[2] < steps:
@@ -26,7 +74,22 @@ def _targets(output: TensorDict, batch: TensorDict) -> tuple[torch.Tensor, torch
     target = agent["target"][:, :, :steps].transpose(1, 2)
     valid = agent["target_valid"][:, :, :steps].transpose(1, 2)
     valid = valid & output["valid"].unsqueeze(-1) & agent["mask"][:, None, :, None]
+    if objective is not None and objective.selects_agents:
+        valid = valid & _supervised_agents(agent, steps, objective).unsqueeze(-1)
     return target, valid
+
+
+def _supervised_agents(agent: TensorDict, steps: int, objective: JointObjective) -> torch.Tensor:
+    """``[B, T, N]`` bool: the agents ``objective`` supervises at each of the ``T`` steps."""
+    observed = agent["valid"][:, :, :steps].transpose(1, 2)  # [B, T, N]
+    keep = observed.clone()
+    for lag in range(1, objective.min_history):
+        earlier = torch.zeros_like(observed)
+        earlier[:, lag:] = observed[:, :-lag]
+        keep &= earlier
+    if objective.vehicles_only:
+        keep &= (agent["type"] == int(AgentType.CAR)).unsqueeze(1)
+    return keep
 
 
 def _huber(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -41,18 +104,24 @@ def _huber(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> tor
     return (per_frame * weight).sum(-1) / weight.sum(-1).clamp_min(1.0)
 
 
-def joint_loss(output: TensorDict, batch: TensorDict) -> dict[str, torch.Tensor]:
+def joint_loss(
+    output: TensorDict, batch: TensorDict, objective: JointObjective | None = None
+) -> dict[str, torch.Tensor]:
     """The joint objective: one mode per scene and prediction step.
 
-    For scene b and step t, ``k_t = argmin_k sum_n |L¹[t, k, n, F] - g[t, n, F]|`` over the agents
-    with an observed target endpoint; ``reg_proposal`` / ``reg_refine`` sum the agents' Huber
-    terms of mode ``k_t`` (every agent observed at t, target frames masked); ``cls`` is the
-    cross-entropy of the scene logits ``[B, T, K]`` against ``k_t``. Each is averaged over the
-    supervised (b, t) (at least one agent with an observed endpoint); ``loss`` is their sum.
+    With the default objective, for scene b and step t,
+    ``k_t = argmin_k sum_n |L¹[t, k, n, F] - g[t, n, F]|`` over the agents with an observed
+    target endpoint; ``reg_proposal`` / ``reg_refine`` sum the agents' Huber terms of mode
+    ``k_t`` (every agent observed at t, target frames masked); ``cls`` is the cross-entropy of
+    the scene logits ``[B, T, K]`` against ``k_t``. Each is averaged over the supervised (b, t)
+    (at least one agent with an observed endpoint); ``loss`` is their sum.
+    :class:`JointObjective` changes the winner rule, the score label and which agents are
+    supervised.
 
     Args:
         output: :meth:`prediction.HPNet.forward` in joint mode.
         batch: the scene batch with ``agent.target`` / ``agent.target_valid``.
+        objective: the choices (default: ``JointObjective()``).
 
     Returns:
         ``loss``, ``reg_proposal``, ``reg_refine``, ``cls``: scalars.
@@ -61,21 +130,47 @@ def joint_loss(output: TensorDict, batch: TensorDict) -> dict[str, torch.Tensor]
         raise ValueError(
             f"joint_loss needs joint logits [B, T, K], got {tuple(output['logits'].shape)}"
         )
-    target, valid = _targets(output, batch)
+    objective = JointObjective() if objective is None else objective
+    target, valid = _targets(output, batch, objective)
     proposal = output["proposal"]  # [B, T, K, N, F, 2]
     refined = output["trajectory"]
     endpoint_valid = valid[..., -1]  # [B, T, N]
-    error = (proposal[..., -1, :] - target[:, :, None, :, -1]).norm(dim=-1)  # [B, T, K, N]
-    joint_error = (error * endpoint_valid.unsqueeze(2)).sum(-1)  # [B, T, K]
-    best = joint_error.argmin(-1)  # [B, T]
+    if objective.winner == "endpoint":
+        best = _joint_endpoint_error(proposal, target, endpoint_valid).argmin(-1)  # [B, T]
+    else:
+        best = _joint_displacement_error(proposal, target, valid).argmin(-1)
+    if objective.score_target == "proposal":
+        label = best
+    else:
+        label = _joint_endpoint_error(refined.detach(), target, endpoint_valid).argmin(-1)
     supervised = endpoint_valid.any(-1)  # [B, T]
     index = best[:, :, None, None, None, None].expand(-1, -1, 1, *proposal.shape[3:])
     best_proposal = proposal.gather(2, index).squeeze(2)  # [B, T, N, F, 2]
     best_refined = refined.gather(2, index).squeeze(2)
     reg_proposal = _huber(best_proposal, target, valid).sum(-1)  # [B, T]
     reg_refine = _huber(best_refined, target, valid).sum(-1)
-    cls = F.cross_entropy(output["logits"].transpose(1, 2), best, reduction="none")  # [B, T]
+    cls = F.cross_entropy(output["logits"].transpose(1, 2), label, reduction="none")  # [B, T]
     return _average(supervised, reg_proposal, reg_refine, cls)
+
+
+def _joint_endpoint_error(
+    trajectory: torch.Tensor, target: torch.Tensor, endpoint_valid: torch.Tensor
+) -> torch.Tensor:
+    """``[B, T, K]`` metres: per mode, the endpoint errors summed over the agents with an
+    observed target endpoint (``trajectory [B, T, K, N, F, 2]``, ``target [B, T, N, F, 2]``,
+    ``endpoint_valid [B, T, N]``)."""
+    error = (trajectory[..., -1, :] - target[:, :, None, :, -1]).norm(dim=-1)  # [B, T, K, N]
+    return (error * endpoint_valid.unsqueeze(2)).sum(-1)
+
+
+def _joint_displacement_error(
+    trajectory: torch.Tensor, target: torch.Tensor, valid: torch.Tensor
+) -> torch.Tensor:
+    """``[B, T, K]`` metres: per mode, each agent's mean displacement over its observed target
+    frames, summed over the agents (``valid [B, T, N, F]``)."""
+    error = (trajectory - target.unsqueeze(2)).norm(dim=-1)  # [B, T, K, N, F]
+    weight = valid.unsqueeze(2).to(error.dtype)
+    return ((error * weight).sum(-1) / weight.sum(-1).clamp_min(1.0)).sum(-1)
 
 
 def marginal_loss(output: TensorDict, batch: TensorDict) -> dict[str, torch.Tensor]:

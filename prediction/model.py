@@ -426,12 +426,13 @@ class HPNet(nn.Module):
         query = self.proposal_encoder(fixed.flatten(-2)) + modes
         embedding = self.refine_stage(query, context, memory, "refine", refine_terms)
         delta = self.refine_stage.decoder(embedding + modes).unflatten(-1, (cfg.future_steps, 2))
+        scored = embedding.detach() if cfg.detach_scores else embedding
         if cfg.output_mode == "joint":
             weight = valid.to(embedding.dtype)[..., None, None]  # [B, T, N, 1, 1]
-            pooled = (embedding * weight).sum(2) / weight.sum(2).clamp_min(1.0)
+            pooled = (scored * weight).sum(2) / weight.sum(2).clamp_min(1.0)
             logits = self.score_head(pooled).squeeze(-1)  # [B, T, K]
         else:
-            logits = self.score_head(embedding).squeeze(-1)  # [B, T, N, K]
+            logits = self.score_head(scored).squeeze(-1)  # [B, T, N, K]
 
         def to_scene(local: torch.Tensor) -> torch.Tensor:
             angle = context.heading[..., None, None]  # [B, T, N, 1, 1]

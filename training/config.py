@@ -18,6 +18,8 @@ from typing import Any
 
 import yaml
 
+from prediction.losses import JointObjective
+
 DATA_SOURCES = ("auto", "cases", "recordings", "quickstart")
 AMP_MODES = ("bf16", "fp16", "none")
 
@@ -34,6 +36,12 @@ class TrainConfig:
             :class:`envs.datasets.InteractionDataset`), or ``"quickstart"``: data generated into
             ``<output>/data`` on the first run and reused afterwards.
         data_root: the INTERACTION root (``--data-root``); unused by the quickstart.
+        train_roots: further INTERACTION roots that only train (``train_roots=[A, B]`` on the
+            command line): every frame of their recordings (``data_source=recordings`` or
+            ``auto`` without case files), or their ``train/`` case files. Validation stays on
+            ``data_root``. A root without data, a scenario without its map, or a recording (or
+            case file) that two roots share, by path or by content, is an error before anything
+            is written.
         output: the run folder (checkpoints, ``metrics.csv``, tables, plots, submission).
         cache_dir: the preprocessing cache; None means ``<output>/cache``.
         train_fraction: recordings only: the leading fraction of each recording used for training.
@@ -48,6 +56,13 @@ class TrainConfig:
         weight_decay: AdamW decoupled weight decay, not applied to biases, norms and embeddings.
         warmup_epochs: epochs (may be fractional) of linear warm-up from 0 to ``lr``.
         grad_clip: maximum global gradient L2 norm (0 disables clipping).
+        loss_winner: the winner-takes-all rule (:class:`prediction.losses.JointObjective`):
+            ``"endpoint"`` (the paper's summed endpoint error) or ``"trajectory"``.
+        loss_score_target: the mode the score loss labels: ``"proposal"`` (the regressed
+            mode) or ``"refined"`` (the best refined mode, the one minJointFDE picks).
+        loss_min_history: supervise an agent at a step only when it is observed at that many
+            frames up to it (1: whenever observed).
+        loss_vehicles_only: supervise cars only.
         flip_prob: probability of the horizontal-flip augmentation per training scene.
         lane_occlusion: fraction of lanes dropped per training scene.
         seed: seed of every random choice (model init, data order, augmentation, dropout).
@@ -69,6 +84,7 @@ class TrainConfig:
     model: dict[str, Any] = field(default_factory=dict)
     data_source: str = "auto"
     data_root: str | None = None
+    train_roots: list[str] = field(default_factory=list)
     output: str = "runs/interaction"
     cache_dir: str | None = None
     train_fraction: float = 0.8
@@ -83,6 +99,10 @@ class TrainConfig:
     weight_decay: float = 1e-4
     warmup_epochs: float = 1.0
     grad_clip: float = 5.0
+    loss_winner: str = "endpoint"
+    loss_score_target: str = "proposal"
+    loss_min_history: int = 1
+    loss_vehicles_only: bool = False
     flip_prob: float = 0.5
     lane_occlusion: float = 0.2
     seed: int = 0
@@ -112,8 +132,24 @@ class TrainConfig:
             raise ValueError(
                 f"train_fraction: expected a value in (0, 1), got {self.train_fraction}"
             )
+        if not all(isinstance(root, str) and root for root in self.train_roots):
+            raise ValueError(f"train_roots: expected a list of folder paths, got "
+                             f"{self.train_roots!r}")
+        self.objective()  # checks the loss_* fields
         if not isinstance(self.model, dict):
             raise ValueError(f"model: expected a mapping of model fields, got {self.model!r}")
+
+    def objective(self) -> JointObjective:
+        """The loss choices of the ``loss_*`` fields."""
+        try:
+            return JointObjective(
+                winner=self.loss_winner,
+                score_target=self.loss_score_target,
+                min_history=self.loss_min_history,
+                vehicles_only=self.loss_vehicles_only,
+            )
+        except ValueError as error:
+            raise ValueError(f"loss_{error}") from None
 
     @classmethod
     def valid_keys(cls) -> list[str]:
@@ -154,6 +190,7 @@ class TrainConfig:
         """Plain data (str, int, float, bool, None, dict) that :meth:`from_dict` reads back."""
         data = dataclasses.asdict(self)
         data["model"] = dict(self.model)
+        data["train_roots"] = list(self.train_roots)
         return data
 
     def with_overrides(self, overrides: list[str]) -> TrainConfig:
@@ -228,6 +265,13 @@ def parse_value(text: str, annotation: Any, *, what: str) -> Any:
             raise ValueError(f"{what}: expected a number, got {text!r}") from None
     if inner is str:
         return text
+    if typing.get_origin(inner) is list:
+        value = _parse_yaml_scalar(text)
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list):
+            raise ValueError(f"{what}: expected a list such as [a, b], got {text!r}")
+        return value
     if typing.get_origin(inner) is dict:
         value = _parse_yaml_scalar(text)
         if not isinstance(value, dict):

@@ -43,7 +43,14 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 from torch.nn.parallel import DistributedDataParallel
-from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler, Subset
+from torch.utils.data import (
+    ConcatDataset,
+    DataLoader,
+    Dataset,
+    DistributedSampler,
+    Sampler,
+    Subset,
+)
 from tqdm import tqdm
 
 if __package__ in (None, ""):  # run as a script: make the project importable
@@ -55,7 +62,7 @@ from prediction import HPNet, HPNetConfig
 from prediction.augment import horizontal_flip, lane_occlusion
 from prediction.baselines import constant_velocity
 from prediction.data import collate_scenes
-from prediction.dataset import SceneDataset
+from prediction.dataset import SceneDataset, file_digest
 from prediction.evaluation import MetricAccumulator, scene_metrics, summarize
 from prediction.losses import joint_loss
 from training import checkpoint as ckpt
@@ -207,25 +214,87 @@ def data_root_of(config: TrainConfig, dist: DistInfo) -> tuple[Path, str]:
     return root, config.data_source
 
 
-def scene_dataset(
-    config: TrainConfig, root: Path, source: str, split: str, dist: DistInfo
-) -> Dataset:
-    """The cached sample dataset of one split (rank 0 builds the cache, the others wait)."""
-    scenes = InteractionDataset(
+def scene_source(config: TrainConfig, root: Path, source: str, split: str) -> InteractionDataset:
+    """The scenes of one split of ``data_root`` (files listed, nothing read yet)."""
+    return InteractionDataset(
         root, split, source=source, stride=config.stride, train_fraction=config.train_fraction
     )
+
+
+def extra_train_sources(config: TrainConfig) -> list[InteractionDataset]:
+    """The scenes of every ``train_roots`` folder: all frames of its recordings, or its train
+    case files (files listed, nothing read yet).
+
+    Raises:
+        ValueError: a folder that does not exist or holds no data.
+        InteractionDataError: a scenario of such a root without its map.
+    """
+    sources = []
+    for text in config.train_roots:
+        root = resolve_path(text)
+        if not root.is_dir():
+            raise ValueError(f"train_roots: {root}: no such folder")
+        source = config.data_source if config.data_source != "quickstart" else "auto"
+        sources.append(InteractionDataset(root, "train", source=source, stride=config.stride,
+                                          train_fraction=1.0))
+    return sources
+
+
+def check_disjoint(sources: Sequence[InteractionDataset]) -> None:
+    """No recording or case file is read twice: not the same path, not the same content.
+
+    Raises:
+        ValueError: naming both paths.
+    """
+    seen: dict[Path, Path] = {}
+    by_content: dict[tuple[int, str], Path] = {}
+    for scenes in sources:
+        for unit in scenes.units:
+            for path in unit.files:
+                real = path.resolve()
+                if real in seen:
+                    raise ValueError(f"{path}: read twice (also as {seen[real]}); the data roots "
+                                     f"overlap")
+                seen[real] = path
+                content = (real.stat().st_size, file_digest(real))
+                if content in by_content:
+                    raise ValueError(f"{path}: the same content as {by_content[content]}; the "
+                                     f"data roots overlap (the same recording twice)")
+                by_content[content] = path
+
+
+def scene_dataset(
+    config: TrainConfig, scenes: InteractionDataset, split_name: str, dist: DistInfo
+) -> Dataset:
+    """The cached sample dataset of a scene source (rank 0 builds the cache, the others wait)."""
     cache = Path(config.cache_dir) if config.cache_dir else Path(config.output) / "cache"
     if dist.is_main:
-        dataset = SceneDataset(scenes, cache, split_name=split)
+        dataset = SceneDataset(scenes, cache, split_name=split_name)
     barrier()
     if not dist.is_main:
-        dataset = SceneDataset(scenes, cache, split_name=split)
-    limit = config.max_train_scenes if split == "train" else config.max_val_scenes
-    if limit and limit < len(dataset):
-        dataset = Subset(dataset, range(limit))
+        dataset = SceneDataset(scenes, cache, split_name=split_name)
     if len(dataset) == 0:
-        raise ValueError(f"data root {root}: the {split} split holds no scenes")
+        raise ValueError(f"data root {scenes.root}: the {scenes.split} split holds no scenes")
     return dataset
+
+
+def limited(dataset: Dataset, limit: int) -> Dataset:
+    """The first ``limit`` scenes of ``dataset`` (all of them for 0)."""
+    return Subset(dataset, range(limit)) if limit and limit < len(dataset) else dataset
+
+
+def training_and_validation_sets(config: TrainConfig, dist: DistInfo) -> tuple[Dataset, Dataset]:
+    """The training set (``data_root``'s train split and every ``train_roots`` folder) and the
+    validation set (``data_root``'s val split); every root is checked before a cache is made."""
+    root, source = data_root_of(config, dist)
+    train_sources = [scene_source(config, root, source, "train"), *extra_train_sources(config)]
+    val_source = scene_source(config, root, source, "val")
+    check_disjoint([*train_sources, val_source])
+    parts = [scene_dataset(config, scenes, "train" if i == 0 else f"train_root{i}", dist)
+             for i, scenes in enumerate(train_sources)]
+    train_set = parts[0] if len(parts) == 1 else ConcatDataset(parts)
+    val_set = scene_dataset(config, val_source, "val", dist)
+    return limited(train_set, config.max_train_scenes), limited(val_set, config.max_val_scenes)
 
 
 def shard(dataset: Dataset, dist: DistInfo) -> Dataset:
@@ -379,7 +448,7 @@ def plot_examples(model: torch.nn.Module, dataset: Dataset, config: TrainConfig,
 def write_test_submission(model: torch.nn.Module, config: TrainConfig, root: Path, source: str,
                           dist: DistInfo) -> Path:
     """Forecast every test case and write ``<output>/submission.zip`` (rank 0 only)."""
-    test_set = scene_dataset(config, root, source, "test", dist)
+    test_set = scene_dataset(config, scene_source(config, root, source, "test"), "test", dist)
     cases = []
     model.eval()
     with torch.no_grad():
@@ -418,10 +487,11 @@ def train_epoch(
 ) -> Iterator[dict[str, float]]:
     """Optimise on every batch of ``batches``; yield each step's losses (this rank's)."""
     model.train()
+    objective = config.objective()
     for batch in batches:
         batch = batch.to(dist.device)
         with autocast(config, dist.device):
-            losses = joint_loss(model(batch), batch)
+            losses = joint_loss(model(batch), batch, objective)
         optimizer.zero_grad(set_to_none=True)
         loss = losses["loss"]
         if scaler is not None:
@@ -473,9 +543,7 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
         raise ValueError(f"{output} already holds a run ({last_path.name}); pass --resume to "
                          f"continue it, or choose another output=DIR")
 
-    root, source = data_root_of(config, dist)
-    train_set = scene_dataset(config, root, source, "train", dist)
-    val_set = scene_dataset(config, root, source, "val", dist)
+    train_set, val_set = training_and_validation_sets(config, dist)
 
     seed_everything(config.seed)
     model = HPNet(model_config).to(dist.device)
@@ -620,7 +688,8 @@ def evaluate_checkpoint(config: TrainConfig, args: argparse.Namespace, dist: Dis
     if args.test:
         write_test_submission(model, config, root, source, dist)
     if args.eval_only:
-        val_set = scene_dataset(config, root, source, "val", dist)
+        val_set = limited(scene_dataset(config, scene_source(config, root, source, "val"), "val",
+                                        dist), config.max_val_scenes)
         Path(config.output).mkdir(parents=True, exist_ok=True)
         final_report(model, val_set, config, dist, {
             "checkpoint": str(path), "epoch": state.get("epoch"),

@@ -72,7 +72,12 @@ def test_split_recording_gives_straddling_tracks_to_val() -> None:
     assert train.frame_id.max() <= 80 and val.frame_id.min() >= 81
     assert len(val) == 20 + 20 + 10 + 10  # cars 1 and 3 81..100, car 4 81..90, P2 81..90
     with pytest.raises(ValueError, match="train_fraction"):
-        split_recording(table, "train", 1.0)
+        split_recording(table, "train", 1.5)
+    with pytest.raises(ValueError, match="train_fraction"):
+        split_recording(table, "train", 0.0)
+    whole, whole_range = split_recording(table, "train", 1.0)  # a root that only trains
+    assert whole_range == (1, 100) and len(whole) == len(table)
+    assert len(split_recording(table, "val", 1.0)[0]) == 0
 
 
 def test_recordings_split_has_no_track_in_both() -> None:
