@@ -240,27 +240,31 @@ def extra_train_sources(config: TrainConfig) -> list[InteractionDataset]:
     return sources
 
 
-def check_disjoint(sources: Sequence[InteractionDataset]) -> None:
-    """No recording or case file is read twice: not the same path, not the same content.
+def check_disjoint(roots: Sequence[Sequence[InteractionDataset]]) -> None:
+    """No recording or case file is read by two roots: not the same path, not the same content.
+
+    Args:
+        roots: per data root, its scene sources (the splits of one root share recordings).
 
     Raises:
         ValueError: naming both paths.
     """
     seen: dict[Path, Path] = {}
     by_content: dict[tuple[int, str], Path] = {}
-    for scenes in sources:
-        for unit in scenes.units:
-            for path in unit.files:
-                real = path.resolve()
-                if real in seen:
-                    raise ValueError(f"{path}: read twice (also as {seen[real]}); the data roots "
-                                     f"overlap")
-                seen[real] = path
-                content = (real.stat().st_size, file_digest(real))
-                if content in by_content:
-                    raise ValueError(f"{path}: the same content as {by_content[content]}; the "
-                                     f"data roots overlap (the same recording twice)")
-                by_content[content] = path
+    for sources in roots:
+        files = {path.resolve(): path for scenes in sources for unit in scenes.units
+                 for path in unit.files}
+        contents = {real: (real.stat().st_size, file_digest(real)) for real in files}
+        for real, path in files.items():
+            if real in seen:
+                raise ValueError(f"{path}: read twice (also as {seen[real]}); the data roots "
+                                 f"overlap")
+            if contents[real] in by_content:
+                raise ValueError(f"{path}: the same content as {by_content[contents[real]]}; "
+                                 f"the data roots overlap (the same recording twice)")
+        for real, path in files.items():
+            seen[real] = path
+            by_content[contents[real]] = path
 
 
 def scene_dataset(
@@ -289,7 +293,7 @@ def training_and_validation_sets(config: TrainConfig, dist: DistInfo) -> tuple[D
     root, source = data_root_of(config, dist)
     train_sources = [scene_source(config, root, source, "train"), *extra_train_sources(config)]
     val_source = scene_source(config, root, source, "val")
-    check_disjoint([*train_sources, val_source])
+    check_disjoint([[train_sources[0], val_source], *([extra] for extra in train_sources[1:])])
     parts = [scene_dataset(config, scenes, "train" if i == 0 else f"train_root{i}", dist)
              for i, scenes in enumerate(train_sources)]
     train_set = parts[0] if len(parts) == 1 else ConcatDataset(parts)

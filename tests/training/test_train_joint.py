@@ -12,6 +12,7 @@ import torch
 
 from training import joint
 from training.checkpoint import load_checkpoint
+from training.quickstart_data import write_route_cases
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -141,4 +142,39 @@ def test_bad_data_roots_change_nothing(tiny_config: Path, tiny_root: Path, tmp_p
     assert "no map for scenario 'quickstart_intersection'" in capsys.readouterr().err
     assert joint.main(["--config", str(tiny_config), "epochs=two"]) == 2
     assert "expected an integer" in capsys.readouterr().err
+    assert _tree(run) == {"keep.txt": b"precious"}
+
+
+def test_train_roots_add_training_scenes(tiny_config: Path, tmp_path: Path, capsys) -> None:
+    extra = tmp_path / "extra_root"
+    write_route_cases(extra, "intersection", num_cases=10, seed=2)
+    assert joint.main(["--config", str(tiny_config), "epochs=1", f"train_roots=[{extra}]"]) == 0
+    out = capsys.readouterr().out
+    # the tiny root trains on 8 cases; the extra root's 8 train cases join them, val stays 2
+    assert "16 training and 2 validation scenes" in out
+
+
+def test_overlapping_or_bad_train_roots_change_nothing(tiny_config: Path, tiny_root: Path,
+                                                       tmp_path: Path, capsys) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "keep.txt").write_text("precious")
+    args = ["--config", str(tiny_config)]
+    assert joint.main([*args, f"train_roots=[{tiny_root}]"]) == 2
+    assert "read twice" in capsys.readouterr().err
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_root, copy)
+    assert joint.main([*args, f"train_roots=[{copy}]"]) == 2
+    assert "the same recording twice" in capsys.readouterr().err
+    assert joint.main([*args, f"train_roots=[{tmp_path / 'nowhere'}]"]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    (empty / "maps").mkdir(parents=True)
+    assert joint.main([*args, f"train_roots=[{empty}]"]) == 2
+    assert "no cases data for split 'train'" in capsys.readouterr().err
+    no_map = tmp_path / "no_map"
+    write_route_cases(no_map, "intersection", num_cases=10, seed=4)
+    shutil.rmtree(no_map / "maps")
+    assert joint.main([*args, f"train_roots=[{no_map}]"]) == 2
+    assert "no map for scenario" in capsys.readouterr().err
     assert _tree(run) == {"keep.txt": b"precious"}
