@@ -1,4 +1,4 @@
-"""Loading HPNet checkpoints written by ``training/joint.py``, and the packaged default one.
+"""Loading HPNet checkpoints written by ``training/joint.py``, and the ones in the package.
 
 A checkpoint is read with ``torch.load(path, weights_only=True)`` (no pickled code runs) and must
 hold ``"model"`` (the ``state_dict`` of :class:`prediction.HPNet`) and ``"model_config"``
@@ -16,9 +16,40 @@ import torch
 
 from prediction import HPNet, HPNetConfig
 
-DEFAULT_CHECKPOINT = Path(__file__).parent / "assets" / "hpnet_small_intersection.pt"
-"""The small HPNet the project trained on its own procedural intersection traffic
-(``docs/marl.md`` gives the command that reproduces it)."""
+ASSETS = Path(__file__).parent / "assets"
+
+SHIPPED_CHECKPOINTS: dict[str, Path] = {
+    "interaction": ASSETS / "hpnet_small_interaction.pt",
+    "procedural": ASSETS / "hpnet_small_intersection.pt",
+}
+"""The checkpoints in the package, by name: ``"interaction"``, the small HPNet trained on real
+INTERACTION recordings (``docs/model.md``, "Shipped checkpoints", gives its command and
+metrics), and ``"procedural"``, the small HPNet trained on the project's own procedural
+intersection traffic (``docs/marl.md`` gives the command that reproduces it)."""
+
+DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINTS["procedural"]
+"""The procedural-traffic checkpoint: the default on the procedural maps."""
+
+REAL_MAP_ENVIRONMENTS = frozenset({"interaction_v0"})
+"""Environments on real INTERACTION maps, whose default forecaster is the real-data one."""
+
+
+def shipped_checkpoint(name: str) -> Path:
+    """The path of the shipped checkpoint ``name`` (:data:`SHIPPED_CHECKPOINTS`).
+
+    Raises:
+        ValueError: an unknown name (the message lists the known ones).
+    """
+    if name not in SHIPPED_CHECKPOINTS:
+        raise ValueError(f"no shipped checkpoint named {name!r}; expected one of "
+                         f"{sorted(SHIPPED_CHECKPOINTS)}")
+    return SHIPPED_CHECKPOINTS[name]
+
+
+def default_checkpoint_name(env_name: str | None = None) -> str:
+    """``"interaction"`` for an environment on real maps (:data:`REAL_MAP_ENVIRONMENTS`),
+    else ``"procedural"``."""
+    return "interaction" if env_name in REAL_MAP_ENVIRONMENTS else "procedural"
 
 
 def load_hpnet(path: str | Path, map_location: str | torch.device = "cpu") -> HPNet:

@@ -33,7 +33,7 @@ from tensordict.nn import TensorDictModule
 from torch import Tensor, nn
 
 from envs.scene import Scene
-from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT, load_hpnet
+from hpnet_marl.checkpoint import default_checkpoint_name, load_hpnet, shipped_checkpoint
 from hpnet_marl.streams import (
     ConstantVelocityStream,
     ForecastStream,
@@ -245,9 +245,17 @@ class HPNetForecaster(SceneForecaster):
         return cls(load_hpnet(path, map_location))
 
     @classmethod
-    def default(cls) -> HPNetForecaster:
-        """The small HPNet shipped with the package (:data:`DEFAULT_CHECKPOINT`)."""
-        return cls.from_checkpoint(DEFAULT_CHECKPOINT)
+    def pretrained(cls, name: str) -> HPNetForecaster:
+        """A checkpoint shipped with the package, by name: ``"interaction"`` (real INTERACTION
+        traffic) or ``"procedural"`` (the project's simulator traffic); see
+        :data:`hpnet_marl.checkpoint.SHIPPED_CHECKPOINTS`."""
+        return cls.from_checkpoint(shipped_checkpoint(name))
+
+    @classmethod
+    def default(cls, env_name: str | None = None) -> HPNetForecaster:
+        """The shipped checkpoint for ``env_name``: the real-data one for ``interaction_v0``
+        (real maps), the procedural one otherwise (and with no name)."""
+        return cls.pretrained(default_checkpoint_name(env_name))
 
     def stream(self, streaming: bool = True) -> ForecastStream:
         """One frame of work per step with the model's cached embeddings (``streaming``), or

@@ -334,6 +334,24 @@ class SceneDataset(Dataset[TensorDict]):
             raise _CacheError(f"{path} lists no shards")
         return manifest, opened
 
+    def _scenes_with_progress(self, scenes: Iterable[Scene]) -> Iterator[Scene]:
+        """The source's scenes under a progress bar: one step per file for a source made of
+        files (``units`` and ``scenes_of``, as :class:`envs.datasets.InteractionDataset`), so
+        every file is read once (asking the source's ``len`` would read them all first), else
+        one step per scene."""
+        units, scenes_of = getattr(scenes, "units", None), getattr(scenes, "scenes_of", None)
+        desc = f"caching {self.split_name} scenes"
+        if units is None or not callable(scenes_of):
+            yield from tqdm(iter(scenes), desc=desc, unit="scene", disable=None)
+            return
+        progress = tqdm(units, desc=desc, unit="file", disable=None)
+        total = 0
+        for unit in progress:
+            unit_scenes = scenes_of(unit)
+            total += len(unit_scenes)
+            progress.set_postfix(scenes=total)
+            yield from unit_scenes
+
     def _build(self, scenes: Iterable[Scene], shard_size: int) -> None:
         (self.folder / "manifest.json").unlink(missing_ok=True)
         shards: list[dict[str, Any]] = []
@@ -354,10 +372,7 @@ class SceneDataset(Dataset[TensorDict]):
             )
             pending.clear()
 
-        progress = tqdm(
-            scenes, desc=f"caching {self.split_name} scenes", unit="scene", disable=None
-        )
-        for scene in progress:
+        for scene in self._scenes_with_progress(scenes):
             pending.append(scene_to_sample(scene, lane_radius=self.lane_radius))
             if len(pending) == shard_size:
                 flush()
