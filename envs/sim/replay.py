@@ -185,6 +185,9 @@ class LogScenario:
                           for k in eligible])
         movers = eligible[moved >= MIN_PATH] if np.any(moved >= MIN_PATH) else eligible
         agents = rng.permutation(movers)[: self.num_agents]
+        if len(agents) < self.num_agents:  # movers are preferred; the others fill up
+            rest = rng.permutation(np.setdiff1d(eligible, movers))
+            agents = np.concatenate([agents, rest[: self.num_agents - len(agents)]])
         others = np.setdiff1d(present, agents)
         horizon = min(f + self.max_cycles + 1, log.num_frames)
         later = np.flatnonzero(log.valid[:, f + 1 : horizon].any(1) & ~log.valid[:, f])

@@ -191,3 +191,22 @@ def test_synthetic_episode_runs_past_the_end_of_the_log() -> None:
         steps += 1
     assert steps == 80  # truncated, 40 steps after the log (100 frames) has ended
     assert not (env.world.active & (env.world.kind == Kind.REPLAY)).any()
+
+
+@pytest.mark.parametrize("num_agents", [2, 3])
+def test_agents_prefer_moving_vehicles_and_fill_up_with_parked_ones(num_agents) -> None:
+    """At frame 1 tracks 1 and 2 move and track 3 is parked: two agents take the movers, a
+    third takes the parked car rather than leaving a possible agent out of the episode
+    (SuperSuit's vector envs need every possible agent at reset)."""
+    from envs.interaction_v0 import InteractionConfig
+
+    cfg = InteractionConfig(num_agents=num_agents, background="log", start_frame=1,
+                            max_cycles=20)
+    scenario = LogScenario(synthetic_log(), num_agents, "log", 1, cfg.min_frames,
+                           cfg.max_cycles, cfg.world)
+    env = DrivingEnv(scenario, cfg)
+    for seed in range(5):
+        env.reset(seed=seed)
+        assert env.agents == env.possible_agents
+        tracks = {env.agent_track_id(a) for a in env.agents}
+        assert tracks == ({"1", "2"} if num_agents == 2 else {"1", "2", "3"})
