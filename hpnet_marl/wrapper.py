@@ -88,5 +88,9 @@ class ForecastWrapper(BaseParallelWrapper):
         return self._extend(observations, reset=True), infos
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """The wrapped env's step with forecasts added; a step once no agent is live (see
+        :mod:`envs.sim.ended`) passes through without feeding the forecast stream."""
+        if not self.env.agents:
+            return self.env.step(actions)
         observations, rewards, terminations, truncations, infos = self.env.step(actions)
         return self._extend(observations, reset=False), rewards, terminations, truncations, infos

@@ -8,6 +8,8 @@ frozen config dataclass.
 Episode rules: ``possible_agents`` are ``agent_0 .. agent_{N-1}``; an agent terminates on a
 collision, on leaving the drivable area or on reaching its route's end, and is then removed from
 the world (it is no obstacle afterwards); all agents truncate after ``max_cycles`` steps.
+Once ``agents`` is empty a step returns five empty dicts and warns the first time
+(:mod:`envs.sim.ended`); stepping before ``reset()`` is a ``RuntimeError``.
 ``infos[agent]`` holds the ``collision``, ``offroad`` and ``goal`` flags (booleans only, so
 RL wrappers such as torchrl's can make specs of them); an agent's track id in the scene is
 :meth:`DrivingEnv.agent_track_id`.
@@ -25,6 +27,7 @@ from pettingzoo import ParallelEnv
 
 from envs.lanegraph import LaneGraph
 from envs.scene import Scene
+from envs.sim.ended import step_after_end
 from envs.sim.history import History
 from envs.sim.observation import ObservationLayout, build_observations
 from envs.sim.reward import RewardWeights, rewards
@@ -109,6 +112,7 @@ class DrivingEnv(ParallelEnv):
         self._slots = np.zeros(0, dtype=np.int64)
         self._track: dict[str, str] = {}
         self.num_steps = 0
+        self.warned_step_after_end = False  # see envs.sim.ended
         wc = config.world
         self._action_space = spaces.Box(
             low=np.array([-wc.max_accel, -wc.max_steer], dtype=np.float32),
@@ -166,9 +170,10 @@ class DrivingEnv(ParallelEnv):
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         """One 0.1 s step. Actions outside the Box are clipped to it; NaN or inf raise
-        ``ValueError`` naming the agent."""
+        ``ValueError`` naming the agent. With no live agents (the episode is over) see
+        :func:`envs.sim.ended.step_after_end`: five empty dicts, a warning the first time."""
         if not self.agents:
-            raise RuntimeError("step() called with no live agents; call reset()")
+            return step_after_end(self, actions)
         assert self.world is not None and self.history is not None
         act = self._actions(actions)
         world, cfg = self.world, self.config
