@@ -66,18 +66,49 @@ class SceneFile:
     map_path: Path
 
 
+MAX_LINK_FILE_BYTES = 4096
+"""A ``maps`` *file* at most this long is read as a link (see :func:`maps_folder`)."""
+
+
+def maps_folder(root: Path) -> Path:
+    """The maps folder of ``root``: ``root/maps``, or where a ``maps`` link file points.
+
+    A symbolic link that was copied or checked out without link support (git's
+    ``core.symlinks=false``, some archive tools) becomes a small text file holding the link's
+    target; such a file is followed like the link (a relative target is relative to ``root``).
+
+    Raises:
+        InteractionDataError: a ``maps`` link file whose target is not a folder.
+    """
+    folder = root / MAPS_FOLDER
+    if not folder.is_file() or folder.stat().st_size > MAX_LINK_FILE_BYTES:
+        return folder
+    try:
+        target = folder.read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError):
+        return folder
+    linked = (root / target) if target else folder
+    if not target or not linked.is_dir():
+        raise InteractionDataError(
+            folder, f"a file where the maps folder should be; read as a link, its target "
+            f"{target!r} is not a folder"
+        )
+    return linked
+
+
 def find_map(root: Path, scenario: str, needed_by: Path) -> Path:
-    """``root/maps/<scenario>.osm`` (else ``.osm_xy``).
+    """``<maps>/<scenario>.osm`` (else ``.osm_xy``), ``<maps>`` from :func:`maps_folder`.
 
     Raises:
         InteractionDataError: naming ``needed_by`` when the scenario has no map.
     """
+    folder = maps_folder(root)
     for suffix in (".osm", ".osm_xy"):
-        path = root / MAPS_FOLDER / f"{scenario}{suffix}"
+        path = folder / f"{scenario}{suffix}"
         if path.is_file():
             return path
     raise InteractionDataError(
-        needed_by, f"no map for scenario {scenario!r}: expected {root / MAPS_FOLDER / scenario}.osm"
+        needed_by, f"no map for scenario {scenario!r}: expected {folder / scenario}.osm"
     )
 
 

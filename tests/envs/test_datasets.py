@@ -172,3 +172,19 @@ def test_default_map_loader_reads_the_fixture_map() -> None:
         [s.agents.position[s.agents.valid & (s.agents.agent_type[:, None] == 0)] for s in scenes]
     )
     assert graph.contains(positions).all()  # the cars drive on the road
+
+
+def test_a_maps_link_file_is_followed(tmp_path: Path) -> None:
+    """A ``maps`` symlink copied as a text file (git without symlink support) still finds the
+    maps; a link file to nowhere is an error naming it."""
+    shared = tmp_path / "first"
+    (shared / "maps").mkdir(parents=True)
+    (shared / "maps" / "S.osm").write_text("<osm/>")
+    second = tmp_path / "second"
+    second.mkdir()
+    (second / "maps").write_text("../first/maps")
+    assert find_map(second, "S", second) == second / "../first/maps" / "S.osm"
+    (second / "maps").write_text("../nowhere\n")
+    with pytest.raises(InteractionDataError, match="not a folder") as error:
+        find_map(second, "S", second)
+    assert str(second / "maps") in str(error.value)
