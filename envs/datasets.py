@@ -66,18 +66,49 @@ class SceneFile:
     map_path: Path
 
 
+MAX_LINK_FILE_BYTES = 4096
+"""A ``maps`` *file* at most this long is read as a link (see :func:`maps_folder`)."""
+
+
+def maps_folder(root: Path) -> Path:
+    """The maps folder of ``root``: ``root/maps``, or where a ``maps`` link file points.
+
+    A symbolic link that was copied or checked out without link support (git's
+    ``core.symlinks=false``, some archive tools) becomes a small text file holding the link's
+    target; such a file is followed like the link (a relative target is relative to ``root``).
+
+    Raises:
+        InteractionDataError: a ``maps`` link file whose target is not a folder.
+    """
+    folder = root / MAPS_FOLDER
+    if not folder.is_file() or folder.stat().st_size > MAX_LINK_FILE_BYTES:
+        return folder
+    try:
+        target = folder.read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError):
+        return folder
+    linked = (root / target) if target else folder
+    if not target or not linked.is_dir():
+        raise InteractionDataError(
+            folder, f"a file where the maps folder should be; read as a link, its target "
+            f"{target!r} is not a folder"
+        )
+    return linked
+
+
 def find_map(root: Path, scenario: str, needed_by: Path) -> Path:
-    """``root/maps/<scenario>.osm`` (else ``.osm_xy``).
+    """``<maps>/<scenario>.osm`` (else ``.osm_xy``), ``<maps>`` from :func:`maps_folder`.
 
     Raises:
         InteractionDataError: naming ``needed_by`` when the scenario has no map.
     """
+    folder = maps_folder(root)
     for suffix in (".osm", ".osm_xy"):
-        path = root / MAPS_FOLDER / f"{scenario}{suffix}"
+        path = folder / f"{scenario}{suffix}"
         if path.is_file():
             return path
     raise InteractionDataError(
-        needed_by, f"no map for scenario {scenario!r}: expected {root / MAPS_FOLDER / scenario}.osm"
+        needed_by, f"no map for scenario {scenario!r}: expected {folder / scenario}.osm"
     )
 
 
@@ -92,11 +123,14 @@ def split_recording(
 
     Returns:
         The split's rows and its inclusive ``(first, last)`` frame range.
+    With ``train_fraction = 1`` train is the whole recording (a root used for training only)
+    and val is empty.
+
     Raises:
-        ValueError: ``train_fraction`` not strictly between 0 and 1.
+        ValueError: ``train_fraction`` not in (0, 1].
     """
-    if not 0.0 < train_fraction < 1.0:
-        raise ValueError(f"train_fraction must be in (0, 1), got {train_fraction}")
+    if not 0.0 < train_fraction <= 1.0:
+        raise ValueError(f"train_fraction must be in (0, 1], got {train_fraction}")
     first, last = int(table.frame_id.min()), int(table.frame_id.max())
     cut = first + int(np.floor(train_fraction * (last - first + 1)))
     after = table.frame_id >= cut
@@ -131,7 +165,8 @@ class InteractionDataset:
         source: ``"cases"``, ``"recordings"``, or ``"auto"``: cases when the split's case folder
             holds case files, else recordings.
         stride: frames between two cases cut from a recording.
-        train_fraction: share of each recording's frames given to train.
+        train_fraction: share of each recording's frames given to train, in (0, 1]; 1 gives
+            train every frame (a root that only trains) and is refused for val.
         history, future: frames per case cut from a recording.
         min_predicted: cases cut from recordings need at least this many vehicles to predict.
         scenarios: only these scenarios (all when None).
@@ -161,8 +196,8 @@ class InteractionDataset:
             raise ValueError(f"split must be 'train', 'val' or 'test', got {split!r}")
         if source not in ("auto", "cases", "recordings"):
             raise ValueError(f"source must be 'auto', 'cases' or 'recordings', got {source!r}")
-        if not 0.0 < train_fraction < 1.0:
-            raise ValueError(f"train_fraction must be in (0, 1), got {train_fraction}")
+        if not 0.0 < train_fraction <= 1.0:
+            raise ValueError(f"train_fraction must be in (0, 1], got {train_fraction}")
         if stride < 1 or history < 1 or future < 0:
             raise ValueError(
                 f"need stride >= 1, history >= 1, future >= 0; got {stride}, {history}, {future}"
@@ -188,6 +223,10 @@ class InteractionDataset:
                 raise ValueError(
                     f"{self.root}: the test split needs case files in "
                     f"{CASE_FOLDERS['test']}/; recordings give train and val only"
+                )
+            if split == "val" and train_fraction == 1.0:
+                raise ValueError(
+                    f"{self.root}: train_fraction = 1 leaves no recording frames for val"
                 )
             units = self._recording_units()
         if scenarios is not None:

@@ -664,12 +664,13 @@ class HPNet(nn.Module):
         delta = self.refine_stage.decoder(embedding + modes).unflatten(-1, (cfg.future_steps, 2))
         if midpoint:  # midpoint frame -> the agent's frame at t
             delta = rotate(delta, angle.unsqueeze(-1))
+        scored = embedding.detach() if cfg.detach_scores else embedding
         if cfg.output_mode == "joint":
             weight = valid.to(embedding.dtype)[..., None, None]  # [B, T, N, 1, 1]
-            pooled = (embedding * weight).sum(2) / weight.sum(2).clamp_min(1.0)
+            pooled = (scored * weight).sum(2) / weight.sum(2).clamp_min(1.0)
             logits = self.score_head(pooled).squeeze(-1)  # [B, T, K]
         else:
-            logits = self.score_head(embedding).squeeze(-1)  # [B, T, N, K]
+            logits = self.score_head(scored).squeeze(-1)  # [B, T, N, K]
 
         def to_scene(local: torch.Tensor) -> torch.Tensor:
             angle = context.heading[..., None, None]  # [B, T, N, 1, 1]
