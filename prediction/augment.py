@@ -23,8 +23,10 @@ def horizontal_flip(sample: TensorDict) -> TensorDict:
     Positions, velocities, targets, lane midpoints and lane points get ``y -> -y``; agent and
     lane headings ``theta -> -theta`` (so every relative angle between two directions is
     negated too, ``theta -> -theta``, never ``pi - theta``); the left and right neighbour
-    relations swap. ``origin`` is kept: ``position + origin`` is the scene mirrored about the
-    horizontal line through ``origin``. Flipping twice gives the sample back exactly.
+    relations swap, and so do the left and right bound polylines (mirrored, the left bound
+    lies on the right of the driving direction). ``origin`` is kept: ``position + origin`` is
+    the scene mirrored about the horizontal line through ``origin``. Flipping twice gives the
+    sample back exactly.
     """
     out = sample.clone()
     agent, lane = out["agent"], out["lane"]
@@ -33,9 +35,12 @@ def horizontal_flip(sample: TensorDict) -> TensorDict:
     ):
         agent[key][..., 1].neg_()
     agent["heading"].neg_()
-    for key in ("position", "points"):
-        lane[key][..., 1].neg_()
+    for key in ("position", "points", "left_bound", "right_bound"):
+        if key in lane:
+            lane[key][..., 1].neg_()
     lane["heading"].neg_()
+    if "left_bound" in lane:
+        lane["left_bound"], lane["right_bound"] = lane["right_bound"], lane["left_bound"]
     relation = lane["relation"]
     left, right = relation == RELATION_LEFT, relation == RELATION_RIGHT
     relation[left] = RELATION_RIGHT

@@ -40,10 +40,18 @@ key                       shape (batched)      meaning
 ``lane, type``            ``[B, M]`` int64     :data:`LANE_SUBTYPES` index of the subtype
 ``lane, points``          ``[B, M, P, 2]``     centerline resampled to ``P = 11`` points
                                                equally spaced by arc length, scene frame
+``lane, left_bound``      ``[B, M, P, 2]``     left bound polyline, resampled the same way
+                                               (``P = 11``, in the driving direction), scene
+                                               frame; read by the model only with
+                                               ``HPNetConfig.lane_boundaries``
+``lane, right_bound``     ``[B, M, P, 2]``     right bound polyline, likewise
 ``lane, mask``            ``[B, M]`` bool      a real lane (not padding)
 ``lane, relation``        ``[B, M, M]`` int64  ``relation[b, i, j]``: how lane ``j`` relates to
                                                lane ``i``: 0 none, 1 predecessor, 2 successor,
-                                               3 left neighbour, 4 right neighbour
+                                               3 left neighbour, 4 right neighbour (one hop;
+                                               the model derives multi-hop predecessor /
+                                               successor relations from it,
+                                               ``HPNetConfig.lane_hops``)
 ========================= ==================== ==============================================
 
 History step ``t`` (0-based, ``0 .. T-1``) is frame ``t`` of the sample; its target is frames

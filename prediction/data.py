@@ -32,9 +32,10 @@ from prediction.batch import (
 
 _OTHER_SUBTYPE = LANE_SUBTYPES.index("other")
 
-SAMPLE_VERSION = 1
+SAMPLE_VERSION = 2
 """Version of what :func:`scene_to_sample` computes; bump it when its output changes, so that
-preprocessing caches (:mod:`prediction.dataset`) are rebuilt."""
+preprocessing caches (:mod:`prediction.dataset`) are rebuilt. 2: ``lane.left_bound`` and
+``lane.right_bound`` added."""
 
 _TARGET_FRAMES = (
     torch.arange(HISTORY_STEPS)[:, None] + 1 + torch.arange(FUTURE_STEPS)[None, :]
@@ -63,6 +64,9 @@ class LaneTable:
 
     Attributes:
         points: ``[L, LANE_POINTS, 2]`` float64, centerline resampled by arc length, map metres.
+        left_bound: ``[L, LANE_POINTS, 2]`` float64, the left bound resampled likewise (in the
+            driving direction, as :class:`envs.lanegraph.Lanelet` stores it), map metres.
+        right_bound: ``[L, LANE_POINTS, 2]`` float64, the right bound likewise.
         position: ``[L, 2]`` float64, centerline point at half length, map metres.
         heading: ``[L]`` float64, centerline direction at that point, radians.
         length: ``[L]`` float64, metres (the lanelet's ``length``).
@@ -73,6 +77,8 @@ class LaneTable:
     """
 
     points: np.ndarray
+    left_bound: np.ndarray
+    right_bound: np.ndarray
     position: np.ndarray
     heading: np.ndarray
     length: np.ndarray
@@ -122,12 +128,15 @@ def lane_table(graph: LaneGraph) -> LaneTable:
     index = {lanelet.id: i for i, lanelet in enumerate(lanelets)}
     fractions = np.append(np.linspace(0.0, 1.0, LANE_POINTS), 0.5)
     points = np.zeros((count, LANE_POINTS, 2))
+    bounds = np.zeros((2, count, LANE_POINTS, 2))  # left, right
     position = np.zeros((count, 2))
     heading = np.zeros(count)
     relation = np.zeros((count, count), dtype=np.int64)
     for i, lanelet in enumerate(lanelets):
         pts, directions = resample_polyline(np.asarray(lanelet.centerline, float), fractions)
         points[i], position[i], heading[i] = pts[:-1], pts[-1], directions[-1]
+        for side, line in enumerate((lanelet.left_bound, lanelet.right_bound)):
+            bounds[side, i] = resample_polyline(np.asarray(line, float), fractions[:-1])[0]
         for other in lanelet.predecessors:
             if other in index:
                 relation[i, index[other]] = RELATION_PREDECESSOR
@@ -146,6 +155,8 @@ def lane_table(graph: LaneGraph) -> LaneTable:
     vertices = [np.asarray(lanelet.centerline, float).reshape(-1, 2) for lanelet in lanelets]
     table = LaneTable(
         points=points,
+        left_bound=bounds[0],
+        right_bound=bounds[1],
         position=position,
         heading=heading,
         length=np.array([lanelet.length for lanelet in lanelets], dtype=float),
@@ -278,6 +289,8 @@ def scene_to_sample(
         "length": torch.from_numpy(table.length[sel].astype(np.float32)),
         "type": torch.from_numpy(table.type[sel]),
         "points": torch.from_numpy((table.points[sel] - origin).astype(np.float32)),
+        "left_bound": torch.from_numpy((table.left_bound[sel] - origin).astype(np.float32)),
+        "right_bound": torch.from_numpy((table.right_bound[sel] - origin).astype(np.float32)),
         "mask": torch.ones(len(sel), dtype=torch.bool),
         "relation": torch.from_numpy(table.relation[np.ix_(sel, sel)]),
     }

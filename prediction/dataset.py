@@ -51,7 +51,7 @@ CACHE_FORMAT = 1
 
 _AGENT_FRAME_KEYS = ("position", "velocity", "heading", "valid")
 _AGENT_KEYS = ("length", "width", "type", "track_id", "predict", "interest")
-_LANE_KEYS = ("position", "heading", "length", "type", "points")
+_LANE_KEYS = ("position", "heading", "length", "type", "points", "left_bound", "right_bound")
 _SOURCE_SETTINGS = (
     "split",
     "source",

@@ -52,6 +52,10 @@ def test_flip_mirrors_y_and_negates_headings(sample: TensorDict) -> None:
     ]:
         torch.testing.assert_close(flipped[group, key][..., 0], sample[group, key][..., 0])
         torch.testing.assert_close(flipped[group, key][..., 1], -sample[group, key][..., 1])
+    # mirrored, the left bound is on the right of the driving direction: the bounds swap
+    for key, other in (("left_bound", "right_bound"), ("right_bound", "left_bound")):
+        torch.testing.assert_close(flipped["lane", key][..., 0], sample["lane", other][..., 0])
+        torch.testing.assert_close(flipped["lane", key][..., 1], -sample["lane", other][..., 1])
     torch.testing.assert_close(flipped["agent", "heading"], -sample["agent", "heading"])
     torch.testing.assert_close(flipped["lane", "heading"], -sample["lane", "heading"])
     torch.testing.assert_close(flipped["origin"], sample["origin"])

@@ -48,6 +48,8 @@ LANE_SPEC = {
     "length": (torch.float32, ()),
     "type": (torch.int64, ()),
     "points": (torch.float32, (LANE_POINTS, 2)),
+    "left_bound": (torch.float32, (LANE_POINTS, 2)),
+    "right_bound": (torch.float32, (LANE_POINTS, 2)),
     "mask": (torch.bool, ()),
     "relation": (torch.int64, ("M",)),
 }
@@ -196,6 +198,12 @@ def test_hand_scene_lane_values() -> None:
         lane["points"][1, 4].numpy(), np.array([14, 0.8]) - origin, atol=1e-5
     )
     np.testing.assert_allclose(lane["points"][1, 10].numpy(), np.array([14, 8]) - origin, atol=1e-5)
+    # bounds: the centerline shifted by +-1.5 m in y, resampled the same way
+    for key, dy in (("left_bound", 1.5), ("right_bound", -1.5)):
+        shift = np.array([0.0, dy])
+        np.testing.assert_allclose(lane[key][0], lane["points"][0] + shift, atol=1e-5)
+        np.testing.assert_allclose(lane[key][1, 0].numpy(), [10, dy] - origin, atol=1e-5)
+        np.testing.assert_allclose(lane[key][1, 10].numpy(), [14, 8 + dy] - origin, atol=1e-5)
     expected = np.full((3, 3), RELATION_NONE)
     expected[0, 1] = RELATION_SUCCESSOR
     expected[1, 0] = RELATION_PREDECESSOR  # from lanelet 1's successor list

@@ -17,7 +17,7 @@ from torch.utils.data import DataLoader
 
 from envs import Scene
 from prediction.augment import horizontal_flip
-from prediction.data import collate_scenes, scene_to_sample
+from prediction.data import SAMPLE_VERSION, collate_scenes, scene_to_sample
 from prediction.dataset import SceneDataset
 from prediction.synthetic import random_lane_graph, random_scene
 
@@ -106,6 +106,18 @@ def test_stale_cache_is_rebuilt(
     assert on_disk == {s["file"] for s in manifest["shards"]}
     SceneDataset(source, tmp_path / "cache", split_name="train", lane_radius=30.0)
     assert source.iterations == 3  # preprocessing parameters are in the key
+
+
+def test_new_sample_version_rebuilds_the_cache(
+    source: CountingSource, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A cache written before a change of the sample layout (e.g. version 1, without the lane
+    bounds) is stale, not read."""
+    SceneDataset(source, tmp_path / "cache", split_name="train")
+    monkeypatch.setattr("prediction.dataset.SAMPLE_VERSION", SAMPLE_VERSION + 1)
+    dataset = SceneDataset(source, tmp_path / "cache", split_name="train")
+    assert source.iterations == 2
+    assert {"left_bound", "right_bound"} <= set(dataset[0]["lane"].keys())
 
 
 @pytest.mark.parametrize("damage", ["garbage", "truncate", "flip_byte", "manifest", "delete"])
