@@ -21,6 +21,13 @@ class HPNetConfig:
         num_heads: attention heads; must divide ``hidden_dim``.
         num_tfa_layers: Triple Factorized Attention layers per stage.
         num_lane_layers: lane → lane attention layers (hops over the lane relations).
+        lane_boundaries: also encode each lane's left and right bound polylines (``lane.
+            left_bound`` / ``lane.right_bound``) in the segment → lane attention, beside the
+            centerline. False (the default, and every checkpoint made before the switch):
+            centerline only.
+        lane_hops: predecessor / successor relations reach this many hops in the lane → lane
+            attention (a hop-count embedding is added to each edge); 1 (the default, and every
+            checkpoint made before the switch): the one-hop relations only.
         ff_multiplier: hidden width of each attention block's feed-forward part, in units of D.
         spatial_radius: R1, metres: lanes whose midpoint is within R1 of an agent feed its
             spatial attention.
@@ -47,6 +54,8 @@ class HPNetConfig:
     num_heads: int = 8
     num_tfa_layers: int = 3
     num_lane_layers: int = 1
+    lane_boundaries: bool = False
+    lane_hops: int = 1
     ff_multiplier: int = 4
     spatial_radius: float = 80.0
     agent_radius: float = 80.0
@@ -67,7 +76,7 @@ class HPNetConfig:
     def __post_init__(self) -> None:
         positive = (
             "hidden_dim", "num_heads", "num_tfa_layers", "ff_multiplier", "num_modes",
-            "future_steps", "history_steps", "num_agent_types", "num_lane_types",
+            "future_steps", "history_steps", "num_agent_types", "num_lane_types", "lane_hops",
         )  # fmt: skip
         for name in positive:
             if int(getattr(self, name)) < 1:

@@ -242,6 +242,8 @@ class HPNet(nn.Module):
             config.num_lane_layers,
             config.dropout,
             config.ff_multiplier,
+            boundaries=config.lane_boundaries,
+            hops=config.lane_hops,
         )
         self.spatial_edges = MLP(EDGE_FEATURES, dim, dim)
         self.temporal_edges = MLP(TEMPORAL_EDGE_FEATURES, dim, dim)
@@ -259,7 +261,13 @@ class HPNet(nn.Module):
 
     # ----------------------------------------------------------------------------- context
     def encode_lanes(self, lane: TensorDict | dict[str, torch.Tensor]) -> torch.Tensor:
-        """Lane embeddings ``[B, M, D]`` of a ``lane`` sub-batch (:mod:`prediction.batch` keys)."""
+        """Lane embeddings ``[B, M, D]`` of a ``lane`` sub-batch (:mod:`prediction.batch` keys;
+        ``left_bound`` / ``right_bound`` are read only with ``config.lane_boundaries``)."""
+        bounds = (
+            (lane.get("left_bound", None), lane.get("right_bound", None))
+            if self.config.lane_boundaries
+            else ()
+        )
         return self.lane_encoder(
             lane["position"],
             lane["heading"],
@@ -268,6 +276,7 @@ class HPNet(nn.Module):
             lane["points"],
             lane["mask"],
             lane["relation"],
+            *bounds,
         )
 
     def context(

@@ -3,6 +3,7 @@ scores, and causality in time."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,14 +13,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
 
-from prediction import HPNet
+from prediction import HPNet, HPNetConfig
 from prediction.geometry import rotate
 from prediction.synthetic import random_batch
 
 
 def _transform(batch: TensorDict, angle: float, shift: tuple[float, float]) -> TensorDict:
-    """The batch with every position, velocity and heading rotated by ``angle`` about the
-    origin, then translated by ``shift`` (metres)."""
+    """The batch with every position (lane bounds included), velocity and heading rotated by
+    ``angle`` about the origin, then translated by ``shift`` (metres)."""
     out = batch.clone()
     a = torch.tensor(angle)
     c = torch.tensor(shift)
@@ -27,16 +28,30 @@ def _transform(batch: TensorDict, angle: float, shift: tuple[float, float]) -> T
     agent["position"] = rotate(agent["position"], a) + c
     agent["velocity"] = rotate(agent["velocity"], a)
     agent["heading"] = agent["heading"] + a
-    lane["position"] = rotate(lane["position"], a) + c
-    lane["points"] = rotate(lane["points"], a) + c
+    for key in ("position", "points", "left_bound", "right_bound"):
+        lane[key] = rotate(lane[key], a) + c
     lane["heading"] = lane["heading"] + a
     return out
 
 
+def _lane_model(tiny_config: HPNetConfig) -> HPNet:
+    """The tiny model with the lane bounds and 3-hop lane relations (issue 11)."""
+    torch.manual_seed(0)
+    config = dataclasses.replace(tiny_config, lane_boundaries=True, lane_hops=3)
+    return HPNet(config).eval()
+
+
+@pytest.mark.parametrize("lanes", ["default", "bounds+hops"])
 @pytest.mark.parametrize(("angle", "shift"), [(0.7, (35.0, -12.0)), (2.9, (-480.0, 260.0))])
 def test_rigid_motion_moves_predictions_and_keeps_scores(
-    tiny_model: HPNet, angle: float, shift: tuple[float, float]
+    tiny_model: HPNet,
+    tiny_config: HPNetConfig,
+    angle: float,
+    shift: tuple[float, float],
+    lanes: str,
 ) -> None:
+    if lanes != "default":
+        tiny_model = _lane_model(tiny_config)
     batch = random_batch(np.random.default_rng(4), batch_size=2, num_agents=(3, 6))
     moved = _transform(batch, angle, shift)
     with torch.no_grad():
@@ -51,7 +66,12 @@ def test_rigid_motion_moves_predictions_and_keeps_scores(
     assert (out_moved["trajectory"] - out["trajectory"]).abs().max() > 1.0
 
 
-def test_heading_wrap_does_not_matter(tiny_model: HPNet) -> None:
+@pytest.mark.parametrize("lanes", ["default", "bounds+hops"])
+def test_heading_wrap_does_not_matter(
+    tiny_model: HPNet, tiny_config: HPNetConfig, lanes: str
+) -> None:
+    if lanes != "default":
+        tiny_model = _lane_model(tiny_config)
     batch = random_batch(np.random.default_rng(6), batch_size=1, num_agents=4)
     wrapped = batch.clone()
     wrapped["agent", "heading"] = batch["agent", "heading"] + 2 * math.pi
@@ -91,7 +111,10 @@ def test_causality_later_frames_change_nothing_before(tiny_model: HPNet, cut: in
     dx=st.floats(-300.0, 300.0),
     dy=st.floats(-300.0, 300.0),
 )
-def test_rigid_motion_property(tiny_model: HPNet, angle: float, dx: float, dy: float) -> None:
+def test_rigid_motion_property(
+    tiny_config: HPNetConfig, angle: float, dx: float, dy: float
+) -> None:
+    tiny_model = _lane_model(tiny_config)  # lane switches on (the tests above: both ways)
     batch = random_batch(np.random.default_rng(12), batch_size=1, num_agents=4, num_frames=12)
     moved = _transform(batch, angle, (dx, dy))
     with torch.no_grad():
