@@ -199,7 +199,16 @@ HPNET_IN_KEYS: tuple[Key, ...] = (
     ("lane", "mask"),
     ("lane", "relation"),
 )
-"""The scene-batch keys :class:`prediction.HPNet` reads."""
+"""The scene-batch keys :class:`prediction.HPNet` reads (with its default map encoder; see
+:func:`hpnet_in_keys`)."""
+
+
+def hpnet_in_keys(model: HPNet) -> tuple[Key, ...]:
+    """The scene-batch keys ``model`` reads: :data:`HPNET_IN_KEYS`, plus the lanes' bound
+    polylines when its config has ``lane_boundaries``."""
+    if model.config.lane_boundaries:
+        return (*HPNET_IN_KEYS, ("lane", "left_bound"), ("lane", "right_bound"))
+    return HPNET_IN_KEYS
 
 
 def _last_frame(batch: TensorDict) -> TensorDict:
@@ -213,7 +222,7 @@ def _last_frame(batch: TensorDict) -> TensorDict:
 class HPNetForecaster(SceneForecaster):
     """:class:`prediction.HPNet` (joint mode) as a forecaster.
 
-    In keys: :data:`HPNET_IN_KEYS`. Runs the model with every frame of the batch as a
+    In keys: :func:`hpnet_in_keys` of the model. Runs the model with every frame of the batch as a
     prediction step (its batched forward) and keeps the forecast made at the last one.
 
     Args:
@@ -228,7 +237,7 @@ class HPNetForecaster(SceneForecaster):
             )
         model.eval()
         super().__init__(
-            model, in_keys=HPNET_IN_KEYS, num_modes=model.config.num_modes, model=model
+            model, in_keys=hpnet_in_keys(model), num_modes=model.config.num_modes, model=model
         )
         self.horizon = model.config.future_steps
         self.window = model.config.history_steps

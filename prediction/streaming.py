@@ -27,6 +27,8 @@ from prediction.data import lane_table
 from prediction.model import HPNet
 
 _LANE_KEYS = ("position", "heading", "length", "type", "points", "mask", "relation")
+_BOUND_KEYS = ("left_bound", "right_bound")
+"""Lane keys the model reads only with ``lane_boundaries`` (points in map metres)."""
 
 
 @dataclass(frozen=True)
@@ -93,7 +95,7 @@ def _as_tensor(value: np.ndarray | torch.Tensor, dtype: torch.dtype) -> torch.Te
 
 def lane_graph_tensors(graph: LaneGraph) -> TensorDict:
     """Every lanelet of a map as lane tensors (keys of :mod:`prediction.batch`), map metres,
-    ``batch_size=[M]`` (position and points float64)."""
+    ``batch_size=[M]`` (position, points and bounds float64)."""
     table = lane_table(graph)
     count = table.length.shape[0]
     return TensorDict(
@@ -103,6 +105,8 @@ def lane_graph_tensors(graph: LaneGraph) -> TensorDict:
             "length": torch.from_numpy(table.length.astype(np.float32)),
             "type": torch.from_numpy(table.type),
             "points": torch.from_numpy(table.points),
+            "left_bound": torch.from_numpy(table.left_bound),
+            "right_bound": torch.from_numpy(table.right_bound),
             "mask": torch.ones(count, dtype=torch.bool),
             "relation": torch.from_numpy(table.relation),
         },
@@ -184,7 +188,8 @@ class StreamingHPNet:
 
         Args:
             lanes: a :class:`envs.LaneGraph` (every lanelet is used), or lane tensors with the
-                keys of :mod:`prediction.batch` (``position`` ``[M, 2]`` and ``points``
+                keys of :mod:`prediction.batch` (``position`` ``[M, 2]``, ``points`` and, for
+                a model with ``lane_boundaries``, ``left_bound`` / ``right_bound``
                 ``[M, P, 2]`` in map metres, any float dtype).
             origin: ``[2]`` map metres of the internal frame's origin; default: the mean lane
                 midpoint.
@@ -194,7 +199,8 @@ class StreamingHPNet:
         """
         if isinstance(lanes, LaneGraph):
             lanes = lane_graph_tensors(lanes)
-        missing = [key for key in _LANE_KEYS if key not in lanes]
+        needed = _LANE_KEYS + (_BOUND_KEYS if self.model.config.lane_boundaries else ())
+        missing = [key for key in needed if key not in lanes]
         if missing:
             raise ValueError(f"StreamingHPNet.set_map: lane tensors lack {missing}")
         position = _as_tensor(lanes["position"], torch.float64)
@@ -216,6 +222,9 @@ class StreamingHPNet:
             "mask": _as_tensor(lanes["mask"], torch.bool),
             "relation": _as_tensor(lanes["relation"], torch.long),
         }
+        for key in _BOUND_KEYS:
+            if key in lanes:
+                lane[key] = (_as_tensor(lanes[key], torch.float64) - shift).float()
         self._lane = {key: value.unsqueeze(0) for key, value in lane.items()}
         with torch.no_grad():
             self.model.eval()

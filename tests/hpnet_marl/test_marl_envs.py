@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 
 import numpy as np
@@ -117,10 +118,18 @@ def test_forecast_wrapper_parallel_api_on_intersection() -> None:
     parallel_api_test(env, num_cycles=40)
 
 
-def test_streaming_equals_recomputing_the_window(tiny_forecaster: HPNetForecaster) -> None:
+@pytest.mark.parametrize("lanes", ["default", "bounds+hops"])
+def test_streaming_equals_recomputing_the_window(
+    tiny_forecaster: HPNetForecaster, lanes: str
+) -> None:
     """Fed one frame per step from the episode's start, the stream's forecast at frame 9 is what
     the model's batched forward computes from those 10 frames (the model is causal and the
-    stream caches exactly)."""
+    stream caches exactly); also with the lane bounds and 3-hop lane relations (issue 11)."""
+    if lanes != "default":
+        torch.manual_seed(0)
+        config = dataclasses.replace(TINY, lane_boundaries=True, lane_hops=3)
+        tiny_forecaster = HPNetForecaster(HPNet(config))
+        assert ("lane", "left_bound") in tiny_forecaster.in_keys
     env = intersection_v0.parallel_env(num_agents=4)
     env.reset(seed=2)
     stream = tiny_forecaster.stream(streaming=True)

@@ -62,6 +62,19 @@ def test_hpnet_forecaster_keeps_the_models_last_step(tiny_model: HPNet) -> None:
     )
 
 
+def test_hpnet_forecaster_reads_the_lane_bounds_when_switched_on() -> None:
+    torch.manual_seed(0)
+    model = HPNet(dataclasses.replace(TINY, lane_boundaries=True, lane_hops=2)).eval()
+    forecaster = HPNetForecaster(model)
+    assert {("lane", "left_bound"), ("lane", "right_bound")} <= set(forecaster.in_keys)
+    assert ("lane", "left_bound") not in HPNetForecaster(HPNet(TINY)).in_keys
+    batch = random_batch(np.random.default_rng(2), batch_size=2, num_agents=4, num_frames=10)
+    with torch.no_grad():
+        out = forecaster(batch.clone())
+        direct = model(batch, num_steps=10)
+    torch.testing.assert_close(out["forecast", "trajectory"], direct["trajectory"][:, -1])
+
+
 def test_forecast_scene_is_in_map_metres(tiny_model: HPNet) -> None:
     scene = random_scene(np.random.default_rng(3), num_agents=3, num_frames=10)
     batch = collate_scenes([scene_to_sample(scene, with_future=False)])

@@ -54,8 +54,8 @@ def _stream_for(model: HPNet, sample: TensorDict) -> StreamingHPNet:
     """A stream on the sample's lanes, in the sample's scene frame."""
     origin = sample["origin"]
     lanes = sample["lane"].clone()
-    lanes["position"] = lanes["position"].double() + origin
-    lanes["points"] = lanes["points"].double() + origin
+    for key in ("position", "points", "left_bound", "right_bound"):
+        lanes[key] = lanes[key].double() + origin
     stream = StreamingHPNet(model)
     stream.set_map(lanes, origin=origin.numpy())
     return stream
@@ -68,6 +68,7 @@ def _stream_for(model: HPNet, sample: TensorDict) -> StreamingHPNet:
         {"temporal_span": 3, "hp_span": 6},
         {"temporal_span": 7, "hp_span": 2, "use_mode_attention": False},
         {"use_hp_attention": False, "output_mode": "marginal"},
+        {"lane_boundaries": True, "lane_hops": 3},
     ],
 )
 def test_stream_equals_batched_forward_every_frame(
@@ -177,3 +178,15 @@ def test_stream_input_errors(tiny_model: HPNet) -> None:
         stream.step(dataclasses.replace(frame, length=np.ones(1)))
     with pytest.raises(ValueError, match="lack"):
         stream.set_map({"position": torch.zeros(3, 2)})
+
+
+def test_map_of_a_model_with_lane_bounds_needs_them(tiny_config: HPNetConfig) -> None:
+    model = HPNet(dataclasses.replace(tiny_config, lane_boundaries=True)).eval()
+    scene = _churning_scene(seed=4)
+    lanes = scene_to_sample(scene, with_future=False)["lane"]
+    del lanes["left_bound"]
+    with pytest.raises(ValueError, match=r"lack \['left_bound'\]"):
+        StreamingHPNet(model).set_map(lanes)
+    stream = StreamingHPNet(model)
+    stream.set_map(scene.lane_graph)  # a LaneGraph gives the bounds
+    assert torch.isfinite(stream.step(_frame(scene, 0)[1]).trajectory).all()
