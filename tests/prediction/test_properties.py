@@ -1,5 +1,6 @@
 """Model properties: rotation/translation equivariance of the predictions and invariance of the
-scores, and causality in time; in both refinement frames (``refine_frame``)."""
+scores, and causality in time; in both refinement frames (``refine_frame``), with and without
+the lane bounds and multi-hop lane relations."""
 
 from __future__ import annotations
 
@@ -18,16 +19,24 @@ from prediction.geometry import rotate
 from prediction.synthetic import random_batch
 
 
-@pytest.fixture(params=["current", "midpoint"])
+@pytest.fixture(
+    params=[("current", False), ("midpoint", False), ("current", True), ("midpoint", True)],
+    ids=["current", "midpoint", "current+lanes", "midpoint+lanes"],
+)
 def frame_model(request: pytest.FixtureRequest, tiny_config: HPNetConfig) -> HPNet:
-    """A seeded tiny model in eval mode, stage 2 in each refinement frame."""
+    """A seeded tiny model in eval mode: stage 2 in each refinement frame, with and without the
+    lane bounds and 3-hop lane relations (issue 11)."""
+    refine_frame, lanes = request.param
     torch.manual_seed(0)
-    return HPNet(dataclasses.replace(tiny_config, refine_frame=request.param)).eval()
+    config = dataclasses.replace(tiny_config, refine_frame=refine_frame)
+    if lanes:
+        config = dataclasses.replace(config, lane_boundaries=True, lane_hops=3)
+    return HPNet(config).eval()
 
 
 def _transform(batch: TensorDict, angle: float, shift: tuple[float, float]) -> TensorDict:
-    """The batch with every position, velocity and heading rotated by ``angle`` about the
-    origin, then translated by ``shift`` (metres)."""
+    """The batch with every position (lane bounds included), velocity and heading rotated by
+    ``angle`` about the origin, then translated by ``shift`` (metres)."""
     out = batch.clone()
     a = torch.tensor(angle)
     c = torch.tensor(shift)
@@ -35,8 +44,8 @@ def _transform(batch: TensorDict, angle: float, shift: tuple[float, float]) -> T
     agent["position"] = rotate(agent["position"], a) + c
     agent["velocity"] = rotate(agent["velocity"], a)
     agent["heading"] = agent["heading"] + a
-    lane["position"] = rotate(lane["position"], a) + c
-    lane["points"] = rotate(lane["points"], a) + c
+    for key in ("position", "points", "left_bound", "right_bound"):
+        lane[key] = rotate(lane[key], a) + c
     lane["heading"] = lane["heading"] + a
     return out
 
