@@ -17,6 +17,7 @@ from typing import TypeVar
 
 import torch
 from torch import nn
+from torch.autograd.function import once_differentiable
 from torch.nn import functional
 
 _MASKED = -1e9
@@ -293,20 +294,67 @@ class SparseEdges:
             self._cells[heads] = cells.reshape(-1)
         return self._cells[heads]
 
-    def dense(self, rows: torch.Tensor) -> torch.Tensor:
-        """Per-head rows ``[G, E, H, d]`` at the edges, 0 elsewhere: ``[G, *mask.shape, H, d]``.
+    def dense(self, rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Per-head rows ``[G, E, H, d]`` at the edges, 0 elsewhere: ``G`` tensors
+        ``[*mask.shape, H, d]``.
 
-        The result is a view whose memory puts the heads before the last (source) mask dim,
-        ``[G, *mask.shape[:-1], H, S, d]``: the attention's batched matmuls over
+        Each is a view whose memory puts the heads before the last (source) mask dim,
+        ``[*mask.shape[:-1], H, S, d]``: the attention's batched matmuls over
         ``(*mask.shape[:-1], H)`` read it without a copy. One ``index_copy_`` of whole
-        ``d``-rows at precomputed flat positions (:meth:`cells`), several times faster than an
-        ``index_put_`` with one index tensor per dim.
+        ``d``-rows at precomputed flat positions (:meth:`cells`) per group, several times faster
+        than an ``index_put_`` with one index tensor per dim; the backward gathers each group's
+        gradient rows with one ``index_select``, without stacking the dense gradients.
         """
-        groups, edges, heads, head_dim = rows.shape
         *outer, sources = self.mask.shape
-        out = rows.new_zeros((groups, self.mask[..., 0].numel() * heads * sources, head_dim))
-        out.index_copy_(1, self.cells(heads), rows.reshape(groups, edges * heads, head_dim))
-        return out.view(groups, *outer, heads, sources, head_dim).transpose(-3, -2)
+        layout = (*outer, rows.shape[2], sources, rows.shape[3])
+        terms = _DenseRows.apply(rows, self.cells(rows.shape[2]), layout)
+        return tuple(term.transpose(-3, -2) for term in terms)
+
+
+class _DenseRows(torch.autograd.Function):
+    """Edge rows ``[G, E, H, d]`` scattered into ``G`` zero tensors of a dense layout (the
+    forward of :meth:`SparseEdges.dense`). A function of its own so that the ``G`` outputs are
+    separate tensors: slicing one dense ``[G, ...]`` tensor would stack the ``G`` dense
+    gradients in the backward, a copy of the whole dense layout."""
+
+    @staticmethod
+    def forward(
+        ctx: torch.autograd.function.FunctionCtx,
+        rows: torch.Tensor,
+        cells: torch.Tensor,
+        layout: tuple[int, ...],
+    ) -> tuple[torch.Tensor, ...]:
+        """``G`` contiguous tensors ``layout`` (``[..., H, S, d]``) holding the rows at
+        ``cells`` ``[E * H]`` (flat ``d``-row positions), 0 elsewhere."""
+        groups, edges, heads, head_dim = rows.shape
+        flat = rows.reshape(groups, edges * heads, head_dim)
+        outs = []
+        for group in range(groups):
+            out = rows.new_zeros(layout)
+            out.view(-1, head_dim).index_copy_(0, cells, flat[group])
+            outs.append(out)
+        ctx.save_for_backward(cells)
+        ctx.rows_shape, ctx.dtype = rows.shape, rows.dtype
+        ctx.set_materialize_grads(False)
+        return tuple(outs)
+
+    @staticmethod
+    @once_differentiable
+    def backward(
+        ctx: torch.autograd.function.FunctionCtx, *grads: torch.Tensor | None
+    ) -> tuple[torch.Tensor, None, None]:
+        """Gradient rows ``[G, E, H, d]``: each group's dense gradient at ``cells`` (0 for a
+        group whose output got no gradient)."""
+        (cells,) = ctx.saved_tensors
+        groups, edges, heads, head_dim = ctx.rows_shape
+        shape = (groups, edges * heads, head_dim)
+        complete = all(grad is not None for grad in grads)
+        new = torch.empty if complete else torch.zeros
+        out = new(shape, dtype=ctx.dtype, device=cells.device)
+        for group, grad in enumerate(grads):
+            if grad is not None:
+                torch.index_select(grad.contiguous().view(-1, head_dim), 0, cells, out=out[group])
+        return out.view(ctx.rows_shape), None, None
 
 
 def with_node_terms(
@@ -353,6 +401,5 @@ def edge_terms(
     heads, head_dim = blocks[0].num_heads, blocks[0].head_dim
     rows = functional.linear(normed, weight, bias)  # [E, 2 G H d]
     rows = rows.unflatten(-1, (2 * len(blocks), heads, head_dim)).transpose(0, 1)  # [2G, E, H, d]
-    dense = edges.dense(rows)  # [2G, *mask, H, d]
-    terms = dense.unbind(0)  # contiguous per block; unbind's backward is a single stack
+    terms = edges.dense(rows)  # 2G x [*mask, H, d]
     return [(terms[2 * i], terms[2 * i + 1]) for i in range(len(blocks))]

@@ -14,20 +14,21 @@ def test_dense_edges_put_every_row_at_its_mask_entry() -> None:
     mask = torch.rand(2, 3, 4, 5) > 0.4  # [B, T, N, S]
     groups, heads, head_dim = 3, 2, 4
     rows = torch.randn(groups, int(mask.sum()), heads, head_dim)
-    dense = SparseEdges(mask, torch.empty(0)).dense(rows)  # [G, B, T, N, S, H, d]
+    dense = SparseEdges(mask, torch.empty(0)).dense(rows)  # G x [B, T, N, S, H, d]
     expected = torch.zeros(groups, *mask.shape, heads, head_dim)
     expected[:, mask] = rows
-    assert dense.shape == expected.shape
-    assert torch.equal(dense, expected)
-    # heads before sources in memory, as the attention's batched matmuls read it
-    assert dense.transpose(-3, -2).is_contiguous()
+    assert len(dense) == groups
+    for term, wanted in zip(dense, expected, strict=True):
+        assert torch.equal(term, wanted)
+        # heads before sources in memory, as the attention's batched matmuls read it
+        assert term.transpose(-3, -2).is_contiguous()
 
 
 def test_dense_edges_pass_gradients_to_their_rows() -> None:
     mask = torch.tensor([[True, False], [True, True]])
     rows = torch.randn(1, 3, 1, 2, requires_grad=True)
     weight = torch.randn(1, 2, 2, 1, 2)
-    (SparseEdges(mask, torch.empty(0)).dense(rows) * weight).sum().backward()
+    (SparseEdges(mask, torch.empty(0)).dense(rows)[0] * weight[0]).sum().backward()
     assert torch.equal(rows.grad, weight[:, mask])
 
 
