@@ -117,6 +117,16 @@ def _summed_einsum(
     return total
 
 
+def _scores_pattern(query_pattern: str, key_pattern: str) -> str:
+    """Einsum letters of the attention scores: the query letters the keys share, the heads, the
+    query's other letters, the source ``s``. The batched matmul of queries and keys computes
+    them in this order (its batch dims are the shared letters and the heads), so the scores
+    need no permuting copy, before the softmax nor in the backward."""
+    shared = "".join(letter for letter in query_pattern if letter in key_pattern)
+    rest = "".join(letter for letter in query_pattern if letter not in key_pattern)
+    return shared + "h" + rest + "s"
+
+
 class AttentionBlock(nn.Module):
     """Pre-norm multi-head attention with optional edge embeddings, then a feed-forward part.
 
@@ -232,21 +242,24 @@ class AttentionBlock(nn.Module):
                 that broadcasts to it).
         """
         qp, sp, ep = query_pattern, source_pattern, edge_pattern
-        scores_pattern = qp + "hs"
         q = self.query(x) if q is None else q
-        terms = [(p, kv) for p, kv in ((sp, source), (ep, edge)) if kv is not None]
+        terms = [(p, kv) for p, kv in ((ep, edge), (sp, source)) if kv is not None]
         if not terms:
             raise ValueError("AttentionBlock: needs source keys/values, edge terms, or both")
+        scores_pattern = _scores_pattern(qp, terms[0][0])
         keys = [(pattern, key) for pattern, (key, _) in terms]
         scores = _summed_einsum(f"{qp}hd,{{}}hd->{scores_pattern}", q, keys)
         if mask is not None:
             mask = align(mask, mask_pattern, scores_pattern)
-            scores = scores.masked_fill(~mask, _MASKED)
+            # an additive mask: its backward is free (masked_fill's is a pass over the scores);
+            # a masked key's weight is exactly 0 either way
+            bias = torch.zeros_like(mask, dtype=scores.dtype).masked_fill_(~mask, _MASKED)
+            scores = scores + bias
         weights = torch.softmax(scores, dim=-1)
-        if mask is not None:
-            weights = weights * mask
         values = [(pattern, value) for pattern, (_, value) in terms]
         out = _summed_einsum(f"{scores_pattern},{{}}hd->{qp}hd", weights, values)
+        if mask is not None:  # a query without sources: zero attention term
+            out = out * align(mask.any(-1), scores_pattern[:-1], qp + "hd")
         x = x + self._drop(linear(self.to_out, out.flatten(-2)))
         ff_in, _, ff_out = self.ff
         hidden = functional.relu_(linear(ff_in, layer_norm(self.norm_ff, x)))
