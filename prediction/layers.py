@@ -234,7 +234,7 @@ class AttentionBlock(nn.Module):
 
         Args:
             x: queries.
-            source: keys and values of :meth:`source` (None when :func:`with_node_terms` has
+            source: keys and values of :meth:`source` (None when :meth:`HPNet.stage_terms` has
                 added them to ``edge``).
             edge: key and value terms of :func:`edge_terms` (None for a block without edges).
             mask: bool, True where a query attends a source; None: every pair attends.
@@ -307,28 +307,40 @@ class SparseEdges:
             self._cells[heads] = cells.reshape(-1)
         return self._cells[heads]
 
-    def dense(self, rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def dense(
+        self, rows: torch.Tensor, nodes: Sequence[torch.Tensor | None] | None = None
+    ) -> tuple[torch.Tensor, ...]:
         """Per-head rows ``[G, E, H, d]`` at the edges, 0 elsewhere: ``G`` tensors
-        ``[*mask.shape, H, d]``.
+        ``[*mask.shape, H, d]``; with ``nodes``, group ``g``'s tensor is ``nodes[g]`` (broadcast)
+        plus the rows at the edges.
 
         Each is a view whose memory puts the heads before the last (source) mask dim,
         ``[*mask.shape[:-1], H, S, d]``: the attention's batched matmuls over
-        ``(*mask.shape[:-1], H)`` read it without a copy. One ``index_copy_`` of whole
-        ``d``-rows at precomputed flat positions (:meth:`cells`) per group, several times faster
-        than an ``index_put_`` with one index tensor per dim; the backward gathers each group's
-        gradient rows with one ``index_select``, without stacking the dense gradients.
+        ``(*mask.shape[:-1], H)`` read it without a copy. One ``index_copy_`` (``index_add_``)
+        of whole ``d``-rows at precomputed flat positions (:meth:`cells`) per group, several
+        times faster than an ``index_put_`` with one index tensor per dim; the backward gathers
+        each group's gradient rows with one ``index_select``, without stacking the dense
+        gradients.
+
+        Args:
+            rows: ``[G, E, H, d]``.
+            nodes: per group, None or node terms that broadcast to the memory layout
+                ``[*mask.shape[:-1], H, S, d]`` (:func:`node_layout`).
         """
         *outer, sources = self.mask.shape
         layout = (*outer, rows.shape[2], sources, rows.shape[3])
-        terms = _DenseRows.apply(rows, self.cells(rows.shape[2]), layout)
+        nodes = [None] * rows.shape[0] if nodes is None else list(nodes)
+        terms = _DenseRows.apply(rows, self.cells(rows.shape[2]), layout, *nodes)
         return tuple(term.transpose(-3, -2) for term in terms)
 
 
 class _DenseRows(torch.autograd.Function):
-    """Edge rows ``[G, E, H, d]`` scattered into ``G`` zero tensors of a dense layout (the
-    forward of :meth:`SparseEdges.dense`). A function of its own so that the ``G`` outputs are
-    separate tensors: slicing one dense ``[G, ...]`` tensor would stack the ``G`` dense
-    gradients in the backward, a copy of the whole dense layout."""
+    """Edge rows ``[G, E, H, d]`` scattered into ``G`` tensors of a dense layout, zero or
+    broadcast node terms elsewhere (the forward of :meth:`SparseEdges.dense`). A function of its
+    own so that the ``G`` outputs are separate tensors (slicing one dense ``[G, ...]`` tensor
+    would stack the ``G`` dense gradients in the backward, a copy of the whole dense layout),
+    and so that node terms are written in place of the zeros instead of added in another pass.
+    """
 
     @staticmethod
     def forward(
@@ -336,18 +348,24 @@ class _DenseRows(torch.autograd.Function):
         rows: torch.Tensor,
         cells: torch.Tensor,
         layout: tuple[int, ...],
+        *nodes: torch.Tensor | None,
     ) -> tuple[torch.Tensor, ...]:
         """``G`` contiguous tensors ``layout`` (``[..., H, S, d]``) holding the rows at
-        ``cells`` ``[E * H]`` (flat ``d``-row positions), 0 elsewhere."""
+        ``cells`` ``[E * H]`` (flat ``d``-row positions) added to ``nodes[g]`` (0 for None)."""
         groups, edges, heads, head_dim = rows.shape
         flat = rows.reshape(groups, edges * heads, head_dim)
         outs = []
-        for group in range(groups):
-            out = rows.new_zeros(layout)
-            out.view(-1, head_dim).index_copy_(0, cells, flat[group])
+        for group, node in enumerate(nodes):
+            if node is None:
+                out = rows.new_zeros(layout)
+                out.view(-1, head_dim).index_copy_(0, cells, flat[group])
+            else:
+                out = node.expand(layout).clone(memory_format=torch.contiguous_format)
+                out.view(-1, head_dim).index_add_(0, cells, flat[group])
             outs.append(out)
         ctx.save_for_backward(cells)
         ctx.rows_shape, ctx.dtype = rows.shape, rows.dtype
+        ctx.node_shapes = [None if node is None else node.shape for node in nodes]
         ctx.set_materialize_grads(False)
         return tuple(outs)
 
@@ -355,50 +373,57 @@ class _DenseRows(torch.autograd.Function):
     @once_differentiable
     def backward(
         ctx: torch.autograd.function.FunctionCtx, *grads: torch.Tensor | None
-    ) -> tuple[torch.Tensor, None, None]:
-        """Gradient rows ``[G, E, H, d]``: each group's dense gradient at ``cells`` (0 for a
-        group whose output got no gradient)."""
+    ) -> tuple[torch.Tensor | None, ...]:
+        """Gradient rows ``[G, E, H, d]`` (each group's dense gradient at ``cells``, 0 for a
+        group whose output got no gradient), then each node's gradient (the dense gradient
+        summed over the dims it was broadcast over)."""
         (cells,) = ctx.saved_tensors
         groups, edges, heads, head_dim = ctx.rows_shape
         shape = (groups, edges * heads, head_dim)
         complete = all(grad is not None for grad in grads)
         new = torch.empty if complete else torch.zeros
         out = new(shape, dtype=ctx.dtype, device=cells.device)
-        for group, grad in enumerate(grads):
-            if grad is not None:
-                torch.index_select(grad.contiguous().view(-1, head_dim), 0, cells, out=out[group])
-        return out.view(ctx.rows_shape), None, None
+        node_grads: list[torch.Tensor | None] = []
+        wanted = ctx.needs_input_grad[3:]
+        for group, (grad, node_shape) in enumerate(zip(grads, ctx.node_shapes, strict=True)):
+            if grad is None:
+                node_grads.append(None)
+                continue
+            grad = grad.contiguous()
+            torch.index_select(grad.view(-1, head_dim), 0, cells, out=out[group])
+            summed = node_shape is not None and wanted[group]
+            node_grads.append(grad.sum_to_size(node_shape) if summed else None)
+        return out.view(ctx.rows_shape), None, None, *node_grads
 
 
-def with_node_terms(
-    source: tuple[torch.Tensor, torch.Tensor],
-    edge: tuple[torch.Tensor, torch.Tensor],
-    source_pattern: str,
-    edge_pattern: str,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Source keys / values added into dense edge terms of the same attention:
-    ``q·k_node + q·k_edge = q·(k_node + k_edge)``, one contraction instead of two. Only for a
-    source whose letters are all in ``edge_pattern`` (it is broadcast over the others, e.g. the
-    lanes' keys ``[B, S, H, d]`` over the query agents of ``[B, T, N, S, H, d]``); a slot that is
-    not an edge then holds the bare node key, so the attention's mask must exclude it.
-    The sums keep the edge terms' memory layout (heads before sources).
+def node_layout(node: torch.Tensor, source_pattern: str, edge_pattern: str) -> torch.Tensor:
+    """Source keys (or values) ``[*source, H, d]`` viewed in the memory layout of dense edge
+    terms ``[*edge[:-1], H, S, d]`` (size-1 dims for the letters they lack), for
+    :meth:`SparseEdges.dense`: ``q·k_node + q·k_edge = q·(k_node + k_edge)``, one contraction
+    instead of two. Only for a source whose letters are all in ``edge_pattern`` (it is
+    broadcast over the others, e.g. the lanes' keys ``[B, S, H, d]`` over the query agents of
+    ``[B, T, N, S]`` edges); a slot that is not an edge then holds the bare node key, so the
+    attention's mask must exclude it.
     """
-    target = edge_pattern + "hd"
-    (node_key, node_value), (edge_key, edge_value) = source, edge
-    return (
-        edge_key + align(node_key, source_pattern + "hd", target),
-        edge_value + align(node_value, source_pattern + "hd", target),
-    )
+    return align(node, source_pattern + "hd", edge_pattern[:-1] + "hsd")
 
 
 def edge_terms(
-    blocks: Sequence[AttentionBlock], edges: SparseEdges
+    blocks: Sequence[AttentionBlock],
+    edges: SparseEdges,
+    nodes: Sequence[tuple[torch.Tensor, torch.Tensor]] | None = None,
 ) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Edge key and value terms of several blocks on the same edges, dense
     ``[(key [*mask, H, d], value [*mask, H, d]) per block]``.
 
     One normalisation, one matmul and one scatter for all blocks: each block's edge norm affine
     is folded into its projection, ``W (g * n + b) = (W diag g) n + W b``.
+
+    Args:
+        blocks: the blocks reading ``edges``.
+        edges: their edge embeddings.
+        nodes: per block, source keys and values in the dense memory layout
+            (:func:`node_layout`) to hold at every slot, the edge terms added at the edges.
     """
     first = blocks[0].norm_edge
     normed = functional.layer_norm(edges.values, first.normalized_shape, eps=first.eps)
@@ -414,5 +439,6 @@ def edge_terms(
     heads, head_dim = blocks[0].num_heads, blocks[0].head_dim
     rows = functional.linear(normed, weight, bias)  # [E, 2 G H d]
     rows = rows.unflatten(-1, (2 * len(blocks), heads, head_dim)).transpose(0, 1)  # [2G, E, H, d]
-    terms = edges.dense(rows)  # 2G x [*mask, H, d]
+    flat = None if nodes is None else [term for pair in nodes for term in pair]
+    terms = edges.dense(rows, flat)  # 2G x [*mask, H, d]
     return [(terms[2 * i], terms[2 * i + 1]) for i in range(len(blocks))]

@@ -39,7 +39,7 @@ from prediction.geometry import (
     path_pose,
     rotate,
 )
-from prediction.layers import MLP, AttentionBlock, SparseEdges, edge_terms, with_node_terms
+from prediction.layers import MLP, AttentionBlock, SparseEdges, edge_terms, node_layout
 
 
 class SourceMemory(Protocol):
@@ -133,8 +133,9 @@ class StageTerms:
 
     Attributes:
         lane: spatial attention's lane keys and values ``[B, M, H, d]`` pair.
-        spatial: lane → agent ``[B, T, N, M, H, d]`` pair.
-        temporal: own history ``[B, T, N, S, H, d]`` pair.
+        spatial: lane → agent ``[B, T, N, M, H, d]`` pair (the lanes' keys and values added,
+            unless :attr:`SceneContext.per_mode`: :meth:`HPNet.stage_terms`).
+        temporal: own history ``[B, T, N, S, H, d]`` pair (likewise the temporal sources').
         agent: per TFA layer, agent → agent ``[B, T, N, N, H, d]`` (None without the block).
         history: per TFA layer, own predictions ``[B, T, N, S, H, d]`` (None without it).
         mode: per TFA layer, mode → mode ``[B, T, N, K, K, H, d]`` (None: no mode edges).
@@ -265,26 +266,31 @@ class Stage(nn.Module):
         batch, steps, agents = context.valid.shape
         modes, heads = query.shape[-2], self.spatial.num_heads
         shape = (batch, steps, agents, modes, heads, self.spatial.head_dim)
-        # Every lane / history step these queries read is an edge slot (the masks are the edge
-        # masks), so the node keys/values can be added into the dense edge terms; not where the
-        # edge sets have a mode axis: the node terms would be copied K times (and their gradient
-        # summed back), two contractions are cheaper there.
         layout = _layout(context)
-        history = memory.extend(f"{name}.temporal", *self.temporal.source(context.agent_embedding))
-        nodes = ((edges.lane, "bs", edges.spatial), (history, "bsn", edges.temporal))
+        if context.per_mode:
+            # the edge sets have a mode axis: the node keys/values stay a contraction of their
+            # own (added into the edge terms they would be copied K times, their gradient
+            # summed back)
+            history = memory.extend(
+                f"{name}.temporal", *self.temporal.source(context.agent_embedding)
+            )
+            sources = (edges.lane, history)
+        else:  # the node keys/values are in the dense edge terms (HPNet.stage_terms)
+            sources = (None, None)
         out = []
-        for block, mask, (node, node_pattern, edge) in zip(
-            (self.spatial, self.temporal), (context.spatial, context.temporal), nodes, strict=True
+        for block, mask, source, node_pattern, edge in zip(
+            (self.spatial, self.temporal),
+            (context.spatial, context.temporal),
+            sources,
+            ("bs", "bsn"),
+            (edges.spatial, edges.temporal),
+            strict=True,
         ):
-            source, terms = node, edge
-            if not context.per_mode:
-                source = None
-                terms = with_node_terms(node, edge, node_pattern, layout["edge_pattern"])
             out.append(
                 block(
                     query,
                     source,
-                    terms,
+                    edge,
                     mask.mask,
                     q=block.query(query).expand(shape),
                     source_pattern=node_pattern,
@@ -604,13 +610,37 @@ class HPNet(nn.Module):
         )
         return proposal, refine
 
-    def stage_terms(self, context: SceneContext, which: Sequence[int] = (0, 1)) -> list[StageTerms]:
+    def stage_terms(
+        self, context: SceneContext, memory: SourceMemory, which: Sequence[int] = (0, 1)
+    ) -> list[StageTerms]:
         """Lane keys/values and edge terms of the blocks of the stages ``which`` (0: proposal,
         1: refinement) that read ``context``'s edges, one matmul per edge kind
-        (:func:`prediction.layers.edge_terms`), in the order of ``which``."""
+        (:func:`prediction.layers.edge_terms`), in the order of ``which``.
+
+        Where the edge sets have no mode axis, every lane / history step the spatial and
+        temporal queries read is an edge slot (their masks are the edge masks), so the node
+        keys/values (the lanes', and the temporal sources' from ``memory``) are written into the
+        dense edge terms: the attention then makes one contraction instead of two, and
+        :attr:`StageTerms.spatial` / :attr:`StageTerms.temporal` hold both.
+        """
         stages = [(self.proposal_stage, self.refine_stage)[i] for i in which]
-        spatial = edge_terms([stage.spatial for stage in stages], context.spatial)
-        temporal = edge_terms([stage.temporal for stage in stages], context.temporal)
+        nodes: dict[str, list[EdgeTerm] | None] = {"spatial": None, "temporal": None}
+        if not context.per_mode:
+            pattern = context.edge_pattern
+            names = [("proposal", "refine")[i] for i in which]
+            lane = [context.lane_sources[i] for i in which]
+            history = [
+                memory.extend(f"{name}.temporal", *stage.temporal.source(context.agent_embedding))
+                for name, stage in zip(names, stages, strict=True)
+            ]
+            nodes = {
+                kind: [tuple(node_layout(term, source, pattern) for term in pair) for pair in pairs]
+                for kind, source, pairs in (("spatial", "bs", lane), ("temporal", "bsn", history))
+            }
+        spatial = edge_terms([stage.spatial for stage in stages], context.spatial, nodes["spatial"])
+        temporal = edge_terms(
+            [stage.temporal for stage in stages], context.temporal, nodes["temporal"]
+        )
         layers = len(self.proposal_stage.layers)
         kinds = [("agent", context.agent), ("history", context.history)]
         if context.mode is not None:
@@ -650,9 +680,9 @@ class HPNet(nn.Module):
         batch = valid.shape[0]
         midpoint = cfg.refine_frame == "midpoint"
         if midpoint:
-            (proposal_terms,) = self.stage_terms(context, (0,))
+            (proposal_terms,) = self.stage_terms(context, memory, (0,))
         else:
-            proposal_terms, refine_terms = self.stage_terms(context)
+            proposal_terms, refine_terms = self.stage_terms(context, memory)
         modes = self.mode_queries  # [K, D]
         # The mode query is added again before each decoder and to the refinement queries: the
         # attention blocks' shared context grows over training and would otherwise wash out the
@@ -664,7 +694,7 @@ class HPNet(nn.Module):
         fixed = proposal.detach()  # the refinement stage learns a correction of it
         if midpoint:
             refine_context, point, angle = self.refine_context(context, fixed, memory)
-            (refine_terms,) = self.stage_terms(refine_context, (1,))
+            (refine_terms,) = self.stage_terms(refine_context, memory, (1,))
             seen = rotate(fixed - point.unsqueeze(-2), -angle.unsqueeze(-1))  # midpoint frame
         else:
             refine_context, seen = context, fixed
