@@ -253,8 +253,7 @@ class AttentionBlock(nn.Module):
             mask = align(mask, mask_pattern, scores_pattern)
             # an additive mask: its backward is free (masked_fill's is a pass over the scores);
             # a masked key's weight is exactly 0 either way
-            bias = torch.zeros_like(mask, dtype=scores.dtype).masked_fill_(~mask, _MASKED)
-            scores = scores + bias
+            scores = scores.add_(torch.where(mask, 0.0, _MASKED))  # a fresh tensor
         weights = torch.softmax(scores, dim=-1)
         values = [(pattern, value) for pattern, (_, value) in terms]
         out = _summed_einsum(f"{scores_pattern},{{}}hd->{qp}hd", weights, values)
@@ -330,8 +329,34 @@ class SparseEdges:
         *outer, sources = self.mask.shape
         layout = (*outer, rows.shape[2], sources, rows.shape[3])
         nodes = [None] * rows.shape[0] if nodes is None else list(nodes)
-        terms = _DenseRows.apply(rows, self.cells(rows.shape[2]), layout, *nodes)
+        cells = self.cells(rows.shape[2])
+        if torch.is_grad_enabled():
+            terms = _DenseRows.apply(rows, cells, layout, *nodes)
+        else:  # inference, streaming: no autograd node to build
+            terms = _scatter_rows(rows, cells, layout, nodes)
         return tuple(term.transpose(-3, -2) for term in terms)
+
+
+def _scatter_rows(
+    rows: torch.Tensor,
+    cells: torch.Tensor,
+    layout: tuple[int, ...],
+    nodes: Sequence[torch.Tensor | None],
+) -> tuple[torch.Tensor, ...]:
+    """``G`` contiguous tensors ``layout`` (``[..., H, S, d]``) holding the rows ``[G, E, H, d]``
+    at ``cells`` ``[E * H]`` (flat ``d``-row positions) added to ``nodes[g]`` (0 for None)."""
+    groups, edges, heads, head_dim = rows.shape
+    flat = rows.reshape(groups, edges * heads, head_dim)
+    outs = []
+    for group, node in enumerate(nodes):
+        if node is None:
+            out = rows.new_zeros(layout)
+            out.view(-1, head_dim).index_copy_(0, cells, flat[group])
+        else:
+            out = node.expand(layout).clone(memory_format=torch.contiguous_format)
+            out.view(-1, head_dim).index_add_(0, cells, flat[group])
+        outs.append(out)
+    return tuple(outs)
 
 
 class _DenseRows(torch.autograd.Function):
@@ -350,19 +375,8 @@ class _DenseRows(torch.autograd.Function):
         layout: tuple[int, ...],
         *nodes: torch.Tensor | None,
     ) -> tuple[torch.Tensor, ...]:
-        """``G`` contiguous tensors ``layout`` (``[..., H, S, d]``) holding the rows at
-        ``cells`` ``[E * H]`` (flat ``d``-row positions) added to ``nodes[g]`` (0 for None)."""
-        groups, edges, heads, head_dim = rows.shape
-        flat = rows.reshape(groups, edges * heads, head_dim)
-        outs = []
-        for group, node in enumerate(nodes):
-            if node is None:
-                out = rows.new_zeros(layout)
-                out.view(-1, head_dim).index_copy_(0, cells, flat[group])
-            else:
-                out = node.expand(layout).clone(memory_format=torch.contiguous_format)
-                out.view(-1, head_dim).index_add_(0, cells, flat[group])
-            outs.append(out)
+        """:func:`_scatter_rows`, recording what the backward needs."""
+        outs = _scatter_rows(rows, cells, layout, nodes)
         ctx.save_for_backward(cells)
         ctx.rows_shape, ctx.dtype = rows.shape, rows.dtype
         ctx.node_shapes = [None if node is None else node.shape for node in nodes]
