@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from prediction import HPNet, HPNetConfig
-from prediction.layers import SparseEdges
+from prediction.layers import SparseEdges, node_layout
 
 
 def test_dense_edges_put_every_row_at_its_mask_entry() -> None:
@@ -30,6 +30,29 @@ def test_dense_edges_pass_gradients_to_their_rows() -> None:
     weight = torch.randn(1, 2, 2, 1, 2)
     (SparseEdges(mask, torch.empty(0)).dense(rows)[0] * weight[0]).sum().backward()
     assert torch.equal(rows.grad, weight[:, mask])
+
+
+def test_dense_edges_with_node_terms_match_the_plain_sum() -> None:
+    """Node terms written under the rows equal ``edge + node`` (zero edge terms off the edges),
+    forward and backward, with a group whose output gets no gradient."""
+    torch.manual_seed(0)
+    mask = torch.rand(2, 3, 4, 5) > 0.5  # [B, T, N, S]
+    heads, head_dim = 2, 3
+    rows = torch.randn(3, int(mask.sum()), heads, head_dim, requires_grad=True)
+    node = torch.randn(2, 5, heads, head_dim, requires_grad=True)  # [B, S, H, d]
+    weight = torch.randn(2, *mask.shape, heads, head_dim)
+    edges = SparseEdges(mask, torch.empty(0))
+    dense = edges.dense(rows, [node_layout(node, "bs", "btns"), None, None])
+    (dense[0] * weight[0] + dense[1] * weight[1]).sum().backward()
+    got_rows, got_node = rows.grad.clone(), node.grad.clone()
+    rows.grad, node.grad = None, None
+    plain = torch.zeros(3, *mask.shape, heads, head_dim)
+    plain[:, mask] = rows
+    expected = plain[0] + node[:, None, None]
+    assert torch.allclose(dense[0], expected) and torch.equal(dense[1], plain[1])
+    (expected * weight[0] + plain[1] * weight[1]).sum().backward()
+    assert torch.allclose(got_rows, rows.grad) and torch.allclose(got_node, node.grad)
+    assert torch.equal(got_rows[2], torch.zeros_like(got_rows[2]))
 
 
 def test_inference_weight_cache_follows_parameter_updates(
