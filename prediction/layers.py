@@ -249,15 +249,23 @@ class AttentionBlock(nn.Module):
         scores_pattern = _scores_pattern(qp, terms[0][0])
         keys = [(pattern, key) for pattern, (key, _) in terms]
         scores = _summed_einsum(f"{qp}hd,{{}}hd->{scores_pattern}", q, keys)
+        # A masked key's weight is exactly 0. With autograd the mask is additive (its backward is
+        # free, masked_fill's is a pass over the scores) and a query without sources gets its
+        # zero attention term by zeroing the (smaller) output, as the softmax's backward needs
+        # its output; without autograd (streaming) both work in place, in fewer operations.
+        grad = torch.is_grad_enabled()
         if mask is not None:
             mask = align(mask, mask_pattern, scores_pattern)
-            # an additive mask: its backward is free (masked_fill's is a pass over the scores);
-            # a masked key's weight is exactly 0 either way
-            scores = scores.add_(torch.where(mask, 0.0, _MASKED))  # a fresh tensor
+            if grad:
+                scores = scores.add_(torch.where(mask, 0.0, _MASKED))  # a fresh tensor
+            else:
+                scores = scores.masked_fill_(~mask, _MASKED)
         weights = torch.softmax(scores, dim=-1)
+        if mask is not None and not grad:
+            weights = weights.mul_(mask)
         values = [(pattern, value) for pattern, (_, value) in terms]
         out = _summed_einsum(f"{scores_pattern},{{}}hd->{qp}hd", weights, values)
-        if mask is not None:  # a query without sources: zero attention term
+        if mask is not None and grad:
             out = out * align(mask.any(-1), scores_pattern[:-1], qp + "hd")
         x = x + self._drop(linear(self.to_out, out.flatten(-2)))
         ff_in, _, ff_out = self.ff
