@@ -4,7 +4,9 @@ For each controlled agent ``a`` (pose from the scene's newest frame): the ``M`` 
 agents that are valid now (Euclidean distance of current positions, nearest first), their
 forecasts ``[K, F, 2]`` in ``a``'s own frame (:mod:`hpnet_marl.frames`), a mask of which of the
 ``M`` slots hold a real neighbour, and the scene-level mode probabilities. Modes are ordered most
-probable first. Fixed shapes, so observation specs stay static; empty slots are zeros.
+probable first. Fixed shapes, so observation specs stay static; empty slots are zeros, and so
+are the trajectories of a mode whose probability is exactly 0 (the oracle's unused modes,
+:mod:`hpnet_marl.oracle`: a mode that cannot happen carries no positions).
 """
 
 from __future__ import annotations
@@ -95,6 +97,7 @@ def neighbour_forecasts(
             chosen.transpose(1, 0, 2, 3, 4).astype(np.float64), position[ego], heading[ego]
         )  # [R, K, m, F, 2]
         out[row, :, :count] = np.where(real[:, None, :, None, None], local, 0.0)
+        out[:, probs == 0] = 0.0  # impossible modes are empty (module docstring)
         mask[row, :count] = real
     return ForecastFeatures(
         forecast=out,

@@ -5,7 +5,8 @@ A :class:`ForecastProvider` owns one :class:`~hpnet_marl.streams.ForecastStream`
 environment) and reads the simulator through the scene interface of :mod:`envs` environments:
 ``env.unwrapped.current_scene(num_frames=...) -> envs.Scene`` and
 ``env.unwrapped.agent_track_id(agent) -> str``. Any PettingZoo ``ParallelEnv`` that offers these
-two works. An agent whose vehicle is not in the scene's newest frame gets a zero row.
+two works. A stream with a ``bind(env)`` method (:class:`hpnet_marl.oracle.OracleStream`) is
+given the unwrapped environment at every reset. An agent whose vehicle is not in the scene's newest frame gets a zero row.
 """
 
 from __future__ import annotations
@@ -67,6 +68,9 @@ class ForecastProvider:
         """
         raw = scene_env(env)
         if reset:
+            bind = getattr(self.stream, "bind", None)
+            if bind is not None:  # a stream that reads the simulator itself (the oracle)
+                bind(raw)
             self.stream.reset()
         scene = raw.current_scene(num_frames=self.stream.num_frames)
         forecast = self.stream.step(scene)
