@@ -6,7 +6,8 @@ environment) and reads the simulator through the scene interface of :mod:`envs` 
 ``env.unwrapped.current_scene(num_frames=...) -> envs.Scene`` and
 ``env.unwrapped.agent_track_id(agent) -> str``. Any PettingZoo ``ParallelEnv`` that offers these
 two works. A stream with a ``bind(env)`` method (:class:`hpnet_marl.oracle.OracleStream`) is
-given the unwrapped environment at every reset. An agent whose vehicle is not in the scene's newest frame gets a zero row.
+given the unwrapped environment at every reset. An agent whose vehicle is not in the scene's
+newest frame gets a zero row.
 """
 
 from __future__ import annotations

@@ -24,7 +24,8 @@ def _drive(env) -> None:
 def _log(raw) -> dict[int, np.ndarray]:
     world = raw.world
     slots = np.flatnonzero(world.active)
-    return {int(t): world.position[s].copy() for s, t in zip(slots, world.track_id[slots])}
+    tracks = world.track_id[slots].tolist()
+    return {t: world.position[s].copy() for s, t in zip(slots, tracks, strict=True)}
 
 
 def test_oracle_future_of_background_vehicles_is_their_logged_future() -> None:
@@ -54,7 +55,7 @@ def test_oracle_future_of_background_vehicles_is_their_logged_future() -> None:
 def test_oracle_observation_layout_and_its_modes() -> None:
     env = ForecastWrapper(intersection_v0.parallel_env(num_agents=3), OracleForecaster(),
                           num_neighbors=4)  # fmt: skip
-    obs, _ = env.reset(seed=1)
+    env.reset(seed=1)
     for _ in range(3):
         _drive(env)
     raw = env.unwrapped
