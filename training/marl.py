@@ -56,20 +56,39 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.envs import RewardSum, TransformedEnv
-from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
+from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm import tqdm
 
-from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
+from envs.sim.observation import EGO_FIELDS
 from envs.sim.reward import RewardWeights
-from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
-from hpnet_marl.torchrl_env import make_env
+from hpnet_marl.policy import (  # noqa: F401 (re-exported: the MLP pieces lived here)
+    POLICIES,
+    AgentSpecificState,
+    NetworkConfig,
+    PolicyInput,
+    input_keys,
+    observation_scale,
+    shared_mlp,
+)
+from hpnet_marl.policy import build_networks as _build_networks
+from hpnet_marl.policy_file import PolicyFileError, check_policy_settings, with_old_defaults
+from hpnet_marl.policy_file import network_config as settings_network_config
+from hpnet_marl.tasks import (
+    REWARD_TERMS,
+    check_checkpoint,
+    check_forecasts,
+    env_from_settings,
+    task_config,
+    task_reward,
+    task_steps,
+)
 from training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 GROUP = "agents"
@@ -83,11 +102,15 @@ CSV_FIELDS = (
 class Args:
     """Every setting of a run."""
 
-    forecasts: str = "cv"  # hpnet | cv | off
+    forecasts: str = "cv"  # off | cv | hpnet | oracle
     checkpoint: str | None = None  # HPNet checkpoint; None: the packaged default
     streaming: bool = True  # HPNet fed one frame per step (False: recompute its window)
+    env: str = "intersection_v0"  # intersection_v0 | roundabout_v0 | merge_v0
+    task: str = "default"  # default | crossing | roundabout_entry (hpnet_marl.tasks.TASKS)
+    policy: str = "mlp"  # mlp | set (hpnet_marl.policy)
+    heads: int = 4  # attention heads of the set policy
     num_agents: int = 4
-    max_cycles: int = 200  # steps per episode (20 s): time to drive a route at ~7 m/s
+    max_cycles: int | None = None  # steps per episode; None: the task's (default task: 200)
     num_neighbors: int = 4
     forecast_stride: int = 5  # keep future frames stride-1, 2*stride-1, ... (0.5 s apart)
     forecast_scale: float = 10.0  # metres per unit of the forecast features
@@ -106,51 +129,51 @@ class Args:
     max_grad_norm: float = 1.0
     hidden: int = 128
     init_scale: float = 0.3  # policy std (pre-tanh) at initialisation
-    reward_progress: float = 0.3  # per metre along the route (the env's default: 0.1)
-    reward_goal: float = 10.0
-    reward_collision: float = 10.0
-    reward_offroad: float = 5.0
-    reward_comfort: float = 0.05
+    reward_progress: float | None = None  # per metre; None: the task's (default task: 0.3)
+    reward_goal: float | None = None  # None: the task's (default task: 10)
+    reward_collision: float | None = None  # None: the task's (default task: 10)
+    reward_offroad: float | None = None  # None: the task's (default task: 5)
+    reward_comfort: float | None = None  # None: the task's (default task: 0.05)
     output: str = "runs/marl"
     init_from: str | None = None  # a saved policy (.pt) to start from: warm_start()
 
     @property
     def reward(self) -> RewardWeights:
-        """The environment's reward weights."""
-        return RewardWeights(progress=self.reward_progress, goal=self.reward_goal,
-                             collision=self.reward_collision, offroad=self.reward_offroad,
-                             comfort=self.reward_comfort)  # fmt: skip
+        """The environment's reward weights: the task's, each flag given replacing its one."""
+        return task_reward(self.task, **{k: getattr(self, f"reward_{k}") for k in REWARD_TERMS})
+
+    @property
+    def episode_steps(self) -> int:
+        """``max_cycles``, or the task's (200 for the default task)."""
+        return task_steps(self.task, self.max_cycles)
 
     def __post_init__(self) -> None:
-        if self.forecasts not in ("hpnet", "cv", "off"):
-            raise ValueError(f"--forecasts must be hpnet, cv or off, got {self.forecasts!r}")
+        check_forecasts(self.forecasts)
+        task_config(self.task, self.env)  # checks the task and the environment
+        NetworkConfig(policy=self.policy, hidden=self.hidden, heads=self.heads)  # checks both
         if self.forecast_modes < 0:
             raise ValueError(f"--forecast-modes must be >= 0 (0: all), got {self.forecast_modes}")
         if self.frames_per_batch % self.minibatch_size:
             raise ValueError("--frames-per-batch must be a multiple of --minibatch-size")
 
 
+def check_paths(args: Args) -> None:
+    """The files a run reads exist: ``--checkpoint`` and ``--init-from`` (before any training).
+
+    Raises:
+        FileNotFoundError: one of them is not a file.  ValueError: ``--checkpoint`` without
+            ``--forecasts hpnet``.
+    """
+    check_checkpoint(args.forecasts, args.checkpoint)
+    if args.init_from is not None and not Path(args.init_from).is_file():
+        raise FileNotFoundError(f"--init-from {args.init_from}: no such file")
+
+
 # ----------------------------------------------------------------------------- environment
 def build_env(args: Args) -> TransformedEnv:
-    """``intersection_v0`` with the chosen forecasts and a per-agent episode reward sum."""
-    forecaster = {
-        "off": lambda: None,
-        "cv": ConstantVelocityForecaster,
-        "hpnet": lambda: (
-            HPNetForecaster.default()
-            if args.checkpoint is None
-            else HPNetForecaster.from_checkpoint(args.checkpoint)
-        ),
-    }[args.forecasts]()
-    env = make_env(
-        "intersection_v0",
-        forecaster,
-        num_neighbors=args.num_neighbors,
-        streaming=args.streaming,
-        num_agents=args.num_agents,
-        max_cycles=args.max_cycles,
-        reward=args.reward,
-    )
+    """``args.env`` with the task's config, the chosen forecasts and a per-agent episode reward
+    sum."""
+    env = env_from_settings(dataclasses.asdict(args))
     env.append_transform(
         RewardSum(in_keys=[(GROUP, "reward")], out_keys=[(GROUP, "episode_reward")])
     )
@@ -158,148 +181,15 @@ def build_env(args: Args) -> TransformedEnv:
 
 
 # ----------------------------------------------------------------------------- networks
-def observation_scale(layout: ObservationLayout) -> torch.Tensor:
-    """``[O]`` divisors that bring every field of the environment's observation
-    (:mod:`envs.sim.observation`) to order one: speeds by 10 m/s, the distance left by 100 m,
-    lane points by their reach (``K * spacing`` m), neighbour offsets by half the radius, sizes by
-    5 m (length) and 2 m (width and lateral offset); cosines, sines, progress and flags as they
-    are. Raw, the distance left (up to ~140 m) and the offsets (up to 60 m) saturate the tanh
-    layers and the policy does not learn."""
-    ego = {"speed": 10.0, "lateral": 2.0, "length": 5.0, "width": 2.0, "remaining": 100.0}
-    neighbour = {"x": layout.radius / 2, "y": layout.radius / 2, "vx": 10.0, "vy": 10.0,
-                 "length": 5.0, "width": 2.0}  # fmt: skip
-    lanes = [layout.num_lane_points * layout.lane_spacing] * (2 * layout.num_lane_points)
-    neighbours = [neighbour.get(f, 1.0) for f in NEIGHBOUR_FIELDS] * layout.num_neighbours
-    scale = [ego.get(f, 1.0) for f in EGO_FIELDS] + lanes + neighbours
-    return torch.tensor(scale, dtype=torch.float32)
-
-
-class PolicyInput(nn.Module):
-    """Per-agent input vector ``[*, A, D]``: the observation ``[*, A, O]`` divided by
-    ``obs_scale`` ``[O]`` and, when forecasts are on, the forecast ``[*, A, K, M, F, 2]``
-    (the first ``modes`` modes, subsampled, scaled, flattened), its mask ``[*, A, M]`` and the
-    first ``modes`` mode probabilities of ``[*, A, K]``. The modes come most probable first
-    (:class:`hpnet_marl.ForecastObservation`), so the first ``modes`` are the most probable;
-    ``modes=0`` keeps all ``K`` (``modes >= 0`` is checked by :class:`Args`). The probabilities
-    kept are not renormalised (with one mode, renormalised, it would always be 1)."""
-
-    def __init__(self, stride: int, scale: float, obs_scale: torch.Tensor, modes: int = 0) -> None:
-        super().__init__()
-        self.stride, self.scale, self.modes = stride, scale, modes
-        self.register_buffer("obs_scale", obs_scale)
-
-    def forward(self, observation: torch.Tensor, *forecast: torch.Tensor) -> torch.Tensor:
-        observation = observation / self.obs_scale
-        if not forecast:
-            return observation
-        trajectory, mask, probs = forecast
-        if self.modes:
-            if self.modes > probs.shape[-1]:
-                raise ValueError(f"PolicyInput: modes={self.modes} but the forecast has "
-                                 f"{probs.shape[-1]} modes")  # fmt: skip
-            trajectory, probs = trajectory[..., : self.modes, :, :, :], probs[..., : self.modes]
-        kept = trajectory[..., self.stride - 1 :: self.stride, :] / self.scale
-        lead = observation.shape[:-1]
-        return torch.cat(
-            [observation, kept.reshape(*lead, -1), mask.to(observation.dtype), probs], dim=-1
-        )
-
-
-class AgentSpecificState(nn.Module):
-    """The centralised critic's input ``[*, A, (A + 1) * D]``: each agent's own input ``[*, A, D]``
-    followed by every agent's, in agent order.
-
-    torchrl's ``MultiAgentMLP(centralized=True, share_params=True)`` gives all agents one value
-    (the same output for every agent), which is wrong here: each agent has its own reward and
-    its own fate (one collides while another drives on). Putting the agent's own input first makes
-    the shared network's value the agent's.
-    """
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        everyone = x.flatten(-2).unsqueeze(-2).expand(*x.shape[:-1], -1)
-        return torch.cat([x, everyone], dim=-1)
-
-
-def input_keys(args: Args) -> list[tuple[str, str]]:
-    keys = [(GROUP, "observation")]
-    if args.forecasts != "off":
-        keys += [(GROUP, "forecast"), (GROUP, "forecast_mask"), (GROUP, "forecast_probs")]
-    return keys
-
-
-def shared_mlp(inputs: int, outputs: int, num_agents: int, hidden: int) -> MultiAgentMLP:
-    """One two-hidden-layer tanh MLP applied to every agent's own input (parameters shared,
-    not centralised): ``[..., A, inputs] -> [..., A, outputs]``."""
-    return MultiAgentMLP(
-        n_agent_inputs=inputs,
-        n_agent_outputs=outputs,
-        n_agents=num_agents,
-        centralized=False,
-        share_params=True,
-        depth=2,
-        num_cells=hidden,
-        activation_class=nn.Tanh,
-    )
+def network_config(args: Args) -> NetworkConfig:
+    """The :class:`hpnet_marl.policy.NetworkConfig` of a run."""
+    return settings_network_config(dataclasses.asdict(args))
 
 
 def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor, nn.Module]:
-    """The shared policy (TanhNormal over the action box) and the centralised critic."""
-    layout = env.base_env._env.unwrapped.config.observation
-    features = TensorDictModule(
-        PolicyInput(
-            args.forecast_stride,
-            args.forecast_scale,
-            observation_scale(layout),
-            args.forecast_modes,
-        ),
-        in_keys=input_keys(args),
-        out_keys=[(GROUP, "policy_input")],
-    )
-    sample = features(env.fake_tensordict())[(GROUP, "policy_input")]
-    num_agents, input_dim = sample.shape[-2], sample.shape[-1]
-    action_spec = env.full_action_spec_unbatched[GROUP, "action"]
-    action_dim = action_spec.shape[-1]
-
-    policy_mlp = shared_mlp(input_dim, 2 * action_dim, num_agents, args.hidden)
-    # Output layer near zero: the first policy drives straight on at its start speed with std
-    # init_scale. With the default init its mean steering was a random constant of order
-    # 0.1 rad per agent, which drove most agents off the road within seconds.
-    *_, last_weight, last_bias = policy_mlp.parameters()
-    with torch.no_grad():
-        last_weight.mul_(0.01)
-        last_bias.zero_()
-    policy_net = nn.Sequential(
-        policy_mlp, NormalParamExtractor(scale_mapping=f"biased_softplus_{args.init_scale}")
-    )
-    policy_module = TensorDictSequential(
-        features,
-        TensorDictModule(
-            policy_net,
-            in_keys=[(GROUP, "policy_input")],
-            out_keys=[(GROUP, "loc"), (GROUP, "scale")],
-        ),
-    )
-    policy = ProbabilisticActor(
-        module=policy_module,
-        spec=action_spec,
-        in_keys=[(GROUP, "loc"), (GROUP, "scale")],
-        out_keys=[(GROUP, "action")],
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
-        return_log_prob=True,
-    )
-    critic = TensorDictSequential(
-        features,
-        TensorDictModule(
-            nn.Sequential(
-                AgentSpecificState(),
-                shared_mlp((num_agents + 1) * input_dim, 1, num_agents, args.hidden),
-            ),
-            in_keys=[(GROUP, "policy_input")],
-            out_keys=[(GROUP, "state_value")],
-        ),
-    )
-    return policy, critic
+    """The shared policy (TanhNormal over the action box) and the centralised critic of
+    ``args.policy`` (:func:`hpnet_marl.policy.build_networks`)."""
+    return _build_networks(env, network_config(args))
 
 
 _INPUT_FIELDS = ("forecasts", "num_neighbors", "forecast_stride", "forecast_modes")
@@ -315,19 +205,28 @@ def warm_start(
     A run with the same input takes the weights as they are. A run without forecasts can seed a
     run with them: its input is the observation part of the new input. Each first-layer weight
     column of that part is copied, and the forecast columns start at zero, so the new policy
-    begins as the old one and learns what the forecasts add. The critic's blocks (its own input,
-    then every agent's) are mapped the same way. The optimiser starts afresh.
+    begins as the old one and learns what the forecasts add. For the ``mlp`` policy the
+    critic's blocks (its own input, then every agent's) are mapped the same way; for the
+    ``set`` policy the only layer that widens is the token embedding's first (a token's state
+    comes first, its forecast after). The optimiser starts afresh.
 
     Raises:
-        ValueError: a different number of agents or hidden width, or a source run with another
-            forecast input.
+        ValueError: a file of another environment or policy architecture, a different number of
+            agents (``mlp``) or hidden width, or a source run with another forecast input.
     """
     state = _read_policy_file(path)
-    source = Args(**state["args"])
-    if (source.num_agents, source.hidden) != (args.num_agents, args.hidden):
+    source = Args(**with_old_defaults(state["args"]))
+    check_policy_settings(dataclasses.asdict(source), {"env": args.env}, f"--init-from {path}")
+    if (source.policy, source.hidden, source.heads) != (args.policy, args.hidden, args.heads):
         raise ValueError(
-            f"--init-from {path}: saved with {source.num_agents} agents and hidden width "
-            f"{source.hidden}, this run has {args.num_agents} and {args.hidden}"
+            f"--init-from {path}: a {source.policy} policy of hidden width {source.hidden} "
+            f"({source.heads} heads), this run's is {args.policy} of {args.hidden} "
+            f"({args.heads} heads)"
+        )
+    if args.policy == "mlp" and source.num_agents != args.num_agents:
+        raise ValueError(
+            f"--init-from {path}: saved with {source.num_agents} agents, this run has "
+            f"{args.num_agents} (the mlp critic's input depends on it; the set policy's not)"
         )
     same_input = all(getattr(source, f) == getattr(args, f) for f in _INPUT_FIELDS)
     if not same_input and source.forecasts != "off":
@@ -335,7 +234,7 @@ def warm_start(
             f"--init-from {path}: its forecast input ({source.forecasts}) differs from this "
             "run's; only a run without forecasts can seed a run with another input"
         )
-    blocks = {"policy": 1, "critic": args.num_agents + 1}
+    blocks = {"policy": 1, "critic": args.num_agents + 1 if args.policy == "mlp" else 1}
     for name, module in (("policy", policy), ("critic", critic)):
         target = module.state_dict()
         for key, value in state[name].items():
@@ -394,6 +293,7 @@ def normalize_advantage(data: TensorDictBase, key: str | tuple[str, ...]) -> Non
 
 def train(args: Args) -> Path:
     """One seeded MAPPO run; returns the CSV path."""
+    check_paths(args)  # before anything is built
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
     env = build_env(args)
@@ -505,6 +405,7 @@ def _read_policy_file(path: str | Path) -> dict:
     state = load_checkpoint(path)
     if "policy" not in state or "args" not in state:
         raise CheckpointError(f"{path}: not a MAPPO policy checkpoint (no 'policy' or 'args')")
+    state["args"] = with_old_defaults(state["args"])
     return state
 
 
@@ -520,7 +421,11 @@ def load_policy(path: str | Path) -> tuple[ProbabilisticActor, TransformedEnv, A
     args = Args(**state["args"])
     env = build_env(args)
     policy, _ = build_networks(env, args)
-    policy.load_state_dict(state["policy"])
+    try:
+        policy.load_state_dict(state["policy"])
+    except RuntimeError as error:
+        raise PolicyFileError(f"{path}: its weights do not fit the policy its settings "
+                              f"describe ({str(error).splitlines()[0]})") from error  # fmt: skip
     return policy, env, args
 
 
@@ -620,7 +525,8 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Args, argparse.Namesp
             parser.add_argument(flag, type=lambda s: s.lower() in ("1", "true", "yes"),
                                 default=value, help=f"(default {value})")  # fmt: skip
         else:
-            kind = float if isinstance(value, float) else int if isinstance(value, int) else str
+            annotation = str(f.type)  # a string here (postponed annotations): "int | None", ...
+            kind = float if "float" in annotation else int if "int" in annotation else str
             parser.add_argument(flag, type=kind, default=value, help=f"(default {value})")
     parser.add_argument("--plot", nargs="+", metavar="CSV", help="plot these runs and exit")
     parser.add_argument("--png", default="marl_curves.png", help="the --plot output")

@@ -1,0 +1,241 @@
+"""Policies and critics for the :func:`hpnet_marl.make_env` environments, as torchrl modules:
+``TensorDictModule`` s feeding a ``ProbabilisticActor`` (a ``TanhNormal`` over the action box)
+and a value module writing ``(group, "state_value")``.
+
+Two architectures, the same for every forecast setting (``off``, ``cv``, ``hpnet``, ``oracle``):
+
+- ``"mlp"``: the flat input of :class:`PolicyInput` (the scaled observation and the forecast
+  features concatenated) into torchrl's ``MultiAgentMLP`` (shared parameters); the critic's
+  input is each agent's own input followed by all agents' (:class:`AgentSpecificState`).
+- ``"set"``: :mod:`hpnet_marl.set_policy`: one token per neighbour (its state and forecast),
+  the ego attending over the tokens; the critic attends over all agents' encodings too.
+
+:func:`build_networks` makes either from a :class:`NetworkConfig` and the environment (its
+observation layout, action spec and, with forecasts, its forecast keys).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.envs import EnvBase
+from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
+
+from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
+from hpnet_marl.set_policy import NeighbourTokens, SetCriticNet, SetPolicyNet
+
+GROUP = "agents"
+POLICIES = ("mlp", "set")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """What shapes a policy and its critic.
+
+    Attributes:
+        policy: ``"mlp"`` or ``"set"`` (module docstring).
+        forecasts: whether the environment writes forecast keys.
+        forecast_stride: keep future frames ``stride - 1, 2 stride - 1, ...``.
+        forecast_scale: metres per unit of the forecast features.
+        forecast_modes: keep the ``N`` most probable modes (0: all).
+        hidden: hidden width.
+        init_scale: the policy's std (pre-tanh) at initialisation.
+        heads: attention heads of the set networks.
+    """
+
+    policy: str = "mlp"
+    forecasts: bool = False
+    forecast_stride: int = 5
+    forecast_scale: float = 10.0
+    forecast_modes: int = 0
+    hidden: int = 128
+    init_scale: float = 0.3
+    heads: int = 4
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"--policy must be one of {', '.join(POLICIES)}, got {self.policy!r}")
+        if self.hidden % self.heads:
+            raise ValueError(f"hidden width {self.hidden} is not a multiple of {self.heads} heads")
+
+
+def observation_scale(layout: ObservationLayout) -> torch.Tensor:
+    """``[O]`` divisors that bring every field of the environment's observation
+    (:mod:`envs.sim.observation`) to order one: speeds by 10 m/s, the distance left by 100 m,
+    lane points by their reach (``K * spacing`` m), neighbour offsets by half the radius, sizes by
+    5 m (length) and 2 m (width and lateral offset); cosines, sines, progress and flags as they
+    are. Raw, the distance left (up to ~140 m) and the offsets (up to 60 m) saturate the tanh
+    layers and the policy does not learn."""
+    ego = {"speed": 10.0, "lateral": 2.0, "length": 5.0, "width": 2.0, "remaining": 100.0}
+    neighbour = {"x": layout.radius / 2, "y": layout.radius / 2, "vx": 10.0, "vy": 10.0,
+                 "length": 5.0, "width": 2.0}  # fmt: skip
+    lanes = [layout.num_lane_points * layout.lane_spacing] * (2 * layout.num_lane_points)
+    neighbours = [neighbour.get(f, 1.0) for f in NEIGHBOUR_FIELDS] * layout.num_neighbours
+    scale = [ego.get(f, 1.0) for f in EGO_FIELDS] + lanes + neighbours
+    return torch.tensor(scale, dtype=torch.float32)
+
+
+class PolicyInput(nn.Module):
+    """Per-agent input vector ``[*, A, D]``: the observation ``[*, A, O]`` divided by
+    ``obs_scale`` ``[O]`` and, when forecasts are on, the forecast ``[*, A, K, M, F, 2]``
+    (the first ``modes`` modes, subsampled, scaled, flattened), its mask ``[*, A, M]`` and the
+    first ``modes`` mode probabilities of ``[*, A, K]``. The modes come most probable first
+    (:class:`hpnet_marl.ForecastObservation`), so the first ``modes`` are the most probable;
+    ``modes=0`` keeps all ``K`` (``modes >= 0`` is checked by :class:`Args`). The probabilities
+    kept are not renormalised (with one mode, renormalised, it would always be 1)."""
+
+    def __init__(self, stride: int, scale: float, obs_scale: torch.Tensor, modes: int = 0) -> None:
+        super().__init__()
+        self.stride, self.scale, self.modes = stride, scale, modes
+        self.register_buffer("obs_scale", obs_scale)
+
+    def forward(self, observation: torch.Tensor, *forecast: torch.Tensor) -> torch.Tensor:
+        observation = observation / self.obs_scale
+        if not forecast:
+            return observation
+        trajectory, mask, probs = forecast
+        if self.modes:
+            if self.modes > probs.shape[-1]:
+                raise ValueError(f"PolicyInput: modes={self.modes} but the forecast has "
+                                 f"{probs.shape[-1]} modes")  # fmt: skip
+            trajectory, probs = trajectory[..., : self.modes, :, :, :], probs[..., : self.modes]
+        kept = trajectory[..., self.stride - 1 :: self.stride, :] / self.scale
+        lead = observation.shape[:-1]
+        return torch.cat(
+            [observation, kept.reshape(*lead, -1), mask.to(observation.dtype), probs], dim=-1
+        )
+
+
+class AgentSpecificState(nn.Module):
+    """The centralised critic's input ``[*, A, (A + 1) * D]``: each agent's own input ``[*, A, D]``
+    followed by every agent's, in agent order.
+
+    torchrl's ``MultiAgentMLP(centralized=True, share_params=True)`` gives all agents one value
+    (the same output for every agent), which is wrong here: each agent has its own reward and
+    its own fate (one collides while another drives on). Putting the agent's own input first makes
+    the shared network's value the agent's.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        everyone = x.flatten(-2).unsqueeze(-2).expand(*x.shape[:-1], -1)
+        return torch.cat([x, everyone], dim=-1)
+
+
+def shared_mlp(inputs: int, outputs: int, num_agents: int, hidden: int) -> MultiAgentMLP:
+    """One two-hidden-layer tanh MLP applied to every agent's own input (parameters shared,
+    not centralised): ``[..., A, inputs] -> [..., A, outputs]``."""
+    return MultiAgentMLP(
+        n_agent_inputs=inputs,
+        n_agent_outputs=outputs,
+        n_agents=num_agents,
+        centralized=False,
+        share_params=True,
+        depth=2,
+        num_cells=hidden,
+        activation_class=nn.Tanh,
+    )
+
+
+def input_keys(forecasts: bool) -> list[tuple[str, str]]:
+    """The environment keys a policy reads: the observation, and the forecast keys."""
+    keys = [(GROUP, "observation")]
+    if forecasts:
+        keys += [(GROUP, "forecast"), (GROUP, "forecast_mask"), (GROUP, "forecast_probs")]
+    return keys
+
+
+def observation_layout(env: EnvBase) -> ObservationLayout:
+    """The observation layout of a :func:`hpnet_marl.make_env` environment."""
+    return env.base_env._env.unwrapped.config.observation
+
+
+def build_networks(
+    env: EnvBase, config: NetworkConfig
+) -> tuple[ProbabilisticActor, TensorDictSequential]:
+    """The shared policy (``TanhNormal`` over the action box) and the centralised critic."""
+    action_spec = env.full_action_spec_unbatched[GROUP, "action"]
+    layout = observation_layout(env)
+    if config.policy == "set":
+        features, heads = _set_networks(env, config, layout, action_spec.shape[-1])
+    else:
+        features, heads = _mlp_networks(env, config, layout, action_spec.shape[-1])
+    policy_net, critic_net, feature_keys = heads
+    policy_module = TensorDictSequential(
+        features,
+        TensorDictModule(
+            nn.Sequential(
+                policy_net,
+                NormalParamExtractor(scale_mapping=f"biased_softplus_{config.init_scale}"),
+            ),
+            in_keys=feature_keys,
+            out_keys=[(GROUP, "loc"), (GROUP, "scale")],
+        ),
+    )
+    policy = ProbabilisticActor(
+        module=policy_module,
+        spec=action_spec,
+        in_keys=[(GROUP, "loc"), (GROUP, "scale")],
+        out_keys=[(GROUP, "action")],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        return_log_prob=True,
+    )
+    critic = TensorDictSequential(
+        features,
+        TensorDictModule(critic_net, in_keys=feature_keys, out_keys=[(GROUP, "state_value")]),
+    )
+    return policy, critic
+
+
+def _mlp_networks(env, config, layout, action_dim):
+    features = TensorDictModule(
+        PolicyInput(
+            config.forecast_stride,
+            config.forecast_scale,
+            observation_scale(layout),
+            config.forecast_modes,
+        ),
+        in_keys=input_keys(config.forecasts),
+        out_keys=[(GROUP, "policy_input")],
+    )
+    sample = features(env.fake_tensordict())[(GROUP, "policy_input")]
+    num_agents, input_dim = sample.shape[-2], sample.shape[-1]
+    policy_mlp = shared_mlp(input_dim, 2 * action_dim, num_agents, config.hidden)
+    # Output layer near zero: the first policy drives straight on at its start speed with std
+    # init_scale. With the default init its mean steering was a random constant of order
+    # 0.1 rad per agent, which drove most agents off the road within seconds.
+    *_, last_weight, last_bias = policy_mlp.parameters()
+    with torch.no_grad():
+        last_weight.mul_(0.01)
+        last_bias.zero_()
+    critic_net = nn.Sequential(
+        AgentSpecificState(),
+        shared_mlp((num_agents + 1) * input_dim, 1, num_agents, config.hidden),
+    )
+    return features, (policy_mlp, critic_net, [(GROUP, "policy_input")])
+
+
+SET_KEYS = [(GROUP, "ego"), (GROUP, "tokens"), (GROUP, "tokens_present")]
+"""The keys :class:`~hpnet_marl.set_policy.NeighbourTokens` writes for the set networks."""
+
+
+def _set_networks(env, config, layout, action_dim):
+    features = TensorDictModule(
+        NeighbourTokens(
+            layout,
+            observation_scale(layout),
+            config.forecast_stride,
+            config.forecast_scale,
+            config.forecast_modes,
+        ),
+        in_keys=input_keys(config.forecasts),
+        out_keys=SET_KEYS,
+    )
+    sample = features(env.fake_tensordict())
+    ego_size, token_size = sample[SET_KEYS[0]].shape[-1], sample[SET_KEYS[1]].shape[-1]
+    policy_net = SetPolicyNet(ego_size, token_size, action_dim, config.hidden, config.heads)
+    critic_net = SetCriticNet(ego_size, token_size, config.hidden, config.heads)
+    return features, (policy_net, critic_net, SET_KEYS)

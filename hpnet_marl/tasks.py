@@ -1,0 +1,173 @@
+"""Named forecast settings and tasks: what ``--forecasts`` and ``--task`` of ``training/marl.py``
+and ``python -m hpnet_marl.render`` mean.
+
+Forecasts (:func:`make_forecaster`): ``off`` (none), ``cv`` (:class:`ConstantVelocityForecaster`),
+``hpnet`` (:class:`HPNetForecaster`: a checkpoint path, or the shipped one for the environment)
+and ``oracle`` (:class:`~hpnet_marl.oracle.OracleForecaster`, the simulator's own future).
+
+Tasks (:data:`TASKS`): environment config overrides under a name. ``default`` changes nothing.
+``crossing`` is ``intersection_v0`` set up so that a vehicle has to choose a gap in crossing
+traffic (why each value, ``docs/marl.md``):
+
+- agents start 35-50 m along their routes, 15-30 m before the first conflict point
+  (66-67 m along every route), at 5-9 m/s: they meet the crossing traffic within 2-5 s;
+- 16 background vehicles (14 by default) at desired speeds of 8-13 m/s: gaps come and go;
+- 250 steps (25 s): time to wait for a gap and still drive the 100 m to the goal at 7 m/s;
+- reward: 0.2 per metre of progress, 20 for arriving, 20 for a collision, 10 for leaving the
+  road. Crossing pays 40 in all; a collision costs what arrival would have paid and more, so
+  rushing into a gap that is not there loses, and waiting only costs time (the discount).
+
+``roundabout_entry`` is the same idea on ``roundabout_v0``: agents start just before the entry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from torchrl.envs import TransformedEnv
+
+from envs.sim.reward import RewardWeights
+from envs.sim.traffic import TrafficConfig
+from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
+from hpnet_marl.oracle import OracleForecaster
+from hpnet_marl.torchrl_env import ENVIRONMENTS, make_env
+
+FORECASTS = ("off", "cv", "hpnet", "oracle")
+
+
+def _crossing_traffic(**change: Any) -> TrafficConfig:
+    values = {"background_vehicles": 16, "desired_speed": (8.0, 13.0),
+              "agent_speed": (5.0, 9.0), "agent_start": (35.0, 50.0)}  # fmt: skip
+    values.update(change)
+    return TrafficConfig(**values)
+
+
+CROSSING_REWARD = RewardWeights(progress=0.2, goal=20.0, collision=20.0, offroad=10.0,
+                                comfort=0.05)  # fmt: skip
+"""The reward of the gap-choice tasks (module docstring)."""
+
+TASKS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "crossing": {
+        "env": "intersection_v0",
+        "max_cycles": 250,
+        "traffic": _crossing_traffic(),
+        "reward": CROSSING_REWARD,
+    },
+    "roundabout_entry": {
+        "env": "roundabout_v0",
+        "max_cycles": 250,
+        "traffic": _crossing_traffic(background_vehicles=12, agent_start=(20.0, 35.0)),
+        "reward": CROSSING_REWARD,
+    },
+}
+"""Task name -> config overrides (``env`` names the environment the task needs)."""
+
+
+def check_forecasts(forecasts: str) -> None:
+    """Raises ``ValueError`` unless ``forecasts`` is one of :data:`FORECASTS`."""
+    if forecasts not in FORECASTS:
+        raise ValueError(f"--forecasts must be one of {', '.join(FORECASTS)}, got {forecasts!r}")
+
+
+def check_task(task: str, env_name: str) -> None:
+    """Raises ``ValueError`` for an unknown task, environment, or a task of another env."""
+    if env_name not in ENVIRONMENTS:
+        raise ValueError(f"--env must be one of {', '.join(ENVIRONMENTS)}, got {env_name!r}")
+    if task not in TASKS:
+        raise ValueError(f"--task must be one of {', '.join(TASKS)}, got {task!r}")
+    needed = TASKS[task].get("env", env_name)
+    if needed != env_name:
+        raise ValueError(f"--task {task} is a task of {needed}, not of --env {env_name}")
+
+
+def check_checkpoint(forecasts: str, checkpoint: str | None) -> None:
+    """Raises ``FileNotFoundError`` for an HPNet checkpoint path that is not a file, and
+    ``ValueError`` for a checkpoint given with forecasts other than ``hpnet``."""
+    if checkpoint is None:
+        return
+    if forecasts != "hpnet":
+        raise ValueError(f"--checkpoint is for --forecasts hpnet, not {forecasts}")
+    if not Path(checkpoint).is_file():
+        raise FileNotFoundError(f"--checkpoint {checkpoint}: no such file")
+
+
+def make_forecaster(forecasts: str, checkpoint: str | None = None,
+                    env_name: str | None = None) -> Any | None:  # fmt: skip
+    """The forecaster of a forecast setting (module docstring); None for ``off``.
+
+    Raises:
+        ValueError: an unknown setting.  FileNotFoundError: a missing checkpoint.
+    """
+    check_forecasts(forecasts)
+    check_checkpoint(forecasts, checkpoint)
+    if forecasts == "off":
+        return None
+    if forecasts == "cv":
+        return ConstantVelocityForecaster()
+    if forecasts == "oracle":
+        return OracleForecaster()
+    if checkpoint is None:
+        return HPNetForecaster.default(env_name)
+    return HPNetForecaster.from_checkpoint(checkpoint)
+
+
+def task_config(task: str, env_name: str, **overrides: Any) -> dict[str, Any]:
+    """The environment config of ``task`` on ``env_name`` with ``overrides`` on top (None
+    values are left out), without the ``env`` key."""
+    check_task(task, env_name)
+    config = {k: v for k, v in TASKS[task].items() if k != "env"}
+    config.update({k: v for k, v in overrides.items() if v is not None})
+    return config
+
+
+def settings_env(settings: Mapping[str, Any]) -> str:
+    """The environment a run's settings name (``intersection_v0`` for runs from before the
+    field existed)."""
+    return settings.get("env", "intersection_v0")
+
+
+DEFAULT_REWARD = RewardWeights(progress=0.3, goal=10.0, collision=10.0, offroad=5.0,
+                               comfort=0.05)  # fmt: skip
+"""The reward of the ``default`` task in ``training/marl.py`` (the environment's, with progress
+raised to 0.3 per metre)."""
+DEFAULT_MAX_CYCLES = 200
+"""Episode steps of the ``default`` task in ``training/marl.py``."""
+REWARD_TERMS = ("progress", "goal", "collision", "offroad", "comfort")
+
+
+def task_reward(task: str, **given: float | None) -> RewardWeights:
+    """The task's reward weights (:data:`DEFAULT_REWARD` for ``default``), each of ``given``
+    (``progress=...``; None: the task's) replacing its term."""
+    base = TASKS[task].get("reward", DEFAULT_REWARD)
+    return replace(base, **{k: v for k, v in given.items() if v is not None})
+
+
+def task_steps(task: str, max_cycles: int | None = None) -> int:
+    """``max_cycles``, or the task's episode steps, or :data:`DEFAULT_MAX_CYCLES`."""
+    if max_cycles is not None:
+        return max_cycles
+    return TASKS[task].get("max_cycles", DEFAULT_MAX_CYCLES)
+
+
+def env_from_settings(settings: Mapping[str, Any], forecaster: Any | None = None,
+                      **make_env_kwargs: Any) -> TransformedEnv:  # fmt: skip
+    """The torchrl env of a ``training/marl.py`` run's settings (its ``Args`` as a dict, as a
+    policy file stores them): ``env``, ``task``, ``forecasts``, ``checkpoint``, ``streaming``,
+    ``num_agents``, ``max_cycles``, ``num_neighbors`` and ``reward_*``; missing keys take the
+    defaults of runs from before they existed. ``forecaster``: use this one instead of making
+    the settings' one; ``make_env_kwargs`` go to :func:`hpnet_marl.make_env`'s environment
+    config (e.g. ``render_mode``)."""
+    name, task = settings_env(settings), settings.get("task", "default")
+    if forecaster is None:
+        forecaster = make_forecaster(settings.get("forecasts", "off"),
+                                     settings.get("checkpoint"), name)  # fmt: skip
+    reward = task_reward(task, **{k: settings.get(f"reward_{k}") for k in REWARD_TERMS})
+    config = task_config(task, name, num_agents=settings.get("num_agents", 4),
+                         max_cycles=task_steps(task, settings.get("max_cycles")),
+                         reward=reward, **make_env_kwargs)  # fmt: skip
+    return make_env(name, forecaster, num_neighbors=settings.get("num_neighbors", 4),
+                    streaming=settings.get("streaming", True), **config)  # fmt: skip
