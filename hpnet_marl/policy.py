@@ -166,7 +166,7 @@ def build_networks(
     policy_module = TensorDictSequential(
         features,
         TensorDictModule(
-            nn.Sequential(
+            _Chain(
                 policy_net,
                 NormalParamExtractor(scale_mapping=f"biased_softplus_{config.init_scale}"),
             ),
@@ -188,6 +188,16 @@ def build_networks(
         TensorDictModule(critic_net, in_keys=feature_keys, out_keys=[(GROUP, "state_value")]),
     )
     return policy, critic
+
+
+class _Chain(nn.Sequential):
+    """``nn.Sequential`` whose first module takes several inputs (the set networks')."""
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        out = self[0](*inputs)
+        for module in list(self)[1:]:
+            out = module(out)
+        return out
 
 
 def _mlp_networks(env, config, layout, action_dim):

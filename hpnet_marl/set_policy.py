@@ -6,13 +6,14 @@ Every agent's input is split into its **ego part** (its own state and its route'
 heading cos, sin, length, width``, each divided by its scale) and, when forecasts are on and
 ``j < M``, that neighbour's forecast: the ``K`` modes' trajectories (every ``stride``-th future
 frame, divided by ``scale`` metres), the ``K`` mode probabilities and the forecast mask. A token
-is present when the observation's ``valid`` flag or the forecast mask says so.
+is present when the observation's ``valid`` flag says so, with forecasts or without: every
+setting sees the same set of neighbours, only what a token holds differs.
 
 Both lists are nearest first by the Euclidean distance of the current positions (the
 observation's ``Mo`` nearest within its radius; the forecast's ``M`` nearest on the map), so slot
 ``j < M`` of both is the same vehicle whenever it is within the radius
-(``tests/hpnet_marl/test_marl_set_policy.py`` checks it on seeded episodes); a vehicle beyond the
-radius has a forecast and a zero state.
+(``tests/hpnet_marl/test_marl_set_policy.py`` checks it on seeded episodes); the forecast of a
+vehicle beyond the radius is not used (its token is absent).
 
 The ego is embedded by an MLP, every token by another (shared over tokens), and the ego attends
 over the present tokens and one learned "nobody" token (multi-head attention, the query from the
@@ -77,13 +78,11 @@ class NeighbourTokens(nn.Module):
                                  f"{self.num_slots} observation slots")  # fmt: skip
             kept = trajectory[..., self.stride - 1 :: self.stride, :] / self.scale  # [*,K,M,F',2]
             per_slot = kept.movedim(-3, -4).reshape(*lead, m, -1)  # [*, M, K F' 2]
-            mask = mask.to(x.dtype)
-            extra = torch.cat([per_slot * mask[..., None],
-                               probs[..., None, :].expand(*lead, m, k) * mask[..., None],
-                               mask[..., None]], dim=-1)  # fmt: skip
+            mask = (mask & present[..., :m]).to(x.dtype)[..., None]  # [*, M, 1]
+            extra = torch.cat([per_slot * mask, probs[..., None, :].expand(*lead, m, k) * mask,
+                               mask], dim=-1)  # fmt: skip
             extra = nn.functional.pad(extra, (0, 0, 0, self.num_slots - m))  # [*, Mo, X]
             tokens = torch.cat([tokens, extra], dim=-1)
-            present = present | nn.functional.pad(mask > 0.5, (0, self.num_slots - m))
         return ego, tokens, present
 
 

@@ -1,0 +1,169 @@
+"""hpnet_marl.set_policy and hpnet_marl.policy: the neighbours as a set of tokens."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from envs.sim.observation import NEIGHBOUR_FIELDS, ObservationLayout
+from hpnet_marl.policy import SET_KEYS, NetworkConfig, build_networks, observation_scale
+from hpnet_marl.policy_file import PolicyFileError
+from hpnet_marl.policy_file import load_policy as load_policy_file
+from hpnet_marl.set_policy import NeighbourTokens, SetCriticNet, SetPolicyNet
+from training import marl
+
+GROUP = "agents"
+
+
+def _net_inputs(batch: int = 5, slots: int = 8, seed: int = 0):
+    gen = torch.Generator().manual_seed(seed)
+    ego = torch.randn(batch, 3, 28, generator=gen)
+    tokens = torch.randn(batch, 3, slots, 11, generator=gen)
+    present = torch.rand(batch, 3, slots, generator=gen) > 0.4
+    return ego, tokens, present
+
+
+@pytest.mark.parametrize("net", [SetPolicyNet(28, 11, 2, hidden=16, heads=2),
+                                 SetCriticNet(28, 11, hidden=16, heads=2)])  # fmt: skip
+def test_set_networks_ignore_token_order_and_absent_tokens(net) -> None:
+    torch.manual_seed(0)
+    for p in net.parameters():  # away from the near-zero output layer
+        torch.nn.init.normal_(p, std=0.5)
+    ego, tokens, present = _net_inputs()
+    out = net(ego, tokens, present)
+    order = torch.randperm(tokens.shape[-2])
+    torch.testing.assert_close(net(ego, tokens[..., order, :], present[..., order]), out)
+    noise = torch.where(present[..., None], tokens, 100 * torch.randn_like(tokens))
+    assert torch.equal(net(ego, noise, present), out)  # absent tokens change nothing
+    nobody = net(ego, tokens, torch.zeros_like(present))
+    assert torch.isfinite(nobody).all() and not torch.allclose(nobody, out)
+    assert net(ego[0], tokens[0], present[0]).shape == out.shape[1:]  # any leading shape
+
+
+def test_neighbour_tokens_split_the_observation_and_attach_the_forecasts() -> None:
+    layout = ObservationLayout(num_lane_points=3, num_neighbours=3, radius=40.0)
+    layer = NeighbourTokens(layout, torch.ones(layout.size), stride=10, scale=2.0)
+    obs = torch.zeros(2, layout.size)  # [A, O]
+    nb = obs[:, 14:].view(2, 3, len(NEIGHBOUR_FIELDS))
+    nb[:, :2, 0] = 1.0  # two neighbours valid
+    nb[:, :, 1] = torch.tensor([5.0, 7.0, 9.0])  # x
+    ego, tokens, present = layer(obs)
+    assert ego.shape == (2, 14) and tokens.shape == (2, 3, 8)
+    assert present.tolist() == [[True, True, False]] * 2
+    assert tokens[0, :, 0].tolist() == [5.0, 7.0, 9.0]
+    forecast = torch.ones(2, 6, 2, 30, 2)  # [A, K, M=2, F, 2]
+    mask = torch.tensor([[True, True], [True, False]])
+    probs = torch.full((2, 6), 1 / 6)
+    _, tokens, present2 = layer(obs, forecast, mask, probs)
+    assert torch.equal(present2, present)  # the same neighbours with forecasts or without
+    assert tokens.shape == (2, 3, 8 + 6 * 3 * 2 + 6 + 1)
+    torch.testing.assert_close(tokens[0, 0, 8:44], torch.full((36,), 0.5))  # 1 m / 2
+    assert tokens[0, 0, -1] == 1 and tokens[1, 1, 8:].abs().sum() == 0  # masked slot
+    assert tokens[:, 2, 8:].abs().sum() == 0  # no forecast for slot 2 (M = 2)
+
+
+def test_forecast_slots_are_the_observations_neighbours_on_intersection() -> None:
+    """Slot j < M of the observation and of the forecast is the same vehicle (cv mode 0 is
+    constant velocity: its first point is the observed position plus dt times the velocity)."""
+    args = marl.Args(forecasts="cv", num_agents=4, policy="set")
+    env = marl.build_env(args)
+    td = env.reset(seed=1)
+    layout = env.base_env._env.unwrapped.config.observation
+    checked = 0
+    for _ in range(25):
+        obs = td[GROUP, "observation"]
+        nb = obs[:, -layout.num_neighbours * 9 :].view(-1, layout.num_neighbours, 9)[:, :4]
+        first = td[GROUP, "forecast"][:, 0, :, 0]  # [A, M, 2]
+        valid = (nb[..., 0] > 0) & td[GROUP, "forecast_mask"]
+        expected = nb[..., 1:3] + 0.1 * nb[..., 3:5]
+        torch.testing.assert_close(first[valid], expected[valid], atol=2e-3, rtol=0)
+        checked += int(valid.sum())
+        td = env.rand_step(td)["next"]
+    env.close()
+    assert checked > 100
+
+
+@pytest.mark.parametrize("forecasts", ["off", "cv", "oracle"])
+def test_set_networks_on_the_env(forecasts: str) -> None:
+    args = marl.Args(forecasts=forecasts, num_agents=3, policy="set", hidden=32, max_cycles=10)
+    env = marl.build_env(args)
+    policy, critic = marl.build_networks(env, args)
+    td = policy(env.reset(seed=0))
+    assert td[GROUP, "action"].shape == (3, 2)
+    assert env.full_action_spec[GROUP, "action"].is_in(td[GROUP, "action"])
+    assert critic(td)[GROUP, "state_value"].shape == (3, 1)
+    assert td[SET_KEYS[1]].shape[:2] == (3, 8)
+    data = env.rollout(4, policy)
+    assert critic(data)[GROUP, "state_value"].shape == (4, 3, 1)
+    env.close()
+
+
+def test_network_config_refuses_bad_values() -> None:
+    with pytest.raises(ValueError, match="--policy must be one of mlp, set"):
+        NetworkConfig(policy="transformer")
+    with pytest.raises(ValueError, match="not a multiple of 3 heads"):
+        NetworkConfig(policy="set", hidden=32, heads=3)
+    with pytest.raises(ValueError, match="--policy must be one of"):
+        marl.parse_args(["--policy", "gru"])
+
+
+TINY = ["--num-agents", "2", "--max-cycles", "12", "--total-frames", "40", "--hidden", "32",
+        "--frames-per-batch", "20", "--minibatch-size", "10", "--epochs", "1"]  # fmt: skip
+
+
+def test_a_tiny_set_policy_run_on_the_crossing_task_saves_and_loads(tmp_path: Path) -> None:
+    common = ["--policy", "set", "--task", "crossing", "--forecasts", "oracle", *TINY]
+    assert marl.main([*common, "--output", str(tmp_path)]) == 0
+    saved = tmp_path / "marl_oracle_seed0.pt"
+    policy, env, args = marl.load_policy(saved)
+    assert (args.policy, args.task, args.forecasts) == ("set", "crossing", "oracle")
+    assert env.base_env._env.unwrapped.config.traffic.background_vehicles == 16
+    again, env2, _ = load_policy_file(saved, {"env": "intersection_v0"})
+    for key, value in again.state_dict().items():
+        assert torch.equal(value, policy.state_dict()[key]), key
+    assert policy(env.reset())[GROUP, "action"].shape == (2, 2)
+    env.close(), env2.close()
+    with pytest.raises(PolicyFileError, match="a policy of intersection_v0, not of merge_v0"):
+        load_policy_file(saved, {"env": "merge_v0"})
+    with pytest.raises(PolicyFileError, match=r"another observation layout.*forecasts 'oracle'"):
+        load_policy_file(saved, {"forecasts": "hpnet"})
+
+
+def test_set_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path) -> None:
+    assert marl.main(["--policy", "set", "--forecasts", "off", *TINY,
+                      "--output", str(tmp_path)]) == 0  # fmt: skip
+    saved = tmp_path / "marl_off_seed0.pt"
+    old_policy, old_env, old_args = marl.load_policy(saved)
+    _, old_critic = marl.build_networks(old_env, old_args)
+    old_critic.load_state_dict(torch.load(saved, weights_only=True)["critic"])
+    args = marl.Args(forecasts="cv", policy="set", num_agents=2, max_cycles=12, hidden=32)
+    env = marl.build_env(args)
+    policy, critic = marl.build_networks(env, args)
+    marl.warm_start(policy, critic, saved, args)
+    td = env.reset()
+    new, old = policy.module[0](td.clone()), old_policy.module[0](td.clone())
+    for key in ("loc", "scale"):
+        torch.testing.assert_close(new[GROUP, key], old[GROUP, key], atol=1e-6, rtol=0)
+    torch.testing.assert_close(critic(td.clone())[GROUP, "state_value"],
+                               old_critic(td.clone())[GROUP, "state_value"], atol=1e-6, rtol=0)
+    # a set policy cannot start from an mlp file, nor a policy of another environment
+    assert marl.main(["--forecasts", "off", *TINY, "--output", str(tmp_path / "mlp")]) == 0
+    with pytest.raises(ValueError, match=r"a mlp policy of hidden width 32.*this run's is set"):
+        marl.warm_start(policy, critic, tmp_path / "mlp" / "marl_off_seed0.pt", args)
+    other = marl.Args(forecasts="off", policy="set", env="merge_v0", num_agents=2, hidden=32)
+    other_env = marl.build_env(other)
+    p2, c2 = marl.build_networks(other_env, other)
+    with pytest.raises(PolicyFileError, match="a policy of intersection_v0, not of merge_v0"):
+        marl.warm_start(p2, c2, saved, other)
+    env.close(), old_env.close(), other_env.close()
+
+
+def test_observation_scale_is_shared_by_both_policies() -> None:
+    layout = ObservationLayout()
+    assert torch.equal(marl.observation_scale(layout), observation_scale(layout))
+    env = marl.build_env(marl.Args(forecasts="off", num_agents=2))
+    policy, _ = build_networks(env, NetworkConfig(policy="mlp"))
+    assert policy(env.reset())[GROUP, "action"].shape == (2, 2)
+    env.close()
