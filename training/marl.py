@@ -48,6 +48,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -158,15 +159,20 @@ class Args:
 
 
 def check_paths(args: Args) -> None:
-    """The files a run reads exist: ``--checkpoint`` and ``--init-from`` (before any training).
+    """The files a run reads exist and fit: ``--checkpoint`` and ``--init-from`` (before
+    anything is built).
 
     Raises:
         FileNotFoundError: one of them is not a file.  ValueError: ``--checkpoint`` without
-            ``--forecasts hpnet``.
+            ``--forecasts hpnet``, or an ``--init-from`` file that cannot seed this run
+            (:func:`check_init_from`).  training.checkpoint.CheckpointError: an unreadable
+            ``--init-from`` file.
     """
     check_checkpoint(args.forecasts, args.checkpoint)
-    if args.init_from is not None and not Path(args.init_from).is_file():
-        raise FileNotFoundError(f"--init-from {args.init_from}: no such file")
+    if args.init_from is not None:
+        if not Path(args.init_from).is_file():
+            raise FileNotFoundError(f"--init-from {args.init_from}: no such file")
+        check_init_from(args.init_from, args)
 
 
 # ----------------------------------------------------------------------------- environment
@@ -196,23 +202,12 @@ _INPUT_FIELDS = ("forecasts", "num_neighbors", "forecast_stride", "forecast_mode
 """The :class:`Args` fields that set the policy input's layout."""
 
 
-def warm_start(
-    policy: ProbabilisticActor, critic: TensorDictSequential, path: str | Path, args: Args
-) -> None:
-    """Start ``policy`` and ``critic`` from the weights a run saved at ``path``
-    (:func:`save_policy`).
-
-    A run with the same input takes the weights as they are. A run without forecasts can seed a
-    run with them: its input is the observation part of the new input. Each first-layer weight
-    column of that part is copied, and the forecast columns start at zero, so the new policy
-    begins as the old one and learns what the forecasts add. For the ``mlp`` policy the
-    critic's blocks (its own input, then every agent's) are mapped the same way; for the
-    ``set`` policy the only layer that widens is the token embedding's first (a token's state
-    comes first, its forecast after). The optimiser starts afresh.
+def check_init_from(path: str | Path, args: Args) -> dict:
+    """The policy file at ``path`` if it can seed a run of ``args`` (:func:`warm_start`).
 
     Raises:
-        ValueError: a file of another environment or policy architecture, a different number of
-            agents (``mlp``) or hidden width, or a source run with another forecast input.
+        training.checkpoint.CheckpointError: missing, unreadable, not a policy file.
+        ValueError: one that cannot seed this run (:func:`warm_start`).
     """
     state = _read_policy_file(path)
     source = Args(**with_old_defaults(state["args"]))
@@ -234,6 +229,28 @@ def warm_start(
             f"--init-from {path}: its forecast input ({source.forecasts}) differs from this "
             "run's; only a run without forecasts can seed a run with another input"
         )
+    return state
+
+
+def warm_start(
+    policy: ProbabilisticActor, critic: TensorDictSequential, path: str | Path, args: Args
+) -> None:
+    """Start ``policy`` and ``critic`` from the weights a run saved at ``path``
+    (:func:`save_policy`).
+
+    A run with the same input takes the weights as they are. A run without forecasts can seed a
+    run with them: its input is the observation part of the new input. Each first-layer weight
+    column of that part is copied, and the forecast columns start at zero, so the new policy
+    begins as the old one and learns what the forecasts add. For the ``mlp`` policy the
+    critic's blocks (its own input, then every agent's) are mapped the same way; for the
+    ``set`` policy the only layer that widens is the token embedding's first (a token's state
+    comes first, its forecast after). The optimiser starts afresh.
+
+    Raises:
+        ValueError: a file of another environment or policy architecture, a different number of
+            agents (``mlp``) or hidden width, or a source run with another forecast input.
+    """
+    state = check_init_from(path, args)
     blocks = {"policy": 1, "critic": args.num_agents + 1 if args.policy == "mlp" else 1}
     for name, module in (("policy", policy), ("critic", critic)):
         target = module.state_dict()
@@ -543,7 +560,16 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Args, argparse.Namesp
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args, namespace = parse_args(argv)
+    """The command line; a bad setting or input file is one ``error:`` line and exit status 2,
+    before anything is built or trained."""
+    try:
+        args, namespace = parse_args(argv)
+        if not (namespace.plot or namespace.summary):
+            check_paths(args)
+    except (ValueError, FileNotFoundError, CheckpointError) as error:
+        first = str(error).splitlines()[0] if str(error) else type(error).__name__
+        print(f"training/marl.py: error: {first}", file=sys.stderr)  # one line: no traceback
+        return 2
     if namespace.plot:
         plot_runs(namespace.plot, namespace.png)
         print(f"wrote {namespace.png}")
