@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from hpnet_marl.observation import ForecastFeatures, neighbour_forecasts
-from hpnet_marl.streams import ForecastStream
+from hpnet_marl.streams import ForecastStream, JointForecast
 
 
 def scene_env(env: Any) -> Any:
@@ -49,6 +49,7 @@ class ForecastProvider:
             raise ValueError(f"num_neighbors must be >= 1, got {num_neighbors}")
         self.stream = stream
         self.num_neighbors = num_neighbors
+        self.last_forecast: JointForecast | None = None  # the newest, map frame (for drawing)
 
     @property
     def num_modes(self) -> int:
@@ -74,7 +75,7 @@ class ForecastProvider:
                 bind(raw)
             self.stream.reset()
         scene = raw.current_scene(num_frames=self.stream.num_frames)
-        forecast = self.stream.step(scene)
+        forecast = self.last_forecast = self.stream.step(scene)
         controlled = [_track_id(raw, a) for a in agents]
         return neighbour_forecasts(forecast, scene, controlled, self.num_neighbors)
 
