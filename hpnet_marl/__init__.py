@@ -4,10 +4,13 @@ wrapper.
 - :class:`HPNetForecaster`, :class:`ConstantVelocityForecaster`: ``TensorDictModule`` s from a
   scene batch to joint forecasts ``("forecast", "trajectory") [B, K, N, F, 2]`` and
   ``("forecast", "probs") [B, K]``; ``HPNetForecaster.default()`` loads the packaged checkpoint.
+- :class:`OracleForecaster`: the simulator's own future in the same layout (an upper bound).
 - :class:`ForecastObservation`: torchrl transform adding every agent's neighbour forecasts.
 - :class:`ForecastWrapper`: the same for plain PettingZoo parallel envs.
 - :func:`make_env`: an :mod:`envs` environment as a torchrl env, with forecasts, in a
   :class:`FastPettingZooWrapper` (torchrl's ``PettingZooWrapper`` with a cheaper step).
+- :mod:`hpnet_marl.policy` (MLP and set policies), :mod:`hpnet_marl.tasks` (named forecast
+  settings and tasks), :mod:`hpnet_marl.render` (GIFs with forecasts).
 
 See ``docs/marl.md``.
 """
@@ -15,6 +18,7 @@ See ``docs/marl.md``.
 from hpnet_marl.fast_wrapper import FastPettingZooWrapper
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster, SceneForecaster
 from hpnet_marl.frames import to_agent_frame, to_map_frame
+from hpnet_marl.oracle import OracleForecaster
 from hpnet_marl.streams import ForecastStream, JointForecast
 from hpnet_marl.torchrl_env import make_env
 from hpnet_marl.transform import ForecastObservation
@@ -28,6 +32,7 @@ __all__ = [
     "ForecastWrapper",
     "HPNetForecaster",
     "JointForecast",
+    "OracleForecaster",
     "SceneForecaster",
     "make_env",
     "to_agent_frame",

@@ -17,7 +17,9 @@ traffic (why each value, ``docs/marl.md``):
   road. Crossing pays 40 in all; a collision costs what arrival would have paid and more, so
   rushing into a gap that is not there loses, and waiting only costs time (the discount).
 
-``roundabout_entry`` is the same idea on ``roundabout_v0``: agents start just before the entry.
+``roundabout_entry`` is the same idea on ``roundabout_v0``: the entry's conflict point is 62 m
+along every route, so agents start 12-27 m before it; 12 background vehicles; 300 steps, as the
+routes are longer (148-233 m); the same reward.
 """
 
 from __future__ import annotations
@@ -59,8 +61,8 @@ TASKS: dict[str, dict[str, Any]] = {
     },
     "roundabout_entry": {
         "env": "roundabout_v0",
-        "max_cycles": 250,
-        "traffic": _crossing_traffic(background_vehicles=12, agent_start=(20.0, 35.0)),
+        "max_cycles": 300,
+        "traffic": _crossing_traffic(background_vehicles=12),
         "reward": CROSSING_REWARD,
     },
 }

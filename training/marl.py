@@ -1,9 +1,18 @@
-"""MAPPO on ``envs.intersection_v0`` with HPNet, constant-velocity or no forecasts in the
-observations (torchrl: ``Collector``, ``ClipPPOLoss``, GAE, ``MultiAgentMLP``).
+"""MAPPO on ``envs.intersection_v0`` (or ``--env``) with HPNet, constant-velocity, oracle or no
+forecasts in the observations (torchrl: ``Collector``, ``ClipPPOLoss``, GAE).
 
 Read top to bottom: arguments, environment, networks, loss, the collect / learn loop, the log.
 
     python training/marl.py --forecasts hpnet --seed 0 --output runs/marl
+    python training/marl.py --policy set --task crossing --forecasts oracle --output runs/x
+
+``--forecasts``: ``off | cv | hpnet | oracle`` (:mod:`hpnet_marl.tasks`; ``oracle`` is the
+simulator's own future, :mod:`hpnet_marl.oracle`). ``--policy``: ``mlp`` (the flat MLP described
+below, the default) or ``set`` (neighbours as tokens, the ego attending over them,
+:mod:`hpnet_marl.set_policy`). ``--task``: ``default`` (the settings below) or a preset of
+:data:`hpnet_marl.tasks.TASKS` (``crossing``: gap choice at ``intersection_v0``), whose episode
+length and reward apply unless ``--max-cycles`` / ``--reward-*`` are given. A bad setting or
+input file is one ``error:`` line (exit status 2) before anything is built.
     python training/marl.py --plot runs/marl/*.csv --png runs/marl/curves.png
     python training/marl.py --summary runs/marl/*.csv --last 5
     python training/marl.py --summary runs/marl/*.csv --first 5

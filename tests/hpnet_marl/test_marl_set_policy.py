@@ -167,3 +167,22 @@ def test_observation_scale_is_shared_by_both_policies() -> None:
     policy, _ = build_networks(env, NetworkConfig(policy="mlp"))
     assert policy(env.reset())[GROUP, "action"].shape == (2, 2)
     env.close()
+
+
+@pytest.mark.parametrize("task", ["crossing", "roundabout_entry"])
+def test_tasks_build_their_env_and_put_agents_before_the_conflicts(task: str) -> None:
+    from hpnet_marl.tasks import TASKS
+
+    env_name = TASKS[task]["env"]
+    args = marl.Args(forecasts="off", task=task, env=env_name, num_agents=4)
+    assert args.episode_steps == TASKS[task]["max_cycles"]
+    assert args.reward == TASKS[task]["reward"]
+    assert marl.Args(forecasts="off", task=task, env=env_name, reward_goal=5.0).reward.goal == 5.0
+    env = marl.build_env(args)
+    raw = env.base_env._env.unwrapped
+    for seed in range(3):
+        env.reset(seed=seed)
+        s = raw.world.s[raw._slots]
+        assert len(s) == 4 and (s >= 35.0).all() and (s <= 50.0).all()
+    assert raw.max_cycles == TASKS[task]["max_cycles"]
+    env.close()
