@@ -186,3 +186,16 @@ def test_tasks_build_their_env_and_put_agents_before_the_conflicts(task: str) ->
         assert len(s) == 4 and (s >= 35.0).all() and (s <= 50.0).all()
     assert raw.max_cycles == TASKS[task]["max_cycles"]
     env.close()
+
+
+def test_policy_files_from_before_the_new_settings_load_as_mlp(tmp_path: Path) -> None:
+    assert marl.main(["--forecasts", "off", *TINY, "--output", str(tmp_path)]) == 0
+    state = torch.load(tmp_path / "marl_off_seed0.pt", weights_only=True)
+    for key in ("policy", "env", "task", "heads"):  # what an older file lacks
+        del state["args"][key]
+    state["args"].update(max_cycles=12, reward_progress=0.3, reward_goal=10.0)
+    torch.save(state, tmp_path / "old.pt")
+    policy, env, args = marl.load_policy(tmp_path / "old.pt")
+    assert (args.policy, args.env, args.task) == ("mlp", "intersection_v0", "default")
+    assert policy(env.reset())[GROUP, "action"].shape == (2, 2)
+    env.close()
