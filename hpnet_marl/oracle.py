@@ -28,9 +28,9 @@ Use it like any forecaster::
 
     env = make_env("intersection_v0", OracleForecaster(), num_agents=4)
 
-It needs the live :class:`envs.sim.env.DrivingEnv` (procedural environments with
-:class:`envs.sim.traffic.RouteTraffic`; other scenarios are deep-copied each frame, which is
-slower), which the forecast provider hands it at every episode start
+It needs the live :class:`envs.sim.env.DrivingEnv` (its world, its scenario and its random
+generator are copied each frame: :func:`copy_state`), which the forecast provider hands it at
+every episode start
 (:meth:`OracleStream.bind`). Numpy only: nothing here touches torch.
 """
 
@@ -42,7 +42,6 @@ from typing import Any
 import numpy as np
 
 from envs.scene import Scene
-from envs.sim.traffic import RouteTraffic
 from envs.sim.world import Kind, World
 from hpnet_marl.streams import JointForecast
 
@@ -73,14 +72,22 @@ def route_following_actions(world: World, slots: np.ndarray) -> np.ndarray:
     return out
 
 
+def copy_state(obj: Any, shared: tuple[str, ...] = ()) -> Any:
+    """A shallow copy of ``obj`` with each of its numpy array attributes copied (except those
+    named in ``shared``): enough to step a copy of a :class:`~envs.sim.world.World` or a
+    scenario without touching the original, whose other attributes (paths, maps, logs, the
+    cached tables) the simulator only reads or replaces, never changes in place."""
+    out = copy.copy(obj)
+    for name, value in vars(obj).items():
+        if isinstance(value, np.ndarray) and name not in shared:
+            setattr(out, name, value.copy())
+    return out
+
+
 def copy_world(world: World) -> World:
     """A copy of ``world`` that can be stepped without touching it: every state array copied,
     the paths, drivable area, conflict table and the cached tables (read-only) shared."""
-    out = copy.copy(world)
-    for name, value in vars(world).items():
-        if isinstance(value, np.ndarray) and name not in ("conflicts",):
-            setattr(out, name, value.copy())
-    return out
+    return copy_state(world, shared=("conflicts",))
 
 
 def simulate_future(env: Any, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -97,10 +104,7 @@ def simulate_future(env: Any, horizon: int) -> tuple[np.ndarray, np.ndarray, np.
     """
     world = copy_world(env.world)
     rng = copy.deepcopy(env._rng)
-    scenario = env.scenario
-    if not isinstance(scenario, RouteTraffic):  # may hold per-step state (a log's cursor)
-        scenario = copy.deepcopy(scenario, {id(scenario.lane_graph): scenario.lane_graph,
-                                            id(world.paths): world.paths})  # fmt: skip
+    scenario = copy_state(env.scenario)  # a log replay's cursor and slot tables move
     slots_now = np.flatnonzero(world.active)
     track_ids = world.track_id[slots_now].copy()
     positions = np.empty((len(slots_now), horizon, 2))
