@@ -174,7 +174,7 @@ def read_cases(
             path, f"the file has {present[0]} but not this column", line=1, field=missing
         )
     case_id = data.ints("case_id", minimum=None)
-    track_id = data.text("track_id")
+    track_id = data.track_ids()
     track_index = np.unique(track_id, return_inverse=True)[1].reshape(-1)
     order = np.lexsort((track_index, case_id))
     starts = np.r_[True, (np.diff(case_id[order]) != 0) | (np.diff(track_index[order]) != 0)]

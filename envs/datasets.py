@@ -263,6 +263,7 @@ class InteractionDataset:
         else:
             table = _read_recording(unit.files)
             if len(table) == 0:
+                self._counts[unit] = 0
                 return []
             rows, frame_range = split_recording(table, self.split, self.train_fraction)
             scenes = segment_recording(

@@ -34,6 +34,15 @@ from envs.lanegraph import LaneGraph, Lanelet
 
 MAP_SUFFIXES = (".osm", ".osm_xy")
 
+COORDINATE_LIMIT = 1e5
+"""Metres: map coordinates (``.osm_xy`` x/y, or ``.osm`` lat/lon once projected) must lie within
+this distance of the origin on each axis, the range of the track files' x/y
+(:data:`envs.tracks.VALUE_RANGES`); it keeps them finite and precise in float32."""
+
+MAX_XML_DEPTH = 3
+"""An OSM file nests at most ``<osm>`` > ``<node>``/``<way>``/``<relation>`` > ``<tag>``/``<nd>``/
+``<member>``; deeper nesting is refused (it has no meaning and costs recursion)."""
+
 CENTERLINE_MERGE = 1e-3
 """Metres (of arc length) below which vertices of a lanelet's two bounds share one centerline
 point: far above coordinate rounding (1e-5 m in ``.osm_xy``, 1e-6 m in ``.osm``), far below
@@ -196,6 +205,7 @@ def _read_osm_xml(path: Path, *, xy: bool) -> _OsmDocument:
         raise InteractionDataError(path, f"cannot read the file ({err})") from None
     if root.tag not in ("osm", "osm_xy"):
         raise InteractionDataError(path, f"expected an <osm> root element, got <{root.tag}>")
+    _check_depth(path, root)
     ids: dict[str, set[int]] = {"node": set(), "way": set(), "relation": set()}
     for kind in ids:
         for elem in root.iter(kind):
@@ -240,7 +250,26 @@ def _read_osm_xml(path: Path, *, xy: bool) -> _OsmDocument:
                         path, f"a lanelet needs exactly one '{role}' way, found "
                         f"{roles.count(role)}", element=where, field="member role")
             lanelet_ids.append(int(rel.get("id")))
+    if not lanelet_ids:
+        raise InteractionDataError(
+            path, "the map has no lanelet: expected at least one <relation> tagged type=lanelet"
+        )
     return _OsmDocument(root=root, lanelet_ids=lanelet_ids)
+
+
+def _check_depth(path: Path, root: ET.Element) -> None:
+    """Refuse elements nested deeper than :data:`MAX_XML_DEPTH` (checked without recursion)."""
+    stack = [(child, 1) for child in root]
+    while stack:
+        elem, depth = stack.pop()
+        if depth >= MAX_XML_DEPTH:
+            if len(elem):
+                raise InteractionDataError(
+                    path, f"expected OSM elements nested at most {MAX_XML_DEPTH} deep "
+                    f"(<osm> > <way> > <nd>), got <{elem[0].tag}> inside <{elem.tag}>",
+                    element=f"{elem.tag} {elem.get('id')}" if elem.get("id") else None)
+            continue
+        stack.extend((child, depth + 1) for child in elem)
 
 
 def _element_id(path: Path, elem: ET.Element, kind: str) -> int:
@@ -274,10 +303,29 @@ def _check_coordinates(path: Path, node: ET.Element, *, xy: bool) -> None:
         if not math.isfinite(value):
             raise InteractionDataError(path, f"expected a finite number, got {text!r}",
                                        element=where, field=name)
-        limit = {"lat": 90.0, "lon": 180.0}.get(name)
-        if limit is not None and abs(value) > limit:
-            raise InteractionDataError(path, f"expected degrees within ±{limit:g}, got {text}",
+        limit = {"lat": 90.0, "lon": 180.0}.get(name, COORDINATE_LIMIT)
+        if abs(value) > limit:
+            unit = "metres" if xy else "degrees"
+            raise InteractionDataError(path, f"expected {unit} within ±{limit:g}, got {text}",
                                        element=where, field=name)
+    if not xy:
+        _check_projected(path, node, where)
+
+
+def _check_projected(path: Path, node: ET.Element, where: str) -> None:
+    """Refuse a lat/lon node whose local x/y (UTM at origin (0, 0)) is outside
+    :data:`COORDINATE_LIMIT` or that the projection cannot map."""
+    lat, lon = float(node.get("lat")), float(node.get("lon"))
+    try:
+        point = projector().forward(lanelet2.core.GPSPoint(lat, lon, 0.0))
+        x, y = point.x, point.y
+    except RuntimeError as err:
+        raise InteractionDataError(path, f"the projection cannot map lat {lat}, lon {lon} "
+                                   f"({err})", element=where, field="lat") from None
+    if not (abs(x) <= COORDINATE_LIMIT and abs(y) <= COORDINATE_LIMIT):
+        raise InteractionDataError(
+            path, f"expected a position within ±{COORDINATE_LIMIT:g} m of the map origin once "
+            f"projected, got x {x:.6g} m, y {y:.6g} m", element=where, field="lat")
 
 
 def _nodes_xy_to_latlon(root: ET.Element) -> None:

@@ -16,6 +16,7 @@ import csv
 import gc
 import itertools
 import math
+import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -47,6 +48,29 @@ HEADING_MIN_SPEED = 0.5
 """m/s: below this speed a pedestrian's heading is held (direction of travel is noise)."""
 
 _MAX_EXACT_INT = 2**53
+
+TRACK_ID_DIGITS = 15
+"""Most digits of a track id's number (it becomes an int64 in the scene batch)."""
+
+TRACK_ID = re.compile(rf"[Pp]?[0-9]{{1,{TRACK_ID_DIGITS}}}")
+"""A valid ``track_id``: an integer, or ``P`` followed by one (pedestrians/bicycles)."""
+
+VALUE_RANGES: dict[str, tuple[float, float]] = {
+    "x": (-1e5, 1e5),
+    "y": (-1e5, 1e5),
+    "vx": (-100.0, 100.0),
+    "vy": (-100.0, 100.0),
+    "psi_rad": (-4 * math.pi, 4 * math.pi),
+    "length": (0.0, 50.0),
+    "width": (0.0, 10.0),
+    "frame_id": (0, 10**7),
+    "timestamp_ms": (0, 10**9),
+}
+"""The physical range of each numeric track column (inclusive; ``length`` and ``width`` must
+also be positive): metres, m/s, radians, frames, ms. A value outside is refused as bad input
+(``docs/data.md``). The bounds keep every derived quantity finite in float32 (the model's
+dtype): positions within 100 km, speeds within 100 m/s (360 km/h), headings within two turns,
+vehicles up to 50 m x 10 m, frame ids up to 10^7 (11.6 days at 10 Hz)."""
 
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
@@ -200,7 +224,7 @@ class CsvColumns:
 
     def ints(self, name: str, *, minimum: int | None = 0) -> np.ndarray:
         """``[R]`` int64: column ``name``; integral values such as ``12`` or ``12.0``, at least
-        ``minimum`` (no bound when None)."""
+        ``minimum`` (no bound when None), within :data:`VALUE_RANGES` where it names ``name``."""
         values = self.floats(name)
         bad = np.flatnonzero((values != np.round(values)) | (np.abs(values) >= _MAX_EXACT_INT))
         if bad.size:
@@ -213,7 +237,44 @@ class CsvColumns:
                 raise self.error(
                     f"expected an integer >= {minimum}, got {text!r}", int(low[0]), name
                 )
+        self.check_range(name, values)
         return values.astype(np.int64)
+
+    def check_range(self, name: str, values: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Raise if a value of ``values`` (``[R]``, at ``rows`` when given) lies outside the
+        physical range :data:`VALUE_RANGES` of column ``name`` (no check for other columns)."""
+        if name not in VALUE_RANGES:
+            return
+        low, high = VALUE_RANGES[name]
+        outside = ~((values >= low) & (values <= high))
+        if rows is not None:
+            outside &= rows
+        bad = np.flatnonzero(outside)
+        if bad.size:
+            text = self.raw(int(bad[0]), name)
+            raise self.error(
+                f"expected a value in [{low:g}, {high:g}] (the physical range of this column, "
+                f"docs/data.md), got {text!r}",
+                int(bad[0]),
+                name,
+            )
+
+    def track_ids(self) -> np.ndarray:
+        """``[R]`` str: ``track_id``, each an integer (``12``) or ``P`` and an integer (``P4``,
+        pedestrians/bicycles) of at most :data:`TRACK_ID_DIGITS` digits."""
+        values = self.text("track_id")
+        names, first = np.unique(values, return_index=True)
+        bad = [i for name, i in zip(names.tolist(), first.tolist(), strict=True)
+               if not TRACK_ID.fullmatch(name)]
+        if bad:
+            row = min(bad)
+            raise self.error(
+                f"expected an integer track id such as 12 (or P4 for a pedestrian/bicycle), "
+                f"got {str(values[row])!r}",
+                row,
+                "track_id",
+            )
+        return values
 
     def flags(self, name: str) -> np.ndarray:
         """``[R]`` bool: column ``name`` of 0/1 values (``0``, ``1``, ``0.0``, ``1.0``)."""
@@ -271,6 +332,10 @@ def read_csv_columns(
                 with _gc_paused():
                     return _parse_csv(path, reader, required, optional, may_be_empty)
             except csv.Error as exc:
+                quote = _unbalanced_quote_line(path)
+                if quote is not None:
+                    problem = 'malformed CSV: a quoted field is not closed (expected a closing ")'
+                    raise InteractionDataError(path, problem, line=quote) from None
                 line = max(reader.line_num, 1)
                 raise InteractionDataError(path, f"malformed CSV ({exc})", line=line) from None
     except OSError as exc:
@@ -394,15 +459,31 @@ def _header_line(path: Path) -> int:
 
 
 def _locate(path: Path, row: int) -> tuple[int, list[str]]:
-    """The 1-based line and the fields of data row ``row`` (0-based, after the header, blank
-    lines skipped), found by reading the file again (only done to report an error)."""
+    """The 1-based line where data row ``row`` (0-based, after the header, blank lines skipped)
+    starts, and its fields, found by reading the file again (only done to report an error)."""
     with path.open(newline="", encoding="utf-8-sig") as file:
         reader = csv.reader(file, strict=True)
-        data_rows = (values for values in reader if not _is_blank(values))
-        next(data_rows, None)
-        for values in itertools.islice(data_rows, row, None):
-            return reader.line_num, values
+        seen = -2  # the header is row -1
+        while True:
+            start = reader.line_num + 1
+            values = next(reader, None)
+            if values is None:
+                break
+            if _is_blank(values):
+                continue
+            seen += 1
+            if seen == row:
+                return start, values
     raise IndexError(f"{path} has no data row {row}")
+
+
+def _unbalanced_quote_line(path: Path) -> int | None:
+    """The first line of ``path`` that opens a quoted field it does not close, if any."""
+    with path.open(newline="", encoding="utf-8-sig") as file:
+        for number, line in enumerate(file, start=1):
+            if line.count('"') % 2:
+                return number
+    return None
 
 
 def build_track_table(
@@ -421,11 +502,13 @@ def build_track_table(
         InteractionDataError: a bad value, a car without heading or size, a (track, frame) given
             twice, frames not increasing within a track, or a track whose type or size changes.
     """
-    track_id = data.text("track_id")
+    track_id = data.track_ids()
     frame_id = data.ints("frame_id")
     timestamp = data.ints("timestamp_ms")
     agent_type = data.agent_types()
     x, y, vx, vy = (data.floats(name) for name in ("x", "y", "vx", "vy"))
+    for name, values in zip(("x", "y", "vx", "vy"), (x, y, vx, vy), strict=True):
+        data.check_range(name, values)
     cars = agent_type == AgentType.CAR
     if cars.any() and not all(data.has(name) for name in SHAPE_COLUMNS):
         missing = next(name for name in SHAPE_COLUMNS if not data.has(name))
@@ -442,10 +525,12 @@ def build_track_table(
         small = np.flatnonzero(cars & (shape[name] <= 0.0))
         if small.size:
             raise data.error(
-                f"expected a positive size in metres, got {shape[name][small[0]]!r}",
+                f"expected a positive size in metres, got {data.raw(int(small[0]), name)!r}",
                 int(small[0]),
                 name,
             )
+    for name in SHAPE_COLUMNS:
+        data.check_range(name, shape[name], cars)
     _check_frames(data, group, frame_id, key_name, key_label)
     check_constant(data, group, agent_type, "agent_type", key_name, key_label)
     for name in ("length", "width"):
