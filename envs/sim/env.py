@@ -149,14 +149,14 @@ class DrivingEnv(ParallelEnv):
         """``[C, 2]`` float64 actions of the live agents, in agent order (checked)."""
         try:
             out = np.array([actions[a] for a in self.agents], dtype=np.float64)
-        except (KeyError, ValueError):
+        except (KeyError, ValueError, TypeError):
             out = None
         if (out is None or out.shape != (len(self.agents), 2)
                 or np.count_nonzero(np.isfinite(out)) != out.size):
             for agent in self.agents:  # find the culprit for the message
                 if agent not in actions:
                     raise ValueError(f"no action given for live agent {agent!r}")
-                a = np.asarray(actions[agent], dtype=np.float64).reshape(-1)
+                a = _numeric_action(agent, actions[agent])
                 if a.shape != (2,):
                     raise ValueError(f"action of {agent!r} must have 2 values, got {a.shape}")
                 if not np.all(np.isfinite(a)):
@@ -242,6 +242,8 @@ class DrivingEnv(ParallelEnv):
         """An ``[H, W, 3]`` uint8 frame when ``render_mode == "rgb_array"``, else None."""
         if self.render_mode is None:
             return None
+        if self.world is None:
+            raise RuntimeError("render() before reset(): call reset() first")
         from envs.render import render_frame
 
         return render_frame(self, overlay=self.overlay)
@@ -251,3 +253,13 @@ class DrivingEnv(ParallelEnv):
         from envs.render import close_figure
 
         close_figure(self)
+
+
+def _numeric_action(agent: str, action: Any) -> np.ndarray:
+    """``[n]`` float64 values of one agent's action; anything that is not an array of real
+    numbers (a string, a mapping, complex values) is a ``ValueError`` naming the agent."""
+    array = np.asarray(action)
+    if array.dtype.kind not in "biuf":
+        raise ValueError(f"action of {agent!r} must be 2 real numbers, got "
+                         f"{type(action).__name__} {action!r:.80}")
+    return array.astype(np.float64).reshape(-1)
