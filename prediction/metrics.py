@@ -5,7 +5,8 @@ Every function takes predictions of ``K`` modes for the ``N`` (padded) agents of
 tensor in the dtype of ``pred`` (float32 and float64 both work). Callers average over scenes,
 e.g. with :class:`prediction.evaluation.MetricAccumulator`. A scene with no scored agent gives
 NaN, so callers can filter it (``torch.nanmean`` or the accumulator skip it). Values of unscored
-agents (padding) are never read, so they may hold anything, NaN included.
+agents (padding) are never read, so they may hold anything, NaN included. A NaN or inf prediction
+of a scored agent is never a hit: its errors are ``inf``, it is missed, and its mode collides.
 
 Positions are metres in any common frame (the scene frame of :mod:`prediction.batch`); speeds are
 m/s; headings radians, counter-clockwise from the x axis.
@@ -102,9 +103,16 @@ def _masked_agent_mean(values: Tensor, mask: Tensor) -> Tensor:
     return torch.where(count > 0, total / count.clamp(min=1), torch.full_like(total, math.nan))
 
 
+def _as_miss(errors: Tensor) -> Tensor:
+    """``errors`` with every non-finite value (a NaN or inf prediction) made ``inf``: such a
+    prediction is as far off as can be, never a hit."""
+    return torch.where(torch.isfinite(errors), errors, torch.full_like(errors, math.inf))
+
+
 def _errors(pred: Tensor, gt: Tensor) -> Tensor:
-    """L2 errors ``[B, K, N, F]``, metres, of ``pred [B, K, N, F, 2]`` to ``gt [B, N, F, 2]``."""
-    return torch.linalg.vector_norm(pred - gt.unsqueeze(1).to(pred.dtype), dim=-1)
+    """L2 errors ``[B, K, N, F]``, metres, of ``pred [B, K, N, F, 2]`` to ``gt [B, N, F, 2]``
+    (``inf`` where the prediction is not finite)."""
+    return _as_miss(torch.linalg.vector_norm(pred - gt.unsqueeze(1).to(pred.dtype), dim=-1))
 
 
 def min_joint_ade(pred: Tensor, gt: Tensor, mask: Tensor) -> Tensor:
@@ -163,6 +171,7 @@ def _joint_miss_fraction(
     lateral = -delta[..., 0] * sin + delta[..., 1] * cos
     lat_max, lon_max = miss_thresholds(gt_speed.to(pred.dtype))
     missed = (lateral.abs() > lat_max.unsqueeze(1)) | (longitudinal.abs() > lon_max.unsqueeze(1))
+    missed |= ~torch.isfinite(delta).all(-1)  # a NaN / inf endpoint is a miss
     return _masked_agent_mean(missed.to(pred.dtype), mask)
 
 
@@ -282,7 +291,7 @@ def mode_collisions(
     Returns:
         ``[B, K]`` bool.
     """
-    b, k, n, _ = _check_pred_mask(pred, mask)
+    _, _, n, _ = _check_pred_mask(pred, mask)
     _check_per_agent("length", length, mask)
     _check_per_agent("width", width, mask)
     length, width = length.to(pred.dtype), width.to(pred.dtype)
@@ -298,7 +307,8 @@ def mode_collisions(
     gap = torch.linalg.vector_norm(pred.unsqueeze(3) - pred.unsqueeze(2), dim=-1)  # [B,K,N,N,F]
     near = (gap < bound[:, None, :, :, None]) & pair[:, None, :, :, None]
     bi, ki, first, second, fi = near.nonzero(as_tuple=True)
-    collides = torch.zeros(b, k, dtype=torch.bool, device=pred.device)
+    # A scored agent with a NaN / inf position at any frame makes its mode a collision.
+    collides = (~torch.isfinite(pred).all(-1).all(-1) & mask.unsqueeze(1)).any(-1)  # [B, K]
     if bi.numel() == 0:
         return collides
     heading = travel_heading(pred, start_position, start_heading)  # [B, K, N, F]
@@ -374,8 +384,9 @@ def min_ade(pred: Tensor, gt: Tensor, mask: Tensor) -> Tensor:
 
 
 def _final_errors(pred: Tensor, gt: Tensor) -> Tensor:
-    """Last-frame L2 errors ``[B, K, N]``, metres."""
-    return torch.linalg.vector_norm(pred[..., -1, :] - gt[:, None, :, -1, :].to(pred.dtype), dim=-1)
+    """Last-frame L2 errors ``[B, K, N]``, metres (``inf`` where the prediction is not finite)."""
+    delta = pred[..., -1, :] - gt[:, None, :, -1, :].to(pred.dtype)
+    return _as_miss(torch.linalg.vector_norm(delta, dim=-1))
 
 
 def min_fde(pred: Tensor, gt: Tensor, mask: Tensor) -> Tensor:
@@ -423,6 +434,7 @@ def brier_min_fde(pred: Tensor, gt: Tensor, probs: Tensor, mask: Tensor) -> Tens
         )
     best = _final_errors(pred, gt).min(1)  # values, indices: [B, N]
     chosen = probs.to(pred.dtype).gather(-1, best.indices.unsqueeze(-1)).squeeze(-1)
+    chosen = torch.where(torch.isfinite(chosen), chosen, torch.zeros_like(chosen))  # NaN logits
     return _masked_agent_mean(best.values + (1.0 - chosen) ** 2, mask)
 
 
@@ -458,8 +470,11 @@ def prediction_stability(prev: Tensor, cur: Tensor, mask: Tensor) -> Tensor:
     cost = _masked_agent_mean(ade, mask)  # [B, K, K]
     matrices = cost.detach().cpu().double().numpy()
     out = np.full(b, math.nan)
+    scored = mask.any(-1).cpu().numpy()
     for scene in range(b):
-        if np.isnan(matrices[scene]).any():
+        if not np.isfinite(matrices[scene]).all():
+            # no compared agent (NaN, skipped by callers), or a NaN / inf prediction (inf)
+            out[scene] = math.inf if scored[scene] else math.nan
             continue
         rows, cols = linear_sum_assignment(matrices[scene])
         out[scene] = matrices[scene][rows, cols].sum()
