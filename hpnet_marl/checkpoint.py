@@ -1,20 +1,25 @@
 """Loading HPNet checkpoints written by ``training/joint.py``, and the packaged default one.
 
-A checkpoint is read with ``torch.load(path, weights_only=True)`` (no pickled code runs) and must
-hold ``"model"`` (the ``state_dict`` of :class:`prediction.HPNet`) and ``"model_config"``
-(:meth:`prediction.HPNetConfig.to_dict`), the keys of :mod:`training.checkpoint`; other keys
-(optimiser, RNG states...) are ignored.
+A checkpoint is read with ``torch.load(path, weights_only=True)`` (no pickled code runs), its
+digest (or, for files without one, its zip CRC-32s) checked by
+:func:`prediction.checkpoint_file.read_checkpoint`, and must hold ``"model"`` (the ``state_dict``
+of :class:`prediction.HPNet`) and ``"model_config"`` (:meth:`prediction.HPNetConfig.to_dict`), the
+keys of :mod:`training.checkpoint`; other keys (optimiser, RNG states...) are ignored.
 """
 
 from __future__ import annotations
 
-import pickle
-import zipfile
 from pathlib import Path
 
 import torch
 
 from prediction import HPNet, HPNetConfig
+from prediction.checkpoint_file import (
+    CheckpointError,
+    check_finite_weights,
+    describe,
+    read_checkpoint,
+)
 
 DEFAULT_CHECKPOINT = Path(__file__).parent / "assets" / "hpnet_small_intersection.pt"
 """The small HPNet the project trained on its own procedural intersection traffic
@@ -25,37 +30,36 @@ def load_hpnet(path: str | Path, map_location: str | torch.device = "cpu") -> HP
     """The HPNet of a checkpoint, weights loaded, in eval mode.
 
     Raises:
-        ValueError: the file is missing, unreadable, lacks ``model`` / ``model_config``, or its
-            weights do not fit its config; the message names the file and the problem.
+        CheckpointError: (a ``ValueError``) the file is missing, unreadable, corrupted, lacks
+            ``model`` / ``model_config`` or has them malformed, or its weights do not fit its
+            config; the message names the file, the field and the problem.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such checkpoint file")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile) as error:
-        raise ValueError(f"{path}: not a readable torch checkpoint: {error}") from error
-    if not isinstance(state, dict):
-        raise ValueError(f"{path}: expected a dict checkpoint, found {type(state).__name__}")
+    state = read_checkpoint(path, map_location)
     missing = [key for key in ("model", "model_config") if key not in state]
     if missing:
-        raise ValueError(
+        raise CheckpointError(
             f"{path}: checkpoint has no {' / '.join(missing)} (keys found: {sorted(state)}); "
             "expected what training/joint.py saves"
         )
+    for key in ("model", "model_config"):
+        if not isinstance(state[key], dict):
+            raise CheckpointError(f"{path}: field {key!r}: expected a dict, got "
+                                  f"{describe(state[key])}")
     try:
         config = HPNetConfig.from_dict(dict(state["model_config"]))
     except (TypeError, ValueError) as error:
-        raise ValueError(f"{path}: model_config: {error}") from error
+        raise CheckpointError(f"{path}: field 'model_config': {error}") from error
     model = HPNet(config)
     try:
         model.load_state_dict(state["model"])
-    except RuntimeError as error:
-        detail = str(error)
+    except (RuntimeError, TypeError, KeyError, AttributeError) as error:
+        detail = " ".join(str(error).split())
         if len(detail) > 600:
             detail = detail[:600] + " ..."
-        raise ValueError(
-            f"{path}: weights do not fit the stored model_config (made by another version of "
-            f"prediction.HPNet?): {detail}"
+        raise CheckpointError(
+            f"{path}: field 'model': weights do not fit the stored model_config (made by "
+            f"another version of prediction.HPNet?): {detail}"
         ) from error
+    check_finite_weights(path, state["model"])
     return model.eval()

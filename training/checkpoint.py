@@ -16,27 +16,43 @@ key                content
 ``train_config``   :meth:`training.config.TrainConfig.to_dict`
 ``model_config``   :meth:`prediction.HPNetConfig.to_dict`
 ``best``           ``{"minJointFDE": float, "epoch": int}`` of the best epoch so far
+``digest``         ``"sha256:<hex>"`` of everything above
+                   (:func:`prediction.checkpoint_file.content_digest`)
 ================== ===============================================================
+
+:func:`load_checkpoint` recomputes the digest and refuses a file whose content changed after it
+was written. Checkpoints written before the digest existed (and the weights-only exports of
+``hpnet_marl/assets``, which hold only ``model`` and ``model_config``) have none and still load;
+their zip members' CRC-32s are checked instead. :func:`check_training_state` checks every field a
+resumed run uses.
 """
 
 from __future__ import annotations
 
+import contextlib
+import math
 import os
-import pickle
 import random
 import tempfile
-import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from prediction.checkpoint_file import (
+    DIGEST_KEY,
+    CheckpointError,
+    content_digest,
+    describe,
+    read_checkpoint,
+)
+
+__all__ = ["FORMAT", "CheckpointError", "check_model_config", "check_training_state",
+           "load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
+
 FORMAT = 1
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used: unreadable, corrupted, or made for another config."""
 
 
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
@@ -50,8 +66,10 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        content = {"format": FORMAT, **{k: v for k, v in state.items() if k != DIGEST_KEY}}
+        content[DIGEST_KEY] = content_digest(content)
         with os.fdopen(handle, "wb") as file:
-            torch.save({"format": FORMAT, **state}, file)
+            torch.save(content, file)
             file.flush()
             os.fsync(file.fileno())
         os.replace(tmp_name, path)
@@ -60,24 +78,29 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
         raise
 
 
-def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read a checkpoint with ``weights_only=True``.
+def load_checkpoint(
+    path: str | Path, map_location: str | torch.device = "cpu", *, allow_export: bool = False
+) -> dict[str, Any]:
+    """Read a checkpoint with ``weights_only=True`` and check its digest
+    (:func:`prediction.checkpoint_file.read_checkpoint`).
+
+    Args:
+        path: the file.
+        map_location: where tensors go.
+        allow_export: also accept a weights-only export without ``format`` (``model`` and
+            ``model_config`` only, as ``hpnet_marl/assets`` ships).
 
     Raises:
-        CheckpointError: the file is missing, truncated or not a checkpoint of this format.
+        CheckpointError: the file is missing, unreadable, corrupted (digest or CRC), or not a
+            checkpoint of this format.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as error:
+    state = read_checkpoint(path, map_location)
+    if allow_export and "format" not in state and {"model", "model_config"} <= set(state):
+        return state
+    if state.get("format") != FORMAT:
         raise CheckpointError(
-            f"{path}: not a readable checkpoint (corrupted or truncated file?): {error}"
-        ) from error
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
-        found = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise CheckpointError(f"{path}: expected a checkpoint of format {FORMAT}, found {found!r}")
+            f"{path}: expected a checkpoint of format {FORMAT}, found {state.get('format')!r}"
+        )
     return state
 
 
@@ -98,6 +121,69 @@ def check_model_config(path: str | Path, state: dict[str, Any], model_config: di
             f"{path}: the checkpoint was made with another model config; differences: "
             + "; ".join(differ)
         )
+
+
+def check_training_state(path: str | Path, state: dict[str, Any]) -> None:
+    """Check every field a resumed run reads (types, ranges, and that ``rng`` can be restored).
+
+    Raises:
+        CheckpointError: naming the first missing or malformed field.
+    """
+
+    def bad(field: str, expected: str) -> CheckpointError:
+        got = describe(state[field]) if field in state else "nothing (the field is missing)"
+        return CheckpointError(f"{path}: field {field!r}: expected {expected}, got {got}")
+
+    for field in ("model", "optimizer", "scheduler", "train_config", "model_config", "rng",
+                  "best"):
+        if not isinstance(state.get(field), dict):
+            raise bad(field, "a dict")
+    if not all(isinstance(k, str) and isinstance(v, torch.Tensor)
+               for k, v in state["model"].items()):
+        raise bad("model", "a state_dict of named tensors")
+    optimizer = state["optimizer"]
+    if not (isinstance(optimizer.get("state"), dict)
+            and isinstance(optimizer.get("param_groups"), list)
+            and all(isinstance(g, dict) for g in optimizer["param_groups"])):
+        raise bad("optimizer", "an optimizer state_dict with 'state' and 'param_groups'")
+    if "scaler" in state and state["scaler"] is not None and not isinstance(state["scaler"], dict):
+        raise bad("scaler", "None or a GradScaler state_dict")
+    for field in ("epoch", "step"):
+        value = state.get(field)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise bad(field, "an integer >= 0")
+    last_epoch = state["scheduler"].get("last_epoch")
+    if not isinstance(last_epoch, int) or isinstance(last_epoch, bool) or (
+            last_epoch != state["step"]):
+        raise CheckpointError(f"{path}: field 'scheduler': expected a scheduler state_dict whose "
+                              f"last_epoch equals step {state['step']}, got "
+                              f"{describe(last_epoch)}")
+    sums = state.get("sums")
+    if not (isinstance(sums, torch.Tensor) and sums.dtype == torch.float64
+            and sums.shape == (5,) and bool(torch.isfinite(sums).all())):
+        raise bad("sums", "a finite float64 tensor of shape [5]")
+    best = state["best"]
+    fde, epoch = best.get("minJointFDE"), best.get("epoch")
+    if not (isinstance(fde, float) and not math.isnan(fde) and isinstance(epoch, int)
+            and not isinstance(epoch, bool) and 0 <= epoch <= state["epoch"]):
+        raise bad("best", "{'minJointFDE': a number, 'epoch': an epoch done}")
+    try:
+        with _rng_preserved():
+            set_rng_state(state["rng"])
+    except Exception as error:  # any malformed part of the state
+        raise CheckpointError(f"{path}: field 'rng': expected the RNG states of rng_state(), "
+                              f"which cannot be restored: {type(error).__name__}: "
+                              f"{str(error).splitlines()[0] if str(error) else ''}") from None
+
+
+@contextlib.contextmanager
+def _rng_preserved() -> Iterator[None]:
+    """Restore every global RNG's state on exit."""
+    saved = rng_state()
+    try:
+        yield
+    finally:
+        set_rng_state(saved)
 
 
 def rng_state() -> dict[str, Any]:

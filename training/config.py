@@ -18,6 +18,8 @@ from typing import Any
 
 import yaml
 
+from training.validation import check_ranges
+
 DATA_SOURCES = ("auto", "cases", "recordings", "quickstart")
 AMP_MODES = ("bf16", "fp16", "none")
 
@@ -114,6 +116,7 @@ class TrainConfig:
             )
         if not isinstance(self.model, dict):
             raise ValueError(f"model: expected a mapping of model fields, got {self.model!r}")
+        check_ranges(self)
 
     @classmethod
     def valid_keys(cls) -> list[str]:

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import yaml
 from tensordict import TensorDict
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler, Subset
@@ -54,6 +55,7 @@ from envs.errors import InteractionDataError
 from prediction import HPNet, HPNetConfig
 from prediction.augment import horizontal_flip, lane_occlusion
 from prediction.baselines import constant_velocity
+from prediction.checkpoint_file import check_finite_weights
 from prediction.data import collate_scenes
 from prediction.dataset import SceneDataset
 from prediction.evaluation import MetricAccumulator, joint_metrics, stability
@@ -65,7 +67,16 @@ from training.logging_utils import MetricsLogger
 from training.optim import build_optimizer, build_scheduler
 from training.plots import plot_scene
 from training.quickstart_data import ensure_quickstart_data
-from training.submission import cases_from_batch, write_submission
+from training.submission import cases_from_batch, last_observed_frames, write_submission
+from training.validation import (
+    NonFiniteError,
+    OutputGuard,
+    check_finite_gradient,
+    check_finite_loss,
+    check_paths,
+    fresh_subfolder,
+    refuse_run_folder,
+)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 
@@ -140,9 +151,23 @@ def resolve_path(path: str) -> Path:
 
 
 def model_config_of(config: TrainConfig) -> HPNetConfig:
-    """The model YAML of ``config.model_config`` with ``config.model`` applied on top."""
-    base = HPNetConfig.from_yaml(resolve_path(config.model_config))
-    return HPNetConfig.from_dict({**base.to_dict(), **config.model})
+    """The model YAML of ``config.model_config`` with ``config.model`` applied on top.
+
+    Raises:
+        ValueError: naming ``model_config`` (an unreadable or invalid file) or ``model``.
+    """
+    path = resolve_path(config.model_config)
+    try:
+        base = HPNetConfig.from_yaml(path)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
+        raise ValueError(f"model_config: cannot read {path}: "
+                         f"{getattr(error, 'strerror', None) or error}") from None
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"model_config: {error}") from None
+    try:
+        return HPNetConfig.from_dict({**base.to_dict(), **config.model})
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"model: {error}") from None
 
 
 def seed_everything(seed: int) -> None:
@@ -209,7 +234,7 @@ def scene_dataset(
     scenes = InteractionDataset(
         root, split, source=source, stride=config.stride, train_fraction=config.train_fraction
     )
-    cache = Path(config.cache_dir) if config.cache_dir else Path(config.output) / "cache"
+    cache = cache_folder(config)
     if dist.is_main:
         dataset = SceneDataset(scenes, cache, split_name=split)
     barrier()
@@ -310,10 +335,45 @@ def check_resumable(path: Path, state: dict[str, Any], config: TrainConfig) -> N
 
 
 def load_weights(model: torch.nn.Module, path: Path, state: dict[str, Any]) -> None:
+    """Load ``state["model"]`` into ``model``; refuse weights that do not fit or are not finite."""
+    weights = state.get("model")
+    if not isinstance(weights, dict):
+        raise ckpt.CheckpointError(f"{path}: field 'model': expected a state_dict, got "
+                                   f"{type(weights).__name__}")
     try:
-        model.load_state_dict(state["model"])
-    except (RuntimeError, KeyError) as error:
-        raise ckpt.CheckpointError(f"{path}: the weights do not fit this model: {error}") from error
+        model.load_state_dict(weights)
+    except (RuntimeError, KeyError, TypeError, AttributeError) as error:
+        detail = " ".join(str(error).split())
+        raise ckpt.CheckpointError(f"{path}: field 'model': the weights do not fit this model: "
+                                   f"{detail[:600]}") from None
+    check_finite_weights(path, weights)
+
+
+def load_resume_state(path: Path, config: TrainConfig, model_config: HPNetConfig) -> dict[str, Any]:
+    """``last.pt`` of a run to resume, every field checked, and the weights, optimiser and
+    scheduler states tried on a model of ``model_config`` (so a bad one fails now, before
+    anything is written)."""
+    state = ckpt.load_checkpoint(path)
+    ckpt.check_model_config(path, state, model_config.to_dict())
+    ckpt.check_training_state(path, state)
+    check_resumable(path, state, config)
+    trial = HPNet(model_config)
+    load_weights(trial, path, state)
+    optimizer = build_optimizer(trial, config.lr, config.weight_decay)
+    for field, target in (("optimizer", optimizer),
+                          ("scheduler", build_scheduler(optimizer, 0, 1, config.min_lr_ratio))):
+        try:
+            target.load_state_dict(state[field])
+        except (ValueError, KeyError, TypeError, RuntimeError, IndexError) as error:
+            detail = " ".join(str(error).split())
+            raise ckpt.CheckpointError(f"{path}: field {field!r}: does not fit this run's "
+                                       f"{field}: {detail[:300]}") from None
+    return state
+
+
+def cache_folder(config: TrainConfig) -> Path:
+    """The preprocessing cache's folder: ``cache_dir``, else ``<output>/cache``."""
+    return Path(config.cache_dir) if config.cache_dir else Path(config.output) / "cache"
 
 
 # --------------------------------------------------------------------------- outputs
@@ -376,16 +436,21 @@ def plot_examples(model: torch.nn.Module, dataset: Dataset, config: TrainConfig,
 
 
 def write_test_submission(model: torch.nn.Module, config: TrainConfig, root: Path, source: str,
-                          dist: DistInfo) -> Path:
-    """Forecast every test case and write ``<output>/submission.zip`` (rank 0 only)."""
-    test_set = scene_dataset(config, root, source, "test", dist)
+                          dist: DistInfo, test_set: Dataset) -> Path:
+    """Forecast every test case and write ``<output>/submission.zip`` (rank 0 only); frame ids
+    continue each case's own last observed frame (read from the test case files)."""
+    scenes = InteractionDataset(root, "test", source=source, stride=config.stride,
+                                train_fraction=config.train_fraction)
+    frames = last_observed_frames(scenes)
     cases = []
     model.eval()
     with torch.no_grad():
         for batch in tqdm(eval_loader(test_set, config), desc="test", disable=not dist.is_main):
             batch = batch.to(dist.device)
             trajectory, logits = forward_all(model, batch, config, dist.device)
-            cases += cases_from_batch(batch, trajectory[:, -1], logits[:, -1])
+            keys = zip(batch["scenario"], batch["case_id"].tolist(), strict=True)
+            last = torch.tensor([frames[(str(name), int(case))] for name, case in keys])
+            cases += cases_from_batch(batch, trajectory[:, -1], logits[:, -1], last_frame=last)
     path = Path(config.output) / "submission.zip"
     if dist.is_main:
         names = write_submission(path, cases)
@@ -421,6 +486,7 @@ def train_epoch(
         batch = batch.to(dist.device)
         with autocast(config, dist.device):
             losses = joint_loss(model(batch), batch)
+        check_finite_loss(losses, all_reduce_sum)
         optimizer.zero_grad(set_to_none=True)
         loss = losses["loss"]
         if scaler is not None:
@@ -428,8 +494,10 @@ def train_epoch(
             scaler.unscale_(optimizer)
         else:
             loss.backward()
-        if config.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        max_norm = config.grad_clip if config.grad_clip > 0 else math.inf
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm)
+        if scaler is None:  # fp16's scaler skips steps with inf gradients by design
+            check_finite_gradient(grad_norm)
         if scaler is not None:
             scaler.step(optimizer)
             scaler.update()
@@ -443,6 +511,23 @@ def train_epoch(
         yield values
         if out_of_time(deadline):
             return
+
+
+def stop_on_non_finite(
+    steps: Iterator[dict[str, float]], first_step: int, epoch: int, last_path: Path
+) -> Iterator[dict[str, float]]:
+    """``steps`` (numbered from ``first_step``), turning a :class:`NonFiniteError` into a
+    ``ValueError`` that names the step, the epoch and the checkpoint left in place."""
+    number = first_step
+    try:
+        for values in steps:
+            yield values
+            number += 1
+    except NonFiniteError as error:
+        kept = (f"{last_path} holds the last checkpoint" if last_path.exists()
+                else "no checkpoint was written")
+        raise ValueError(f"training stopped at step {number} (epoch {epoch}): {error}; "
+                         f"the step was not applied and {kept}") from None
 
 
 class SkipSampler(Sampler[int]):
@@ -462,19 +547,22 @@ class SkipSampler(Sampler[int]):
 def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
     model_config = model_config_of(config)
     output = Path(config.output)
+    check_paths(config, output)
     last_path = output / "last.pt"
     resume_state = None
     if args.resume:
-        resume_state = ckpt.load_checkpoint(last_path)
-        ckpt.check_model_config(last_path, resume_state, model_config.to_dict())
-        check_resumable(last_path, resume_state, config)
-    elif last_path.exists():
-        raise ValueError(f"{output} already holds a run ({last_path.name}); pass --resume to "
-                         f"continue it, or choose another output=DIR")
+        resume_state = load_resume_state(last_path, config, model_config)
+    else:
+        refuse_run_folder(output, "pass --resume to continue it (it needs last.pt), or choose "
+                          "another output=DIR")
+    if config.data_source != "quickstart":
+        data_root_of(config, dist)  # checked before anything is written
 
-    root, source = data_root_of(config, dist)
-    train_set = scene_dataset(config, root, source, "train", dist)
-    val_set = scene_dataset(config, root, source, "val", dist)
+    # Caches (and the quickstart's data) made here are removed again if reading fails.
+    with OutputGuard(output, cache_folder(config)) if dist.is_main else contextlib.nullcontext():
+        root, source = data_root_of(config, dist)
+        train_set = scene_dataset(config, root, source, "train", dist)
+        val_set = scene_dataset(config, root, source, "val", dist)
 
     seed_everything(config.seed)
     model = HPNet(model_config).to(dist.device)
@@ -550,8 +638,9 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
         if resume_state is not None and skip > 0:
             ckpt.set_rng_state(resume_state["rng"])
         resume_state = None
-        for values in train_epoch(net, batches, optimizer, scheduler, scaler, config, dist,
-                                  progress, deadline):
+        for values in stop_on_non_finite(
+                train_epoch(net, batches, optimizer, scheduler, scaler, config, dist, progress,
+                            deadline), step + 1, epoch + 1, last_path):
             step += 1
             sums += torch.tensor([values["loss"], values["reg_proposal"], values["reg_refine"],
                                   values["cls"], 1.0], dtype=torch.float64)
@@ -600,7 +689,9 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
     if best_path.exists():
         load_weights(model, best_path, ckpt.load_checkpoint(best_path))
     final_report(model, val_set, config, dist, {
-        "checkpoint": str(best_path), "best_epoch": best["epoch"], "steps": step,
+        # the table names only a file that was written (else it shows the last weights)
+        "checkpoint": str(best_path) if best_path.exists() else None,
+        "best_epoch": best["epoch"], "steps": step,
         "wall_seconds": time.monotonic() - started,
         "model_config": model_config.to_dict(), "train_config": config.to_dict(),
     })
@@ -608,19 +699,40 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
 
 
 def evaluate_checkpoint(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
-    """``--eval-only`` (validation table) and ``--test`` (submission) on a checkpoint."""
+    """``--eval-only`` (validation table) and ``--test`` (submission) on a checkpoint.
+
+    They write into ``--output`` when given (a folder without run outputs), else into a fresh
+    ``eval-NNN`` / ``test-NNN`` subfolder of the config's ``output``; never over a run.
+    """
     model_config = model_config_of(config)
     path = Path(args.checkpoint)
-    state = ckpt.load_checkpoint(path)
+    state = ckpt.load_checkpoint(path, allow_export=True)
     ckpt.check_model_config(path, state, model_config.to_dict())
     model = HPNet(model_config).to(dist.device)
     load_weights(model, path, state)
-    root, source = data_root_of(config, dist)
-    if args.test:
-        write_test_submission(model, config, root, source, dist)
-    if args.eval_only:
-        val_set = scene_dataset(config, root, source, "val", dist)
-        Path(config.output).mkdir(parents=True, exist_ok=True)
+    run_folder = Path(TrainConfig.from_yaml(args.config).with_overrides(list(args.overrides))
+                      .output)
+    if args.output is not None:
+        output = Path(args.output)
+        refuse_run_folder(output, "--eval-only / --test write only into a folder without one; "
+                          "leave out --output to get a fresh subfolder")
+    else:
+        output = fresh_subfolder(run_folder, "eval" if args.eval_only else "test")
+    data_config = dataclasses.replace(config, output=str(run_folder))  # quickstart data
+    config = dataclasses.replace(config, output=str(output))
+    check_paths(config, output)
+    if config.data_source != "quickstart":
+        data_root_of(config, dist)
+    with OutputGuard(output, cache_folder(config)) if dist.is_main else contextlib.nullcontext():
+        root, source = data_root_of(data_config, dist)
+        test_set = scene_dataset(config, root, source, "test", dist) if args.test else None
+        val_set = scene_dataset(config, root, source, "val", dist) if args.eval_only else None
+    if dist.is_main:
+        print(f"writing into {output}")
+    if test_set is not None:
+        write_test_submission(model, config, root, source, dist, test_set)
+    if val_set is not None:
+        output.mkdir(parents=True, exist_ok=True)
         final_report(model, val_set, config, dist, {
             "checkpoint": str(path), "epoch": state.get("epoch"),
             "model_config": model_config.to_dict(),
@@ -646,7 +758,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return run(argv)
     except (InteractionDataError, ckpt.CheckpointError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
+        print(f"error: {' '.join(str(error).split())}", file=sys.stderr)  # one line
         return 2
 
 

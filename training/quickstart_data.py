@@ -73,6 +73,9 @@ def ensure_quickstart_data(root: Path, config: TrainConfig) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
     try:
         if simulator_available():
+            if wanted["episodes"] < 2:
+                raise ValueError(f"quickstart_episodes: the simulator records at least 2 "
+                                 f"episodes (train and val), got {wanted['episodes']}")
             generator = "envs.generate (the project's simulator)"
             command = [sys.executable, "-m", "envs.generate", "--scenario", wanted["scenario"],
                        "--episodes", str(wanted["episodes"]), "--out", str(tmp),

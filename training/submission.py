@@ -8,8 +8,9 @@ Columns, as the official example (``submission_example/DR_CHN_Merging_ZS0_sub.cs
 One row per (case, agent to predict, future frame); positions in map metres; modes ordered by the
 scene-level scores, most likely first; ``psi_rad`` the direction of travel of each mode (the
 heading of the step from the previous point, held over steps shorter than
-:data:`MIN_HEADING_STEP`). Frame ids continue the case's last observed frame, and
-``timestamp_ms = 100 * frame_id`` as in the dataset.
+:data:`MIN_HEADING_STEP`). Frame ids continue the case's own last observed frame
+(:func:`last_observed_frames`), and ``timestamp_ms = 100 * frame_id`` as in the dataset. Scenario
+names become member names only when safe (:data:`SCENARIO_NAME`).
 """
 
 from __future__ import annotations
@@ -17,9 +18,11 @@ from __future__ import annotations
 import csv
 import io
 import os
+import re
 import tempfile
 import zipfile
 from collections import defaultdict
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,9 +31,13 @@ import torch
 from tensordict import TensorDict
 
 from envs.errors import InteractionDataError
-from envs.scene import AgentType
+from envs.scene import AgentType, Scene
 from envs.tracks import read_csv_columns
 from prediction.batch import HISTORY_STEPS
+
+SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+"""A scenario name that may become a zip member ``<scenario>_sub.csv``: letters, digits, ``_``,
+``.`` and ``-``, not starting with a dot (so no path, no ``..``, no backslash)."""
 
 MIN_HEADING_STEP = 0.05
 """Metres: a predicted step shorter than this keeps the previous heading."""
@@ -146,6 +153,32 @@ def cases_from_batch(
     return cases
 
 
+def last_observed_frames(scenes: Iterable[Scene]) -> dict[tuple[str, int], int]:
+    """``(scenario, case_id) -> frame id`` of each case's last observed frame (its last history
+    frame, :data:`prediction.batch.HISTORY_STEPS`), from the cases' own frame ids.
+
+    Raises:
+        ValueError: a scene without ``case_id``, or a (scenario, case) given twice.
+    """
+    out: dict[tuple[str, int], int] = {}
+    for scene in scenes:
+        if scene.case_id is None:
+            raise ValueError(f"scene of {scene.scenario!r}: a test case needs a case_id")
+        key = (scene.scenario, int(scene.case_id))
+        if key in out:
+            raise ValueError(f"{scene.scenario} case {scene.case_id}: given twice")
+        out[key] = int(scene.frame_ids[min(HISTORY_STEPS, len(scene.frame_ids)) - 1])
+    return out
+
+
+def check_scenario_name(name: str) -> str:
+    """``name`` when it matches :data:`SCENARIO_NAME`; otherwise a ``ValueError``."""
+    if not SCENARIO_NAME.fullmatch(name) or ".." in name:
+        raise ValueError(f"scenario {name!r}: expected a name of letters, digits, '_', '.' and "
+                         "'-' (it becomes the zip member <scenario>_sub.csv)")
+    return name
+
+
 def submission_header(num_modes: int) -> list[str]:
     """The CSV header for ``num_modes`` modes."""
     head = ["case_id", "track_id", "frame_id", "timestamp_ms", "agent_type", "track_to_predict",
@@ -187,13 +220,14 @@ def write_submission(path: str | Path, cases: list[CasePrediction]) -> list[str]
     The zip is built in a temporary file beside ``path`` and replaces it only when complete.
 
     Raises:
-        ValueError: no cases, or cases with different mode counts within a scenario.
+        ValueError: no cases, a scenario name that is not a safe member name
+            (:func:`check_scenario_name`), or cases with different mode counts within a scenario.
     """
     if not cases:
         raise ValueError("write_submission: no cases with agents to predict")
     by_scenario: dict[str, list[CasePrediction]] = defaultdict(list)
     for case in cases:
-        by_scenario[case.scenario].append(case)
+        by_scenario[check_scenario_name(case.scenario)].append(case)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -217,25 +251,52 @@ def read_submission(path: str | Path) -> dict[str, dict[int, dict[str, np.ndarra
     ``position`` (``[K, N, F, 2]`` float64) and ``heading`` (``[K, N, F]`` float64).
 
     Raises:
-        InteractionDataError: a member that is not ``<scenario>_sub.csv``, a missing column, a
-            value that is not a number, or a case whose agents do not share the same frames.
+        InteractionDataError: a file that is not a readable zip, a member that is not
+            ``<scenario>_sub.csv`` (or whose scenario name is not safe), a member given twice, a
+            missing column, a value that is not a number, or a case whose agents do not share
+            the same frames; member errors name ``<zip>: member <name>``.
     """
     path = Path(path)
     out: dict[str, dict[int, dict[str, np.ndarray]]] = {}
-    with zipfile.ZipFile(path) as archive, tempfile.TemporaryDirectory() as folder:
-        for name in archive.namelist():
-            if not name.endswith("_sub.csv") or "/" in name:
-                raise InteractionDataError(path, f"member {name!r} is not a <scenario>_sub.csv")
+    try:
+        archive = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError) as error:
+        raise InteractionDataError(path, f"expected a zip archive of <scenario>_sub.csv files "
+                                   f"({error})") from None
+    with archive, tempfile.TemporaryDirectory() as folder:
+        seen: set[str] = set()
+        for info in archive.infolist():
+            name = info.filename
+            scenario = name[: -len("_sub.csv")]
+            if (not name.endswith("_sub.csv") or "/" in name
+                    or not SCENARIO_NAME.fullmatch(scenario) or ".." in scenario):
+                raise InteractionDataError(path, f"member {name!r} is not a <scenario>_sub.csv "
+                                           "(scenario of letters, digits, '_', '.', '-')")
+            if name in seen:
+                raise InteractionDataError(path, f"member {name!r} appears twice; expected one "
+                                           "file per scenario")
+            seen.add(name)
             member = Path(folder) / name
-            member.write_bytes(archive.read(name))
-            out[name[: -len("_sub.csv")]] = _read_scenario(member)
+            try:
+                member.write_bytes(archive.read(info))
+            except (zipfile.BadZipFile, OSError, EOFError, ValueError) as error:
+                raise InteractionDataError(path, f"member {name!r} cannot be read "
+                                           f"({error})") from None
+            try:
+                out[scenario] = _read_scenario(member)
+            except InteractionDataError as error:
+                raise InteractionDataError(f"{path}: member {name}", error.problem,
+                                           line=error.line, field=error.field) from None
     return out
 
 
 def _read_scenario(path: Path) -> dict[int, dict[str, np.ndarray]]:
-    with path.open(encoding="utf-8") as file:
+    with path.open(encoding="utf-8", errors="replace") as file:
         header = file.readline().strip().split(",")
     num_modes = sum(1 for name in header if name.startswith("psi_rad"))
+    if num_modes == 0:
+        raise InteractionDataError(path, "expected the columns x1, y1, psi_rad1, ... of at "
+                                   "least one mode", line=1)
     columns = submission_header(num_modes)
     data = read_csv_columns(path, columns)
     case_id = data.ints("case_id")
