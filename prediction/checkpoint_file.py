@@ -59,8 +59,9 @@ def content_digest(state: dict[str, Any]) -> str:
 
 
 def _first_line(error: BaseException) -> str:
+    """``"<type>: <first line of the message>"`` (torch's messages run over many lines)."""
     text = str(error).strip().splitlines()
-    return text[0] if text else type(error).__name__
+    return f"{type(error).__name__}: {text[0]}" if text else type(error).__name__
 
 
 def _check_zip(path: Path) -> None:

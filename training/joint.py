@@ -235,11 +235,15 @@ def scene_dataset(
         root, split, source=source, stride=config.stride, train_fraction=config.train_fraction
     )
     cache = cache_folder(config)
-    if dist.is_main:
-        dataset = SceneDataset(scenes, cache, split_name=split)
-    barrier()
-    if not dist.is_main:
-        dataset = SceneDataset(scenes, cache, split_name=split)
+    try:
+        if dist.is_main:
+            dataset = SceneDataset(scenes, cache, split_name=split)
+        barrier()
+        if not dist.is_main:
+            dataset = SceneDataset(scenes, cache, split_name=split)
+    except OSError as error:
+        raise ValueError(f"cache_dir: cannot write the cache in {cache}: "
+                         f"{error.strerror or error}") from None
     limit = config.max_train_scenes if split == "train" else config.max_val_scenes
     if limit and limit < len(dataset):
         dataset = Subset(dataset, range(limit))
