@@ -518,16 +518,19 @@ def train_epoch(
 
 
 def stop_on_non_finite(
-    steps: Iterator[dict[str, float]], first_step: int, epoch: int, last_path: Path
+    steps: Iterator[dict[str, float]], first_step: int, epoch: int, last_path: Path,
+    progress: tqdm,
 ) -> Iterator[dict[str, float]]:
     """``steps`` (numbered from ``first_step``), turning a :class:`NonFiniteError` into a
-    ``ValueError`` that names the step, the epoch and the checkpoint left in place."""
+    ``ValueError`` that names the step, the epoch and the checkpoint left in place (the
+    progress bar closed first, so the error is a line of its own)."""
     number = first_step
     try:
         for values in steps:
             yield values
             number += 1
     except NonFiniteError as error:
+        progress.close()
         kept = (f"{last_path} holds the last checkpoint" if last_path.exists()
                 else "no checkpoint was written")
         raise ValueError(f"training stopped at step {number} (epoch {epoch}): {error}; "
@@ -644,7 +647,7 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
         resume_state = None
         for values in stop_on_non_finite(
                 train_epoch(net, batches, optimizer, scheduler, scaler, config, dist, progress,
-                            deadline), step + 1, epoch + 1, last_path):
+                            deadline), step + 1, epoch + 1, last_path, progress):
             step += 1
             sums += torch.tensor([values["loss"], values["reg_proposal"], values["reg_refine"],
                                   values["cls"], 1.0], dtype=torch.float64)

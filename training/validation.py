@@ -216,7 +216,7 @@ def check_finite_loss(losses: dict, reduce: Callable[[Tensor], Tensor]) -> None:
     bad = [name for name, value in losses.items() if not bool(torch.isfinite(value).all())]
     flag = reduce(torch.tensor([float(bool(bad))], device=next(iter(losses.values())).device))
     if float(flag.sum()) > 0:
-        where = ", ".join(f"{name} = {float(losses[name]):g}" for name in bad)
+        where = ", ".join(f"{name} = {float(losses[name].detach()):g}" for name in bad)
         where = where or "on another process"
         raise NonFiniteError(f"the training loss is not finite ({where})")
 
