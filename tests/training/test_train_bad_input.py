@@ -7,20 +7,28 @@ import dataclasses
 import json
 import math
 import shutil
+import warnings
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from envs.cases import read_cases, write_cases
+from envs.errors import InteractionDataError
 from envs.maps import load_lane_graph
 from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT
 from hpnet_marl.forecaster import HPNetForecaster
 from prediction.checkpoint_file import CheckpointError
 from training import checkpoint as ckpt
 from training import joint
-from training.submission import read_submission
+from training.submission import (
+    CasePrediction,
+    read_submission,
+    submission_header,
+    write_submission,
+)
 
 
 def _tree(folder: Path) -> dict[str, bytes | None]:
@@ -338,3 +346,46 @@ def test_probe5_test_frame_ids_continue_the_cases_frames(trained_run, tiny_root:
     for scene in scenes:
         last = int(scene.frame_ids[9])
         assert back[scene.case_id]["frame_id"].tolist() == list(range(last + 1, last + 31))
+
+
+def _one_case(scenario: str) -> CasePrediction:
+    return CasePrediction(scenario, 1, ("1",), np.zeros(1, int), np.zeros(1, bool), 11,
+                          np.zeros((6, 1, 30, 2)), np.zeros((6, 1, 30)))
+
+
+@pytest.mark.parametrize("scenario", ["..\\..\\evil", "../evil", ".hidden", "a/b", ""])
+def test_probe5_unsafe_scenario_names_never_become_members(tmp_path: Path,
+                                                           scenario: str) -> None:
+    path = tmp_path / "sub.zip"
+    with pytest.raises(ValueError, match="becomes the zip member"):
+        write_submission(path, [_one_case(scenario)])
+    assert not path.exists() and list(tmp_path.iterdir()) == []
+    assert write_submission(path, [_one_case("DR_USA_Intersection_EP0")]) == [
+        "DR_USA_Intersection_EP0_sub.csv"]
+
+
+def test_probe5_read_submission_names_member_and_reason(tmp_path: Path) -> None:
+    not_zip = tmp_path / "a.zip"
+    not_zip.write_text("not a zip")
+    with pytest.raises(InteractionDataError, match=r"a\.zip: expected a zip archive"):
+        read_submission(not_zip)
+    header = ",".join(submission_header(1))
+    duplicate = tmp_path / "dup.zip"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # zipfile warns about the duplicate name
+        with zipfile.ZipFile(duplicate, "w") as archive:
+            archive.writestr("S_sub.csv", header + "\n1,1,11,1100,car,1,0,1.0,2.0,0.0\n")
+            archive.writestr("S_sub.csv", header + "\n1,1,11,1100,car,1,0,5.0,6.0,0.0\n")
+    with pytest.raises(InteractionDataError, match=r"member 'S_sub\.csv' appears twice"):
+        read_submission(duplicate)
+    bad_value = tmp_path / "bad.zip"
+    with zipfile.ZipFile(bad_value, "w") as archive:
+        archive.writestr("S_sub.csv", header + "\n1,1,11,1100,car,1,0,abc,2.0,0.0\n")
+    with pytest.raises(InteractionDataError,
+                       match=r"bad.zip: member S_sub.csv, line 2, field 'x1'"):
+        read_submission(bad_value)
+    evil = tmp_path / "evil.zip"
+    with zipfile.ZipFile(evil, "w") as archive:
+        archive.writestr("..\\evil_sub.csv", header + "\n")
+    with pytest.raises(InteractionDataError, match=r"is not a <scenario>_sub\.csv"):
+        read_submission(evil)
