@@ -69,7 +69,7 @@ def _check_zip(path: Path) -> None:
     try:
         with zipfile.ZipFile(path) as archive:
             bad = archive.testzip()
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as error:
+    except Exception as error:  # zipfile raises many types for damaged headers
         raise CheckpointError(f"{path}: not a readable checkpoint (corrupted or truncated "
                               f"file?): {_first_line(error)}") from None
     if bad is not None:

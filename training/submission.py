@@ -260,7 +260,7 @@ def read_submission(path: str | Path) -> dict[str, dict[int, dict[str, np.ndarra
     out: dict[str, dict[int, dict[str, np.ndarray]]] = {}
     try:
         archive = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError) as error:
+    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as error:
         raise InteractionDataError(path, f"expected a zip archive of <scenario>_sub.csv files "
                                    f"({error})") from None
     with archive, tempfile.TemporaryDirectory() as folder:
@@ -279,7 +279,7 @@ def read_submission(path: str | Path) -> dict[str, dict[int, dict[str, np.ndarra
             member = Path(folder) / name
             try:
                 member.write_bytes(archive.read(info))
-            except (zipfile.BadZipFile, OSError, EOFError, ValueError) as error:
+            except Exception as error:  # zipfile raises many types for damaged members
                 raise InteractionDataError(path, f"member {name!r} cannot be read "
                                            f"({error})") from None
             try:
