@@ -208,7 +208,8 @@ def _load(path: Path) -> dict[str, Any]:
     return torch.load(path, mmap=True, weights_only=True)
 
 
-def _digest(path: Path) -> str:
+def file_digest(path: Path) -> str:
+    """The BLAKE2b-128 hex digest of a file's bytes."""
     digest = hashlib.blake2b(digest_size=16)
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -317,7 +318,7 @@ class SceneDataset(Dataset[TensorDict]):
             if not file.is_file():
                 raise _CacheError(f"cache file {file} is missing")
             if file.stat().st_size != shard["bytes"] or (
-                verify and _digest(file) != shard["digest"]
+                verify and file_digest(file) != shard["digest"]
             ):
                 raise _CacheError(f"cache file {file} is corrupted (size or digest differs)")
             try:
@@ -332,6 +333,24 @@ class SceneDataset(Dataset[TensorDict]):
         if not opened:
             raise _CacheError(f"{path} lists no shards")
         return manifest, opened
+
+    def _scenes_with_progress(self, scenes: Iterable[Scene]) -> Iterator[Scene]:
+        """The source's scenes under a progress bar: one step per file for a source made of
+        files (``units`` and ``scenes_of``, as :class:`envs.datasets.InteractionDataset`), so
+        every file is read once (asking the source's ``len`` would read them all first), else
+        one step per scene."""
+        units, scenes_of = getattr(scenes, "units", None), getattr(scenes, "scenes_of", None)
+        desc = f"caching {self.split_name} scenes"
+        if units is None or not callable(scenes_of):
+            yield from tqdm(iter(scenes), desc=desc, unit="scene", disable=None)
+            return
+        progress = tqdm(units, desc=desc, unit="file", disable=None)
+        total = 0
+        for unit in progress:
+            unit_scenes = scenes_of(unit)
+            total += len(unit_scenes)
+            progress.set_postfix(scenes=total)
+            yield from unit_scenes
 
     def _build(self, scenes: Iterable[Scene], shard_size: int) -> None:
         (self.folder / "manifest.json").unlink(missing_ok=True)
@@ -348,15 +367,12 @@ class SceneDataset(Dataset[TensorDict]):
                     "file": name,
                     "count": len(pending),
                     "bytes": path.stat().st_size,
-                    "digest": _digest(path),
+                    "digest": file_digest(path),
                 }
             )
             pending.clear()
 
-        progress = tqdm(
-            scenes, desc=f"caching {self.split_name} scenes", unit="scene", disable=None
-        )
-        for scene in progress:
+        for scene in self._scenes_with_progress(scenes):
             pending.append(scene_to_sample(scene, lane_radius=self.lane_radius))
             if len(pending) == shard_size:
                 flush()

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from prediction import HPNetConfig
 from prediction.checkpoint_file import (
     DIGEST_KEY,
     CheckpointError,
@@ -105,10 +106,14 @@ def load_checkpoint(
 
 
 def check_model_config(path: str | Path, state: dict[str, Any], model_config: dict) -> None:
-    """Raise :class:`CheckpointError` naming each model field that differs from ``model_config``."""
+    """Raise :class:`CheckpointError` naming each model field that differs from ``model_config``
+    (a field the checkpoint lacks, being older than the field, counts as its default)."""
     stored = state.get("model_config")
     if not isinstance(stored, dict):
         raise CheckpointError(f"{path}: the checkpoint holds no model_config")
+    # A field added to HPNetConfig after the checkpoint was written has its default there.
+    defaults = HPNetConfig().to_dict()
+    stored = {**{k: v for k, v in defaults.items() if k in model_config}, **stored}
     keys = sorted(set(stored) | set(model_config))
     missing = "<missing>"
     differ = [

@@ -72,7 +72,12 @@ def test_split_recording_gives_straddling_tracks_to_val() -> None:
     assert train.frame_id.max() <= 80 and val.frame_id.min() >= 81
     assert len(val) == 20 + 20 + 10 + 10  # cars 1 and 3 81..100, car 4 81..90, P2 81..90
     with pytest.raises(ValueError, match="train_fraction"):
-        split_recording(table, "train", 1.0)
+        split_recording(table, "train", 1.5)
+    with pytest.raises(ValueError, match="train_fraction"):
+        split_recording(table, "train", 0.0)
+    whole, whole_range = split_recording(table, "train", 1.0)  # a root that only trains
+    assert whole_range == (1, 100) and len(whole) == len(table)
+    assert len(split_recording(table, "val", 1.0)[0]) == 0
 
 
 def test_recordings_split_has_no_track_in_both() -> None:
@@ -167,3 +172,19 @@ def test_default_map_loader_reads_the_fixture_map() -> None:
         [s.agents.position[s.agents.valid & (s.agents.agent_type[:, None] == 0)] for s in scenes]
     )
     assert graph.contains(positions).all()  # the cars drive on the road
+
+
+def test_a_maps_link_file_is_followed(tmp_path: Path) -> None:
+    """A ``maps`` symlink copied as a text file (git without symlink support) still finds the
+    maps; a link file to nowhere is an error naming it."""
+    shared = tmp_path / "first"
+    (shared / "maps").mkdir(parents=True)
+    (shared / "maps" / "S.osm").write_text("<osm/>")
+    second = tmp_path / "second"
+    second.mkdir()
+    (second / "maps").write_text("../first/maps")
+    assert find_map(second, "S", second) == second / "../first/maps" / "S.osm"
+    (second / "maps").write_text("../nowhere\n")
+    with pytest.raises(InteractionDataError, match="not a folder") as error:
+        find_map(second, "S", second)
+    assert str(second / "maps") in str(error.value)

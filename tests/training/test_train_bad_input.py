@@ -100,8 +100,8 @@ def test_probe1_non_finite_loss_stops_at_its_step(tiny_config: Path, tmp_path: P
     calls = {"n": 0}
     real = joint.joint_loss
 
-    def poisoned(output, batch):
-        losses = real(output, batch)
+    def poisoned(*args, **kwargs):
+        losses = real(*args, **kwargs)
         calls["n"] += 1
         if calls["n"] == 2:
             losses["loss"] = losses["loss"] * math.nan
