@@ -272,22 +272,32 @@ def _check_depth(path: Path, root: ET.Element) -> None:
         stack.extend((child, depth + 1) for child in elem)
 
 
+_ID_LIMIT = 2**63
+"""lanelet2 ids are int64: an id or reference outside ``(-2**63, 2**63)`` is refused."""
+
+
 def _element_id(path: Path, elem: ET.Element, kind: str) -> int:
     text = elem.get("id")
     try:
-        return int(text)
+        value = int(text)
     except (TypeError, ValueError):
-        raise InteractionDataError(path, f"expected an integer id, got {text!r}",
-                                   element=f"{kind} {text}", field="id") from None
+        value = None
+    if value is None or not -_ID_LIMIT < value < _ID_LIMIT:
+        raise InteractionDataError(path, f"expected an integer id (int64), got {text!r}",
+                                   element=f"{kind} {text}", field="id")
+    return value
 
 
 def _int_attr(path: Path, elem: ET.Element, name: str, where: str) -> int:
     text = elem.get(name)
     try:
-        return int(text)
+        value = int(text)
     except (TypeError, ValueError):
-        raise InteractionDataError(path, f"expected an integer, got {text!r}",
-                                   element=where, field=name) from None
+        value = None
+    if value is None or not -_ID_LIMIT < value < _ID_LIMIT:
+        raise InteractionDataError(path, f"expected an integer (int64), got {text!r}",
+                                   element=where, field=name)
+    return value
 
 
 def _check_coordinates(path: Path, node: ET.Element, *, xy: bool) -> None:
