@@ -58,6 +58,10 @@ class HPNetConfig:
         num_agent_types: size of the agent type vocabulary (:class:`envs.AgentType`).
         num_lane_types: size of the lane type vocabulary (:data:`prediction.batch.LANE_SUBTYPES`).
         num_lane_relations: lane relation codes (:mod:`prediction.batch`), 0 = none.
+        trajectory_prior: ``"none"`` (the paper: the proposal decoder outputs the future
+            positions) or ``"constant_velocity"`` (it outputs a residual over each agent's
+            constant-velocity path from its current velocity, so a fresh model starts at the
+            constant-velocity forecast instead of at zero; our addition for short CPU budgets).
         detach_scores: the score head reads the refinement embeddings detached, so the
             cross-entropy trains the score head only and never the shared modules.
     """
@@ -85,6 +89,7 @@ class HPNetConfig:
     num_agent_types: int = 2
     num_lane_types: int = len(LANE_SUBTYPES)
     num_lane_relations: int = NUM_RELATIONS
+    trajectory_prior: Literal["none", "constant_velocity"] = "none"
     detach_scores: bool = False
 
     def __post_init__(self) -> None:
@@ -111,6 +116,11 @@ class HPNetConfig:
             raise ValueError(
                 "HPNetConfig.refine_frame must be 'current' or 'midpoint', got "
                 f"{self.refine_frame!r}"
+            )
+        if self.trajectory_prior not in ("none", "constant_velocity"):
+            raise ValueError(
+                "HPNetConfig.trajectory_prior must be 'none' or 'constant_velocity', got "
+                f"{self.trajectory_prior!r}"
             )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"HPNetConfig.dropout must be in [0, 1), got {self.dropout}")

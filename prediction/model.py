@@ -86,6 +86,7 @@ class SceneContext:
         valid: ``[B, T, N]`` bool, agent observed at the query step.
         position: ``[B, T, N, 2]`` metres, agent position at the query step.
         heading: ``[B, T, N]`` radians, agent heading at the query step.
+        velocity: ``[B, T, N, 2]`` m/s, scene frame, agent velocity at the query step.
         source_position: ``[B, S, N, 2]`` metres, agent position at the source steps.
         source_heading: ``[B, S, N]`` radians, agent heading at the source steps.
         lag: ``[T, S]`` int64, query step minus source step (>= 0 for past sources).
@@ -107,6 +108,7 @@ class SceneContext:
     valid: torch.Tensor
     position: torch.Tensor
     heading: torch.Tensor
+    velocity: torch.Tensor
     source_position: torch.Tensor
     source_heading: torch.Tensor
     lag: torch.Tensor
@@ -471,6 +473,7 @@ class HPNet(nn.Module):
             valid=valid,
             position=pos,
             heading=head,
+            velocity=vel,
             source_position=pos_s,
             source_heading=head_s,
             lag=lag,
@@ -632,6 +635,14 @@ class HPNet(nn.Module):
             for i, stage in enumerate(which)
         ]
 
+    def constant_velocity_path(self, context: SceneContext) -> torch.Tensor:
+        """``[B, T, N, F, 2]`` metres, each agent's frame at its query step: where it would be at
+        the ``F`` future frames at its current velocity (the proposal's prior with
+        ``trajectory_prior="constant_velocity"``; frame-independent, so equivariance holds)."""
+        local = rotate(context.velocity, -context.heading)  # [B, T, N, 2]
+        frames = torch.arange(1, self.config.future_steps + 1, device=local.device)
+        return local.unsqueeze(-2) * (frames.to(local.dtype) * DT).unsqueeze(-1)
+
     def decode(self, context: SceneContext, memory: SourceMemory | None = None) -> TensorDict:
         """Both stages on a context; outputs per query step in the scene frame.
 
@@ -661,6 +672,8 @@ class HPNet(nn.Module):
         proposal = self.proposal_stage.decoder(embedding + modes).unflatten(
             -1, (cfg.future_steps, 2)
         )
+        if cfg.trajectory_prior == "constant_velocity":
+            proposal = proposal + self.constant_velocity_path(context).unsqueeze(3)
         fixed = proposal.detach()  # the refinement stage learns a correction of it
         if midpoint:
             refine_context, point, angle = self.refine_context(context, fixed, memory)

@@ -346,3 +346,35 @@ def test_checkpoint_without_refine_frame_loads_in_the_old_mode(tiny_config: HPNe
     assert torch.equal(a["logits"], b["logits"])
     with pytest.raises(ValueError, match="refine_frame"):
         HPNetConfig(refine_frame="proposal")  # type: ignore[arg-type]
+
+
+def test_constant_velocity_prior_is_where_a_silent_decoder_ends(tiny_config: HPNetConfig) -> None:
+    """With ``trajectory_prior="constant_velocity"`` a proposal decoder that outputs zeros gives
+    each agent's constant-velocity path: position at t plus velocity times the time ahead."""
+    torch.manual_seed(2)
+    config = dataclasses.replace(tiny_config, trajectory_prior="constant_velocity")
+    model = HPNet(config).eval()
+    last = model.proposal_stage.decoder.net[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()
+    batch = random_batch(np.random.default_rng(8), batch_size=2, num_agents=(3, 5))
+    with torch.no_grad():
+        out = model(batch)
+    agent = batch["agent"]
+    steps = out["proposal"].shape[1]
+    position = agent["position"][:, :, :steps].transpose(1, 2)  # [B, T, N, 2]
+    velocity = agent["velocity"][:, :, :steps].transpose(1, 2)
+    ahead = torch.arange(1, config.future_steps + 1) * 0.1  # seconds, [F]
+    expected = position[..., None, :] + velocity[..., None, :] * ahead[:, None]  # [B,T,N,F,2]
+    expected = expected * out["valid"][..., None, None]
+    for k in range(config.num_modes):
+        torch.testing.assert_close(out["proposal"][:, :, k], expected, atol=1e-4, rtol=0)
+    assert (expected.abs() > 1.0).any()  # the agents move: the check is not vacuous
+    # without the prior the same silent decoder predicts standing agents
+    plain = HPNet(tiny_config).eval()
+    plain.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        standing = plain(batch)["proposal"][:, :, 0]
+    torch.testing.assert_close(standing, position[..., None, :].expand_as(expected)
+                               * out["valid"][..., None, None], atol=1e-4, rtol=0)

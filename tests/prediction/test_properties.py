@@ -20,15 +20,20 @@ from prediction.synthetic import random_batch
 
 
 @pytest.fixture(
-    params=[("current", False), ("midpoint", False), ("current", True), ("midpoint", True)],
-    ids=["current", "midpoint", "current+lanes", "midpoint+lanes"],
+    params=[
+        ("current", False, "none"),
+        ("midpoint", False, "none"),
+        ("current", True, "none"),
+        ("midpoint", True, "constant_velocity"),
+    ],
+    ids=["current", "midpoint", "current+lanes", "midpoint+lanes+cv_prior"],
 )
 def frame_model(request: pytest.FixtureRequest, tiny_config: HPNetConfig) -> HPNet:
     """A seeded tiny model in eval mode: stage 2 in each refinement frame, with and without the
-    lane bounds and 3-hop lane relations (issue 11)."""
-    refine_frame, lanes = request.param
+    lane bounds and 3-hop lane relations and the constant-velocity prior (issue 11)."""
+    refine_frame, lanes, prior = request.param
     torch.manual_seed(0)
-    config = dataclasses.replace(tiny_config, refine_frame=refine_frame)
+    config = dataclasses.replace(tiny_config, refine_frame=refine_frame, trajectory_prior=prior)
     if lanes:
         config = dataclasses.replace(config, lane_boundaries=True, lane_hops=3)
     return HPNet(config).eval()

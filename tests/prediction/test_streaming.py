@@ -75,6 +75,7 @@ def _stream_for(model: HPNet, sample: TensorDict) -> StreamingHPNet:
         {"refine_frame": "midpoint", "use_agent_attention": False, "temporal_span": 0},
         {"lane_boundaries": True, "lane_hops": 3},
         {"lane_boundaries": True, "lane_hops": 3, "refine_frame": "midpoint"},
+        {"trajectory_prior": "constant_velocity", "refine_frame": "midpoint"},
     ],
 )
 def test_stream_equals_batched_forward_every_frame(
