@@ -10,6 +10,7 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
+from hpnet_marl.checkpoint import SHIPPED_CHECKPOINTS
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.streams import ConstantVelocityStream
 from prediction import HPNet, HPNetConfig
@@ -121,3 +122,30 @@ def test_the_packaged_default_checkpoint_loads_and_forecasts() -> None:
     got = forecaster.forecast_scene(scene)
     assert got.trajectory.shape == (6, 5, 30, 2) and np.isfinite(got.trajectory).all()
     assert got.probs.sum() == pytest.approx(1.0, abs=1e-5)
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED_CHECKPOINTS))
+def test_every_shipped_checkpoint_loads_by_name_and_forecasts(name: str) -> None:
+    assert SHIPPED_CHECKPOINTS[name].stat().st_size < 5_000_000
+    forecaster = HPNetForecaster.pretrained(name)
+    assert not forecaster.model.training
+    scene = random_scene(np.random.default_rng(5), num_agents=4, num_frames=10)
+    got = forecaster.forecast_scene(scene)
+    assert got.trajectory.shape == (6, 4, 30, 2) and np.isfinite(got.trajectory).all()
+
+
+def test_the_default_on_real_maps_is_the_real_data_checkpoint() -> None:
+    def weights(forecaster: HPNetForecaster) -> dict[str, torch.Tensor]:
+        return forecaster.model.state_dict()
+
+    real, procedural = HPNetForecaster.pretrained("interaction"), HPNetForecaster.default()
+    on_real_maps = HPNetForecaster.default("interaction_v0")
+    on_procedural = HPNetForecaster.default("intersection_v0")
+    for key, value in weights(on_real_maps).items():
+        torch.testing.assert_close(value, weights(real)[key], rtol=0, atol=0)
+    for key, value in weights(on_procedural).items():
+        torch.testing.assert_close(value, weights(procedural)[key], rtol=0, atol=0)
+    assert any(not torch.equal(value, weights(procedural)[key])
+               for key, value in weights(real).items())
+    with pytest.raises(ValueError, match="expected one of \\['interaction', 'procedural'\\]"):
+        HPNetForecaster.pretrained("highway")
