@@ -21,6 +21,13 @@ class HPNetConfig:
         num_heads: attention heads; must divide ``hidden_dim``.
         num_tfa_layers: Triple Factorized Attention layers per stage.
         num_lane_layers: lane → lane attention layers (hops over the lane relations).
+        lane_boundaries: also encode each lane's left and right bound polylines (``lane.
+            left_bound`` / ``lane.right_bound``) in the segment → lane attention, beside the
+            centerline. False (the default, and every checkpoint made before the switch):
+            centerline only.
+        lane_hops: predecessor / successor relations reach this many hops in the lane → lane
+            attention (a hop-count embedding is added to each edge); 1 (the default, and every
+            checkpoint made before the switch): the one-hop relations only.
         ff_multiplier: hidden width of each attention block's feed-forward part, in units of D.
         spatial_radius: R1, metres: lanes whose midpoint is within R1 of an agent feed its
             spatial attention.
@@ -38,9 +45,23 @@ class HPNetConfig:
         use_agent_attention: ablation switch for Agent attention.
         use_hp_attention: ablation switch for Historical Prediction attention.
         use_mode_attention: ablation switch for Mode attention.
+        refine_frame: where the refinement stage (stage 2) relates its queries to the scene.
+            ``"current"``: stage 1's edges, built at the agents' poses at ``t``, and the
+            refinement decoded in the agent's frame at ``t`` (the model before issue 11, and the
+            default, so checkpoints saved without this field load and behave as before).
+            ``"midpoint"``: every stage-2 edge is rebuilt per mode around the proposal's
+            midpoint pose (point ``F/2 - 1``, t + 1.5 s for F = 30, heading along the
+            proposal there): lanes within R1 of it, own history, the same agent and mode's
+            midpoints at ``t - I2 .. t``, the other agents' midpoints of the same mode within
+            R2, the agent's other modes' midpoints (edge-aware Mode attention); the
+            refinement is decoded in that frame. Adds the ``refine_*_edges`` MLPs.
         num_agent_types: size of the agent type vocabulary (:class:`envs.AgentType`).
         num_lane_types: size of the lane type vocabulary (:data:`prediction.batch.LANE_SUBTYPES`).
         num_lane_relations: lane relation codes (:mod:`prediction.batch`), 0 = none.
+        trajectory_prior: ``"none"`` (the paper: the proposal decoder outputs the future
+            positions) or ``"constant_velocity"`` (it outputs a residual over each agent's
+            constant-velocity path from its current velocity, so a fresh model starts at the
+            constant-velocity forecast instead of at zero; our addition for short CPU budgets).
         detach_scores: the score head reads the refinement embeddings detached, so the
             cross-entropy trains the score head only and never the shared modules.
     """
@@ -49,6 +70,8 @@ class HPNetConfig:
     num_heads: int = 8
     num_tfa_layers: int = 3
     num_lane_layers: int = 1
+    lane_boundaries: bool = False
+    lane_hops: int = 1
     ff_multiplier: int = 4
     spatial_radius: float = 80.0
     agent_radius: float = 80.0
@@ -62,15 +85,17 @@ class HPNetConfig:
     use_agent_attention: bool = True
     use_hp_attention: bool = True
     use_mode_attention: bool = True
+    refine_frame: Literal["current", "midpoint"] = "current"
     num_agent_types: int = 2
     num_lane_types: int = len(LANE_SUBTYPES)
     num_lane_relations: int = NUM_RELATIONS
+    trajectory_prior: Literal["none", "constant_velocity"] = "none"
     detach_scores: bool = False
 
     def __post_init__(self) -> None:
         positive = (
             "hidden_dim", "num_heads", "num_tfa_layers", "ff_multiplier", "num_modes",
-            "future_steps", "history_steps", "num_agent_types", "num_lane_types",
+            "future_steps", "history_steps", "num_agent_types", "num_lane_types", "lane_hops",
         )  # fmt: skip
         for name in positive:
             if int(getattr(self, name)) < 1:
@@ -86,6 +111,16 @@ class HPNetConfig:
         if self.output_mode not in ("joint", "marginal"):
             raise ValueError(
                 f"HPNetConfig.output_mode must be 'joint' or 'marginal', got {self.output_mode!r}"
+            )
+        if self.refine_frame not in ("current", "midpoint"):
+            raise ValueError(
+                "HPNetConfig.refine_frame must be 'current' or 'midpoint', got "
+                f"{self.refine_frame!r}"
+            )
+        if self.trajectory_prior not in ("none", "constant_velocity"):
+            raise ValueError(
+                "HPNetConfig.trajectory_prior must be 'none' or 'constant_velocity', got "
+                f"{self.trajectory_prior!r}"
             )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"HPNetConfig.dropout must be in [0, 1), got {self.dropout}")
