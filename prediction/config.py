@@ -61,7 +61,10 @@ class HPNetConfig:
         trajectory_prior: ``"none"`` (the paper: the proposal decoder outputs the future
             positions) or ``"constant_velocity"`` (it outputs a residual over each agent's
             constant-velocity path from its current velocity, so a fresh model starts at the
-            constant-velocity forecast instead of at zero; our addition for short CPU budgets).
+            constant-velocity forecast instead of at zero; our addition for short CPU budgets),
+            or ``"constant_velocity_modes"`` (mode ``k``'s residual is over the
+            constant-velocity baseline's mode ``k``: same speed, slower, faster, turning left,
+            turning right, stopping; needs ``num_modes`` <= 6).
         detach_scores: the score head reads the refinement embeddings detached, so the
             cross-entropy trains the score head only and never the shared modules.
     """
@@ -89,7 +92,7 @@ class HPNetConfig:
     num_agent_types: int = 2
     num_lane_types: int = len(LANE_SUBTYPES)
     num_lane_relations: int = NUM_RELATIONS
-    trajectory_prior: Literal["none", "constant_velocity"] = "none"
+    trajectory_prior: Literal["none", "constant_velocity", "constant_velocity_modes"] = "none"
     detach_scores: bool = False
 
     def __post_init__(self) -> None:
@@ -117,10 +120,16 @@ class HPNetConfig:
                 "HPNetConfig.refine_frame must be 'current' or 'midpoint', got "
                 f"{self.refine_frame!r}"
             )
-        if self.trajectory_prior not in ("none", "constant_velocity"):
+        priors = ("none", "constant_velocity", "constant_velocity_modes")
+        if self.trajectory_prior not in priors:
             raise ValueError(
-                "HPNetConfig.trajectory_prior must be 'none' or 'constant_velocity', got "
+                f"HPNetConfig.trajectory_prior must be one of {priors}, got "
                 f"{self.trajectory_prior!r}"
+            )
+        if self.trajectory_prior == "constant_velocity_modes" and self.num_modes > 6:
+            raise ValueError(
+                "HPNetConfig.trajectory_prior='constant_velocity_modes' has 6 modes to offer, "
+                f"num_modes is {self.num_modes}"
             )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"HPNetConfig.dropout must be in [0, 1), got {self.dropout}")

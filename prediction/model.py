@@ -30,6 +30,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from envs.scene import DT
+from prediction.baselines import CV_MODES, constant_velocity_paths
 from prediction.config import HPNetConfig
 from prediction.encoders import AgentEncoder, LaneEncoder
 from prediction.geometry import (
@@ -635,13 +636,24 @@ class HPNet(nn.Module):
             for i, stage in enumerate(which)
         ]
 
-    def constant_velocity_path(self, context: SceneContext) -> torch.Tensor:
-        """``[B, T, N, F, 2]`` metres, each agent's frame at its query step: where it would be at
-        the ``F`` future frames at its current velocity (the proposal's prior with
-        ``trajectory_prior="constant_velocity"``; frame-independent, so equivariance holds)."""
+    def proposal_prior(self, context: SceneContext) -> torch.Tensor:
+        """The proposal's prior ``[B, T, N, K or 1, F, 2]``, metres in each agent's frame at its
+        query step, from the agent's velocity there (frame-independent, so equivariance holds):
+        ``"constant_velocity"``: where it would be at the ``F`` future frames at that velocity
+        (one path for every mode); ``"constant_velocity_modes"``: mode ``k`` follows the
+        constant-velocity baseline's mode ``k`` (:data:`prediction.baselines.CV_MODES`: the
+        same speed, slower, faster, turning left, turning right, stopping)."""
+        cfg = self.config
         local = rotate(context.velocity, -context.heading)  # [B, T, N, 2]
-        frames = torch.arange(1, self.config.future_steps + 1, device=local.device)
-        return local.unsqueeze(-2) * (frames.to(local.dtype) * DT).unsqueeze(-1)
+        if cfg.trajectory_prior == "constant_velocity":
+            frames = torch.arange(1, cfg.future_steps + 1, device=local.device).to(local.dtype)
+            return (local.unsqueeze(-2) * (frames * DT).unsqueeze(-1)).unsqueeze(3)
+        chosen = CV_MODES[: cfg.num_modes]
+        factor = local.new_tensor([mode[0] for mode in chosen])
+        yaw_rate = local.new_tensor([mode[1] for mode in chosen])
+        return constant_velocity_paths(
+            torch.zeros_like(local), local, factor, yaw_rate, cfg.future_steps, DT
+        )
 
     def decode(self, context: SceneContext, memory: SourceMemory | None = None) -> TensorDict:
         """Both stages on a context; outputs per query step in the scene frame.
@@ -672,8 +684,8 @@ class HPNet(nn.Module):
         proposal = self.proposal_stage.decoder(embedding + modes).unflatten(
             -1, (cfg.future_steps, 2)
         )
-        if cfg.trajectory_prior == "constant_velocity":
-            proposal = proposal + self.constant_velocity_path(context).unsqueeze(3)
+        if cfg.trajectory_prior != "none":
+            proposal = proposal + self.proposal_prior(context)
         fixed = proposal.detach()  # the refinement stage learns a correction of it
         if midpoint:
             refine_context, point, angle = self.refine_context(context, fixed, memory)

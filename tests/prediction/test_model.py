@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDict
 
 from prediction import HPNet, HPNetConfig
+from prediction.baselines import constant_velocity
 from prediction.losses import joint_loss, marginal_loss
 from prediction.synthetic import random_batch
 
@@ -378,3 +379,27 @@ def test_constant_velocity_prior_is_where_a_silent_decoder_ends(tiny_config: HPN
         standing = plain(batch)["proposal"][:, :, 0]
     torch.testing.assert_close(standing, position[..., None, :].expand_as(expected)
                                * out["valid"][..., None, None], atol=1e-4, rtol=0)
+
+
+def test_constant_velocity_modes_prior_is_the_baseline_of_a_silent_decoder(
+    tiny_config: HPNetConfig,
+) -> None:
+    """With ``trajectory_prior="constant_velocity_modes"`` a silent proposal decoder gives, mode
+    by mode, the constant-velocity baseline's forecasts (its six speed / turn modes)."""
+    torch.manual_seed(3)
+    config = dataclasses.replace(tiny_config, trajectory_prior="constant_velocity_modes")
+    model = HPNet(config).eval()
+    last = model.proposal_stage.decoder.net[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()
+    batch = random_batch(np.random.default_rng(9), batch_size=2, num_agents=(3, 5))
+    with torch.no_grad():
+        out = model(batch)
+    baseline = constant_velocity(batch, num_modes=config.num_modes)["trajectory"]
+    valid = out["valid"][:, :, None, :, None, None]
+    torch.testing.assert_close(out["proposal"], baseline * valid, atol=1e-3, rtol=0)
+    endpoints = out["proposal"][..., -1, :]
+    assert (endpoints[:, :, 0] - endpoints[:, :, 5]).abs().max() > 1.0  # the modes differ
+    with pytest.raises(ValueError, match="6 modes"):
+        dataclasses.replace(config, num_modes=8)

@@ -23,10 +23,10 @@ from prediction.synthetic import random_batch
     params=[
         ("current", False, "none"),
         ("midpoint", False, "none"),
-        ("current", True, "none"),
+        ("current", True, "constant_velocity_modes"),
         ("midpoint", True, "constant_velocity"),
     ],
-    ids=["current", "midpoint", "current+lanes", "midpoint+lanes+cv_prior"],
+    ids=["current", "midpoint", "current+lanes+cv_modes", "midpoint+lanes+cv_prior"],
 )
 def frame_model(request: pytest.FixtureRequest, tiny_config: HPNetConfig) -> HPNet:
     """A seeded tiny model in eval mode: stage 2 in each refinement frame, with and without the

@@ -76,6 +76,7 @@ def _stream_for(model: HPNet, sample: TensorDict) -> StreamingHPNet:
         {"lane_boundaries": True, "lane_hops": 3},
         {"lane_boundaries": True, "lane_hops": 3, "refine_frame": "midpoint"},
         {"trajectory_prior": "constant_velocity", "refine_frame": "midpoint"},
+        {"trajectory_prior": "constant_velocity_modes"},
     ],
 )
 def test_stream_equals_batched_forward_every_frame(
