@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from prediction.losses import JointObjective
+from training.validation import check_ranges
 
 DATA_SOURCES = ("auto", "cases", "recordings", "quickstart")
 AMP_MODES = ("bf16", "fp16", "none")
@@ -138,6 +139,7 @@ class TrainConfig:
         self.objective()  # checks the loss_* fields
         if not isinstance(self.model, dict):
             raise ValueError(f"model: expected a mapping of model fields, got {self.model!r}")
+        check_ranges(self)
 
     def objective(self) -> JointObjective:
         """The loss choices of the ``loss_*`` fields."""
