@@ -1,10 +1,11 @@
 """Policy files of ``training/marl.py`` read back outside training (``python -m
 hpnet_marl.render --policy PATH``), with one clear error for a file that does not fit.
 
-A policy file is a ``torch.save`` d dict (loadable with ``weights_only=True``): ``policy`` and
-``critic`` (``state_dict`` s) and ``args`` (the run's settings as a dict). Files from before the
-``policy``, ``env``, ``task`` and ``heads`` settings existed are read as ``mlp`` policies of
-``intersection_v0``'s default task.
+A policy file is a checkpoint of :func:`training.checkpoint.save_checkpoint` (read here with
+:func:`prediction.checkpoint_file.read_checkpoint`: weights only, its digest checked):
+``policy`` and ``critic`` (``state_dict`` s) and ``args`` (the run's settings as a dict).
+Files from before the ``policy``, ``env``, ``task`` and ``heads`` settings existed are read as
+``mlp`` policies of ``intersection_v0``'s default task.
 """
 
 from __future__ import annotations
@@ -13,12 +14,12 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import torch
 from torchrl.envs import EnvBase
 from torchrl.modules import ProbabilisticActor
 
 from hpnet_marl.policy import NetworkConfig, build_networks
 from hpnet_marl.tasks import env_from_settings
+from prediction.checkpoint_file import CheckpointError, read_checkpoint
 
 OLD_DEFAULTS = {"policy": "mlp", "env": "intersection_v0", "task": "default", "heads": 4}
 """Settings a policy file from before they existed implies."""
@@ -47,10 +48,10 @@ def read_policy_file(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise PolicyFileError(f"{path}: no such policy file")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:
-        raise PolicyFileError(f"{path}: not a readable policy file ({error})") from error
-    if not isinstance(state, dict) or "policy" not in state or "args" not in state:
+        state = read_checkpoint(path)  # weights only, its digest checked where it has one
+    except CheckpointError as error:
+        raise PolicyFileError(str(error).splitlines()[0]) from error
+    if "policy" not in state or "args" not in state:
         raise PolicyFileError(f"{path}: not a MAPPO policy file (no 'policy' or 'args')")
     state["args"] = with_old_defaults(state["args"])
     return state

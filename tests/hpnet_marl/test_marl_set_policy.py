@@ -191,6 +191,7 @@ def test_tasks_build_their_env_and_put_agents_before_the_conflicts(task: str) ->
 def test_policy_files_from_before_the_new_settings_load_as_mlp(tmp_path: Path) -> None:
     assert marl.main(["--forecasts", "off", *TINY, "--output", str(tmp_path)]) == 0
     state = torch.load(tmp_path / "marl_off_seed0.pt", weights_only=True)
+    state.pop("digest", None)  # older files have none
     for key in ("policy", "env", "task", "heads"):  # what an older file lacks
         del state["args"][key]
     state["args"].update(max_cycles=12, reward_progress=0.3, reward_goal=10.0)
