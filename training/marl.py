@@ -76,7 +76,7 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm import tqdm
 
-from envs.sim.observation import EGO_FIELDS
+from envs.sim.observation import EGO_FIELDS, ObservationLayout
 from envs.sim.reward import RewardWeights
 from hpnet_marl.policy import (  # noqa: F401 (re-exported: the MLP pieces lived here)
     POLICIES,
@@ -163,6 +163,10 @@ class Args:
         NetworkConfig(policy=self.policy, hidden=self.hidden, heads=self.heads)  # checks both
         if self.forecast_modes < 0:
             raise ValueError(f"--forecast-modes must be >= 0 (0: all), got {self.forecast_modes}")
+        slots = ObservationLayout().num_neighbours  # the environments' observation slots
+        if self.policy == "set" and self.forecasts != "off" and self.num_neighbors > slots:
+            raise ValueError(f"--num-neighbors {self.num_neighbors}: the set policy attaches "
+                             f"forecasts to the observation's {slots} neighbour slots")  # fmt: skip
         if self.frames_per_batch % self.minibatch_size:
             raise ValueError("--frames-per-batch must be a multiple of --minibatch-size")
 

@@ -35,6 +35,7 @@ def _fails(argv: list[str], capsys: pytest.CaptureFixture, match: str, tmp_path:
         (["--forecasts", "hpnet", "--checkpoint", "nowhere.pt"], "nowhere.pt: no such"),
         (["--forecasts", "cv", "--checkpoint", "x.pt"], "--checkpoint is for --forecasts hpnet"),
         (["--init-from", "nowhere.pt"], "--init-from nowhere.pt: no such file"),
+        (["--policy", "set", "--num-neighbors", "9"], "neighbour slots"),
     ],
 )  # fmt: skip
 def test_bad_settings_and_paths(argv, match, capsys, tmp_path: Path) -> None:
