@@ -190,6 +190,10 @@ def build_networks(
     return policy, critic
 
 
+_Heads = tuple[nn.Module, nn.Module, list]
+"""The policy net, the critic net and the keys they read."""
+
+
 class _Chain(nn.Sequential):
     """``nn.Sequential`` whose first module takes several inputs (the set networks')."""
 
@@ -200,7 +204,10 @@ class _Chain(nn.Sequential):
         return out
 
 
-def _mlp_networks(env, config, layout, action_dim):
+def _mlp_networks(
+    env: EnvBase, config: NetworkConfig, layout: ObservationLayout, action_dim: int
+) -> tuple[TensorDictModule, _Heads]:
+    """The flat input module and the MLP policy and critic nets over it."""
     features = TensorDictModule(
         PolicyInput(
             config.forecast_stride,
@@ -232,7 +239,10 @@ SET_KEYS = [(GROUP, "ego"), (GROUP, "tokens"), (GROUP, "tokens_present")]
 """The keys :class:`~hpnet_marl.set_policy.NeighbourTokens` writes for the set networks."""
 
 
-def _set_networks(env, config, layout, action_dim):
+def _set_networks(
+    env: EnvBase, config: NetworkConfig, layout: ObservationLayout, action_dim: int
+) -> tuple[TensorDictModule, _Heads]:
+    """The token module and the set policy and critic nets over it."""
     features = TensorDictModule(
         NeighbourTokens(
             layout,
