@@ -6,7 +6,8 @@ Four settings of the torchrl env of :func:`hpnet_marl.torchrl_env.make_env`, run
 other with the same seed and random actions (episodes restart when every agent is done):
 no forecasts, constant-velocity forecasts, HPNet streaming (one frame of model work per step)
 and HPNet recomputing its 10-frame window at every step. HPNet is the packaged default
-checkpoint when it exists, else a randomly initialised model of ``configs/model/small.yaml``
+checkpoint (``--checkpoint`` names another: a shipped one, or a file) when it exists, else a
+randomly initialised model of ``configs/model/small.yaml``
 (the speed does not depend on the weights). A step's time is that of ``step_and_maybe_reset``
 (the forecasts come with the step); drawing the random actions (``rand_action``, standing in for
 a policy) is timed apart and printed beside it, with the steps/s it would leave. Prints steps/s,
@@ -27,7 +28,7 @@ from tqdm import tqdm
 # Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
 # stand in for the envs package: drop the folder from the path.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT
+from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT, SHIPPED_CHECKPOINTS
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.torchrl_env import make_env
 from prediction import HPNet, HPNetConfig
@@ -35,7 +36,13 @@ from prediction import HPNet, HPNetConfig
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def hpnet_forecaster() -> tuple[HPNetForecaster, str]:
+def hpnet_forecaster(checkpoint: str | None) -> tuple[HPNetForecaster, str]:
+    """The forecaster of ``checkpoint`` (a shipped checkpoint's name or a file), else the
+    procedural default when it exists, else random weights of the small config."""
+    if checkpoint in SHIPPED_CHECKPOINTS:
+        return HPNetForecaster.pretrained(checkpoint), f"shipped checkpoint {checkpoint!r}"
+    if checkpoint is not None:
+        return HPNetForecaster.from_checkpoint(checkpoint), f"checkpoint {checkpoint}"
     if DEFAULT_CHECKPOINT.is_file():
         return HPNetForecaster.default(), f"default checkpoint {DEFAULT_CHECKPOINT.name}"
     config = HPNetConfig.from_yaml(ROOT / "configs" / "model" / "small.yaml")
@@ -80,9 +87,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--checkpoint", default=None,
+                        help=f"a shipped checkpoint ({', '.join(sorted(SHIPPED_CHECKPOINTS))}) "
+                        "or a checkpoint file; default: the procedural one")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    hpnet, source = hpnet_forecaster()
+    hpnet, source = hpnet_forecaster(args.checkpoint)
     print(f"intersection_v0, {args.agents} agents, {args.steps} steps, {args.threads} thread(s); "
           f"HPNet: {source}")  # fmt: skip
     settings = [
