@@ -349,19 +349,26 @@ def test_checkpoint_without_refine_frame_loads_in_the_old_mode(tiny_config: HPNe
         HPNetConfig(refine_frame="proposal")  # type: ignore[arg-type]
 
 
-def test_constant_velocity_prior_is_where_a_silent_decoder_ends(tiny_config: HPNetConfig) -> None:
-    """With ``trajectory_prior="constant_velocity"`` a proposal decoder that outputs zeros gives
-    each agent's constant-velocity path: position at t plus velocity times the time ahead."""
-    torch.manual_seed(2)
-    config = dataclasses.replace(tiny_config, trajectory_prior="constant_velocity")
+def _silent_proposal_decoder(
+    config: HPNetConfig, seed: int
+) -> tuple[HPNet, TensorDict, TensorDict]:
+    """A seeded model whose proposal decoder outputs zeros (its last layer zeroed), a random
+    batch, and the model's output on it: the proposals are then the prior alone."""
+    torch.manual_seed(seed)
     model = HPNet(config).eval()
     last = model.proposal_stage.decoder.net[-1]
     with torch.no_grad():
         last.weight.zero_()
         last.bias.zero_()
-    batch = random_batch(np.random.default_rng(8), batch_size=2, num_agents=(3, 5))
-    with torch.no_grad():
-        out = model(batch)
+        batch = random_batch(np.random.default_rng(seed), batch_size=2, num_agents=(3, 5))
+        return model, batch, model(batch)
+
+
+def test_constant_velocity_prior_is_where_a_silent_decoder_ends(tiny_config: HPNetConfig) -> None:
+    """With ``trajectory_prior="constant_velocity"`` a proposal decoder that outputs zeros gives
+    each agent's constant-velocity path: position at t plus velocity times the time ahead."""
+    config = dataclasses.replace(tiny_config, trajectory_prior="constant_velocity")
+    model, batch, out = _silent_proposal_decoder(config, seed=2)
     agent = batch["agent"]
     steps = out["proposal"].shape[1]
     position = agent["position"][:, :, :steps].transpose(1, 2)  # [B, T, N, 2]
@@ -386,16 +393,8 @@ def test_constant_velocity_modes_prior_is_the_baseline_of_a_silent_decoder(
 ) -> None:
     """With ``trajectory_prior="constant_velocity_modes"`` a silent proposal decoder gives, mode
     by mode, the constant-velocity baseline's forecasts (its six speed / turn modes)."""
-    torch.manual_seed(3)
     config = dataclasses.replace(tiny_config, trajectory_prior="constant_velocity_modes")
-    model = HPNet(config).eval()
-    last = model.proposal_stage.decoder.net[-1]
-    with torch.no_grad():
-        last.weight.zero_()
-        last.bias.zero_()
-    batch = random_batch(np.random.default_rng(9), batch_size=2, num_agents=(3, 5))
-    with torch.no_grad():
-        out = model(batch)
+    _, batch, out = _silent_proposal_decoder(config, seed=3)
     baseline = constant_velocity(batch, num_modes=config.num_modes)["trajectory"]
     valid = out["valid"][:, :, None, :, None, None]
     torch.testing.assert_close(out["proposal"], baseline * valid, atol=1e-3, rtol=0)
