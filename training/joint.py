@@ -780,7 +780,9 @@ def evaluate_checkpoint(config: TrainConfig, args: argparse.Namespace, dist: Dis
     """``--eval-only`` (validation table) and ``--test`` (submission) on a checkpoint.
 
     They write into ``--output`` when given (a folder without run outputs), else into a fresh
-    ``eval-NNN`` / ``test-NNN`` subfolder of the config's ``output``; never over a run.
+    ``eval-NNN`` / ``test-NNN`` subfolder of the config's ``output``; never over a run. Without
+    ``cache_dir`` they read the run folder's preprocessing cache when it has one (the cache is
+    keyed by its sources' content, so it is reused only when it fits) instead of building one.
     """
     model_config = model_config_of(config)
     path = Path(args.checkpoint)
@@ -797,6 +799,9 @@ def evaluate_checkpoint(config: TrainConfig, args: argparse.Namespace, dist: Dis
     else:
         output = fresh_subfolder(run_folder, "eval" if args.eval_only else "test")
     data_config = dataclasses.replace(config, output=str(run_folder))  # quickstart data
+    run_cache = run_folder / "cache"
+    if config.cache_dir is None and run_cache.is_dir():  # the run's cache, keyed by content
+        config = dataclasses.replace(config, cache_dir=str(run_cache))
     config = dataclasses.replace(config, output=str(output))
     check_paths(config, output)
     if config.data_source != "quickstart":

@@ -7,6 +7,7 @@ from pathlib import Path
 import torch
 
 from hpnet_marl.forecaster import HPNetForecaster
+from tests.training.conftest import write_tiny_config
 from training import export, joint
 from training.checkpoint import load_checkpoint
 
@@ -37,3 +38,17 @@ def test_export_of_a_bad_file_is_one_error(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "notes.txt" in err
     assert not (tmp_path / "out.pt").exists()
+
+
+def test_evaluation_reuses_the_run_folders_cache(tmp_path: Path, tiny_root: Path) -> None:
+    """--eval-only of a run without cache_dir reads <run>/cache instead of building its own."""
+    config = write_tiny_config(tmp_path / "tiny.yaml", tiny_root, tmp_path / "run")
+    assert joint.main(["--config", str(config), "epochs=1", "cache_dir=null"]) == 0
+    before = sorted(p.name for p in (tmp_path / "run" / "cache").rglob("*.pt"))
+    assert before
+    assert joint.main(["--config", str(config), "cache_dir=null", "--eval-only",
+                       "--checkpoint", str(tmp_path / "run" / "best.pt")]) == 0
+    evaluation = tmp_path / "run" / "eval-001"
+    assert (evaluation / "metrics_table.json").is_file()
+    assert not (evaluation / "cache").exists()
+    assert sorted(p.name for p in (tmp_path / "run" / "cache").rglob("*.pt")) == before
