@@ -2,7 +2,8 @@
 and ``python -m hpnet_marl.render`` mean.
 
 Forecasts (:func:`make_forecaster`): ``off`` (none), ``cv`` (:class:`ConstantVelocityForecaster`),
-``hpnet`` (:class:`HPNetForecaster`: a checkpoint path, or the shipped one for the environment)
+``hpnet`` (:class:`HPNetForecaster`: a checkpoint path, a shipped checkpoint's name, or by default
+the shipped one for the environment)
 and ``oracle`` (:class:`~hpnet_marl.oracle.OracleForecaster`, the simulator's own future).
 
 Tasks (:data:`TASKS`): environment config overrides under a name. ``default`` changes nothing.
@@ -33,6 +34,7 @@ from torchrl.envs import TransformedEnv
 
 from envs.sim.reward import RewardWeights
 from envs.sim.traffic import TrafficConfig
+from hpnet_marl.checkpoint import SHIPPED_CHECKPOINTS
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.oracle import OracleForecaster
 from hpnet_marl.torchrl_env import ENVIRONMENTS, make_env
@@ -93,8 +95,11 @@ def check_checkpoint(forecasts: str, checkpoint: str | None) -> None:
         return
     if forecasts != "hpnet":
         raise ValueError(f"--checkpoint is for --forecasts hpnet, not {forecasts}")
+    if checkpoint in SHIPPED_CHECKPOINTS:
+        return
     if not Path(checkpoint).is_file():
-        raise FileNotFoundError(f"--checkpoint {checkpoint}: no such file")
+        raise FileNotFoundError(f"--checkpoint {checkpoint}: no such file (nor one of the "
+                                f"shipped checkpoints {sorted(SHIPPED_CHECKPOINTS)})")  # fmt: skip
 
 
 def make_forecaster(forecasts: str, checkpoint: str | None = None,
@@ -114,6 +119,8 @@ def make_forecaster(forecasts: str, checkpoint: str | None = None,
         return OracleForecaster()
     if checkpoint is None:
         return HPNetForecaster.default(env_name)
+    if checkpoint in SHIPPED_CHECKPOINTS:
+        return HPNetForecaster.pretrained(checkpoint)
     return HPNetForecaster.from_checkpoint(checkpoint)
 
 

@@ -113,7 +113,7 @@ class Args:
     """Every setting of a run."""
 
     forecasts: str = "cv"  # off | cv | hpnet | oracle
-    checkpoint: str | None = None  # HPNet checkpoint; None: the packaged default
+    checkpoint: str | None = None  # HPNet checkpoint file or shipped name; None: the env's default
     streaming: bool = True  # HPNet fed one frame per step (False: recompute its window)
     env: str = "intersection_v0"  # intersection_v0 | roundabout_v0 | merge_v0
     task: str = "default"  # default | crossing | roundabout_entry (hpnet_marl.tasks.TASKS)

@@ -32,7 +32,7 @@ def _fails(argv: list[str], capsys: pytest.CaptureFixture, match: str, tmp_path:
         (["--task", "crosing"], "--task must be one of default, crossing"),
         (["--task", "crossing", "--env", "merge_v0"], "crossing is a task of intersection_v0"),
         (["--env", "highway_v0"], "--env must be one of intersection_v0"),
-        (["--forecasts", "hpnet", "--checkpoint", "nowhere.pt"], "nowhere.pt: no such"),
+        (["--forecasts", "hpnet", "--checkpoint", "nowhere.pt"], "nor one of the shipped"),
         (["--forecasts", "cv", "--checkpoint", "x.pt"], "--checkpoint is for --forecasts hpnet"),
         (["--init-from", "nowhere.pt"], "--init-from nowhere.pt: no such file"),
         (["--policy", "set", "--num-neighbors", "9"], "neighbour slots"),
@@ -69,3 +69,11 @@ def test_bad_policy_files(capsys, tmp_path: Path) -> None:
     save_checkpoint(tmp_path / "model.pt", {"model": {}})
     _fails(["--init-from", str(tmp_path / "model.pt"), *TINY], capsys,
            "not a MAPPO policy checkpoint", tmp_path)  # fmt: skip
+
+
+def test_a_shipped_checkpoint_is_taken_by_name() -> None:
+    args = marl.Args(forecasts="hpnet", checkpoint="procedural", num_agents=2, max_cycles=5)
+    marl.check_paths(args)
+    env = marl.build_env(args)
+    assert env.rollout(2)["next", "agents", "forecast"].shape[-4:] == (6, 4, 30, 2)
+    env.close()
