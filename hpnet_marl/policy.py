@@ -25,7 +25,7 @@ from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 
 from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
-from hpnet_marl.set_policy import NeighbourTokens, SetCriticNet, SetPolicyNet
+from hpnet_marl.set_policy import POOLINGS, NeighbourTokens, SetCriticNet, SetPolicyNet
 
 GROUP = "agents"
 POLICIES = ("mlp", "set")
@@ -44,6 +44,7 @@ class NetworkConfig:
         hidden: hidden width.
         init_scale: the policy's std (pre-tanh) at initialisation.
         heads: attention heads of the set networks.
+        pooling: how the set networks pool the tokens: ``"attention"`` or ``"mean"``.
     """
 
     policy: str = "mlp"
@@ -54,10 +55,14 @@ class NetworkConfig:
     hidden: int = 128
     init_scale: float = 0.3
     heads: int = 4
+    pooling: str = "attention"
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
             raise ValueError(f"--policy must be one of {', '.join(POLICIES)}, got {self.policy!r}")
+        if self.pooling not in POOLINGS:
+            raise ValueError(f"--set-pooling must be one of {', '.join(POOLINGS)}, "
+                             f"got {self.pooling!r}")  # fmt: skip
         if self.hidden % self.heads:
             raise ValueError(f"hidden width {self.hidden} is not a multiple of {self.heads} heads")
 
@@ -256,6 +261,7 @@ def _set_networks(
     )
     sample = features(env.fake_tensordict())
     ego_size, token_size = sample[SET_KEYS[0]].shape[-1], sample[SET_KEYS[1]].shape[-1]
-    policy_net = SetPolicyNet(ego_size, token_size, action_dim, config.hidden, config.heads)
-    critic_net = SetCriticNet(ego_size, token_size, config.hidden, config.heads)
+    policy_net = SetPolicyNet(ego_size, token_size, action_dim, config.hidden, config.heads,
+                              config.pooling)  # fmt: skip
+    critic_net = SetCriticNet(ego_size, token_size, config.hidden, config.heads, config.pooling)
     return features, (policy_net, critic_net, SET_KEYS)

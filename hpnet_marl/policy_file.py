@@ -4,8 +4,8 @@ hpnet_marl.render --policy PATH``), with one clear error for a file that does no
 A policy file is a checkpoint of :func:`training.checkpoint.save_checkpoint` (read here with
 :func:`prediction.checkpoint_file.read_checkpoint`: weights only, its digest checked):
 ``policy`` and ``critic`` (``state_dict`` s) and ``args`` (the run's settings as a dict).
-Files from before the ``policy``, ``env``, ``task`` and ``heads`` settings existed are read as
-``mlp`` policies of ``intersection_v0``'s default task.
+Files from before the ``policy``, ``env``, ``task``, ``heads`` and ``set_pooling`` settings
+existed are read as ``mlp`` policies of ``intersection_v0``'s default task.
 """
 
 from __future__ import annotations
@@ -21,11 +21,12 @@ from hpnet_marl.policy import NetworkConfig, build_networks
 from hpnet_marl.tasks import env_from_settings
 from prediction.checkpoint_file import CheckpointError, read_checkpoint
 
-OLD_DEFAULTS = {"policy": "mlp", "env": "intersection_v0", "task": "default", "heads": 4}
+OLD_DEFAULTS = {"policy": "mlp", "env": "intersection_v0", "task": "default", "heads": 4,
+                "set_pooling": "attention"}  # fmt: skip
 """Settings a policy file from before they existed implies."""
 
 LAYOUT_FIELDS = ("policy", "forecasts", "num_neighbors", "forecast_stride", "forecast_modes",
-                 "hidden", "heads")  # fmt: skip
+                 "hidden", "heads", "set_pooling")  # fmt: skip
 """The settings that fix a policy's input layout and weights' shapes."""
 
 
@@ -86,7 +87,8 @@ def network_config(settings: Mapping[str, Any]) -> NetworkConfig:
                          forecast_stride=s.get("forecast_stride", 5),
                          forecast_scale=s.get("forecast_scale", 10.0),
                          forecast_modes=s.get("forecast_modes", 0), hidden=s.get("hidden", 128),
-                         init_scale=s.get("init_scale", 0.3), heads=s["heads"])  # fmt: skip
+                         init_scale=s.get("init_scale", 0.3), heads=s["heads"],
+                         pooling=s["set_pooling"])  # fmt: skip
 
 
 def load_policy(

@@ -3,23 +3,25 @@
 Every agent's input is split into its **ego part** (its own state and its route's lane points,
 :mod:`envs.sim.observation`) and one **token per neighbour slot** ``j`` of the observation
 (``Mo`` slots, 8 by default): the neighbour's state in the agent's frame (``x, y, vx, vy,
-heading cos, sin, length, width``, each divided by its scale) and, when forecasts are on and
-``j < M``, that neighbour's forecast: the ``K`` modes' trajectories (every ``stride``-th future
-frame, divided by ``scale`` metres), the ``K`` mode probabilities and the forecast mask. A token
-is present when the observation's ``valid`` flag says so, with forecasts or without: every
-setting sees the same set of neighbours, only what a token holds differs.
+heading cos, sin, length, width``, each divided by its scale) and, when forecasts are on, that
+neighbour's forecast: the ``K`` modes' trajectories (every ``stride``-th future frame, divided by
+``scale`` metres), the ``K`` mode probabilities and a 1 saying a forecast is attached. A token is
+present when the observation's ``valid`` flag says so, with forecasts or without: every setting
+sees the same set of neighbours, only what a token holds differs.
 
-Both lists are nearest first by the Euclidean distance of the current positions (the
-observation's ``Mo`` nearest within its radius; the forecast's ``M`` nearest on the map), so slot
-``j < M`` of both is the same vehicle whenever it is within the radius
-(``tests/hpnet_marl/test_marl_set_policy.py`` checks it on seeded episodes); the forecast of a
-vehicle beyond the radius is not used (its token is absent).
+The forecast's ``M`` neighbours are matched to the observation's slots by position
+(:meth:`NeighbourTokens.match`): slot ``j`` takes the forecast whose first point (most probable
+mode, 0.1 s ahead) is nearest to where slot ``j``'s vehicle will be at its observed velocity,
+within 2.5 m; a slot without one (a vehicle not among the forecast's ``M`` nearest, or one that
+left the map in this step) has zeros there, and a forecast no slot matches (a vehicle beyond the
+observation's radius, or one that just spawned) is not used.
 
 The ego is embedded by an MLP, every token by another (shared over tokens), and the ego attends
 over the present tokens and one learned "nobody" token (multi-head attention, the query from the
-ego): the result is invariant to the order of the tokens and blind to absent ones (their
-attention weight is exactly 0). The same modules serve every forecast setting (``off``: tokens
-without the forecast part), so runs differ in the forecasts only.
+ego), or, with ``pooling="mean"``, takes the mean of the present tokens' embeddings (deep sets):
+either is invariant to the order of the tokens and blind to absent ones (their attention weight,
+or their weight in the mean, is exactly 0). The same modules serve every forecast setting
+(``off``: tokens without the forecast part), so runs differ in the forecasts only.
 
 The critic encodes every agent the same way (its own weights), then each agent attends over
 all agents' encodings (centralised, MAPPO): its value is its own, from its own encoding and what
@@ -31,6 +33,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from envs.scene import DT
 from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
 
 STATE_FIELDS = NEIGHBOUR_FIELDS[1:]
@@ -48,15 +51,36 @@ class NeighbourTokens(nn.Module):
         stride: keep future frames ``stride - 1, 2 stride - 1, ...``.
         scale: metres per unit of the forecast trajectories.
         modes: keep the first (most probable) ``modes`` modes; 0 keeps all.
+        tolerance: metres within which a forecast is matched to an observation slot
+            (:meth:`match`).
     """
 
     def __init__(self, layout: ObservationLayout, obs_scale: Tensor, stride: int = 5,
-                 scale: float = 10.0, modes: int = 0) -> None:  # fmt: skip
+                 scale: float = 10.0, modes: int = 0, tolerance: float = 2.5) -> None:  # fmt: skip
         super().__init__()
         self.ego_size = len(EGO_FIELDS) + 2 * layout.num_lane_points
         self.num_slots = layout.num_neighbours
         self.stride, self.scale, self.modes = stride, scale, modes
+        self.tolerance = tolerance
         self.register_buffer("obs_scale", obs_scale)
+
+    def match(self, observation: Tensor, first: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+        """Which forecast neighbour each observation slot is: ``(index [*, Mo], found [*, Mo])``.
+
+        Slot ``j``'s position a step ahead at its observed velocity (``x + dt v``) against the
+        first forecast point of the most probable mode of every forecast neighbour (``first``
+        ``[*, M, 2]``, agent frame, masked by ``mask`` ``[*, M]``): the nearest one within
+        :attr:`tolerance` metres. Matching by position, not by slot number, because the
+        observation is made before the step's removals and spawns and the forecast after them,
+        so the two nearest-first lists differ at the steps where vehicles come or go.
+        """
+        raw = observation[..., self.ego_size :].reshape(*observation.shape[:-1], self.num_slots,
+                                                        len(NEIGHBOUR_FIELDS))  # fmt: skip
+        ahead = raw[..., 1:3] + DT * raw[..., 3:5]  # [*, Mo, 2] metres
+        gap = torch.linalg.vector_norm(ahead[..., :, None, :] - first[..., None, :, :], dim=-1)
+        gap = gap.masked_fill(~mask[..., None, :], torch.inf)  # [*, Mo, M]
+        best, index = gap.min(dim=-1)
+        return index, best < self.tolerance
 
     def forward(self, observation: Tensor, *forecast: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         x = observation / self.obs_scale
@@ -73,16 +97,14 @@ class NeighbourTokens(nn.Module):
                                      f"{probs.shape[-1]} modes")  # fmt: skip
                 trajectory, probs = trajectory[..., : self.modes, :, :, :], probs[..., : self.modes]
             k, m = trajectory.shape[-4], trajectory.shape[-3]
-            if m > self.num_slots:
-                raise ValueError(f"NeighbourTokens: {m} forecast neighbours but only "
-                                 f"{self.num_slots} observation slots")  # fmt: skip
             kept = trajectory[..., self.stride - 1 :: self.stride, :] / self.scale  # [*,K,M,F',2]
-            per_slot = kept.movedim(-3, -4).reshape(*lead, m, -1)  # [*, M, K F' 2]
-            mask = (mask & present[..., :m]).to(x.dtype)[..., None]  # [*, M, 1]
-            extra = torch.cat([per_slot * mask, probs[..., None, :].expand(*lead, m, k) * mask,
-                               mask], dim=-1)  # fmt: skip
-            extra = nn.functional.pad(extra, (0, 0, 0, self.num_slots - m))  # [*, Mo, X]
-            tokens = torch.cat([tokens, extra], dim=-1)
+            per_neighbour = kept.movedim(-3, -4).reshape(*lead, m, -1)  # [*, M, K F' 2]
+            extra = torch.cat([per_neighbour, probs[..., None, :].expand(*lead, m, k),
+                               torch.ones_like(per_neighbour[..., :1])], dim=-1)  # [*, M, X]
+            which, found = self.match(observation, trajectory[..., 0, :, 0, :], mask)
+            found = (found & present).to(x.dtype)[..., None]  # [*, Mo, 1]
+            index = which[..., None].expand(*which.shape, extra.shape[-1])
+            tokens = torch.cat([tokens, torch.gather(extra, -2, index) * found], dim=-1)
         return ego, tokens, present
 
 
@@ -93,26 +115,40 @@ def _mlp(inputs: int, hidden: int, outputs: int, last_activation: bool = True) -
     return nn.Sequential(*layers)
 
 
+POOLINGS = ("attention", "mean")
+
+
 class SetEncoder(nn.Module):
-    """``[*, 2H]``: the ego's embedding and what it attends to among its present tokens and a
-    learned "nobody" token.
+    """``[*, 2H]``: the ego's embedding and the pooled tokens: with ``pooling="attention"``
+    what the ego attends to among its present tokens and a learned "nobody" token; with
+    ``"mean"`` (deep sets) the mean of the present tokens' embeddings (zeros when none).
 
     Args:
         ego_size: ``E``.  token_size: ``D``.  hidden: ``H``.  heads: attention heads.
+        pooling: ``"attention"`` or ``"mean"``.
     """
 
-    def __init__(self, ego_size: int, token_size: int, hidden: int = 128, heads: int = 4) -> None:
+    def __init__(self, ego_size: int, token_size: int, hidden: int = 128, heads: int = 4,
+                 pooling: str = "attention") -> None:  # fmt: skip
         super().__init__()
+        if pooling not in POOLINGS:
+            raise ValueError(f"pooling must be one of {', '.join(POOLINGS)}, got {pooling!r}")
         self.ego = _mlp(ego_size, hidden, hidden)
         self.token = _mlp(token_size, hidden, hidden)
-        self.nobody = nn.Parameter(torch.zeros(1, 1, hidden))
-        self.attention = nn.MultiheadAttention(hidden, heads, batch_first=True)
+        self.pooling = pooling
+        if pooling == "attention":
+            self.nobody = nn.Parameter(torch.zeros(1, 1, hidden))
+            self.attention = nn.MultiheadAttention(hidden, heads, batch_first=True)
         self.hidden = hidden
 
     def forward(self, ego: Tensor, tokens: Tensor, present: Tensor) -> Tensor:
         lead = ego.shape[:-1]
         e = self.ego(ego).reshape(-1, 1, self.hidden)  # [B, 1, H]
         t = self.token(tokens).reshape(e.shape[0], -1, self.hidden)  # [B, Mo, H]
+        if self.pooling == "mean":
+            here = present.reshape(e.shape[0], -1, 1).to(t.dtype)
+            pooled = (t * here).sum(1, keepdim=True) / here.sum(1, keepdim=True).clamp(min=1.0)
+            return torch.cat([e, pooled], dim=-1).reshape(*lead, 2 * self.hidden)
         t = torch.cat([self.nobody.expand(e.shape[0], 1, -1), t], dim=1)
         absent = torch.cat([present.new_zeros(e.shape[0], 1),
                             ~present.reshape(e.shape[0], -1)], dim=1)  # fmt: skip
@@ -126,9 +162,9 @@ class SetPolicyNet(nn.Module):
     """
 
     def __init__(self, ego_size: int, token_size: int, action_dim: int, hidden: int = 128,
-                 heads: int = 4) -> None:  # fmt: skip
+                 heads: int = 4, pooling: str = "attention") -> None:  # fmt: skip
         super().__init__()
-        self.encoder = SetEncoder(ego_size, token_size, hidden, heads)
+        self.encoder = SetEncoder(ego_size, token_size, hidden, heads, pooling)
         self.head = _mlp(2 * hidden, hidden, 2 * action_dim, last_activation=False)
         with torch.no_grad():
             self.head[-1].weight.mul_(0.01)
@@ -142,9 +178,10 @@ class SetCriticNet(nn.Module):
     """``[*, A, 1]`` values: every agent encoded by a :class:`SetEncoder`, then attending over
     all ``A`` agents' encodings (its own included); an MLP of its own encoding and that."""
 
-    def __init__(self, ego_size: int, token_size: int, hidden: int = 128, heads: int = 4) -> None:
+    def __init__(self, ego_size: int, token_size: int, hidden: int = 128, heads: int = 4,
+                 pooling: str = "attention") -> None:  # fmt: skip
         super().__init__()
-        self.encoder = SetEncoder(ego_size, token_size, hidden, heads)
+        self.encoder = SetEncoder(ego_size, token_size, hidden, heads, pooling)
         self.project = nn.Linear(2 * hidden, hidden)
         self.agents = nn.MultiheadAttention(hidden, heads, batch_first=True)
         self.head = _mlp(2 * hidden, hidden, 1, last_activation=False)

@@ -76,7 +76,7 @@ from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm import tqdm
 
-from envs.sim.observation import EGO_FIELDS, ObservationLayout
+from envs.sim.observation import EGO_FIELDS
 from envs.sim.reward import RewardWeights
 from hpnet_marl.policy import (  # noqa: F401 (re-exported: the MLP pieces lived here)
     POLICIES,
@@ -119,6 +119,7 @@ class Args:
     task: str = "default"  # default | crossing | roundabout_entry (hpnet_marl.tasks.TASKS)
     policy: str = "mlp"  # mlp | set (hpnet_marl.policy)
     heads: int = 4  # attention heads of the set policy
+    set_pooling: str = "attention"  # attention | mean (deep sets): the set policy's pooling
     num_agents: int = 4
     max_cycles: int | None = None  # steps per episode; None: the task's (default task: 200)
     num_neighbors: int = 4
@@ -160,13 +161,10 @@ class Args:
     def __post_init__(self) -> None:
         check_forecasts(self.forecasts)
         task_config(self.task, self.env)  # checks the task and the environment
-        NetworkConfig(policy=self.policy, hidden=self.hidden, heads=self.heads)  # checks both
+        NetworkConfig(policy=self.policy, hidden=self.hidden, heads=self.heads,
+                      pooling=self.set_pooling)  # checks them
         if self.forecast_modes < 0:
             raise ValueError(f"--forecast-modes must be >= 0 (0: all), got {self.forecast_modes}")
-        slots = ObservationLayout().num_neighbours  # the environments' observation slots
-        if self.policy == "set" and self.forecasts != "off" and self.num_neighbors > slots:
-            raise ValueError(f"--num-neighbors {self.num_neighbors}: the set policy attaches "
-                             f"forecasts to the observation's {slots} neighbour slots")  # fmt: skip
         if self.frames_per_batch % self.minibatch_size:
             raise ValueError("--frames-per-batch must be a multiple of --minibatch-size")
 
@@ -225,11 +223,12 @@ def check_init_from(path: str | Path, args: Args) -> dict:
     state = _read_policy_file(path)
     source = Args(**with_old_defaults(state["args"]))
     check_policy_settings(dataclasses.asdict(source), {"env": args.env}, f"--init-from {path}")
-    if (source.policy, source.hidden, source.heads) != (args.policy, args.hidden, args.heads):
+    shape = ("policy", "hidden", "heads", "set_pooling")
+    if any(getattr(source, f) != getattr(args, f) for f in shape):
         raise ValueError(
             f"--init-from {path}: a {source.policy} policy of hidden width {source.hidden} "
-            f"({source.heads} heads), this run's is {args.policy} of {args.hidden} "
-            f"({args.heads} heads)"
+            f"({source.heads} heads, {source.set_pooling} pooling), this run's is {args.policy} "
+            f"of {args.hidden} ({args.heads} heads, {args.set_pooling} pooling)"
         )
     if args.policy == "mlp" and source.num_agents != args.num_agents:
         raise ValueError(

@@ -35,7 +35,6 @@ def _fails(argv: list[str], capsys: pytest.CaptureFixture, match: str, tmp_path:
         (["--forecasts", "hpnet", "--checkpoint", "nowhere.pt"], "nor one of the shipped"),
         (["--forecasts", "cv", "--checkpoint", "x.pt"], "--checkpoint is for --forecasts hpnet"),
         (["--init-from", "nowhere.pt"], "--init-from nowhere.pt: no such file"),
-        (["--policy", "set", "--num-neighbors", "9"], "neighbour slots"),
     ],
 )  # fmt: skip
 def test_bad_settings_and_paths(argv, match, capsys, tmp_path: Path) -> None:

@@ -25,8 +25,15 @@ def _net_inputs(batch: int = 5, slots: int = 8, seed: int = 0):
     return ego, tokens, present
 
 
-@pytest.mark.parametrize("net", [SetPolicyNet(28, 11, 2, hidden=16, heads=2),
-                                 SetCriticNet(28, 11, hidden=16, heads=2)])  # fmt: skip
+@pytest.mark.parametrize(
+    "net",
+    [
+        SetPolicyNet(28, 11, 2, hidden=16, heads=2),
+        SetCriticNet(28, 11, hidden=16, heads=2),
+        SetPolicyNet(28, 11, 2, hidden=16, pooling="mean"),
+        SetCriticNet(28, 11, hidden=16, heads=2, pooling="mean"),
+    ],
+)
 def test_set_networks_ignore_token_order_and_absent_tokens(net) -> None:
     torch.manual_seed(0)
     for p in net.parameters():  # away from the near-zero output layer
@@ -48,46 +55,61 @@ def test_neighbour_tokens_split_the_observation_and_attach_the_forecasts() -> No
     obs = torch.zeros(2, layout.size)  # [A, O]
     nb = obs[:, 14:].view(2, 3, len(NEIGHBOUR_FIELDS))
     nb[:, :2, 0] = 1.0  # two neighbours valid
-    nb[:, :, 1] = torch.tensor([5.0, 7.0, 9.0])  # x
+    nb[:, :, 1] = torch.tensor([5.0, 7.0, 9.0])  # x; standing still
     ego, tokens, present = layer(obs)
     assert ego.shape == (2, 14) and tokens.shape == (2, 3, 8)
     assert present.tolist() == [[True, True, False]] * 2
     assert tokens[0, :, 0].tolist() == [5.0, 7.0, 9.0]
-    forecast = torch.ones(2, 6, 2, 30, 2)  # [A, K, M=2, F, 2]
+    # two forecast neighbours, in another order than the slots: at x = 7.5 and x = 5.2
+    forecast = torch.zeros(2, 6, 2, 30, 2)  # [A, K, M=2, F, 2]
+    forecast[:, :, 0, :, 0], forecast[:, :, 1, :, 0] = 7.5, 5.2
     mask = torch.tensor([[True, True], [True, False]])
     probs = torch.full((2, 6), 1 / 6)
     _, tokens, present2 = layer(obs, forecast, mask, probs)
     assert torch.equal(present2, present)  # the same neighbours with forecasts or without
     assert tokens.shape == (2, 3, 8 + 6 * 3 * 2 + 6 + 1)
-    torch.testing.assert_close(tokens[0, 0, 8:44], torch.full((36,), 0.5))  # 1 m / 2
-    assert tokens[0, 0, -1] == 1 and tokens[1, 1, 8:].abs().sum() == 0  # masked slot
-    assert tokens[:, 2, 8:].abs().sum() == 0  # no forecast for slot 2 (M = 2)
+    xs = tokens[..., 8:44:2]  # the x of every kept frame and mode, divided by 2
+    torch.testing.assert_close(xs[0, 0], torch.full((18,), 2.6))  # slot 0 is neighbour 1
+    torch.testing.assert_close(xs[0, 1], torch.full((18,), 3.75))  # slot 1 is neighbour 0
+    assert tokens[0, 0, -1] == 1 and tokens[0, 2, 8:].abs().sum() == 0  # absent slot: none
+    # agent 1: neighbour 1 is masked, neighbour 0 is 2.5 m from slot 0 (not within): none
+    assert tokens[1, 0, 8:].abs().sum() == 0
+    torch.testing.assert_close(xs[1, 1], torch.full((18,), 3.75))
 
 
-def test_forecast_slots_are_the_observations_neighbours_on_intersection() -> None:
-    """Slot j < M of the observation and of the forecast is the same vehicle (cv mode 0 is
-    constant velocity: its first point is the observed position plus dt times the velocity)."""
+def test_forecasts_are_attached_to_the_right_vehicles_on_intersection() -> None:
+    """Every forecast attached to a slot is that vehicle's (cv mode 0 is constant velocity: its
+    first point is the observed position plus dt times the velocity), and the forecast's M
+    nearest find their slots at nearly every step."""
+    torch.manual_seed(0)
     args = marl.Args(forecasts="cv", num_agents=4, policy="set")
     env = marl.build_env(args)
     td = env.reset(seed=1)
     layout = env.base_env._env.unwrapped.config.observation
-    checked = 0
-    for _ in range(25):
+    layer = NeighbourTokens(layout, torch.ones(layout.size), stride=1, scale=1.0)
+    found = valid_near = 0
+    for _ in range(40):
         obs = td[GROUP, "observation"]
-        nb = obs[:, -layout.num_neighbours * 9 :].view(-1, layout.num_neighbours, 9)[:, :4]
-        first = td[GROUP, "forecast"][:, 0, :, 0]  # [A, M, 2]
-        valid = (nb[..., 0] > 0) & td[GROUP, "forecast_mask"]
+        _, tokens, present = layer(obs, td[GROUP, "forecast"], td[GROUP, "forecast_mask"],
+                                   td[GROUP, "forecast_probs"])  # fmt: skip
+        nb = obs[:, -layout.num_neighbours * 9 :].view(-1, layout.num_neighbours, 9)
+        attached = tokens[..., -1] > 0
+        first = tokens[..., 8:10]  # mode 0, frame 0, metres
         expected = nb[..., 1:3] + 0.1 * nb[..., 3:5]
-        torch.testing.assert_close(first[valid], expected[valid], atol=2e-3, rtol=0)
-        checked += int(valid.sum())
+        torch.testing.assert_close(first[attached], expected[attached], atol=2e-3, rtol=0)
+        found += int(attached[:, :4].sum())
+        valid_near += int(present[:, :4].sum())
         td = env.rand_step(td)["next"]
     env.close()
-    assert checked > 100
+    assert valid_near > 100 and found >= 0.9 * valid_near
 
 
-@pytest.mark.parametrize("forecasts", ["off", "cv", "oracle"])
-def test_set_networks_on_the_env(forecasts: str) -> None:
-    args = marl.Args(forecasts=forecasts, num_agents=3, policy="set", hidden=32, max_cycles=10)
+@pytest.mark.parametrize(("forecasts", "pooling"),
+                         [("off", "attention"), ("cv", "attention"), ("oracle", "attention"),
+                          ("cv", "mean")])  # fmt: skip
+def test_set_networks_on_the_env(forecasts: str, pooling: str) -> None:
+    args = marl.Args(forecasts=forecasts, num_agents=3, policy="set", hidden=32, max_cycles=10,
+                     set_pooling=pooling)  # fmt: skip
     env = marl.build_env(args)
     policy, critic = marl.build_networks(env, args)
     td = policy(env.reset(seed=0))
@@ -107,6 +129,8 @@ def test_network_config_refuses_bad_values() -> None:
         NetworkConfig(policy="set", hidden=32, heads=3)
     with pytest.raises(ValueError, match="--policy must be one of"):
         marl.parse_args(["--policy", "gru"])
+    with pytest.raises(ValueError, match="--set-pooling must be one of attention, mean"):
+        marl.parse_args(["--policy", "set", "--set-pooling", "max"])
 
 
 TINY = ["--num-agents", "2", "--max-cycles", "12", "--total-frames", "40", "--hidden", "32",
@@ -192,7 +216,7 @@ def test_policy_files_from_before_the_new_settings_load_as_mlp(tmp_path: Path) -
     assert marl.main(["--forecasts", "off", *TINY, "--output", str(tmp_path)]) == 0
     state = torch.load(tmp_path / "marl_off_seed0.pt", weights_only=True)
     state.pop("digest", None)  # older files have none
-    for key in ("policy", "env", "task", "heads"):  # what an older file lacks
+    for key in ("policy", "env", "task", "heads", "set_pooling"):  # what an older file lacks
         del state["args"][key]
     state["args"].update(max_cycles=12, reward_progress=0.3, reward_goal=10.0)
     torch.save(state, tmp_path / "old.pt")
