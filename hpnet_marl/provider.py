@@ -5,7 +5,9 @@ A :class:`ForecastProvider` owns one :class:`~hpnet_marl.streams.ForecastStream`
 environment) and reads the simulator through the scene interface of :mod:`envs` environments:
 ``env.unwrapped.current_scene(num_frames=...) -> envs.Scene`` and
 ``env.unwrapped.agent_track_id(agent) -> str``. Any PettingZoo ``ParallelEnv`` that offers these
-two works. An agent whose vehicle is not in the scene's newest frame gets a zero row.
+two works. A stream with a ``bind(env)`` method (:class:`hpnet_marl.oracle.OracleStream`) is
+given the unwrapped environment at every reset. An agent whose vehicle is not in the scene's
+newest frame gets a zero row.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from hpnet_marl.observation import ForecastFeatures, neighbour_forecasts
-from hpnet_marl.streams import ForecastStream
+from hpnet_marl.streams import ForecastStream, JointForecast
 
 
 def scene_env(env: Any) -> Any:
@@ -47,6 +49,7 @@ class ForecastProvider:
             raise ValueError(f"num_neighbors must be >= 1, got {num_neighbors}")
         self.stream = stream
         self.num_neighbors = num_neighbors
+        self.last_forecast: JointForecast | None = None  # the newest, map frame (for drawing)
 
     @property
     def num_modes(self) -> int:
@@ -67,9 +70,12 @@ class ForecastProvider:
         """
         raw = scene_env(env)
         if reset:
+            bind = getattr(self.stream, "bind", None)
+            if bind is not None:  # a stream that reads the simulator itself (the oracle)
+                bind(raw)
             self.stream.reset()
         scene = raw.current_scene(num_frames=self.stream.num_frames)
-        forecast = self.stream.step(scene)
+        forecast = self.last_forecast = self.stream.step(scene)
         controlled = [_track_id(raw, a) for a in agents]
         return neighbour_forecasts(forecast, scene, controlled, self.num_neighbors)
 

@@ -30,6 +30,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from envs.scene import DT
+from prediction.baselines import CV_MODES, constant_velocity_paths
 from prediction.config import HPNetConfig
 from prediction.encoders import AgentEncoder, LaneEncoder
 from prediction.geometry import (
@@ -86,6 +87,7 @@ class SceneContext:
         valid: ``[B, T, N]`` bool, agent observed at the query step.
         position: ``[B, T, N, 2]`` metres, agent position at the query step.
         heading: ``[B, T, N]`` radians, agent heading at the query step.
+        velocity: ``[B, T, N, 2]`` m/s, scene frame, agent velocity at the query step.
         source_position: ``[B, S, N, 2]`` metres, agent position at the source steps.
         source_heading: ``[B, S, N]`` radians, agent heading at the source steps.
         lag: ``[T, S]`` int64, query step minus source step (>= 0 for past sources).
@@ -107,6 +109,7 @@ class SceneContext:
     valid: torch.Tensor
     position: torch.Tensor
     heading: torch.Tensor
+    velocity: torch.Tensor
     source_position: torch.Tensor
     source_heading: torch.Tensor
     lag: torch.Tensor
@@ -477,6 +480,7 @@ class HPNet(nn.Module):
             valid=valid,
             position=pos,
             heading=head,
+            velocity=vel,
             source_position=pos_s,
             source_heading=head_s,
             lag=lag,
@@ -662,6 +666,25 @@ class HPNet(nn.Module):
             for i, stage in enumerate(which)
         ]
 
+    def proposal_prior(self, context: SceneContext) -> torch.Tensor:
+        """The proposal's prior ``[B, T, N, K or 1, F, 2]``, metres in each agent's frame at its
+        query step, from the agent's velocity there (frame-independent, so equivariance holds):
+        ``"constant_velocity"``: where it would be at the ``F`` future frames at that velocity
+        (one path for every mode); ``"constant_velocity_modes"``: mode ``k`` follows the
+        constant-velocity baseline's mode ``k`` (:data:`prediction.baselines.CV_MODES`: the
+        same speed, slower, faster, turning left, turning right, stopping)."""
+        cfg = self.config
+        local = rotate(context.velocity, -context.heading)  # [B, T, N, 2]
+        if cfg.trajectory_prior == "constant_velocity":
+            frames = torch.arange(1, cfg.future_steps + 1, device=local.device).to(local.dtype)
+            return (local.unsqueeze(-2) * (frames * DT).unsqueeze(-1)).unsqueeze(3)
+        chosen = CV_MODES[: cfg.num_modes]
+        factor = local.new_tensor([mode[0] for mode in chosen])
+        yaw_rate = local.new_tensor([mode[1] for mode in chosen])
+        return constant_velocity_paths(
+            torch.zeros_like(local), local, factor, yaw_rate, cfg.future_steps, DT
+        )
+
     def decode(self, context: SceneContext, memory: SourceMemory | None = None) -> TensorDict:
         """Both stages on a context; outputs per query step in the scene frame.
 
@@ -691,6 +714,8 @@ class HPNet(nn.Module):
         proposal = self.proposal_stage.decoder(embedding + modes).unflatten(
             -1, (cfg.future_steps, 2)
         )
+        if cfg.trajectory_prior != "none":
+            proposal = proposal + self.proposal_prior(context)
         fixed = proposal.detach()  # the refinement stage learns a correction of it
         if midpoint:
             refine_context, point, angle = self.refine_context(context, fixed, memory)

@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDict
 
 from prediction import HPNet, HPNetConfig
+from prediction.baselines import constant_velocity
 from prediction.losses import joint_loss, marginal_loss
 from prediction.synthetic import random_batch
 
@@ -346,3 +347,58 @@ def test_checkpoint_without_refine_frame_loads_in_the_old_mode(tiny_config: HPNe
     assert torch.equal(a["logits"], b["logits"])
     with pytest.raises(ValueError, match="refine_frame"):
         HPNetConfig(refine_frame="proposal")  # type: ignore[arg-type]
+
+
+def _silent_proposal_decoder(
+    config: HPNetConfig, seed: int
+) -> tuple[HPNet, TensorDict, TensorDict]:
+    """A seeded model whose proposal decoder outputs zeros (its last layer zeroed), a random
+    batch, and the model's output on it: the proposals are then the prior alone."""
+    torch.manual_seed(seed)
+    model = HPNet(config).eval()
+    last = model.proposal_stage.decoder.net[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()
+        batch = random_batch(np.random.default_rng(seed), batch_size=2, num_agents=(3, 5))
+        return model, batch, model(batch)
+
+
+def test_constant_velocity_prior_is_where_a_silent_decoder_ends(tiny_config: HPNetConfig) -> None:
+    """With ``trajectory_prior="constant_velocity"`` a proposal decoder that outputs zeros gives
+    each agent's constant-velocity path: position at t plus velocity times the time ahead."""
+    config = dataclasses.replace(tiny_config, trajectory_prior="constant_velocity")
+    model, batch, out = _silent_proposal_decoder(config, seed=2)
+    agent = batch["agent"]
+    steps = out["proposal"].shape[1]
+    position = agent["position"][:, :, :steps].transpose(1, 2)  # [B, T, N, 2]
+    velocity = agent["velocity"][:, :, :steps].transpose(1, 2)
+    ahead = torch.arange(1, config.future_steps + 1) * 0.1  # seconds, [F]
+    expected = position[..., None, :] + velocity[..., None, :] * ahead[:, None]  # [B,T,N,F,2]
+    expected = expected * out["valid"][..., None, None]
+    for k in range(config.num_modes):
+        torch.testing.assert_close(out["proposal"][:, :, k], expected, atol=1e-4, rtol=0)
+    assert (expected.abs() > 1.0).any()  # the agents move: the check is not vacuous
+    # without the prior the same silent decoder predicts standing agents
+    plain = HPNet(tiny_config).eval()
+    plain.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        standing = plain(batch)["proposal"][:, :, 0]
+    torch.testing.assert_close(standing, position[..., None, :].expand_as(expected)
+                               * out["valid"][..., None, None], atol=1e-4, rtol=0)
+
+
+def test_constant_velocity_modes_prior_is_the_baseline_of_a_silent_decoder(
+    tiny_config: HPNetConfig,
+) -> None:
+    """With ``trajectory_prior="constant_velocity_modes"`` a silent proposal decoder gives, mode
+    by mode, the constant-velocity baseline's forecasts (its six speed / turn modes)."""
+    config = dataclasses.replace(tiny_config, trajectory_prior="constant_velocity_modes")
+    _, batch, out = _silent_proposal_decoder(config, seed=3)
+    baseline = constant_velocity(batch, num_modes=config.num_modes)["trajectory"]
+    valid = out["valid"][:, :, None, :, None, None]
+    torch.testing.assert_close(out["proposal"], baseline * valid, atol=1e-3, rtol=0)
+    endpoints = out["proposal"][..., -1, :]
+    assert (endpoints[:, :, 0] - endpoints[:, :, 5]).abs().max() > 1.0  # the modes differ
+    with pytest.raises(ValueError, match="6 modes"):
+        dataclasses.replace(config, num_modes=8)
