@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from prediction import HPNetConfig
 from training.config import TrainConfig
 
 REPO = Path(__file__).resolve().parents[2]
@@ -62,3 +63,9 @@ def test_round_trip_and_shipped_configs() -> None:
     assert (paper.flip_prob, paper.lane_occlusion) == (0.5, 0.2)
     quick = TrainConfig.from_yaml(REPO / "configs" / "quickstart.yaml")
     assert quick.data_source == "quickstart"
+    cpu = TrainConfig.from_yaml(REPO / "configs" / "interaction_cpu.yaml")
+    assert cpu.model == {"trajectory_prior": "constant_velocity_modes"}
+    assert cpu.objective().score_target == "refined"
+    assert HPNetConfig.from_dict(
+        {**HPNetConfig.from_yaml(REPO / cpu.model_config).to_dict(), **cpu.model}
+    ).trajectory_prior == "constant_velocity_modes"
