@@ -20,7 +20,7 @@ from torchrl.envs.utils import MarlGroupMapType
 from hpnet_marl.fast_wrapper import FastPettingZooWrapper
 from hpnet_marl.transform import ForecastObservation
 
-ENVIRONMENTS = ("intersection_v0", "roundabout_v0", "merge_v0")
+ENVIRONMENTS = ("intersection_v0", "roundabout_v0", "merge_v0", "interaction_v0")
 
 
 def make_parallel_env(name: str, **config: Any) -> ParallelEnv:

@@ -176,3 +176,17 @@ def test_cache_cleared_on_reset_and_bounded(tiny_forecaster: HPNetForecaster) ->
 @pytest.mark.slow
 def test_cache_bounded_over_2000_steps(tiny_forecaster: HPNetForecaster) -> None:
     _check_cache_bounded(tiny_forecaster, steps=2000, max_cycles=300)
+
+
+def test_make_env_on_real_maps_with_the_real_data_checkpoint(interaction_root) -> None:
+    """``make_env`` offers ``interaction_v0``; with the default forecaster for that environment
+    (the shipped real-data checkpoint) the specs hold and a rollout has forecasts."""
+    forecaster = HPNetForecaster.default("interaction_v0")
+    env = make_env("interaction_v0", forecaster, num_neighbors=3, num_agents=3,
+                   root=str(interaction_root))
+    check_env_specs(env)
+    rollout = env.rollout(8, break_when_any_done=False)
+    forecast = rollout["agents", "forecast"]
+    assert forecast.shape[:4] == (8, 3, forecaster.model.config.num_modes, 3)
+    assert torch.isfinite(forecast).all() and forecast.abs().max() > 0
+    env.close()
