@@ -100,6 +100,7 @@ from hpnet_marl.tasks import (
     task_steps,
 )
 from training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from training.config import parse_value
 
 GROUP = "agents"
 CSV_FIELDS = (
@@ -544,6 +545,14 @@ def _moving_mean(values: np.ndarray, window: int) -> np.ndarray:
     return out
 
 
+def _boolean(text: str) -> bool:
+    """true/yes/1/on or false/no/0/off (any case); anything else is argparse's error."""
+    try:
+        return parse_value(text, bool, what="value")
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def parse_args(argv: Sequence[str] | None = None) -> tuple[Args, argparse.Namespace]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     defaults = Args()
@@ -551,8 +560,8 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Args, argparse.Namesp
         flag = "--" + f.name.replace("_", "-")
         value = getattr(defaults, f.name)
         if isinstance(value, bool):
-            parser.add_argument(flag, type=lambda s: s.lower() in ("1", "true", "yes"),
-                                default=value, help=f"(default {value})")  # fmt: skip
+            parser.add_argument(flag, type=_boolean, default=value,
+                                help=f"true or false (default {value})")
         else:
             annotation = str(f.type)  # a string here (postponed annotations): "int | None", ...
             kind = float if "float" in annotation else int if "int" in annotation else str

@@ -76,3 +76,12 @@ def test_a_shipped_checkpoint_is_taken_by_name() -> None:
     env = marl.build_env(args)
     assert env.rollout(2)["next", "agents", "forecast"].shape[-4:] == (6, 4, 30, 2)
     env.close()
+
+
+def test_a_boolean_flag_takes_only_booleans(capsys) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        marl.parse_args(["--streaming", "maybe"])
+    assert exit_info.value.code == 2
+    assert "expected a boolean (true/false), got 'maybe'" in capsys.readouterr().err
+    assert marl.parse_args(["--streaming", "OFF"])[0].streaming is False
+    assert marl.parse_args(["--streaming", "yes"])[0].streaming is True
