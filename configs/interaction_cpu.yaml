@@ -13,7 +13,8 @@
 # process on two threads (60 steps each, same data, one after the other on the loaded machine;
 # the small model's step is per-operation overhead, which a second thread does not share out).
 # 4 epochs of the 15,901 training cases (3,976 steps) fill the 60 minutes on the quiet machine
-# (1.2 steps/s); time_budget_min stops a slower machine in time. Training: the first 80 % of
+# (about 1.1 steps/s); time_budget_min stops a slower machine in time (the cosine schedule is
+# then nearly at its end, so little is lost). Training: the first 80 % of
 # every recording of data_root plus every frame of the train_roots recordings; validation: the
 # last 20 % of data_root's recordings.
 model_config: configs/model/small.yaml
