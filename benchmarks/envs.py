@@ -58,15 +58,24 @@ def bench_env(env, seconds: float, seed: int = 0) -> dict[str, float]:
         if not env.agents:
             obs, _ = timed(env.reset)
         agents = list(env.agents)
-        act = lane_keeping_policy(np.stack([obs[a] for a in agents]), layout,
-                                  max_accel=wc.max_accel, max_steer=wc.max_steer)
+        act = lane_keeping_policy(
+            np.stack([obs[a] for a in agents]),
+            layout,
+            max_accel=wc.max_accel,
+            max_steer=wc.max_steer,
+        )
         obs, *_ = timed(env.step, dict(zip(agents, act, strict=True)))
         agent_steps += len(agents)
         vehicles += int(env.world.active.sum())
         steps += 1
-    return {"agent_steps_s": agent_steps / wall, "cpu_agent_steps_s": agent_steps / cpu,
-            "steps_s": steps / wall, "agents": agent_steps / steps, "vehicles": vehicles / steps,
-            "agent_steps": agent_steps}
+    return {
+        "agent_steps_s": agent_steps / wall,
+        "cpu_agent_steps_s": agent_steps / cpu,
+        "steps_s": steps / wall,
+        "agents": agent_steps / steps,
+        "vehicles": vehicles / steps,
+        "agent_steps": agent_steps,
+    }
 
 
 def bench_highway(seconds: float, agents: int = 4) -> float | None:
@@ -79,11 +88,17 @@ def bench_highway(seconds: float, agents: int = 4) -> float | None:
         return None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        env = gym.make("intersection-multi-agent-v1", config={
-            "controlled_vehicles": agents, "policy_frequency": 5,
-            "action": {"type": "MultiAgentAction",
-                       "action_config": {"type": "ContinuousAction"}},
-        })
+        env = gym.make(
+            "intersection-multi-agent-v1",
+            config={
+                "controlled_vehicles": agents,
+                "policy_frequency": 5,
+                "action": {
+                    "type": "MultiAgentAction",
+                    "action_config": {"type": "ContinuousAction"},
+                },
+            },
+        )
         env.reset(seed=0)
         timed, agent_steps = 0.0, 0
         while timed < seconds:
@@ -116,23 +131,32 @@ def main() -> None:
         from envs import interaction_v0
 
         for background in ("log", "idm"):
-            env = interaction_v0.parallel_env(root=root, num_agents=args.agents,
-                                              background=background)
+            env = interaction_v0.parallel_env(
+                root=root, num_agents=args.agents, background=background
+            )
             results[f"interaction_v0 ({background})"] = bench_env(env, args.seconds)
     highway = bench_highway(args.seconds)
     load = os.getloadavg()
-    print(f"{os.cpu_count()} CPUs, load average {load[0]:.1f} (1 min), {load[1]:.1f} (5 min): "
-          "other processes share the CPUs; ratios are measured in the same run")
-    head = (f"{'environment':<24} {'agent-steps/s':>13} {'(cpu time)':>10} {'steps/s':>8} "
-            f"{'agents':>6} {'vehicles':>8}")
+    print(
+        f"{os.cpu_count()} CPUs, load average {load[0]:.1f} (1 min), {load[1]:.1f} (5 min): "
+        "other processes share the CPUs; ratios are measured in the same run"
+    )
+    head = (
+        f"{'environment':<24} {'agent-steps/s':>13} {'(cpu time)':>10} {'steps/s':>8} "
+        f"{'agents':>6} {'vehicles':>8}"
+    )
     print(head + ("  x highway-env" if highway else ""))
     for name, r in results.items():
         ratio = f"  {r['agent_steps_s'] / highway:>12.0f}x" if highway else ""
-        print(f"{name:<24} {r['agent_steps_s']:>13.0f} {r['cpu_agent_steps_s']:>10.0f} "
-              f"{r['steps_s']:>8.0f} {r['agents']:>6.1f} {r['vehicles']:>8.1f}{ratio}")
+        print(
+            f"{name:<24} {r['agent_steps_s']:>13.0f} {r['cpu_agent_steps_s']:>10.0f} "
+            f"{r['steps_s']:>8.0f} {r['agents']:>6.1f} {r['vehicles']:>8.1f}{ratio}"
+        )
     if highway:
-        print(f"{'highway-env intersection-multi-agent-v1 (4 agents)':<26} {highway:.1f} "
-              f"agent-steps/s")
+        print(
+            f"{'highway-env intersection-multi-agent-v1 (4 agents)':<26} {highway:.1f} "
+            f"agent-steps/s"
+        )
     else:
         print("highway-env not installed (pip install -e '.[bench]'): no baseline measured")
 

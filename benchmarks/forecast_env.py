@@ -87,9 +87,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--checkpoint", default=None,
-                        help=f"a shipped checkpoint ({', '.join(sorted(SHIPPED_CHECKPOINTS))}) "
-                        "or a checkpoint file; default: the procedural one")
+    parser.add_argument(
+        "--checkpoint",
+        default=None,
+        help=f"a shipped checkpoint ({', '.join(sorted(SHIPPED_CHECKPOINTS))}) "
+        "or a checkpoint file; default: the procedural one",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     hpnet, source = hpnet_forecaster(args.checkpoint)

@@ -58,27 +58,37 @@ def query_costs(graph: LaneGraph) -> tuple[float, float, float, float]:
     headings = np.full(30, 0.5)
     graph.contains(points)  # build the caches outside the timing
     graph.nearest_lanelets(points, headings)
-    return (per_call_ms(lambda: graph.contains(points)),
-            per_call_ms(lambda: graph.nearest_lanelet(points[0], heading=0.5)),
-            per_call_ms(lambda: graph.nearest_lanelets(points, headings)),
-            per_call_ms(lambda: graph.project(points[0], lanes[0].id)))
+    return (
+        per_call_ms(lambda: graph.contains(points)),
+        per_call_ms(lambda: graph.nearest_lanelet(points[0], heading=0.5)),
+        per_call_ms(lambda: graph.nearest_lanelets(points, headings)),
+        per_call_ms(lambda: graph.project(points[0], lanes[0].id)),
+    )
 
 
 def report(name: str, seconds: float, graph: LaneGraph) -> None:
     contains_ms, nearest_ms, batch_ms, project_ms = query_costs(graph)
-    print(f"{name:34s} {seconds * 1e3:9.1f} {len(graph.lanelets):5d} {contains_ms:10.3f} "
-          f"{nearest_ms:9.3f} {batch_ms:10.3f} {project_ms:9.3f}")
+    print(
+        f"{name:34s} {seconds * 1e3:9.1f} {len(graph.lanelets):5d} {contains_ms:10.3f} "
+        f"{nearest_ms:9.3f} {batch_ms:10.3f} {project_ms:9.3f}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--root", type=Path, default=os.environ.get("HPNET_INTERACTION_ROOT"),
-                        help="INTERACTION root with maps/ (default $HPNET_INTERACTION_ROOT)")
+    parser.add_argument(
+        "--root",
+        type=Path,
+        default=os.environ.get("HPNET_INTERACTION_ROOT"),
+        help="INTERACTION root with maps/ (default $HPNET_INTERACTION_ROOT)",
+    )
     parser.add_argument("--repeat", type=int, default=3, help="load each map N times, keep best")
     args = parser.parse_args(argv)
-    header = (f"{'map':34s} {'load ms':>9s} {'lanes':>5s} {'contains':>10s} {'nearest':>9s} "
-              f"{'nearest30':>10s} {'project':>9s}   (queries: ms per call; contains and "
-              "nearest30: 30 points at once)")
+    header = (
+        f"{'map':34s} {'load ms':>9s} {'lanes':>5s} {'contains':>10s} {'nearest':>9s} "
+        f"{'nearest30':>10s} {'project':>9s}   (queries: ms per call; contains and "
+        "nearest30: 30 points at once)"
+    )
     print(header)
     totals: dict[str, float] = {}
     counts: dict[str, int] = {}

@@ -90,8 +90,9 @@ def maps_folder(root: Path) -> Path:
     linked = (root / target) if target else folder
     if not target or not linked.is_dir():
         raise InteractionDataError(
-            folder, f"a file where the maps folder should be; read as a link, its target "
-            f"{target!r} is not a folder"
+            folder,
+            f"a file where the maps folder should be; read as a link, its target "
+            f"{target!r} is not a folder",
         )
     return linked
 

@@ -35,13 +35,21 @@ from envs.sim.traffic import RouteTraffic, TrafficConfig, procedural_map_data
 from envs.sim.world import WorldConfig
 from envs.tracks import TrackTable
 
-TRAFFIC = {"intersection": IntersectionConfig().traffic, "roundabout": RoundaboutConfig().traffic,
-           "merge": MergeConfig().traffic}
+TRAFFIC = {
+    "intersection": IntersectionConfig().traffic,
+    "roundabout": RoundaboutConfig().traffic,
+    "merge": MergeConfig().traffic,
+}
 """Default traffic of each scenario: that of its environment."""
 
 
-def record_episode(scenario: str, seed: int, frames: int = 300, warmup: int = 100,
-                   traffic: TrafficConfig | None = None) -> TrackTable:
+def record_episode(
+    scenario: str,
+    seed: int,
+    frames: int = 300,
+    warmup: int = 100,
+    traffic: TrafficConfig | None = None,
+) -> TrackTable:
     """Simulate background traffic on a procedural map and record every vehicle.
 
     Args:
@@ -62,9 +70,9 @@ def record_episode(scenario: str, seed: int, frames: int = 300, warmup: int = 10
     rng = np.random.default_rng(seed)
     world, _ = sim.reset(rng)
     none, no_actions = np.zeros(0, dtype=np.int64), np.zeros((0, 2))
-    cols: dict[str, list[np.ndarray]] = {k: [] for k in
-                                         ("track_id", "frame_id", "x", "y", "vx", "vy", "psi",
-                                          "length", "width")}
+    cols: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("track_id", "frame_id", "x", "y", "vx", "vy", "psi", "length", "width")
+    }
     for t in range(warmup + frames):
         world.step(none, no_actions)
         sim.maintain(world, rng)
@@ -84,16 +92,32 @@ def record_episode(scenario: str, seed: int, frames: int = 300, warmup: int = 10
     frame = c["frame_id"].astype(np.int64)
     psi = (c["psi"] + np.pi) % (2 * np.pi) - np.pi
     psi = np.where(psi == -np.pi, np.pi, psi)  # (-pi, pi] as the files have it
-    return TrackTable(track_id=c["track_id"].astype(str), frame_id=frame,
-                      timestamp_ms=frame * 100, agent_type=np.full(len(frame), AgentType.CAR,
-                                                                   dtype=np.int8),
-                      x=c["x"], y=c["y"], vx=c["vx"], vy=c["vy"], psi_rad=psi,
-                      length=c["length"], width=c["width"])
+    return TrackTable(
+        track_id=c["track_id"].astype(str),
+        frame_id=frame,
+        timestamp_ms=frame * 100,
+        agent_type=np.full(len(frame), AgentType.CAR, dtype=np.int8),
+        x=c["x"],
+        y=c["y"],
+        vx=c["vx"],
+        vy=c["vy"],
+        psi_rad=psi,
+        length=c["length"],
+        width=c["width"],
+    )
 
 
-def generate(scenario: str, episodes: int, out: str | Path, seed: int = 0, frames: int = 300,
-             warmup: int = 100, stride: int = 10, val_fraction: float = 0.2,
-             progress: bool = True) -> dict[str, int]:
+def generate(
+    scenario: str,
+    episodes: int,
+    out: str | Path,
+    seed: int = 0,
+    frames: int = 300,
+    warmup: int = 100,
+    stride: int = 10,
+    val_fraction: float = 0.2,
+    progress: bool = True,
+) -> dict[str, int]:
     """Write ``episodes`` recorded episodes as an INTERACTION-style root at ``out``.
 
     Args:
@@ -120,8 +144,9 @@ def generate(scenario: str, episodes: int, out: str | Path, seed: int = 0, frame
     (out / "maps").mkdir(parents=True, exist_ok=True)
     write_osm(BUILDERS[scenario](), out / "maps" / f"{scenario}.osm")
     scenes: dict[str, list[Scene]] = {"train": [], "val": []}
-    for i in tqdm(range(episodes), desc=f"generate {scenario}", unit="episode",
-                  disable=not progress):
+    for i in tqdm(
+        range(episodes), desc=f"generate {scenario}", unit="episode", disable=not progress
+    ):
         table = record_episode(scenario, seed * 100_003 + i, frames, warmup)
         split = "train" if i < episodes - n_val else "val"
         for case in segment_recording(table, graph, scenario, stride=stride):
@@ -143,10 +168,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--stride", type=int, default=10, help="frames between case starts")
     parser.add_argument("--val-fraction", type=float, default=0.2)
     args = parser.parse_args(argv)
-    counts = generate(args.scenario, args.episodes, args.out, args.seed, args.frames,
-                      stride=args.stride, val_fraction=args.val_fraction)
-    print(f"wrote {counts['train']} train and {counts['val']} val cases of {args.scenario} "
-          f"to {args.out}")
+    counts = generate(
+        args.scenario,
+        args.episodes,
+        args.out,
+        args.seed,
+        args.frames,
+        stride=args.stride,
+        val_fraction=args.val_fraction,
+    )
+    print(
+        f"wrote {counts['train']} train and {counts['val']} val cases of {args.scenario} "
+        f"to {args.out}"
+    )
 
 
 if __name__ == "__main__":

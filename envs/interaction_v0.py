@@ -33,8 +33,12 @@ from envs.sim.replay import LogData, LogScenario, load_log
 
 __all__ = ["InteractionConfig", "env", "metadata", "parallel_env", "raw_env"]
 
-metadata = {"name": "interaction_v0", "render_modes": ["rgb_array"], "render_fps": 10,
-            "is_parallelizable": True}
+metadata = {
+    "name": "interaction_v0",
+    "render_modes": ["rgb_array"],
+    "render_fps": 10,
+    "is_parallelizable": True,
+}
 
 
 @dataclass(frozen=True)
@@ -78,16 +82,30 @@ class raw_env(DrivingEnv):
 
     metadata = metadata
 
-    def __init__(self, config: InteractionConfig | None = None, render_mode: str | None = None,
-                 overlay: Overlay | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        config: InteractionConfig | None = None,
+        render_mode: str | None = None,
+        overlay: Overlay | None = None,
+        **overrides: Any,
+    ) -> None:
         cfg = make_config(InteractionConfig, config, overrides)
         root = cfg.root or os.environ.get("HPNET_INTERACTION_ROOT")
         if not root:
-            raise ValueError("interaction_v0 needs root=... or $HPNET_INTERACTION_ROOT: an "
-                             "INTERACTION folder with maps/ and recorded_trackfiles/")
+            raise ValueError(
+                "interaction_v0 needs root=... or $HPNET_INTERACTION_ROOT: an "
+                "INTERACTION folder with maps/ and recorded_trackfiles/"
+            )
         self.log: LogData = load_log(str(root), cfg.scenario, cfg.recording)
-        scenario = LogScenario(self.log, cfg.num_agents, cfg.background, cfg.start_frame,
-                               cfg.min_frames, cfg.max_cycles, cfg.world)
+        scenario = LogScenario(
+            self.log,
+            cfg.num_agents,
+            cfg.background,
+            cfg.start_frame,
+            cfg.min_frames,
+            cfg.max_cycles,
+            cfg.world,
+        )
         super().__init__(scenario, cfg, render_mode, overlay)
 
 

@@ -35,8 +35,12 @@ from envs.sim.traffic import TrafficConfig
 
 __all__ = ["IntersectionConfig", "env", "metadata", "parallel_env", "raw_env"]
 
-metadata = {"name": "intersection_v0", "render_modes": ["rgb_array"], "render_fps": 10,
-            "is_parallelizable": True}
+metadata = {
+    "name": "intersection_v0",
+    "render_modes": ["rgb_array"],
+    "render_fps": 10,
+    "is_parallelizable": True,
+}
 
 
 @dataclass(frozen=True)
@@ -46,8 +50,11 @@ class IntersectionConfig(ProceduralConfig):
     ``history_frames=10``, ``world``, ``reward``, ``observation``), 14 background vehicles at
     desired speeds of 7.0, 13.0 m/s, agents starting at 3.0, 8.0 m/s."""
 
-    traffic: TrafficConfig = field(default_factory=lambda: TrafficConfig(
-        background_vehicles=14, desired_speed=(7.0, 13.0), agent_speed=(3.0, 8.0)))
+    traffic: TrafficConfig = field(
+        default_factory=lambda: TrafficConfig(
+            background_vehicles=14, desired_speed=(7.0, 13.0), agent_speed=(3.0, 8.0)
+        )
+    )
 
 
 class raw_env(ProceduralEnv):
@@ -62,8 +69,13 @@ class raw_env(ProceduralEnv):
 
     metadata = metadata
 
-    def __init__(self, config: IntersectionConfig | None = None, render_mode: str | None = None,
-                 overlay: Overlay | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        config: IntersectionConfig | None = None,
+        render_mode: str | None = None,
+        overlay: Overlay | None = None,
+        **overrides: Any,
+    ) -> None:
         cfg = make_config(IntersectionConfig, config, overrides)
         super().__init__("intersection", cfg, render_mode, overlay)
 

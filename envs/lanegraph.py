@@ -135,8 +135,9 @@ class LaneGraph:
             b = other.lanelets[lid]
             for name in ("type", "subtype", "successors", "predecessors", "left", "right"):
                 if getattr(a, name) != getattr(b, name):
-                    diffs.append(f"lanelet {lid}: {name} {getattr(a, name)!r} vs "
-                                 f"{getattr(b, name)!r}")
+                    diffs.append(
+                        f"lanelet {lid}: {name} {getattr(a, name)!r} vs {getattr(b, name)!r}"
+                    )
             for name in ("centerline", "left_bound", "right_bound"):
                 pa, pb = getattr(a, name), getattr(b, name)
                 if pa.shape != pb.shape:
@@ -211,7 +212,7 @@ class LaneGraph:
         inside = np.zeros(len(flat), dtype=bool)
         polys = self._polygons
         for lo in range(0, len(flat), _CONTAINS_CHUNK):
-            inside[lo:lo + _CONTAINS_CHUNK] = _inside_any(flat[lo:lo + _CONTAINS_CHUNK], polys)
+            inside[lo : lo + _CONTAINS_CHUNK] = _inside_any(flat[lo : lo + _CONTAINS_CHUNK], polys)
         return inside.reshape(pts.shape[:-1])
 
     def nearest_lanelet(self, position: np.ndarray, heading: float | None = None) -> int:
@@ -244,26 +245,29 @@ class LaneGraph:
         """
         pos = np.asarray(positions, dtype=np.float64)
         if pos.ndim != 2 or pos.shape[1] != 2 or not np.isfinite(pos).all():
-            raise ValueError(f"nearest_lanelets: positions must be [N, 2] finite metres, got "
-                             f"shape {pos.shape}")
+            raise ValueError(
+                f"nearest_lanelets: positions must be [N, 2] finite metres, got shape {pos.shape}"
+            )
         head = None
         if headings is not None:
             head = np.asarray(headings, dtype=np.float64)
             if head.shape != (len(pos),) or not np.isfinite(head).all():
-                raise ValueError(f"nearest_lanelets: headings must be [{len(pos)}] finite "
-                                 f"radians, got shape {head.shape}")
+                raise ValueError(
+                    f"nearest_lanelets: headings must be [{len(pos)}] finite "
+                    f"radians, got shape {head.shape}"
+                )
         seg = self._segments
         ids = np.asarray(self._drivable_ids, dtype=np.int64)
         out = np.empty(len(pos), dtype=np.int64)
         rows = max(1, _NEAREST_BLOCK // len(seg.lanelet))
         for lo in range(0, len(pos), rows):
-            p = pos[lo:lo + rows]
+            p = pos[lo : lo + rows]
             score = _distance_to_segments(p, seg) + seg.blocked
             if head is not None:
-                wrapped = np.angle(np.exp(1j * head[lo:lo + rows]))  # [-pi, pi]
+                wrapped = np.angle(np.exp(1j * head[lo : lo + rows]))  # [-pi, pi]
                 turn = np.abs(wrapped[:, None] - seg.heading[None, :])  # [0, 2 pi]
                 score += HEADING_WEIGHT * np.minimum(turn, 2 * np.pi - turn)
-            out[lo:lo + rows] = ids[seg.lanelet[np.argmin(score, axis=1)]]
+            out[lo : lo + rows] = ids[seg.lanelet[np.argmin(score, axis=1)]]
         return out
 
     def project(self, position: np.ndarray, lanelet_id: int) -> tuple[float, float]:
@@ -318,12 +322,13 @@ class LaneGraph:
         length_sq = (delta**2).sum(axis=1)
         empty = length_sq <= 0
         return _Segments(
-            start=start, delta=delta,
-            inv_length_sq=np.divide(1.0, length_sq, out=np.zeros_like(length_sq),
-                                    where=~empty),
+            start=start,
+            delta=delta,
+            inv_length_sq=np.divide(1.0, length_sq, out=np.zeros_like(length_sq), where=~empty),
             heading=np.arctan2(delta[:, 1], delta[:, 0]),
             blocked=np.where(empty, np.inf, 0.0),
-            lanelet=np.repeat(np.arange(len(lines)), [len(line) - 1 for line in lines]))
+            lanelet=np.repeat(np.arange(len(lines)), [len(line) - 1 for line in lines]),
+        )
 
     @cached_property
     def _polygons(self) -> _Polygons:
@@ -334,10 +339,14 @@ class LaneGraph:
         counts = np.array([len(r) for r in rings], dtype=np.int64)
         offsets = np.concatenate([[0], np.cumsum(counts)])
         edge_a = np.concatenate(rings) if rings else np.zeros((0, 2))
-        edge_b = (np.concatenate([np.roll(r, -1, axis=0) for r in rings])
-                  if rings else np.zeros((0, 2)))
-        bbox = (np.array([[*r.min(axis=0), *r.max(axis=0)] for r in rings])
-                if rings else np.zeros((0, 4)))
+        edge_b = (
+            np.concatenate([np.roll(r, -1, axis=0) for r in rings]) if rings else np.zeros((0, 2))
+        )
+        bbox = (
+            np.array([[*r.min(axis=0), *r.max(axis=0)] for r in rings])
+            if rings
+            else np.zeros((0, 4))
+        )
         return _Polygons(edge_a=edge_a, edge_b=edge_b, offsets=offsets, bbox=bbox)
 
 
@@ -364,8 +373,12 @@ def _distance_to_segments(p: np.ndarray, seg: _Segments) -> np.ndarray:
 
 
 def _project_on_segments(
-    p: np.ndarray, start: np.ndarray, delta: np.ndarray, length: np.ndarray,
-    open_start: np.ndarray, open_end: np.ndarray,
+    p: np.ndarray,
+    start: np.ndarray,
+    delta: np.ndarray,
+    length: np.ndarray,
+    open_start: np.ndarray,
+    open_end: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Project point ``p`` ``[2]`` onto ``S`` segments.
 
@@ -396,8 +409,12 @@ def _inside_any(pts: np.ndarray, polys: _Polygons) -> np.ndarray:
     decided by the even-odd rule with a ray towards +x.
     """
     bb = polys.bbox
-    hit = ((pts[:, None, 0] >= bb[None, :, 0]) & (pts[:, None, 0] <= bb[None, :, 2])
-           & (pts[:, None, 1] >= bb[None, :, 1]) & (pts[:, None, 1] <= bb[None, :, 3]))
+    hit = (
+        (pts[:, None, 0] >= bb[None, :, 0])
+        & (pts[:, None, 0] <= bb[None, :, 2])
+        & (pts[:, None, 1] >= bb[None, :, 1])
+        & (pts[:, None, 1] <= bb[None, :, 3])
+    )
     pair_pt, pair_poly = np.nonzero(hit)
     result = np.zeros(len(pts), dtype=bool)
     if len(pair_pt) == 0:
@@ -411,7 +428,8 @@ def _inside_any(pts: np.ndarray, polys: _Polygons) -> np.ndarray:
     straddles = (a[:, 1] > p[:, 1]) != (b[:, 1] > p[:, 1])
     dy = np.where(straddles, b[:, 1] - a[:, 1], 1.0)
     x_cross = a[:, 0] + (p[:, 1] - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy
-    crossings = np.bincount(pair_of_edge, weights=straddles & (p[:, 0] < x_cross),
-                            minlength=len(pair_pt))
+    crossings = np.bincount(
+        pair_of_edge, weights=straddles & (p[:, 0] < x_cross), minlength=len(pair_pt)
+    )
     result[pair_pt[crossings % 2 == 1]] = True
     return result

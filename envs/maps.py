@@ -199,8 +199,9 @@ def _read_osm_xml(path: Path, *, xy: bool) -> _OsmDocument:
     except FileNotFoundError:
         raise InteractionDataError(path, "file not found") from None
     except ET.ParseError as err:
-        raise InteractionDataError(path, f"not well-formed XML ({err})",
-                                   line=err.position[0]) from None
+        raise InteractionDataError(
+            path, f"not well-formed XML ({err})", line=err.position[0]
+        ) from None
     except OSError as err:
         raise InteractionDataError(path, f"cannot read the file ({err})") from None
     if root.tag not in ("osm", "osm_xy"):
@@ -220,11 +221,16 @@ def _read_osm_xml(path: Path, *, xy: bool) -> _OsmDocument:
         for nd in way.iter("nd"):
             ref = _int_attr(path, nd, "ref", where)
             if ref not in ids["node"]:
-                raise InteractionDataError(path, f"references node {ref}, which does not exist",
-                                           element=where, field="nd ref")
+                raise InteractionDataError(
+                    path,
+                    f"references node {ref}, which does not exist",
+                    element=where,
+                    field="nd ref",
+                )
         if len(way.findall("nd")) == 0:
-            raise InteractionDataError(path, "expected at least one <nd> node reference",
-                                       element=where)
+            raise InteractionDataError(
+                path, "expected at least one <nd> node reference", element=where
+            )
     lanelet_ids = []
     for rel in root.iter("relation"):
         where = f"relation {rel.get('id')}"
@@ -235,20 +241,31 @@ def _read_osm_xml(path: Path, *, xy: bool) -> _OsmDocument:
         for member in rel.iter("member"):
             kind = member.get("type")
             if kind not in ids:
-                raise InteractionDataError(path, f"member type {kind!r}, expected node, way or "
-                                           "relation", element=where, field="member type")
+                raise InteractionDataError(
+                    path,
+                    f"member type {kind!r}, expected node, way or relation",
+                    element=where,
+                    field="member type",
+                )
             ref = _int_attr(path, member, "ref", where)
             if ref not in ids[kind]:
-                raise InteractionDataError(path, f"references {kind} {ref}, which does not "
-                                           "exist", element=where, field="member ref")
+                raise InteractionDataError(
+                    path,
+                    f"references {kind} {ref}, which does not exist",
+                    element=where,
+                    field="member ref",
+                )
             roles.append(member.get("role", ""))
         tags = {t.get("k"): t.get("v") for t in rel.iter("tag")}
         if tags.get("type") == "lanelet":
             for role in ("left", "right"):
                 if roles.count(role) != 1:
                     raise InteractionDataError(
-                        path, f"a lanelet needs exactly one '{role}' way, found "
-                        f"{roles.count(role)}", element=where, field="member role")
+                        path,
+                        f"a lanelet needs exactly one '{role}' way, found {roles.count(role)}",
+                        element=where,
+                        field="member role",
+                    )
             lanelet_ids.append(int(rel.get("id")))
     if not lanelet_ids:
         raise InteractionDataError(
@@ -265,9 +282,11 @@ def _check_depth(path: Path, root: ET.Element) -> None:
         if depth >= MAX_XML_DEPTH:
             if len(elem):
                 raise InteractionDataError(
-                    path, f"expected OSM elements nested at most {MAX_XML_DEPTH} deep "
+                    path,
+                    f"expected OSM elements nested at most {MAX_XML_DEPTH} deep "
                     f"(<osm> > <way> > <nd>), got <{elem[0].tag}> inside <{elem.tag}>",
-                    element=f"{elem.tag} {elem.get('id')}" if elem.get("id") else None)
+                    element=f"{elem.tag} {elem.get('id')}" if elem.get("id") else None,
+                )
             continue
         stack.extend((child, depth + 1) for child in elem)
 
@@ -283,8 +302,12 @@ def _element_id(path: Path, elem: ET.Element, kind: str) -> int:
     except (TypeError, ValueError):
         value = None
     if value is None or not -_ID_LIMIT < value < _ID_LIMIT:
-        raise InteractionDataError(path, f"expected an integer id (int64), got {text!r}",
-                                   element=f"{kind} {text}", field="id")
+        raise InteractionDataError(
+            path,
+            f"expected an integer id (int64), got {text!r}",
+            element=f"{kind} {text}",
+            field="id",
+        )
     return value
 
 
@@ -295,8 +318,9 @@ def _int_attr(path: Path, elem: ET.Element, name: str, where: str) -> int:
     except (TypeError, ValueError):
         value = None
     if value is None or not -_ID_LIMIT < value < _ID_LIMIT:
-        raise InteractionDataError(path, f"expected an integer (int64), got {text!r}",
-                                   element=where, field=name)
+        raise InteractionDataError(
+            path, f"expected an integer (int64), got {text!r}", element=where, field=name
+        )
     return value
 
 
@@ -308,16 +332,19 @@ def _check_coordinates(path: Path, node: ET.Element, *, xy: bool) -> None:
         try:
             value = float(text)
         except (TypeError, ValueError):
-            raise InteractionDataError(path, f"expected a number, got {text!r}",
-                                       element=where, field=name) from None
+            raise InteractionDataError(
+                path, f"expected a number, got {text!r}", element=where, field=name
+            ) from None
         if not math.isfinite(value):
-            raise InteractionDataError(path, f"expected a finite number, got {text!r}",
-                                       element=where, field=name)
+            raise InteractionDataError(
+                path, f"expected a finite number, got {text!r}", element=where, field=name
+            )
         limit = {"lat": 90.0, "lon": 180.0}.get(name, COORDINATE_LIMIT)
         if abs(value) > limit:
             unit = "metres" if xy else "degrees"
-            raise InteractionDataError(path, f"expected {unit} within ±{limit:g}, got {text}",
-                                       element=where, field=name)
+            raise InteractionDataError(
+                path, f"expected {unit} within ±{limit:g}, got {text}", element=where, field=name
+            )
     if not xy:
         _check_projected(path, node, where)
 
@@ -330,12 +357,20 @@ def _check_projected(path: Path, node: ET.Element, where: str) -> None:
         point = projector().forward(lanelet2.core.GPSPoint(lat, lon, 0.0))
         x, y = point.x, point.y
     except RuntimeError as err:
-        raise InteractionDataError(path, f"the projection cannot map lat {lat}, lon {lon} "
-                                   f"({err})", element=where, field="lat") from None
+        raise InteractionDataError(
+            path,
+            f"the projection cannot map lat {lat}, lon {lon} ({err})",
+            element=where,
+            field="lat",
+        ) from None
     if not (abs(x) <= COORDINATE_LIMIT and abs(y) <= COORDINATE_LIMIT):
         raise InteractionDataError(
-            path, f"expected a position within ±{COORDINATE_LIMIT:g} m of the map origin once "
-            f"projected, got x {x:.6g} m, y {y:.6g} m", element=where, field="lat")
+            path,
+            f"expected a position within ±{COORDINATE_LIMIT:g} m of the map origin once "
+            f"projected, got x {x:.6g} m, y {y:.6g} m",
+            element=where,
+            field="lat",
+        )
 
 
 def _nodes_xy_to_latlon(root: ET.Element) -> None:
@@ -344,8 +379,9 @@ def _nodes_xy_to_latlon(root: ET.Element) -> None:
     root.tag = "osm"
     root.set("version", "0.6")
     for node in root.iter("node"):
-        gps = proj.reverse(BasicPoint3d(float(node.attrib.pop("x")),
-                                        float(node.attrib.pop("y")), 0.0))
+        gps = proj.reverse(
+            BasicPoint3d(float(node.attrib.pop("x")), float(node.attrib.pop("y")), 0.0)
+        )
         node.set("lat", repr(gps.lat))
         node.set("lon", repr(gps.lon))
 
@@ -367,6 +403,8 @@ def _load_with_lanelet2(osm: Path, reported: Path) -> LaneletMap:
         element = f"element {found.group(1)}" if found else None
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         raise InteractionDataError(
-            reported, f"lanelet2 reports: {problems[0]}{more}; expected a valid lanelet2 map",
-            element=element)
+            reported,
+            f"lanelet2 reports: {problems[0]}{more}; expected a valid lanelet2 map",
+            element=element,
+        )
     return lanelet_map

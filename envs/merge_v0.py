@@ -34,8 +34,12 @@ from envs.sim.traffic import TrafficConfig
 
 __all__ = ["MergeConfig", "env", "metadata", "parallel_env", "raw_env"]
 
-metadata = {"name": "merge_v0", "render_modes": ["rgb_array"], "render_fps": 10,
-            "is_parallelizable": True}
+metadata = {
+    "name": "merge_v0",
+    "render_modes": ["rgb_array"],
+    "render_fps": 10,
+    "is_parallelizable": True,
+}
 
 
 @dataclass(frozen=True)
@@ -46,9 +50,14 @@ class MergeConfig(ProceduralConfig):
     desired speeds of 20.0, 28.0 m/s, agents starting at 15.0, 22.0 m/s in the first 120 m of
     their routes (three routes: room for eight)."""
 
-    traffic: TrafficConfig = field(default_factory=lambda: TrafficConfig(
-        background_vehicles=16, desired_speed=(20.0, 28.0), agent_speed=(15.0, 22.0),
-        agent_start=(0.0, 120.0)))
+    traffic: TrafficConfig = field(
+        default_factory=lambda: TrafficConfig(
+            background_vehicles=16,
+            desired_speed=(20.0, 28.0),
+            agent_speed=(15.0, 22.0),
+            agent_start=(0.0, 120.0),
+        )
+    )
 
 
 class raw_env(ProceduralEnv):
@@ -63,8 +72,13 @@ class raw_env(ProceduralEnv):
 
     metadata = metadata
 
-    def __init__(self, config: MergeConfig | None = None, render_mode: str | None = None,
-                 overlay: Overlay | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        config: MergeConfig | None = None,
+        render_mode: str | None = None,
+        overlay: Overlay | None = None,
+        **overrides: Any,
+    ) -> None:
         cfg = make_config(MergeConfig, config, overrides)
         super().__init__("merge", cfg, render_mode, overlay)
 

@@ -40,8 +40,13 @@ class _Builder:
 
     def __init__(self, subtype: str, location: str) -> None:
         self._next_id = 1
-        self._attrs = {"type": "lanelet", "subtype": subtype, "location": location,
-                       "one_way": "yes", "region": "de"}
+        self._attrs = {
+            "type": "lanelet",
+            "subtype": subtype,
+            "location": location,
+            "one_way": "yes",
+            "region": "de",
+        }
         self.map = LaneletMap()
 
     def _id(self) -> int:
@@ -85,8 +90,12 @@ def _hermite(p0: np.ndarray, h0: float, p1: np.ndarray, h1: float, n: int) -> np
     t0 = chord * np.array([math.cos(h0), math.sin(h0)])
     t1 = chord * np.array([math.cos(h1), math.sin(h1)])
     s = np.linspace(0.0, 1.0, n)[:, None]
-    return ((2 * s**3 - 3 * s**2 + 1) * p0 + (s**3 - 2 * s**2 + s) * t0
-            + (-2 * s**3 + 3 * s**2) * p1 + (s**3 - s**2) * t1)
+    return (
+        (2 * s**3 - 3 * s**2 + 1) * p0
+        + (s**3 - 2 * s**2 + s) * t0
+        + (-2 * s**3 + 3 * s**2) * p1
+        + (s**3 - s**2) * t1
+    )
 
 
 def _arc(centre: np.ndarray, radius: float, a0: float, a1: float, spacing: float) -> np.ndarray:
@@ -99,8 +108,9 @@ def _arc(centre: np.ndarray, radius: float, a0: float, a1: float, spacing: float
 def _check_positive(**params: float) -> None:
     for name, value in params.items():
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise ValueError(f"procedural map parameter {name} must be a positive number, "
-                             f"got {value!r}")
+            raise ValueError(
+                f"procedural map parameter {name} must be a positive number, got {value!r}"
+            )
 
 
 def four_way_intersection(
@@ -125,8 +135,9 @@ def four_way_intersection(
             ``±(2 * lane_width + corner_radius)`` metres.
         spacing: largest distance between consecutive points of straight bounds, metres.
     """
-    _check_positive(lane_width=lane_width, arm_length=arm_length, corner_radius=corner_radius,
-                    spacing=spacing)
+    _check_positive(
+        lane_width=lane_width, arm_length=arm_length, corner_radius=corner_radius, spacing=spacing
+    )
     b = _Builder("road", "urban")
     w, h = lane_width, 2 * lane_width + corner_radius
     offsets = (2, 1, 0, -1, -2)  # lateral offsets (in lane widths) of an arm's lines
@@ -149,8 +160,7 @@ def four_way_intersection(
         bounds = []
         for a, c in ((src.leftBound, dst.leftBound), (src.rightBound, dst.rightBound)):
             p0, p1 = a[len(a) - 1], c[0]
-            xy = _turn(np.array([p0.x, p0.y]), heading0, np.array([p1.x, p1.y]), heading1,
-                       spacing)
+            xy = _turn(np.array([p0.x, p0.y]), heading0, np.array([p1.x, p1.y]), heading1, spacing)
             bounds.append(b.line([p0, *b.points(xy[1:-1]), p1], _VIRTUAL))
         b.lanelet(*bounds)
 
@@ -220,8 +230,14 @@ def roundabout(
         junction_angle: angle between an arm's axis and its entry / exit points, degrees.
         spacing: largest distance between consecutive points, metres.
     """
-    _check_positive(lane_width=lane_width, radius=radius, arm_length=arm_length, flare=flare,
-                    junction_angle=junction_angle, spacing=spacing)
+    _check_positive(
+        lane_width=lane_width,
+        radius=radius,
+        arm_length=arm_length,
+        flare=flare,
+        junction_angle=junction_angle,
+        spacing=spacing,
+    )
     if radius <= lane_width or junction_angle >= 45.0:
         raise ValueError("roundabout: need radius > lane_width and junction_angle < 45 degrees")
     b = _Builder("road", "urban")
@@ -231,39 +247,67 @@ def roundabout(
     # Ring cross-sections, anticlockwise: exit of arm 0, entry of arm 0, exit of arm 1, ...
     cuts = [arm * math.pi / 2 + sign * beta for arm in range(4) for sign in (-1, 1)]
     # (inner, outer) ring points of each cross-section, shared by the lanelets meeting there.
-    sections = [tuple(b.points(np.array([[r * math.cos(a), r * math.sin(a)]]))[0]
-                      for r in (inner, outer)) for a in cuts]
+    sections = [
+        tuple(b.points(np.array([[r * math.cos(a), r * math.sin(a)]]))[0] for r in (inner, outer))
+        for a in cuts
+    ]
     for i, a0 in enumerate(cuts):
         a1 = cuts[(i + 1) % 8] + (2 * math.pi if i == 7 else 0.0)
         (l0, r0), (l1, r1) = sections[i], sections[(i + 1) % 8]
         left = _arc(origin, inner, a0, a1, spacing)
         right = _arc(origin, outer, a0, a1, spacing)
-        b.lanelet(b.line([l0, *b.points(left[1:-1]), l1], _VIRTUAL),
-                  b.line([r0, *b.points(right[1:-1]), r1], _SOLID))
+        b.lanelet(
+            b.line([l0, *b.points(left[1:-1]), l1], _VIRTUAL),
+            b.line([r0, *b.points(right[1:-1]), r1], _SOLID),
+        )
     start = outer + flare
     for arm in range(4):
         rot = _rot(arm * math.pi / 2)
         axis = arm * math.pi / 2
-        lines = {k: b.line(b.points(_segment(np.array([start, k * w]),
-                                             np.array([start + arm_length, k * w]),
-                                             spacing) @ rot.T),
-                           _CENTRE if k == 0 else _BORDER) for k in (-1, 0, 1)}
+        lines = {
+            k: b.line(
+                b.points(
+                    _segment(
+                        np.array([start, k * w]), np.array([start + arm_length, k * w]), spacing
+                    )
+                    @ rot.T
+                ),
+                _CENTRE if k == 0 else _BORDER,
+            )
+            for k in (-1, 0, 1)
+        }
         outgoing = b.lanelet(lines[0], lines[-1])
         incoming = b.lanelet(lines[0].invert(), lines[1].invert())
         # Exit: from the ring cross-section at axis - beta onto the outgoing lane.
         exit_heading = axis - beta + math.pi / 2
-        _link(b, sections[2 * arm], exit_heading,
-              (outgoing.leftBound[0], outgoing.rightBound[0]), axis)
+        _link(
+            b,
+            sections[2 * arm],
+            exit_heading,
+            (outgoing.leftBound[0], outgoing.rightBound[0]),
+            axis,
+        )
         # Entry: from the incoming lane onto the ring cross-section at axis + beta.
         entry_heading = axis + beta + math.pi / 2
         n = len(incoming.leftBound)
-        _link(b, (incoming.leftBound[n - 1], incoming.rightBound[n - 1]), axis + math.pi,
-              sections[2 * arm + 1], entry_heading)
+        _link(
+            b,
+            (incoming.leftBound[n - 1], incoming.rightBound[n - 1]),
+            axis + math.pi,
+            sections[2 * arm + 1],
+            entry_heading,
+        )
     return b.map
 
 
-def _link(b: _Builder, start: tuple[Point3d, Point3d], h0: float,
-          end: tuple[Point3d, Point3d], h1: float, n: int = 10) -> None:
+def _link(
+    b: _Builder,
+    start: tuple[Point3d, Point3d],
+    h0: float,
+    end: tuple[Point3d, Point3d],
+    h1: float,
+    n: int = 10,
+) -> None:
     """A lanelet from the cross-section ``start`` (left, right points, heading ``h0``) to
     ``end`` (heading ``h1``) with Hermite-curve bounds; its bounds are ``virtual`` on the
     left and road borders on the right."""
@@ -302,10 +346,16 @@ def highway_merge(
         ramp_angle: angle at which the ramp starts, degrees (0 to 45).
         spacing: largest distance between consecutive points of straight bounds, metres.
     """
-    _check_positive(lane_width=lane_width, upstream_length=upstream_length,
-                    merge_length=merge_length, taper_length=taper_length,
-                    downstream_length=downstream_length, ramp_length=ramp_length,
-                    ramp_angle=ramp_angle, spacing=spacing)
+    _check_positive(
+        lane_width=lane_width,
+        upstream_length=upstream_length,
+        merge_length=merge_length,
+        taper_length=taper_length,
+        downstream_length=downstream_length,
+        ramp_length=ramp_length,
+        ramp_angle=ramp_angle,
+        spacing=spacing,
+    )
     if ramp_angle >= 45.0:
         raise ValueError(f"highway_merge: ramp_angle must be below 45 degrees, got {ramp_angle}")
     b = _Builder("highway", "nonurban")
@@ -325,16 +375,21 @@ def highway_merge(
         sections.append((b.lanelet(lines[2 * w], lines[w]), b.lanelet(lines[w], lines[0.0])))
     lane1_merge_right = sections[1][1].rightBound
     # Acceleration lane beside section 1, sharing the right lane's (dashed) right bound.
-    accel_right = b.line(b.points(_segment(np.array([xs[1], -w]), np.array([xs[2], -w]),
-                                           spacing)), _BORDER)
+    accel_right = b.line(
+        b.points(_segment(np.array([xs[1], -w]), np.array([xs[2], -w]), spacing)), _BORDER
+    )
     b.lanelet(lane1_merge_right, accel_right)
     # Taper: from the acceleration lane's end onto the downstream right lane's start.
     n = len(accel_right)
     taper_left = _segment(np.array([xs[2], 0.0]), np.array([xs[3], w]), spacing)[1:-1]
     taper_right = _segment(np.array([xs[2], -w]), np.array([xs[3], 0.0]), spacing)[1:-1]
-    b.lanelet(b.line([lane1_merge_right[len(lane1_merge_right) - 1], *b.points(taper_left),
-                      ends[w][3]], _VIRTUAL),
-              b.line([accel_right[n - 1], *b.points(taper_right), ends[0.0][3]], _BORDER))
+    b.lanelet(
+        b.line(
+            [lane1_merge_right[len(lane1_merge_right) - 1], *b.points(taper_left), ends[w][3]],
+            _VIRTUAL,
+        ),
+        b.line([accel_right[n - 1], *b.points(taper_right), ends[0.0][3]], _BORDER),
+    )
     # Ramp: curves from below into the acceleration lane's start.
     alpha = math.radians(ramp_angle)
     rise = ramp_length * math.tan(alpha) / 2
@@ -343,8 +398,13 @@ def highway_merge(
     right_start = left_start + w * np.array([math.sin(alpha), -math.cos(alpha)])
     ramp = []
     for end, start in ((lane1_merge_right[0], left_start), (accel_right[0], right_start)):
-        xy = _hermite(start, alpha, np.array([end.x, end.y]), 0.0,
-                      max(3, math.ceil(ramp_length / spacing) + 1))
+        xy = _hermite(
+            start,
+            alpha,
+            np.array([end.x, end.y]),
+            0.0,
+            max(3, math.ceil(ramp_length / spacing) + 1),
+        )
         ramp.append(b.line([*b.points(xy[:-1]), end], _BORDER))
     b.lanelet(*ramp)
     return b.map
@@ -366,8 +426,9 @@ def procedural_lane_graph(kind: str, **params: float) -> LaneGraph:
         params: keyword parameters of the builder (see :data:`BUILDERS`).
     """
     if kind not in BUILDERS:
-        raise ValueError(f"unknown procedural map kind {kind!r}; expected one of "
-                         f"{sorted(BUILDERS)}")
+        raise ValueError(
+            f"unknown procedural map kind {kind!r}; expected one of {sorted(BUILDERS)}"
+        )
     return lane_graph_from_lanelet_map(BUILDERS[kind](**params), kind)
 
 

@@ -50,8 +50,9 @@ def close_figure(env: Any) -> None:
     _FIGURES.pop(id(env), None)
 
 
-def render_frame(env: Any, overlay: Callable[[Any, Any], None] | None = None,
-                 size_px: int = 600) -> np.ndarray:
+def render_frame(
+    env: Any, overlay: Callable[[Any, Any], None] | None = None, size_px: int = 600
+) -> np.ndarray:
     """Draw the current state of a :class:`~envs.sim.env.DrivingEnv`.
 
     Args:
@@ -68,17 +69,21 @@ def render_frame(env: Any, overlay: Callable[[Any, Any], None] | None = None,
     ax.set_facecolor("white")
     graph = env.scenario.lane_graph
     ids = graph.vehicle_ids if graph.vehicle_ids is not None else tuple(graph.lanelets)
-    polys = [np.concatenate([graph.lanelets[i].left_bound, graph.lanelets[i].right_bound[::-1]])
-             for i in ids]
-    ax.add_collection(PolyCollection(polys, facecolors="#d9d9d9", edgecolors="#bdbdbd",
-                                     linewidths=0.5))
+    polys = [
+        np.concatenate([graph.lanelets[i].left_bound, graph.lanelets[i].right_bound[::-1]])
+        for i in ids
+    ]
+    ax.add_collection(
+        PolyCollection(polys, facecolors="#d9d9d9", edgecolors="#bdbdbd", linewidths=0.5)
+    )
     w = env.world
     act = np.flatnonzero(w.active)
     corners = box_corners(w.position[act], w.heading[act], w.length[act], w.width[act])
     controlled = w.kind[act] == Kind.CONTROLLED
     colours = np.where(controlled[:, None], [[0.85, 0.15, 0.15]], [[0.2, 0.4, 0.75]])
-    ax.add_collection(PolyCollection(list(corners), facecolors=colours, edgecolors="black",
-                                     linewidths=0.4))
+    ax.add_collection(
+        PolyCollection(list(corners), facecolors=colours, edgecolors="black", linewidths=0.4)
+    )
     ax.add_collection(LineCollection(list(corners[:, [0, 3]]), colors="white", linewidths=1.0))
     allpts = np.concatenate(polys)
     lo, hi = allpts.min(0), allpts.max(0)
@@ -92,9 +97,15 @@ def render_frame(env: Any, overlay: Callable[[Any, Any], None] | None = None,
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
 
-def lane_keeping_policy(obs: np.ndarray, layout: ObservationLayout, speed: float = 8.0,
-                        max_accel: float = 4.0, max_steer: float = 0.6,
-                        horizon: float = 2.0, clearance: float = 5.0) -> np.ndarray:
+def lane_keeping_policy(
+    obs: np.ndarray,
+    layout: ObservationLayout,
+    speed: float = 8.0,
+    max_accel: float = 4.0,
+    max_steer: float = 0.6,
+    horizon: float = 2.0,
+    clearance: float = 5.0,
+) -> np.ndarray:
     """A simple scripted driver for demos and benchmarks: pure pursuit on the observed lane
     point 8 m ahead, a proportional speed controller, and full braking when a neighbour,
     extrapolated at constant velocity over ``horizon`` seconds, comes within ``clearance``
@@ -112,17 +123,18 @@ def lane_keeping_policy(obs: np.ndarray, layout: ObservationLayout, speed: float
     """
     f = layout.split(obs)
     target = f["lane_points"][:, min(3, layout.num_lane_points - 1)]  # about 8 m ahead
-    dist2 = np.maximum((target ** 2).sum(-1), 1e-6)
+    dist2 = np.maximum((target**2).sum(-1), 1e-6)
     steer = np.arctan(2.0 * target[:, 1] / dist2 * f["length"])
     t = np.arange(1, round(horizon / 0.1) + 1)[None, None, :] * 0.1  # [1, 1, H] seconds
     ego_x = f["speed"][:, None, None] * t  # straight ahead in the ego frame
     nx = f["neighbours_x"][..., None] + f["neighbours_vx"][..., None] * t
     ny = f["neighbours_y"][..., None] + f["neighbours_vy"][..., None] * t
-    close = ((nx - ego_x) ** 2 + ny ** 2 < clearance ** 2) & (nx > ego_x - 1.0)
+    close = ((nx - ego_x) ** 2 + ny**2 < clearance**2) & (nx > ego_x - 1.0)
     danger = (close & (f["neighbours_valid"][..., None] > 0)).any(axis=(1, 2))
     accel = np.where(danger, -max_accel, speed - f["speed"])
-    return np.stack([np.clip(accel, -max_accel, max_accel),
-                     np.clip(steer, -max_steer, max_steer)], -1).astype(np.float32)
+    return np.stack(
+        [np.clip(accel, -max_accel, max_accel), np.clip(steer, -max_steer, max_steer)], -1
+    ).astype(np.float32)
 
 
 def make_env(scenario: str, root: str | None) -> Any:
@@ -150,23 +162,29 @@ def record_gif(env: Any, steps: int, out: str | Path, seed: int = 0) -> int:
         if not env.agents:
             obs, _ = env.reset()
         agents = list(env.agents)
-        act = lane_keeping_policy(np.stack([obs[a] for a in agents]), layout,
-                                  max_accel=wc.max_accel, max_steer=wc.max_steer)
+        act = lane_keeping_policy(
+            np.stack([obs[a] for a in agents]),
+            layout,
+            max_accel=wc.max_accel,
+            max_steer=wc.max_steer,
+        )
         obs, *_ = env.step(dict(zip(agents, act, strict=True)))
         frames.append(env.render())
     images = [Image.fromarray(f) for f in frames]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fps = env.metadata.get("render_fps", 10)
-    images[0].save(out, save_all=True, append_images=images[1:], duration=int(1000 / fps),
-                   loop=0)
+    images[0].save(out, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     return len(frames)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenario", default="intersection",
-                        choices=["intersection", "roundabout", "merge", "interaction"])
+    parser.add_argument(
+        "--scenario",
+        default="intersection",
+        choices=["intersection", "roundabout", "merge", "interaction"],
+    )
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--out", default="episode.gif")
     parser.add_argument("--seed", type=int, default=0)

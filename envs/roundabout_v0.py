@@ -34,8 +34,12 @@ from envs.sim.traffic import TrafficConfig
 
 __all__ = ["RoundaboutConfig", "env", "metadata", "parallel_env", "raw_env"]
 
-metadata = {"name": "roundabout_v0", "render_modes": ["rgb_array"], "render_fps": 10,
-            "is_parallelizable": True}
+metadata = {
+    "name": "roundabout_v0",
+    "render_modes": ["rgb_array"],
+    "render_fps": 10,
+    "is_parallelizable": True,
+}
 
 
 @dataclass(frozen=True)
@@ -45,8 +49,11 @@ class RoundaboutConfig(ProceduralConfig):
     ``history_frames=10``, ``world``, ``reward``, ``observation``), 12 background vehicles at
     desired speeds of 6.0, 11.0 m/s, agents starting at 3.0, 7.0 m/s."""
 
-    traffic: TrafficConfig = field(default_factory=lambda: TrafficConfig(
-        background_vehicles=12, desired_speed=(6.0, 11.0), agent_speed=(3.0, 7.0)))
+    traffic: TrafficConfig = field(
+        default_factory=lambda: TrafficConfig(
+            background_vehicles=12, desired_speed=(6.0, 11.0), agent_speed=(3.0, 7.0)
+        )
+    )
 
 
 class raw_env(ProceduralEnv):
@@ -61,8 +68,13 @@ class raw_env(ProceduralEnv):
 
     metadata = metadata
 
-    def __init__(self, config: RoundaboutConfig | None = None, render_mode: str | None = None,
-                 overlay: Overlay | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        config: RoundaboutConfig | None = None,
+        render_mode: str | None = None,
+        overlay: Overlay | None = None,
+        **overrides: Any,
+    ) -> None:
         cfg = make_config(RoundaboutConfig, config, overrides)
         super().__init__("roundabout", cfg, render_mode, overlay)
 

@@ -60,8 +60,10 @@ class SingleAgentEnv(gymnasium.Env):
 
     def __init__(self, par_env: ParallelEnv) -> None:
         if len(par_env.possible_agents) != 1:
-            raise ValueError("SingleAgentEnv needs a parallel env with exactly one possible "
-                             f"agent, got {list(par_env.possible_agents)}")
+            raise ValueError(
+                "SingleAgentEnv needs a parallel env with exactly one possible "
+                f"agent, got {list(par_env.possible_agents)}"
+            )
         self.par_env = par_env
         self.agent = par_env.possible_agents[0]
         self.observation_space = par_env.observation_space(self.agent)
@@ -70,8 +72,9 @@ class SingleAgentEnv(gymnasium.Env):
         self.metadata = {**type(self).metadata, **dict(getattr(par_env, "metadata", {}))}
         self._started = False
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[Any, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
         """A new episode; ``seed`` seeds the simulator (same seed, same episode).
 
         Raises:
@@ -80,8 +83,10 @@ class SingleAgentEnv(gymnasium.Env):
         super().reset(seed=seed)
         observations, infos = self.par_env.reset(seed=seed, options=options)
         if self.agent not in observations:
-            raise RuntimeError(f"the environment placed no controlled vehicle ({self.agent!r} "
-                               "has no observation after reset)")
+            raise RuntimeError(
+                f"the environment placed no controlled vehicle ({self.agent!r} "
+                "has no observation after reset)"
+            )
         self._started = True
         return observations[self.agent], infos[self.agent]
 
@@ -95,10 +100,16 @@ class SingleAgentEnv(gymnasium.Env):
             state = "is over" if self._started else "has not started"
             raise RuntimeError(f"step() called but the episode {state}: call reset()")
         observations, rewards, terminations, truncations, infos = self.par_env.step(
-            {self.agent: action})
+            {self.agent: action}
+        )
         a = self.agent
-        return (observations[a], float(rewards[a]), bool(terminations[a]), bool(truncations[a]),
-                infos[a])
+        return (
+            observations[a],
+            float(rewards[a]),
+            bool(terminations[a]),
+            bool(truncations[a]),
+            infos[a],
+        )
 
     def render(self) -> Any:
         """The parallel env's frame (``[600, 600, 3]`` uint8 with ``render_mode="rgb_array"``)."""
@@ -109,8 +120,9 @@ class SingleAgentEnv(gymnasium.Env):
         self.par_env.close()
 
 
-def make_single_agent_env(name: str, parallel_wrapper: ParallelWrapper | None = None,
-                          **config: Any) -> SingleAgentEnv:
+def make_single_agent_env(
+    name: str, parallel_wrapper: ParallelWrapper | None = None, **config: Any
+) -> SingleAgentEnv:
     """``SingleAgentEnv(parallel_wrapper(envs.<name>.parallel_env(num_agents=1, **config)))``.
 
     Args:
@@ -127,13 +139,14 @@ def make_single_agent_env(name: str, parallel_wrapper: ParallelWrapper | None = 
     whole = config.get("config")
     num_agents = config.pop("num_agents", getattr(whole, "num_agents", 1))
     if num_agents != 1:
-        raise ValueError(f"the single-agent {name} controls one vehicle, got num_agents="
-                         f"{num_agents}; use envs.{name}.parallel_env for several")
+        raise ValueError(
+            f"the single-agent {name} controls one vehicle, got num_agents="
+            f"{num_agents}; use envs.{name}.parallel_env for several"
+        )
     par_env = importlib.import_module(f"envs.{name}").parallel_env(num_agents=1, **config)
     if parallel_wrapper is not None:
         par_env = parallel_wrapper(par_env)
     return SingleAgentEnv(par_env)
-
 
 
 def intersection(**config: Any) -> SingleAgentEnv:

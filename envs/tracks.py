@@ -264,8 +264,11 @@ class CsvColumns:
         pedestrians/bicycles) of at most :data:`TRACK_ID_DIGITS` digits."""
         values = self.text("track_id")
         names, first = np.unique(values, return_index=True)
-        bad = [i for name, i in zip(names.tolist(), first.tolist(), strict=True)
-               if not TRACK_ID.fullmatch(name)]
+        bad = [
+            i
+            for name, i in zip(names.tolist(), first.tolist(), strict=True)
+            if not TRACK_ID.fullmatch(name)
+        ]
         if bad:
             row = min(bad)
             raise self.error(

@@ -46,8 +46,9 @@ def shipped_checkpoint(name: str) -> Path:
         ValueError: an unknown name (the message lists the known ones).
     """
     if name not in SHIPPED_CHECKPOINTS:
-        raise ValueError(f"no shipped checkpoint named {name!r}; expected one of "
-                         f"{sorted(SHIPPED_CHECKPOINTS)}")
+        raise ValueError(
+            f"no shipped checkpoint named {name!r}; expected one of {sorted(SHIPPED_CHECKPOINTS)}"
+        )
     return SHIPPED_CHECKPOINTS[name]
 
 
@@ -75,8 +76,9 @@ def load_hpnet(path: str | Path, map_location: str | torch.device = "cpu") -> HP
         )
     for key in ("model", "model_config"):
         if not isinstance(state[key], dict):
-            raise CheckpointError(f"{path}: field {key!r}: expected a dict, got "
-                                  f"{describe(state[key])}")
+            raise CheckpointError(
+                f"{path}: field {key!r}: expected a dict, got {describe(state[key])}"
+            )
     try:
         config = HPNetConfig.from_dict(dict(state["model_config"]))
     except (TypeError, ValueError) as error:

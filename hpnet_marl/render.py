@@ -170,13 +170,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hpnet_marl.render",
                                      description=__doc__.split("\n\n")[0])  # fmt: skip
     parser.add_argument("--env", default="intersection_v0", choices=ENVIRONMENTS)
-    parser.add_argument("--forecasts", choices=FORECASTS, default=None,
-                        help="forecasts drawn (default: off, or the --policy file's)")
+    parser.add_argument(
+        "--forecasts",
+        choices=FORECASTS,
+        default=None,
+        help="forecasts drawn (default: off, or the --policy file's)",
+    )
     parser.add_argument("--checkpoint", default=None, help="HPNet checkpoint (--forecasts hpnet)")
-    parser.add_argument("--policy", default=None, metavar="PATH",
-                        help="a training/marl.py policy file to drive the agents")
-    parser.add_argument("--task", default="default", choices=list(TASKS),
-                        help="the task (ignored with --policy: the file's)")
+    parser.add_argument(
+        "--policy",
+        default=None,
+        metavar="PATH",
+        help="a training/marl.py policy file to drive the agents",
+    )
+    parser.add_argument(
+        "--task",
+        default="default",
+        choices=list(TASKS),
+        help="the task (ignored with --policy: the file's)",
+    )
     parser.add_argument("--num-agents", type=int, default=4)
     parser.add_argument("--num-neighbors", type=int, default=4)
     parser.add_argument("--max-cycles", type=int, default=None)

@@ -99,8 +99,14 @@ class NeighbourTokens(nn.Module):
             k, m = trajectory.shape[-4], trajectory.shape[-3]
             kept = trajectory[..., self.stride - 1 :: self.stride, :] / self.scale  # [*,K,M,F',2]
             per_neighbour = kept.movedim(-3, -4).reshape(*lead, m, -1)  # [*, M, K F' 2]
-            extra = torch.cat([per_neighbour, probs[..., None, :].expand(*lead, m, k),
-                               torch.ones_like(per_neighbour[..., :1])], dim=-1)  # [*, M, X]
+            extra = torch.cat(
+                [
+                    per_neighbour,
+                    probs[..., None, :].expand(*lead, m, k),
+                    torch.ones_like(per_neighbour[..., :1]),
+                ],
+                dim=-1,
+            )  # [*, M, X]
             which, found = self.match(observation, trajectory[..., 0, :, 0, :], mask)
             found = (found & present).to(x.dtype)[..., None]  # [*, Mo, 1]
             index = which[..., None].expand(*which.shape, extra.shape[-1])

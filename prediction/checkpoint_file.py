@@ -70,11 +70,15 @@ def _check_zip(path: Path) -> None:
         with zipfile.ZipFile(path) as archive:
             bad = archive.testzip()
     except Exception as error:  # zipfile raises many types for damaged headers
-        raise CheckpointError(f"{path}: not a readable checkpoint (corrupted or truncated "
-                              f"file?): {_first_line(error)}") from None
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint (corrupted or truncated "
+            f"file?): {_first_line(error)}"
+        ) from None
     if bad is not None:
-        raise CheckpointError(f"{path}: corrupted checkpoint: member {bad!r} fails its CRC-32 "
-                              "check (the bytes changed after the file was written)")
+        raise CheckpointError(
+            f"{path}: corrupted checkpoint: member {bad!r} fails its CRC-32 "
+            "check (the bytes changed after the file was written)"
+        )
 
 
 def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -96,18 +100,23 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as error:  # torch.load raises many types for bad bytes
-        raise CheckpointError(f"{path}: not a readable checkpoint (corrupted or truncated file, "
-                              f"or not a torch checkpoint?): {_first_line(error)}") from None
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint (corrupted or truncated file, "
+            f"or not a torch checkpoint?): {_first_line(error)}"
+        ) from None
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: expected a checkpoint dict, found {type(state).__name__}")
     if DIGEST_KEY in state:
         stored = state[DIGEST_KEY]
         if not isinstance(stored, str) or not stored.startswith("sha256:"):
-            raise CheckpointError(f"{path}: field 'digest': expected 'sha256:<hex>', "
-                                  f"got {_short(stored)}")
+            raise CheckpointError(
+                f"{path}: field 'digest': expected 'sha256:<hex>', got {_short(stored)}"
+            )
         if content_digest(state) != stored:
-            raise CheckpointError(f"{path}: corrupted checkpoint: its content does not match "
-                                  "its digest (changed after the file was written)")
+            raise CheckpointError(
+                f"{path}: corrupted checkpoint: its content does not match "
+                "its digest (changed after the file was written)"
+            )
     return state
 
 
@@ -132,7 +141,12 @@ def check_finite_weights(path: str | Path, weights: dict[str, Any]) -> None:
         CheckpointError: naming the file and the first such tensor.
     """
     for name, tensor in weights.items():
-        if (isinstance(tensor, torch.Tensor) and tensor.is_floating_point()
-                and not bool(torch.isfinite(tensor).all())):
-            raise CheckpointError(f"{path}: field 'model': tensor {name!r} holds NaN or inf "
-                                  "values (expected finite weights; did the run diverge?)")
+        if (
+            isinstance(tensor, torch.Tensor)
+            and tensor.is_floating_point()
+            and not bool(torch.isfinite(tensor).all())
+        ):
+            raise CheckpointError(
+                f"{path}: field 'model': tensor {name!r} holds NaN or inf "
+                "values (expected finite weights; did the run diverge?)"
+            )

@@ -118,12 +118,15 @@ def joint_metrics(
     pred = trajectory[:, t]
     gt = agent["target"][:, :, t]
     if pred.shape[-2] != gt.shape[-2]:
-        raise ValueError(f"trajectory: {pred.shape[-2]} future frames, the target has "
-                         f"{gt.shape[-2]}")
+        raise ValueError(
+            f"trajectory: {pred.shape[-2]} future frames, the target has {gt.shape[-2]}"
+        )
     last = t + gt.shape[-2]
     if last >= agent["valid"].shape[-1]:
-        raise ValueError(f"batch: frame {last} (the last target of step {t}) is not in the "
-                         f"batch's {agent['valid'].shape[-1]} frames")
+        raise ValueError(
+            f"batch: frame {last} (the last target of step {t}) is not in the "
+            f"batch's {agent['valid'].shape[-1]} frames"
+        )
     gt_heading = agent["heading"][:, :, last]
     gt_speed = torch.linalg.vector_norm(agent["velocity"][:, :, last], dim=-1)
     length, width = agent["length"], agent["width"]
@@ -226,11 +229,15 @@ def stability(trajectory: Tensor, batch: TensorDict) -> Tensor:
     """
     agent = batch["agent"]
     mask = agent["mask"]
-    if trajectory.ndim != 6 or trajectory.shape[0] != mask.shape[0] or trajectory.shape[3] != (
-        mask.shape[1]
+    if (
+        trajectory.ndim != 6
+        or trajectory.shape[0] != mask.shape[0]
+        or trajectory.shape[3] != (mask.shape[1])
     ):
-        raise ValueError(f"trajectory: expected shape [B, T, K, N, F, 2] with B, N = "
-                         f"{list(mask.shape)} of the batch, got {list(trajectory.shape)}")
+        raise ValueError(
+            f"trajectory: expected shape [B, T, K, N, F, 2] with B, N = "
+            f"{list(mask.shape)} of the batch, got {list(trajectory.shape)}"
+        )
     steps = trajectory.shape[1]
     base = agent["predict"] & ~agent["interest"] & mask
     valid = agent["valid"]

@@ -67,6 +67,7 @@ STATIONARY_STEP = 0.05
 CALIBRATION_BINS = 10
 """Equal-width confidence bins of :func:`expected_calibration_error`."""
 
+
 def _check_pred_mask(pred: Tensor, mask: Tensor) -> tuple[int, int, int, int]:
     """Validate ``pred [B, K, N, F, 2]`` and ``mask [B, N]``; return ``(B, K, N, F)``."""
     if pred.ndim != 5 or pred.shape[-1] != 2:
@@ -89,8 +90,9 @@ def _check_gt(pred: Tensor, gt: Tensor, mask: Tensor) -> None:
 
 def _check_per_agent(name: str, value: Tensor, mask: Tensor) -> None:
     if value.shape != mask.shape:
-        raise ValueError(f"{name}: expected shape [B, N] = {list(mask.shape)}, "
-                         f"got {list(value.shape)}")
+        raise ValueError(
+            f"{name}: expected shape [B, N] = {list(mask.shape)}, got {list(value.shape)}"
+        )
 
 
 def _masked_agent_mean(values: Tensor, mask: Tensor) -> Tensor:
@@ -467,8 +469,9 @@ def prediction_stability(prev: Tensor, cur: Tensor, mask: Tensor) -> Tensor:
     """
     b, _, _, f = _check_pred_mask(prev, mask)
     if cur.shape != prev.shape:
-        raise ValueError(f"cur: expected the shape of prev {list(prev.shape)}, "
-                         f"got {list(cur.shape)}")
+        raise ValueError(
+            f"cur: expected the shape of prev {list(prev.shape)}, got {list(cur.shape)}"
+        )
     if f < 2:
         return torch.full((b,), math.nan, dtype=prev.dtype, device=prev.device)
     overlap_prev = prev[..., 1:, :].unsqueeze(2)  # [B, K, 1, N, F-1, 2]
@@ -548,8 +551,10 @@ def expected_calibration_error(
         scalar, dimensionless in ``[0, 1]``; NaN for ``S = 0``.
     """
     if confidence.shape != correct.shape or confidence.ndim != 1:
-        raise ValueError(f"confidence, correct: expected two [S] tensors, got "
-                         f"{list(confidence.shape)} and {list(correct.shape)}")
+        raise ValueError(
+            f"confidence, correct: expected two [S] tensors, got "
+            f"{list(confidence.shape)} and {list(correct.shape)}"
+        )
     if confidence.numel() == 0:
         return torch.tensor(math.nan, dtype=torch.float64)
     bins = calibration_bins(confidence, num_bins)

@@ -38,14 +38,36 @@ FIXTURES = Path(__file__).parent / "envs" / "fixtures" / "interaction"
 TRACKS = FIXTURES / "recorded_trackfiles" / "SYN_Straight" / "vehicle_tracks_000.csv"
 CASES = FIXTURES / "train" / "SYN_Straight_train.csv"
 MAP = FIXTURES / "maps" / "SYN_Straight.osm"
-FUZZ = settings(max_examples=30, deadline=None, database=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                       HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=30,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 CELLS = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
-    st.sampled_from(["1e308", "-1e39", "3.5e38", "nan", "inf", "", " ", "P4", "1.5", "-0",
-                     '"', '"a,b"', "car", "pedestrian/bicycle", "1e7", "10000001", "0x10"]),
+    st.sampled_from(
+        [
+            "1e308",
+            "-1e39",
+            "3.5e38",
+            "nan",
+            "inf",
+            "",
+            " ",
+            "P4",
+            "1.5",
+            "-0",
+            '"',
+            '"a,b"',
+            "car",
+            "pedestrian/bicycle",
+            "1e7",
+            "10000001",
+            "0x10",
+        ]
+    ),
     st.integers(min_value=-(2**70), max_value=2**70).map(str),
     st.text(max_size=6),
 )
@@ -104,8 +126,9 @@ def fixture_graph():
 
 @FUZZ
 @given(text=mutated_text(CASES.read_text()))
-def test_fuzz_case_files(tmp_path_factory: pytest.TempPathFactory, fixture_graph,
-                         text: str) -> None:
+def test_fuzz_case_files(
+    tmp_path_factory: pytest.TempPathFactory, fixture_graph, text: str
+) -> None:
     path = tmp_path_factory.mktemp("cases") / "SYN_Straight_train.csv"
     path.write_text(text, encoding="utf-8", errors="surrogatepass")
     try:
@@ -115,8 +138,13 @@ def test_fuzz_case_files(tmp_path_factory: pytest.TempPathFactory, fixture_graph
         return
     for scene in scenes:
         agents = scene.agents
-        for values in (agents.position, agents.velocity, agents.heading, agents.length,
-                       agents.width):
+        for values in (
+            agents.position,
+            agents.velocity,
+            agents.heading,
+            agents.length,
+            agents.width,
+        ):
             assert np.all(np.isfinite(np.asarray(values, dtype=np.float32)))
 
 
@@ -139,11 +167,14 @@ def mutated_map(draw: st.DrawFn) -> str:
     return text
 
 
-@settings(max_examples=20, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=20,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 @given(text=mutated_map(), suffix=st.sampled_from([".osm", ".osm_xy"]))
-def test_fuzz_map_files(tmp_path_factory: pytest.TempPathFactory, text: str,
-                        suffix: str) -> None:
+def test_fuzz_map_files(tmp_path_factory: pytest.TempPathFactory, text: str, suffix: str) -> None:
     path = tmp_path_factory.mktemp("maps") / f"SYN_Straight{suffix}"
     if suffix == ".osm_xy":
         text = text.replace(' lat="', ' x="').replace(' lon="', ' y="')
@@ -158,8 +189,13 @@ def test_fuzz_map_files(tmp_path_factory: pytest.TempPathFactory, text: str,
         assert np.all(np.abs(lanelet.centerline) <= 1e5)
 
 
-TINY = {"hidden_dim": 8, "num_heads": 2, "num_tfa_layers": 1, "ff_multiplier": 1,
-        "num_lane_layers": 1}
+TINY = {
+    "hidden_dim": 8,
+    "num_heads": 2,
+    "num_tfa_layers": 1,
+    "ff_multiplier": 1,
+    "num_lane_layers": 1,
+}
 
 
 @pytest.fixture(scope="module")
@@ -169,25 +205,41 @@ def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dic
     model = HPNet(config)
     optimizer = build_optimizer(model, 1e-3, 1e-4)
     scheduler = build_scheduler(optimizer, 0, 10)
-    state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
-             "scheduler": scheduler.state_dict(), "scaler": None, "epoch": 0, "step": 0,
-             "sums": torch.zeros(5, dtype=torch.float64), "rng": ckpt.rng_state(),
-             "train_config": TrainConfig().to_dict(), "model_config": config.to_dict(),
-             "best": {"minJointFDE": math.inf, "epoch": 0}}
+    state = {
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "scaler": None,
+        "epoch": 0,
+        "step": 0,
+        "sums": torch.zeros(5, dtype=torch.float64),
+        "rng": ckpt.rng_state(),
+        "train_config": TrainConfig().to_dict(),
+        "model_config": config.to_dict(),
+        "best": {"minJointFDE": math.inf, "epoch": 0},
+    }
     path = tmp_path_factory.mktemp("ckpt") / "last.pt"
     ckpt.save_checkpoint(path, state)
     return path, state
 
 
-FIELD_VALUES = st.one_of(st.none(), st.integers(-3, 3), st.floats(), st.text(max_size=4),
-                         st.lists(st.integers(), max_size=3), st.just({}),
-                         st.just(torch.zeros(2)), st.just({"state": {}, "param_groups": [1]}))
+FIELD_VALUES = st.one_of(
+    st.none(),
+    st.integers(-3, 3),
+    st.floats(),
+    st.text(max_size=4),
+    st.lists(st.integers(), max_size=3),
+    st.just({}),
+    st.just(torch.zeros(2)),
+    st.just({"state": {}, "param_groups": [1]}),
+)
 
 
 @FUZZ
 @given(data=st.data())
-def test_fuzz_checkpoints(tmp_path_factory: pytest.TempPathFactory, tiny_checkpoint,
-                          data: st.DataObject) -> None:
+def test_fuzz_checkpoints(
+    tmp_path_factory: pytest.TempPathFactory, tiny_checkpoint, data: st.DataObject
+) -> None:
     source, state = tiny_checkpoint
     path = tmp_path_factory.mktemp("fuzzed") / "last.pt"
     kind = data.draw(st.sampled_from(["bytes", "cut", "field", "drop"]))
@@ -209,25 +261,32 @@ def test_fuzz_checkpoints(tmp_path_factory: pytest.TempPathFactory, tiny_checkpo
         else:
             changed[field] = data.draw(FIELD_VALUES)
         ckpt.save_checkpoint(path, changed)
-    for load in (lambda p: load_hpnet(p), lambda p: ckpt.check_training_state(
-            p, ckpt.load_checkpoint(p))):
+    for load in (
+        lambda p: load_hpnet(p),
+        lambda p: ckpt.check_training_state(p, ckpt.load_checkpoint(p)),
+    ):
         try:
             load(path)
         except CheckpointError as error:
             assert str(path) in str(error) and "\n" not in str(error)
 
 
-OVERRIDE_KEYS = sorted(set(TrainConfig.valid_keys()) - {"model", "output", "data_root",
-                                                         "data_source", "device"})
-OVERRIDE_VALUES = st.one_of(CELLS, st.sampled_from(["0", "-1", "1", "2", "0.5", "1.5", "true",
-                                                    "none", "/proc/x", "nope.yaml"]))
+OVERRIDE_KEYS = sorted(
+    set(TrainConfig.valid_keys()) - {"model", "output", "data_root", "data_source", "device"}
+)
+OVERRIDE_VALUES = st.one_of(
+    CELLS,
+    st.sampled_from(["0", "-1", "1", "2", "0.5", "1.5", "true", "none", "/proc/x", "nope.yaml"]),
+)
 
 
 def _tree(folder: Path) -> dict[str, bytes | None]:
     if not folder.exists():
         return {}
-    return {str(p.relative_to(folder)): None if p.is_dir() else p.read_bytes()
-            for p in sorted(folder.rglob("*"))}
+    return {
+        str(p.relative_to(folder)): None if p.is_dir() else p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+    }
 
 
 @pytest.fixture(scope="module")
@@ -243,24 +302,44 @@ def broken_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-@settings(max_examples=12, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-@given(overrides=st.lists(st.tuples(st.sampled_from(OVERRIDE_KEYS), OVERRIDE_VALUES),
-                          min_size=1, max_size=3),
-       existing=st.booleans())
+@settings(
+    max_examples=12,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(
+    overrides=st.lists(
+        st.tuples(st.sampled_from(OVERRIDE_KEYS), OVERRIDE_VALUES), min_size=1, max_size=3
+    ),
+    existing=st.booleans(),
+)
 def test_fuzz_config_values_never_touch_the_output(
-        tmp_path_factory: pytest.TempPathFactory, broken_root: Path,
-        overrides: list[tuple[str, str]], existing: bool) -> None:
+    tmp_path_factory: pytest.TempPathFactory,
+    broken_root: Path,
+    overrides: list[tuple[str, str]],
+    existing: bool,
+) -> None:
     folder = tmp_path_factory.mktemp("fuzzrun")
     out = folder / "out"
     if existing:
         out.mkdir()
         (out / "keep.txt").write_text("mine")
     config = folder / "c.yaml"
-    config.write_text(yaml.safe_dump({
-        "model_config": "configs/model/small.yaml", "model": TINY, "data_source": "cases",
-        "data_root": str(broken_root), "output": str(out), "epochs": 1, "batch_size": 2,
-        "num_plots": 0}))
+    config.write_text(
+        yaml.safe_dump(
+            {
+                "model_config": "configs/model/small.yaml",
+                "model": TINY,
+                "data_source": "cases",
+                "data_root": str(broken_root),
+                "output": str(out),
+                "epochs": 1,
+                "batch_size": 2,
+                "num_plots": 0,
+            }
+        )
+    )
     before = _tree(out)
     args = [f"{key}={value}" for key, value in overrides]
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):

@@ -50,8 +50,16 @@ from prediction.checkpoint_file import (
     read_checkpoint,
 )
 
-__all__ = ["FORMAT", "CheckpointError", "check_model_config", "check_training_state",
-           "load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
+__all__ = [
+    "FORMAT",
+    "CheckpointError",
+    "check_model_config",
+    "check_training_state",
+    "load_checkpoint",
+    "rng_state",
+    "save_checkpoint",
+    "set_rng_state",
+]
 
 FORMAT = 1
 
@@ -139,17 +147,19 @@ def check_training_state(path: str | Path, state: dict[str, Any]) -> None:
         got = describe(state[field]) if field in state else "nothing (the field is missing)"
         return CheckpointError(f"{path}: field {field!r}: expected {expected}, got {got}")
 
-    for field in ("model", "optimizer", "scheduler", "train_config", "model_config", "rng",
-                  "best"):
+    for field in ("model", "optimizer", "scheduler", "train_config", "model_config", "rng", "best"):
         if not isinstance(state.get(field), dict):
             raise bad(field, "a dict")
-    if not all(isinstance(k, str) and isinstance(v, torch.Tensor)
-               for k, v in state["model"].items()):
+    if not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state["model"].items()
+    ):
         raise bad("model", "a state_dict of named tensors")
     optimizer = state["optimizer"]
-    if not (isinstance(optimizer.get("state"), dict)
-            and isinstance(optimizer.get("param_groups"), list)
-            and all(isinstance(g, dict) for g in optimizer["param_groups"])):
+    if not (
+        isinstance(optimizer.get("state"), dict)
+        and isinstance(optimizer.get("param_groups"), list)
+        and all(isinstance(g, dict) for g in optimizer["param_groups"])
+    ):
         raise bad("optimizer", "an optimizer state_dict with 'state' and 'param_groups'")
     if "scaler" in state and state["scaler"] is not None and not isinstance(state["scaler"], dict):
         raise bad("scaler", "None or a GradScaler state_dict")
@@ -158,27 +168,43 @@ def check_training_state(path: str | Path, state: dict[str, Any]) -> None:
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             raise bad(field, "an integer >= 0")
     last_epoch = state["scheduler"].get("last_epoch")
-    if not isinstance(last_epoch, int) or isinstance(last_epoch, bool) or (
-            last_epoch != state["step"]):
-        raise CheckpointError(f"{path}: field 'scheduler': expected a scheduler state_dict whose "
-                              f"last_epoch equals step {state['step']}, got "
-                              f"{describe(last_epoch)}")
+    if (
+        not isinstance(last_epoch, int)
+        or isinstance(last_epoch, bool)
+        or (last_epoch != state["step"])
+    ):
+        raise CheckpointError(
+            f"{path}: field 'scheduler': expected a scheduler state_dict whose "
+            f"last_epoch equals step {state['step']}, got "
+            f"{describe(last_epoch)}"
+        )
     sums = state.get("sums")
-    if not (isinstance(sums, torch.Tensor) and sums.dtype == torch.float64
-            and sums.shape == (5,) and bool(torch.isfinite(sums).all())):
+    if not (
+        isinstance(sums, torch.Tensor)
+        and sums.dtype == torch.float64
+        and sums.shape == (5,)
+        and bool(torch.isfinite(sums).all())
+    ):
         raise bad("sums", "a finite float64 tensor of shape [5]")
     best = state["best"]
     fde, epoch = best.get("minJointFDE"), best.get("epoch")
-    if not (isinstance(fde, float) and not math.isnan(fde) and isinstance(epoch, int)
-            and not isinstance(epoch, bool) and 0 <= epoch <= state["epoch"]):
+    if not (
+        isinstance(fde, float)
+        and not math.isnan(fde)
+        and isinstance(epoch, int)
+        and not isinstance(epoch, bool)
+        and 0 <= epoch <= state["epoch"]
+    ):
         raise bad("best", "{'minJointFDE': a number, 'epoch': an epoch done}")
     try:
         with _rng_preserved():
             set_rng_state(state["rng"])
     except Exception as error:  # any malformed part of the state
-        raise CheckpointError(f"{path}: field 'rng': expected the RNG states of rng_state(), "
-                              f"which cannot be restored: {type(error).__name__}: "
-                              f"{str(error).splitlines()[0] if str(error) else ''}") from None
+        raise CheckpointError(
+            f"{path}: field 'rng': expected the RNG states of rng_state(), "
+            f"which cannot be restored: {type(error).__name__}: "
+            f"{str(error).splitlines()[0] if str(error) else ''}"
+        ) from None
 
 
 @contextlib.contextmanager

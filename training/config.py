@@ -134,8 +134,9 @@ class TrainConfig:
                 f"train_fraction: expected a value in (0, 1), got {self.train_fraction}"
             )
         if not all(isinstance(root, str) and root for root in self.train_roots):
-            raise ValueError(f"train_roots: expected a list of folder paths, got "
-                             f"{self.train_roots!r}")
+            raise ValueError(
+                f"train_roots: expected a list of folder paths, got {self.train_roots!r}"
+            )
         self.objective()  # checks the loss_* fields
         if not isinstance(self.model, dict):
             raise ValueError(f"model: expected a mapping of model fields, got {self.model!r}")

@@ -34,8 +34,9 @@ def export_weights(source: str | Path, destination: str | Path) -> dict[str, obj
     state = ckpt.load_checkpoint(source, allow_export=True)
     missing = [key for key in KEPT[:2] if key not in state]
     if missing:
-        raise ckpt.CheckpointError(f"{source}: field {missing[0]!r}: expected it in a checkpoint "
-                                   f"to export")
+        raise ckpt.CheckpointError(
+            f"{source}: field {missing[0]!r}: expected it in a checkpoint to export"
+        )
     exported = {key: state[key] for key in KEPT if key in state}
     ckpt.save_checkpoint(destination, exported)
     return exported

@@ -124,15 +124,22 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         description="Train / evaluate HPNet on INTERACTION joint metrics.",
         epilog="Any config field can be overridden as key=value, model fields as model.key=value.",
     )
-    parser.add_argument("--config", default=str(PROJECT_ROOT / "configs" / "quickstart.yaml"),
-                        help="YAML config (default: the quickstart)")
+    parser.add_argument(
+        "--config",
+        default=str(PROJECT_ROOT / "configs" / "quickstart.yaml"),
+        help="YAML config (default: the quickstart)",
+    )
     parser.add_argument("--data-root", help="INTERACTION root (overrides data_root)")
     parser.add_argument("--output", help="run folder (overrides output)")
     parser.add_argument("--resume", action="store_true", help="continue from <output>/last.pt")
-    parser.add_argument("--eval-only", action="store_true",
-                        help="evaluate --checkpoint on the validation split")
-    parser.add_argument("--test", action="store_true",
-                        help="write the challenge submission of --checkpoint on the test split")
+    parser.add_argument(
+        "--eval-only", action="store_true", help="evaluate --checkpoint on the validation split"
+    )
+    parser.add_argument(
+        "--test",
+        action="store_true",
+        help="write the challenge submission of --checkpoint on the test split",
+    )
     parser.add_argument("--checkpoint", help="checkpoint for --eval-only / --test")
     parser.add_argument("overrides", nargs="*", metavar="key=value")
     args = parser.parse_intermixed_args(argv)
@@ -172,8 +179,9 @@ def model_config_of(config: TrainConfig) -> HPNetConfig:
     try:
         base = HPNetConfig.from_yaml(path)
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
-        raise ValueError(f"model_config: cannot read {path}: "
-                         f"{getattr(error, 'strerror', None) or error}") from None
+        raise ValueError(
+            f"model_config: cannot read {path}: {getattr(error, 'strerror', None) or error}"
+        ) from None
     except (TypeError, ValueError) as error:
         raise ValueError(f"model_config: {error}") from None
     try:
@@ -260,8 +268,11 @@ def extra_train_sources(config: TrainConfig) -> list[InteractionDataset]:
         if not root.is_dir():
             raise ValueError(f"train_roots: {root}: no such folder")
         source = config.data_source if config.data_source != "quickstart" else "auto"
-        sources.append(InteractionDataset(root, "train", source=source, stride=config.stride,
-                                          train_fraction=1.0))
+        sources.append(
+            InteractionDataset(
+                root, "train", source=source, stride=config.stride, train_fraction=1.0
+            )
+        )
     return sources
 
 
@@ -277,16 +288,23 @@ def check_disjoint(roots: Sequence[Sequence[InteractionDataset]]) -> None:
     seen: dict[Path, Path] = {}
     by_content: dict[tuple[int, str], Path] = {}
     for sources in roots:
-        files = {path.resolve(): path for scenes in sources for unit in scenes.units
-                 for path in unit.files}
+        files = {
+            path.resolve(): path
+            for scenes in sources
+            for unit in scenes.units
+            for path in unit.files
+        }
         contents = {real: (real.stat().st_size, file_digest(real)) for real in files}
         for real, path in files.items():
             if real in seen:
-                raise ValueError(f"{path}: read twice (also as {seen[real]}); the data roots "
-                                 f"overlap")
+                raise ValueError(
+                    f"{path}: read twice (also as {seen[real]}); the data roots overlap"
+                )
             if contents[real] in by_content:
-                raise ValueError(f"{path}: the same content as {by_content[contents[real]]}; "
-                                 f"the data roots overlap (the same recording twice)")
+                raise ValueError(
+                    f"{path}: the same content as {by_content[contents[real]]}; "
+                    f"the data roots overlap (the same recording twice)"
+                )
         for real, path in files.items():
             seen[real] = path
             by_content[contents[real]] = path
@@ -304,8 +322,9 @@ def scene_dataset(
         if not dist.is_main:
             dataset = SceneDataset(scenes, cache, split_name=split_name)
     except OSError as error:
-        raise ValueError(f"cache_dir: cannot write the cache in {cache}: "
-                         f"{error.strerror or error}") from None
+        raise ValueError(
+            f"cache_dir: cannot write the cache in {cache}: {error.strerror or error}"
+        ) from None
     if len(dataset) == 0:
         raise ValueError(f"data root {scenes.root}: the {scenes.split} split holds no scenes")
     return dataset
@@ -323,8 +342,10 @@ def training_and_validation_sets(config: TrainConfig, dist: DistInfo) -> tuple[D
     train_sources = [scene_source(config, root, source, "train"), *extra_train_sources(config)]
     val_source = scene_source(config, root, source, "val")
     check_disjoint([[train_sources[0], val_source], *([extra] for extra in train_sources[1:])])
-    parts = [scene_dataset(config, scenes, "train" if i == 0 else f"train_root{i}", dist)
-             for i, scenes in enumerate(train_sources)]
+    parts = [
+        scene_dataset(config, scenes, "train" if i == 0 else f"train_root{i}", dist)
+        for i, scenes in enumerate(train_sources)
+    ]
     train_set = parts[0] if len(parts) == 1 else ConcatDataset(parts)
     val_set = scene_dataset(config, val_source, "val", dist)
     return limited(train_set, config.max_train_scenes), limited(val_set, config.max_val_scenes)
@@ -335,14 +356,21 @@ def shard(dataset: Dataset, dist: DistInfo) -> Dataset:
     if not dist.distributed:
         return dataset
     if len(dataset) < dist.world_size:
-        raise ValueError(f"{len(dataset)} evaluation scenes cannot be shared by "
-                         f"{dist.world_size} processes; use fewer processes")
+        raise ValueError(
+            f"{len(dataset)} evaluation scenes cannot be shared by "
+            f"{dist.world_size} processes; use fewer processes"
+        )
     return Subset(dataset, range(dist.rank, len(dataset), dist.world_size))
 
 
 def eval_loader(dataset: Dataset, config: TrainConfig) -> DataLoader:
-    return DataLoader(dataset, batch_size=config.eval_batch_size, shuffle=False,
-                      num_workers=config.num_workers, collate_fn=collate_scenes)
+    return DataLoader(
+        dataset,
+        batch_size=config.eval_batch_size,
+        shuffle=False,
+        num_workers=config.num_workers,
+        collate_fn=collate_scenes,
+    )
 
 
 # --------------------------------------------------------------------------- model
@@ -405,25 +433,32 @@ def check_resumable(path: Path, state: dict[str, Any], config: TrainConfig) -> N
     :data:`RESUME_MAY_CHANGE` equal)."""
     stored = state.get("train_config", {})
     current = config.to_dict()
-    differ = [f"{k}: checkpoint {stored.get(k)!r} vs run {current[k]!r}"
-              for k in current if k not in RESUME_MAY_CHANGE and stored.get(k) != current[k]]
+    differ = [
+        f"{k}: checkpoint {stored.get(k)!r} vs run {current[k]!r}"
+        for k in current
+        if k not in RESUME_MAY_CHANGE and stored.get(k) != current[k]
+    ]
     if differ:
-        raise ckpt.CheckpointError(f"{path}: cannot resume a run made with another config; "
-                                   f"differences: {'; '.join(differ)}")
+        raise ckpt.CheckpointError(
+            f"{path}: cannot resume a run made with another config; "
+            f"differences: {'; '.join(differ)}"
+        )
 
 
 def load_weights(model: torch.nn.Module, path: Path, state: dict[str, Any]) -> None:
     """Load ``state["model"]`` into ``model``; refuse weights that do not fit or are not finite."""
     weights = state.get("model")
     if not isinstance(weights, dict):
-        raise ckpt.CheckpointError(f"{path}: field 'model': expected a state_dict, got "
-                                   f"{type(weights).__name__}")
+        raise ckpt.CheckpointError(
+            f"{path}: field 'model': expected a state_dict, got {type(weights).__name__}"
+        )
     try:
         model.load_state_dict(weights)
     except (RuntimeError, KeyError, TypeError, AttributeError) as error:
         detail = " ".join(str(error).split())
-        raise ckpt.CheckpointError(f"{path}: field 'model': the weights do not fit this model: "
-                                   f"{detail[:600]}") from None
+        raise ckpt.CheckpointError(
+            f"{path}: field 'model': the weights do not fit this model: {detail[:600]}"
+        ) from None
     check_finite_weights(path, weights)
 
 
@@ -438,14 +473,17 @@ def load_resume_state(path: Path, config: TrainConfig, model_config: HPNetConfig
     trial = HPNet(model_config)
     load_weights(trial, path, state)
     optimizer = build_optimizer(trial, config.lr, config.weight_decay)
-    for field, target in (("optimizer", optimizer),
-                          ("scheduler", build_scheduler(optimizer, 0, 1, config.min_lr_ratio))):
+    for field, target in (
+        ("optimizer", optimizer),
+        ("scheduler", build_scheduler(optimizer, 0, 1, config.min_lr_ratio)),
+    ):
         try:
             target.load_state_dict(state[field])
         except (ValueError, KeyError, TypeError, RuntimeError, IndexError) as error:
             detail = " ".join(str(error).split())
-            raise ckpt.CheckpointError(f"{path}: field {field!r}: does not fit this run's "
-                                       f"{field}: {detail[:300]}") from None
+            raise ckpt.CheckpointError(
+                f"{path}: field {field!r}: does not fit this run's {field}: {detail[:300]}"
+            ) from None
     return state
 
 
@@ -484,23 +522,36 @@ def final_report(
     extra: dict[str, Any],
 ) -> dict[str, dict[str, float]]:
     """Evaluate on the validation set beside the baseline; print and write the table; plot."""
-    results = evaluate(model, eval_loader(shard(val_set, dist), config), config, dist,
-                       with_baseline=True, desc="final evaluation")
+    results = evaluate(
+        model,
+        eval_loader(shard(val_set, dist), config),
+        config,
+        dist,
+        with_baseline=True,
+        desc="final evaluation",
+    )
     if dist.is_main:
         output = Path(config.output)
         print(f"\nvalidation ({len(val_set)} scenes), history step 10:\n{format_table(results)}")
         hp, cv = results["HPNet"]["minJointFDE"], results[BASELINE]["minJointFDE"]
         if cv > 0:
             print(f"minJointFDE, HPNet against the baseline: {100 * (hp / cv - 1):+.1f} %")
-        write_json(output / "metrics_table.json",
-                   {"split": "val", "scenes": len(val_set), **extra, "results": results})
+        write_json(
+            output / "metrics_table.json",
+            {"split": "val", "scenes": len(val_set), **extra, "results": results},
+        )
         plot_examples(model, val_set, config, dist.device, output / "plots")
     return results
 
 
 @torch.no_grad()
-def plot_examples(model: torch.nn.Module, dataset: Dataset, config: TrainConfig,
-                  device: torch.device, folder: Path) -> None:
+def plot_examples(
+    model: torch.nn.Module,
+    dataset: Dataset,
+    config: TrainConfig,
+    device: torch.device,
+    folder: Path,
+) -> None:
     """PNGs of the first ``num_plots`` validation scenes with HPNet's joint modes."""
     count = min(config.num_plots, len(dataset))
     if count == 0:
@@ -513,8 +564,14 @@ def plot_examples(model: torch.nn.Module, dataset: Dataset, config: TrainConfig,
         plot_scene(batch[b], trajectory[b, -1], probs[b], folder / f"scene_{b:02d}.png")
 
 
-def write_test_submission(model: torch.nn.Module, config: TrainConfig, root: Path, source: str,
-                          dist: DistInfo, test_set: Dataset) -> Path:
+def write_test_submission(
+    model: torch.nn.Module,
+    config: TrainConfig,
+    root: Path,
+    source: str,
+    dist: DistInfo,
+    test_set: Dataset,
+) -> Path:
     """Forecast every test case and write ``<output>/submission.zip`` (rank 0 only); frame ids
     continue each case's own last observed frame (read from the test case files)."""
     frames = last_observed_frames(scene_source(config, root, source, "test"))
@@ -591,7 +648,10 @@ def train_epoch(
 
 
 def stop_on_non_finite(
-    steps: Iterator[dict[str, float]], first_step: int, epoch: int, last_path: Path,
+    steps: Iterator[dict[str, float]],
+    first_step: int,
+    epoch: int,
+    last_path: Path,
     progress: tqdm,
 ) -> Iterator[dict[str, float]]:
     """``steps`` (numbered from ``first_step``), turning a :class:`NonFiniteError` into a
@@ -604,10 +664,15 @@ def stop_on_non_finite(
             number += 1
     except NonFiniteError as error:
         progress.close()
-        kept = (f"{last_path} holds the last checkpoint" if last_path.exists()
-                else "no checkpoint was written")
-        raise ValueError(f"training stopped at step {number} (epoch {epoch}): {error}; "
-                         f"the step was not applied and {kept}") from None
+        kept = (
+            f"{last_path} holds the last checkpoint"
+            if last_path.exists()
+            else "no checkpoint was written"
+        )
+        raise ValueError(
+            f"training stopped at step {number} (epoch {epoch}): {error}; "
+            f"the step was not applied and {kept}"
+        ) from None
 
 
 class SkipSampler(Sampler[int]):
@@ -633,8 +698,9 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
     if args.resume:
         resume_state = load_resume_state(last_path, config, model_config)
     else:
-        refuse_run_folder(output, "pass --resume to continue it (it needs last.pt), or choose "
-                          "another output=DIR")
+        refuse_run_folder(
+            output, "pass --resume to continue it (it needs last.pt), or choose another output=DIR"
+        )
     if config.data_source != "quickstart":
         data_root_of(config, dist)  # checked before anything is written
 
@@ -646,12 +712,19 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
     model = HPNet(model_config).to(dist.device)
     optimizer = build_optimizer(model, config.lr, config.weight_decay)
     augmented = AugmentedDataset(train_set, config.flip_prob, config.lane_occlusion, config.seed)
-    sampler = DistributedSampler(augmented, num_replicas=dist.world_size, rank=dist.rank,
-                                 shuffle=True, seed=config.seed, drop_last=False)
+    sampler = DistributedSampler(
+        augmented,
+        num_replicas=dist.world_size,
+        rank=dist.rank,
+        shuffle=True,
+        seed=config.seed,
+        drop_last=False,
+    )
     steps_per_epoch = math.ceil(len(sampler) / config.batch_size)
     total_steps = steps_per_epoch * config.epochs
-    scheduler = build_scheduler(optimizer, round(config.warmup_epochs * steps_per_epoch),
-                                total_steps, config.min_lr_ratio)
+    scheduler = build_scheduler(
+        optimizer, round(config.warmup_epochs * steps_per_epoch), total_steps, config.min_lr_ratio
+    )
     use_scaler = dist.device.type == "cuda" and config.amp == "fp16"
     scaler = torch.amp.GradScaler("cuda") if use_scaler else None
 
@@ -681,33 +754,45 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
         epoch_log.truncate_after(start_epoch)
         step_log.truncate_after(step)
         params = sum(p.numel() for p in model.parameters())
-        print(f"HPNet: {params / 1e6:.2f} M parameters; {len(train_set)} training and "
-              f"{len(val_set)} validation scenes; {dist.world_size} process(es) on {dist.device}; "
-              f"{steps_per_epoch} steps per epoch")
+        print(
+            f"HPNet: {params / 1e6:.2f} M parameters; {len(train_set)} training and "
+            f"{len(val_set)} validation scenes; {dist.world_size} process(es) on {dist.device}; "
+            f"{steps_per_epoch} steps per epoch"
+        )
 
     def checkpoint(epochs_done: int) -> dict[str, Any]:
         return {
-            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(),
             "scaler": scaler.state_dict() if scaler is not None else None,
-            "epoch": epochs_done, "step": step, "sums": all_reduce_sum(sums.clone()),
-            "rng": ckpt.rng_state(), "train_config": config.to_dict(),
-            "model_config": model_config.to_dict(), "best": best,
+            "epoch": epochs_done,
+            "step": step,
+            "sums": all_reduce_sum(sums.clone()),
+            "rng": ckpt.rng_state(),
+            "train_config": config.to_dict(),
+            "model_config": model_config.to_dict(),
+            "best": best,
         }
 
     started = time.monotonic()
     deadline = started + config.time_budget_min * 60 if config.time_budget_min > 0 else math.inf
     val_loader = eval_loader(shard(val_set, dist), config)
-    progress = tqdm(total=total_steps, initial=step, disable=not dist.is_main,
-                    desc="train", dynamic_ncols=True)
+    progress = tqdm(
+        total=total_steps, initial=step, disable=not dist.is_main, desc="train", dynamic_ncols=True
+    )
     for epoch in range(start_epoch, config.epochs):
         epoch_started = time.monotonic()
         sampler.set_epoch(epoch)
         augmented.set_epoch(epoch)
         skip = step - epoch * steps_per_epoch
-        loader = DataLoader(augmented, batch_size=config.batch_size,
-                            sampler=SkipSampler(sampler, skip * config.batch_size),
-                            num_workers=config.num_workers, collate_fn=collate_scenes)
+        loader = DataLoader(
+            augmented,
+            batch_size=config.batch_size,
+            sampler=SkipSampler(sampler, skip * config.batch_size),
+            num_workers=config.num_workers,
+            collate_fn=collate_scenes,
+        )
         # The RNG states are those of the moment the checkpoint was written: before this
         # epoch's loader started (epoch end), or after (a checkpoint within the epoch).
         if resume_state is not None and skip == 0:
@@ -717,11 +802,19 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
             ckpt.set_rng_state(resume_state["rng"])
         resume_state = None
         for values in stop_on_non_finite(
-                train_epoch(net, batches, optimizer, scheduler, scaler, config, dist, progress,
-                            deadline), step + 1, epoch + 1, last_path, progress):
+            train_epoch(
+                net, batches, optimizer, scheduler, scaler, config, dist, progress, deadline
+            ),
+            step + 1,
+            epoch + 1,
+            last_path,
+            progress,
+        ):
             step += 1
-            sums += torch.tensor([values["loss"], values["reg_proposal"], values["reg_refine"],
-                                  values["cls"], 1.0], dtype=torch.float64)
+            sums += torch.tensor(
+                [values["loss"], values["reg_proposal"], values["reg_refine"], values["cls"], 1.0],
+                dtype=torch.float64,
+            )
             if dist.is_main:
                 step_log.log(step, {"epoch": epoch + 1, **values})
             within_epoch = step % steps_per_epoch != 0
@@ -743,21 +836,32 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
             if improved:
                 ckpt.save_checkpoint(output / "best.pt", state)
             mean = (epoch_sums[:4] / epoch_sums[4].clamp_min(1)).tolist()
-            epoch_log.log(epoch + 1, {
-                "lr": scheduler.get_last_lr()[0], "train_loss": mean[0],
-                "train_reg_proposal": mean[1], "train_reg_refine": mean[2], "train_cls": mean[3],
-                **{f"val_{k}": v for k, v in results.items()},
-                "train_seconds": train_seconds,
-                "train_scenes_per_s": epoch_sums[4].item() * config.batch_size
-                / max(train_seconds, 1e-9),
-            })
-            progress.write(f"epoch {epoch + 1}/{config.epochs}: loss {mean[0]:.4f}, "
-                           f"val minJointFDE {fde:.4f} (best {best['minJointFDE']:.4f} at epoch "
-                           f"{best['epoch']}), {train_seconds:.0f} s")
+            epoch_log.log(
+                epoch + 1,
+                {
+                    "lr": scheduler.get_last_lr()[0],
+                    "train_loss": mean[0],
+                    "train_reg_proposal": mean[1],
+                    "train_reg_refine": mean[2],
+                    "train_cls": mean[3],
+                    **{f"val_{k}": v for k, v in results.items()},
+                    "train_seconds": train_seconds,
+                    "train_scenes_per_s": epoch_sums[4].item()
+                    * config.batch_size
+                    / max(train_seconds, 1e-9),
+                },
+            )
+            progress.write(
+                f"epoch {epoch + 1}/{config.epochs}: loss {mean[0]:.4f}, "
+                f"val minJointFDE {fde:.4f} (best {best['minJointFDE']:.4f} at epoch "
+                f"{best['epoch']}), {train_seconds:.0f} s"
+            )
         if out_of_time(deadline):
             if dist.is_main:
-                progress.write(f"time budget of {config.time_budget_min} min reached in "
-                               f"epoch {epoch + 1}, at step {step} of {total_steps}")
+                progress.write(
+                    f"time budget of {config.time_budget_min} min reached in "
+                    f"epoch {epoch + 1}, at step {step} of {total_steps}"
+                )
             break
     progress.close()
     epoch_log.close()
@@ -766,13 +870,21 @@ def train(config: TrainConfig, args: argparse.Namespace, dist: DistInfo) -> int:
     best_path = output / "best.pt"
     if best_path.exists():
         load_weights(model, best_path, ckpt.load_checkpoint(best_path))
-    final_report(model, val_set, config, dist, {
-        # the table names only a file that was written (else it shows the last weights)
-        "checkpoint": str(best_path) if best_path.exists() else None,
-        "best_epoch": best["epoch"], "steps": step,
-        "wall_seconds": time.monotonic() - started,
-        "model_config": model_config.to_dict(), "train_config": config.to_dict(),
-    })
+    final_report(
+        model,
+        val_set,
+        config,
+        dist,
+        {
+            # the table names only a file that was written (else it shows the last weights)
+            "checkpoint": str(best_path) if best_path.exists() else None,
+            "best_epoch": best["epoch"],
+            "steps": step,
+            "wall_seconds": time.monotonic() - started,
+            "model_config": model_config.to_dict(),
+            "train_config": config.to_dict(),
+        },
+    )
     return 0
 
 
@@ -790,12 +902,16 @@ def evaluate_checkpoint(config: TrainConfig, args: argparse.Namespace, dist: Dis
     ckpt.check_model_config(path, state, model_config.to_dict())
     model = HPNet(model_config).to(dist.device)
     load_weights(model, path, state)
-    run_folder = Path(TrainConfig.from_yaml(args.config).with_overrides(list(args.overrides))
-                      .output)
+    run_folder = Path(
+        TrainConfig.from_yaml(args.config).with_overrides(list(args.overrides)).output
+    )
     if args.output is not None:
         output = Path(args.output)
-        refuse_run_folder(output, "--eval-only / --test write only into a folder without one; "
-                          "leave out --output to get a fresh subfolder")
+        refuse_run_folder(
+            output,
+            "--eval-only / --test write only into a folder without one; "
+            "leave out --output to get a fresh subfolder",
+        )
     else:
         output = fresh_subfolder(run_folder, "eval" if args.eval_only else "test")
     data_config = dataclasses.replace(config, output=str(run_folder))  # quickstart data
@@ -808,21 +924,36 @@ def evaluate_checkpoint(config: TrainConfig, args: argparse.Namespace, dist: Dis
         data_root_of(config, dist)
     with OutputGuard(output, cache_folder(config)) if dist.is_main else contextlib.nullcontext():
         root, source = data_root_of(data_config, dist)
-        test_set = (scene_dataset(config, scene_source(config, root, source, "test"), "test", dist)
-                    if args.test else None)
-        val_set = (limited(scene_dataset(config, scene_source(config, root, source, "val"), "val",
-                                         dist), config.max_val_scenes)
-                   if args.eval_only else None)
+        test_set = (
+            scene_dataset(config, scene_source(config, root, source, "test"), "test", dist)
+            if args.test
+            else None
+        )
+        val_set = (
+            limited(
+                scene_dataset(config, scene_source(config, root, source, "val"), "val", dist),
+                config.max_val_scenes,
+            )
+            if args.eval_only
+            else None
+        )
     if dist.is_main:
         print(f"writing into {output}")
     if test_set is not None:
         write_test_submission(model, config, root, source, dist, test_set)
     if val_set is not None:
         output.mkdir(parents=True, exist_ok=True)
-        final_report(model, val_set, config, dist, {
-            "checkpoint": str(path), "epoch": state.get("epoch"),
-            "model_config": model_config.to_dict(),
-        })
+        final_report(
+            model,
+            val_set,
+            config,
+            dist,
+            {
+                "checkpoint": str(path),
+                "epoch": state.get("epoch"),
+                "model_config": model_config.to_dict(),
+            },
+        )
     return 0
 
 

@@ -162,8 +162,9 @@ class Args:
     def __post_init__(self) -> None:
         check_forecasts(self.forecasts)
         task_config(self.task, self.env)  # checks the task and the environment
-        NetworkConfig(policy=self.policy, hidden=self.hidden, heads=self.heads,
-                      pooling=self.set_pooling)  # checks them
+        NetworkConfig(
+            policy=self.policy, hidden=self.hidden, heads=self.heads, pooling=self.set_pooling
+        )  # checks them
         if self.forecast_modes < 0:
             raise ValueError(f"--forecast-modes must be >= 0 (0: all), got {self.forecast_modes}")
         if self.frames_per_batch % self.minibatch_size:
@@ -295,8 +296,10 @@ def batch_stats(data: TensorDictBase) -> dict[str, float]:
     count = int(ended.sum())
     info = data["next", GROUP, "info"]
     speed = data[GROUP, "observation"][..., EGO_FIELDS.index("speed")][live]  # m/s
-    stats: dict[str, float] = {"episodes": float(count),
-                               "speed": float(speed.mean()) if speed.numel() else float("nan")}
+    stats: dict[str, float] = {
+        "episodes": float(count),
+        "speed": float(speed.mean()) if speed.numel() else float("nan"),
+    }
     if count == 0:
         return {**stats, "episode_return": float("nan"), "collision_rate": float("nan"),
                 "goal_rate": float("nan"), "offroad_rate": float("nan")}  # fmt: skip
@@ -494,9 +497,7 @@ def summarise(
     return out
 
 
-def summary_table(
-    csv_paths: Sequence[str | Path], batches: int, from_start: bool = False
-) -> str:
+def summary_table(csv_paths: Sequence[str | Path], batches: int, from_start: bool = False) -> str:
     """:func:`summarise` as a markdown table, mean ± std over the seeds."""
     lines = ["| forecasts | seeds | " + " | ".join(k.replace("_", " ") for k in SUMMARY_KEYS)
              + " |", "|---|---|" + "---|" * len(SUMMARY_KEYS)]  # fmt: skip
@@ -560,16 +561,21 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Args, argparse.Namesp
         flag = "--" + f.name.replace("_", "-")
         value = getattr(defaults, f.name)
         if isinstance(value, bool):
-            parser.add_argument(flag, type=_boolean, default=value,
-                                help=f"true or false (default {value})")
+            parser.add_argument(
+                flag, type=_boolean, default=value, help=f"true or false (default {value})"
+            )
         else:
             annotation = str(f.type)  # a string here (postponed annotations): "int | None", ...
             kind = float if "float" in annotation else int if "int" in annotation else str
             parser.add_argument(flag, type=kind, default=value, help=f"(default {value})")
     parser.add_argument("--plot", nargs="+", metavar="CSV", help="plot these runs and exit")
     parser.add_argument("--png", default="marl_curves.png", help="the --plot output")
-    parser.add_argument("--summary", nargs="+", metavar="CSV",
-                        help="print mean ± std over seeds of these runs' last batches and exit")
+    parser.add_argument(
+        "--summary",
+        nargs="+",
+        metavar="CSV",
+        help="print mean ± std over seeds of these runs' last batches and exit",
+    )
     parser.add_argument("--last", type=int, default=5, help="batches --summary averages")
     parser.add_argument("--first", type=int, metavar="N",
                         help="--summary of the first N batches instead of the last")  # fmt: skip

@@ -68,13 +68,26 @@ def scene_figure(
             colour = MODE_COLOURS[k % len(MODE_COLOURS)]
             line = torch.cat([position[n, steps - 1 : steps], trajectory[k, n]])
             label = f"mode {k + 1}: p={probs[k]:.2f}" if n == shown[0] else None
-            axes.plot(line[:, 0], line[:, 1], color=colour, alpha=float(alpha[k]),
-                      linewidth=1.2, zorder=2, label=label)
+            axes.plot(
+                line[:, 0],
+                line[:, 1],
+                color=colour,
+                alpha=float(alpha[k]),
+                linewidth=1.2,
+                zorder=2,
+                label=label,
+            )
         if "target" in sample["agent"]:
             target_valid = sample["agent", "target_valid"].cpu()[n, steps - 1]
             target = sample["agent", "target"].cpu()[n, steps - 1][target_valid]
-            axes.plot(target[:, 0], target[:, 1], color="tab:green", linestyle="--",
-                      linewidth=1.5, zorder=4)
+            axes.plot(
+                target[:, 0],
+                target[:, 1],
+                color="tab:green",
+                linestyle="--",
+                linewidth=1.5,
+                zorder=4,
+            )
     extent = torch.cat(
         [position[present, :steps].reshape(-1, 2), trajectory[:, present].reshape(-1, 2)]
     )

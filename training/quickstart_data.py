@@ -74,20 +74,35 @@ def ensure_quickstart_data(root: Path, config: TrainConfig) -> dict[str, Any]:
     try:
         if simulator_available():
             if wanted["episodes"] < 2:
-                raise ValueError(f"quickstart_episodes: the simulator records at least 2 "
-                                 f"episodes (train and val), got {wanted['episodes']}")
+                raise ValueError(
+                    f"quickstart_episodes: the simulator records at least 2 "
+                    f"episodes (train and val), got {wanted['episodes']}"
+                )
             generator = "envs.generate (the project's simulator)"
-            command = [sys.executable, "-m", "envs.generate", "--scenario", wanted["scenario"],
-                       "--episodes", str(wanted["episodes"]), "--out", str(tmp),
-                       "--seed", str(wanted["seed"])]
+            command = [
+                sys.executable,
+                "-m",
+                "envs.generate",
+                "--scenario",
+                wanted["scenario"],
+                "--episodes",
+                str(wanted["episodes"]),
+                "--out",
+                str(tmp),
+                "--seed",
+                str(wanted["seed"]),
+            ]
             print(f"quickstart: recording {wanted['episodes']} simulator episodes into {root}")
             subprocess.run(command, check=True)
         else:
             generator = "training.quickstart_data.write_route_cases (envs.generate is missing)"
-            print(f"quickstart: envs.generate is not available; generating route-following "
-                  f"traffic into {root}")
-            write_route_cases(tmp, wanted["scenario"], wanted["episodes"] * CASES_PER_EPISODE,
-                              wanted["seed"])
+            print(
+                f"quickstart: envs.generate is not available; generating route-following "
+                f"traffic into {root}"
+            )
+            write_route_cases(
+                tmp, wanted["scenario"], wanted["episodes"] * CASES_PER_EPISODE, wanted["seed"]
+            )
         record = {**wanted, "generator": generator}
         (tmp / MARKER).write_text(json.dumps(record, indent=2) + "\n")
         if root.exists():
@@ -186,8 +201,13 @@ def route_scene(
         predict=valid.all(axis=1),
         interest=np.zeros(count, dtype=bool),
     )
-    return Scene(scenario=graph.name, lane_graph=graph, agents=agents,
-                 frame_ids=np.arange(1, CASE_FRAMES + 1, dtype=np.int64), case_id=case_id)
+    return Scene(
+        scenario=graph.name,
+        lane_graph=graph,
+        agents=agents,
+        frame_ids=np.arange(1, CASE_FRAMES + 1, dtype=np.int64),
+        case_id=case_id,
+    )
 
 
 def write_route_cases(root: Path, kind: str, num_cases: int, seed: int) -> None:
@@ -207,26 +227,40 @@ def write_route_cases(root: Path, kind: str, num_cases: int, seed: int) -> None:
     graph = load_lane_graph(map_path)
     routes = route_polylines(graph)
     rng = np.random.default_rng(seed)
-    scenes = [route_scene(rng, graph, routes, case_id=i + 1)
-              for i in tqdm(range(num_cases), desc="quickstart cases", disable=None)]
+    scenes = [
+        route_scene(rng, graph, routes, case_id=i + 1)
+        for i in tqdm(range(num_cases), desc="quickstart cases", disable=None)
+    ]
     num_val = max(1, round(VAL_FRACTION * num_cases))
     train, val = scenes[:-num_val], scenes[-num_val:]
     write_cases(root / "train" / f"{name}_train.csv", train, with_flags=False)
     write_cases(root / "val" / f"{name}_val.csv", val, with_flags=False)
-    write_cases(root / "test_multi-agent" / f"{name}_obs.csv", [_observed(s) for s in val],
-                with_flags=True)
+    write_cases(
+        root / "test_multi-agent" / f"{name}_obs.csv", [_observed(s) for s in val], with_flags=True
+    )
 
 
 def _observed(scene: Scene) -> Scene:
     """The first 10 frames of a case, as a test case (agents seen then; predict kept)."""
     a = scene.agents
     seen = a.valid[:, :HISTORY_FRAMES].any(axis=1)
-    cut = {name: getattr(a, name)[seen, :HISTORY_FRAMES]
-           for name in ("position", "velocity", "heading", "valid")}
+    cut = {
+        name: getattr(a, name)[seen, :HISTORY_FRAMES]
+        for name in ("position", "velocity", "heading", "valid")
+    }
     agents = Agents(
         track_ids=tuple(t for t, s in zip(a.track_ids, seen, strict=True) if s),
-        agent_type=a.agent_type[seen], length=a.length[seen], width=a.width[seen],
-        predict=a.predict[seen], interest=a.interest[seen], **cut,
+        agent_type=a.agent_type[seen],
+        length=a.length[seen],
+        width=a.width[seen],
+        predict=a.predict[seen],
+        interest=a.interest[seen],
+        **cut,
     )
-    return Scene(scenario=scene.scenario, lane_graph=scene.lane_graph, agents=agents,
-                 frame_ids=scene.frame_ids[:HISTORY_FRAMES], case_id=scene.case_id)
+    return Scene(
+        scenario=scene.scenario,
+        lane_graph=scene.lane_graph,
+        agents=agents,
+        frame_ids=scene.frame_ids[:HISTORY_FRAMES],
+        case_id=scene.case_id,
+    )

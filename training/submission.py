@@ -133,7 +133,7 @@ def cases_from_batch(
             continue
         modes = trajectory[b].detach().double().cpu()[order[b].cpu()]  # [K, N, F, 2]
         position = (modes + origin[b].cpu()).numpy()[:, keep]
-        start = (batch["agent", "position"][b, :, steps - 1].double().cpu() + origin[b].cpu())
+        start = batch["agent", "position"][b, :, steps - 1].double().cpu() + origin[b].cpu()
         start_heading = batch["agent", "heading"][b, :, steps - 1].double().cpu().numpy()[keep]
         heading = travel_heading(start.numpy()[keep][None], start_heading[None], position)
         frame = HISTORY_STEPS if last_frame is None else int(last_frame[b])
@@ -174,15 +174,24 @@ def last_observed_frames(scenes: Iterable[Scene]) -> dict[tuple[str, int], int]:
 def check_scenario_name(name: str) -> str:
     """``name`` when it matches :data:`SCENARIO_NAME`; otherwise a ``ValueError``."""
     if not SCENARIO_NAME.fullmatch(name) or ".." in name:
-        raise ValueError(f"scenario {name!r}: expected a name of letters, digits, '_', '.' and "
-                         "'-' (it becomes the zip member <scenario>_sub.csv)")
+        raise ValueError(
+            f"scenario {name!r}: expected a name of letters, digits, '_', '.' and "
+            "'-' (it becomes the zip member <scenario>_sub.csv)"
+        )
     return name
 
 
 def submission_header(num_modes: int) -> list[str]:
     """The CSV header for ``num_modes`` modes."""
-    head = ["case_id", "track_id", "frame_id", "timestamp_ms", "agent_type", "track_to_predict",
-            "interesting_agent"]
+    head = [
+        "case_id",
+        "track_id",
+        "frame_id",
+        "timestamp_ms",
+        "agent_type",
+        "track_to_predict",
+        "interesting_agent",
+    ]
     for k in range(1, num_modes + 1):
         head += [f"x{k}", f"y{k}", f"psi_rad{k}"]
     return head
@@ -203,8 +212,12 @@ def _scenario_csv(cases: list[CasePrediction]) -> str:
             for f in range(case.position.shape[2]):
                 frame = case.first_frame + f
                 row: list[object] = [
-                    case.case_id, track_id, frame, 100 * frame,
-                    AGENT_TYPE_NAMES.get(int(case.agent_type[n]), "car"), 1,
+                    case.case_id,
+                    track_id,
+                    frame,
+                    100 * frame,
+                    AGENT_TYPE_NAMES.get(int(case.agent_type[n]), "car"),
+                    1,
                     int(bool(case.interest[n])),
                 ]
                 for k in range(num_modes):
@@ -261,32 +274,43 @@ def read_submission(path: str | Path) -> dict[str, dict[int, dict[str, np.ndarra
     try:
         archive = zipfile.ZipFile(path)
     except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as error:
-        raise InteractionDataError(path, f"expected a zip archive of <scenario>_sub.csv files "
-                                   f"({error})") from None
+        raise InteractionDataError(
+            path, f"expected a zip archive of <scenario>_sub.csv files ({error})"
+        ) from None
     with archive, tempfile.TemporaryDirectory() as folder:
         seen: set[str] = set()
         for info in archive.infolist():
             name = info.filename
             scenario = name[: -len("_sub.csv")]
-            if (not name.endswith("_sub.csv") or "/" in name
-                    or not SCENARIO_NAME.fullmatch(scenario) or ".." in scenario):
-                raise InteractionDataError(path, f"member {name!r} is not a <scenario>_sub.csv "
-                                           "(scenario of letters, digits, '_', '.', '-')")
+            if (
+                not name.endswith("_sub.csv")
+                or "/" in name
+                or not SCENARIO_NAME.fullmatch(scenario)
+                or ".." in scenario
+            ):
+                raise InteractionDataError(
+                    path,
+                    f"member {name!r} is not a <scenario>_sub.csv "
+                    "(scenario of letters, digits, '_', '.', '-')",
+                )
             if name in seen:
-                raise InteractionDataError(path, f"member {name!r} appears twice; expected one "
-                                           "file per scenario")
+                raise InteractionDataError(
+                    path, f"member {name!r} appears twice; expected one file per scenario"
+                )
             seen.add(name)
             member = Path(folder) / name
             try:
                 member.write_bytes(archive.read(info))
             except Exception as error:  # zipfile raises many types for damaged members
-                raise InteractionDataError(path, f"member {name!r} cannot be read "
-                                           f"({error})") from None
+                raise InteractionDataError(
+                    path, f"member {name!r} cannot be read ({error})"
+                ) from None
             try:
                 out[scenario] = _read_scenario(member)
             except InteractionDataError as error:
-                raise InteractionDataError(f"{path}: member {name}", error.problem,
-                                           line=error.line, field=error.field) from None
+                raise InteractionDataError(
+                    f"{path}: member {name}", error.problem, line=error.line, field=error.field
+                ) from None
     return out
 
 
@@ -295,8 +319,9 @@ def _read_scenario(path: Path) -> dict[int, dict[str, np.ndarray]]:
         header = file.readline().strip().split(",")
     num_modes = sum(1 for name in header if name.startswith("psi_rad"))
     if num_modes == 0:
-        raise InteractionDataError(path, "expected the columns x1, y1, psi_rad1, ... of at "
-                                   "least one mode", line=1)
+        raise InteractionDataError(
+            path, "expected the columns x1, y1, psi_rad1, ... of at least one mode", line=1
+        )
     columns = submission_header(num_modes)
     data = read_csv_columns(path, columns)
     case_id = data.ints("case_id")
@@ -310,8 +335,9 @@ def _read_scenario(path: Path) -> dict[int, dict[str, np.ndarray]]:
         tracks = list(dict.fromkeys(track_id[rows].tolist()))
         frames = [frame_id[rows][track_id[rows] == t] for t in tracks]
         if any(len(f) != len(frames[0]) or (f != frames[0]).any() for f in frames):
-            raise data.error(f"case {case}: its agents do not share the same frames",
-                             int(rows[0]), "frame_id")
+            raise data.error(
+                f"case {case}: its agents do not share the same frames", int(rows[0]), "frame_id"
+            )
         block = np.stack([values[rows][track_id[rows] == t] for t in tracks])  # [N, F, K, 3]
         block = block.transpose(2, 0, 1, 3)
         cases[int(case)] = {

@@ -29,8 +29,16 @@ from torch import Tensor
 if TYPE_CHECKING:
     from training.config import TrainConfig
 
-RUN_OUTPUTS = ("last.pt", "best.pt", "metrics.csv", "train_steps.csv", "metrics_table.json",
-               "plots", "submission.zip", "tensorboard")
+RUN_OUTPUTS = (
+    "last.pt",
+    "best.pt",
+    "metrics.csv",
+    "train_steps.csv",
+    "metrics_table.json",
+    "plots",
+    "submission.zip",
+    "tensorboard",
+)
 """What a run writes into its folder besides the reusable ``cache/`` and quickstart ``data/``."""
 
 SEED_LIMIT = 2**32
@@ -78,18 +86,22 @@ def check_ranges(config: TrainConfig) -> None:
         if not (math.isfinite(value) and above and value <= high):
             bracket = "[" if low_included else "("
             top = f"{high:g}]" if math.isfinite(high) else "inf)"
-            raise ValueError(f"{name}: expected a finite number in {bracket}{low:g}, {top}, "
-                             f"got {value}")
+            raise ValueError(
+                f"{name}: expected a finite number in {bracket}{low:g}, {top}, got {value}"
+            )
     if not (0.0 <= config.lane_occlusion < 1.0):
-        raise ValueError(f"lane_occlusion: expected a fraction in [0, 1), got "
-                         f"{config.lane_occlusion}")
+        raise ValueError(
+            f"lane_occlusion: expected a fraction in [0, 1), got {config.lane_occlusion}"
+        )
     for name in ("seed", "quickstart_seed"):
         value = getattr(config, name)
         if not 0 <= value < SEED_LIMIT:
             raise ValueError(f"{name}: expected an integer in [0, 2**32), got {value}")
     if config.quickstart_scenario not in QUICKSTART_SCENARIOS:
-        raise ValueError(f"quickstart_scenario: expected one of {QUICKSTART_SCENARIOS}, got "
-                         f"{config.quickstart_scenario!r}")
+        raise ValueError(
+            f"quickstart_scenario: expected one of {QUICKSTART_SCENARIOS}, got "
+            f"{config.quickstart_scenario!r}"
+        )
     for name in ("model_config", "output"):
         if not str(getattr(config, name)).strip():
             raise ValueError(f"{name}: expected a path, got an empty string")
@@ -184,8 +196,12 @@ class OutputGuard:
     def __enter__(self) -> OutputGuard:
         return self
 
-    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None,
-                 trace: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        error: BaseException | None,
+        trace: TracebackType | None,
+    ) -> None:
         if kind is None or not self._active:
             return
         for top in self._created:

@@ -15,5 +15,12 @@ from envs.sim.observation import ObservationLayout
 from envs.sim.reward import RewardWeights
 from envs.sim.world import Kind, World, WorldConfig
 
-__all__ = ["DrivingEnv", "EnvConfig", "Kind", "ObservationLayout", "RewardWeights", "World",
-           "WorldConfig"]
+__all__ = [
+    "DrivingEnv",
+    "EnvConfig",
+    "Kind",
+    "ObservationLayout",
+    "RewardWeights",
+    "World",
+    "WorldConfig",
+]

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def box_corners(position: np.ndarray, heading: np.ndarray, length: np.ndarray,
-                width: np.ndarray) -> np.ndarray:
+def box_corners(
+    position: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray
+) -> np.ndarray:
     """Corners of ``N`` boxes, ``[N, 4, 2]`` metres, counter-clockwise from front-left.
 
     Args:
@@ -34,8 +35,13 @@ def box_axes(heading: np.ndarray) -> np.ndarray:
     return out
 
 
-def pair_overlaps(offset: np.ndarray, axes_a: np.ndarray, axes_b: np.ndarray,
-                  half_a: np.ndarray, half_b: np.ndarray) -> np.ndarray:
+def pair_overlaps(
+    offset: np.ndarray,
+    axes_a: np.ndarray,
+    axes_b: np.ndarray,
+    half_a: np.ndarray,
+    half_b: np.ndarray,
+) -> np.ndarray:
     """Separating axis test of ``P`` pairs of boxes on the four edge normals, in closed form.
 
     The boxes are apart when, on an axis ``u`` of either box, the centre offset projected on
@@ -75,15 +81,21 @@ def stacked_overlaps(offset: np.ndarray, axes: np.ndarray, half: np.ndarray) -> 
     axes_a, axes_b = axes[:p], axes[p:]
     rot = np.abs(axes_a @ axes_b.transpose(0, 2, 1))  # [P, 2, 2] |u_a,i . u_b,j|
     off = np.abs(axes @ offset[:, :, None])[..., 0]  # [2P, 2] offset on a's, then b's axes
-    reach = np.concatenate([(rot @ half[p:, :, None])[..., 0],
-                            (rot.transpose(0, 2, 1) @ half[:p, :, None])[..., 0]])
+    reach = np.concatenate(
+        [(rot @ half[p:, :, None])[..., 0], (rot.transpose(0, 2, 1) @ half[:p, :, None])[..., 0]]
+    )
     apart = off > half + reach
     apart = apart[:p] | apart[p:]
     return ~(apart[:, 0] | apart[:, 1])
 
 
-def box_overlaps(position: np.ndarray, heading: np.ndarray, length: np.ndarray,
-                 width: np.ndarray, active: np.ndarray) -> np.ndarray:
+def box_overlaps(
+    position: np.ndarray,
+    heading: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    active: np.ndarray,
+) -> np.ndarray:
     """Which pairs of boxes overlap.
 
     Only pairs whose centres are closer than the sum of their half-diagonals are tested

@@ -23,8 +23,9 @@ from envs.sim.paths import DS, PathSet
 from envs.sim.scalars import HALF, INF, ZERO
 
 
-def conflict_table(paths: PathSet, threshold: float = 2.5, max_zone: float = 12.0,
-                   merge_angle: float = np.pi / 4) -> np.ndarray:
+def conflict_table(
+    paths: PathSet, threshold: float = 2.5, max_zone: float = 12.0, merge_angle: float = np.pi / 4
+) -> np.ndarray:
     """Arc lengths where the conflict zone of every ordered pair of paths begins and ends.
 
     Points 1 m apart along every path go into one KD-tree; pairs of points of two paths closer
@@ -67,8 +68,12 @@ def conflict_table(paths: PathSet, threshold: float = 2.5, max_zone: float = 12.
     starts = paths.points[:, 0]
     for a, b in cKDTree(starts).query_pairs(threshold, output_type="ndarray"):
         n = int(min(counts[a], counts[b]))
-        same = np.linalg.norm(paths.points[a, : n * step : step]
-                              - paths.points[b, : n * step : step], axis=-1) < threshold
+        same = (
+            np.linalg.norm(
+                paths.points[a, : n * step : step] - paths.points[b, : n * step : step], axis=-1
+            )
+            < threshold
+        )
         k = n if same.all() else int(np.argmin(same))
         prefix[a, b] = prefix[b, a] = k
     k = prefix[pa, pb]
@@ -145,9 +150,14 @@ class PairTables:
     any_merge: bool
 
 
-def pair_tables(conflict: np.ndarray, path: np.ndarray, active: np.ndarray,
-                max_accel: np.ndarray | float = 1.5, stop_margin: float = 1.0,
-                zone: np.ndarray | None = None) -> PairTables:
+def pair_tables(
+    conflict: np.ndarray,
+    path: np.ndarray,
+    active: np.ndarray,
+    max_accel: np.ndarray | float = 1.5,
+    stop_margin: float = 1.0,
+    zone: np.ndarray | None = None,
+) -> PairTables:
     """The :class:`PairTables` of ``V`` vehicles.
 
     Args:
@@ -179,11 +189,27 @@ def pair_tables(conflict: np.ndarray, path: np.ndarray, active: np.ndarray,
     starts = first.nonzero()[0]
     rows = row[starts]
     return PairTables(
-        size=v, index=index, row=row, col=col, transpose=position[col * v + row],
-        cs=cs_p, ce=ce_p, ce_margin=ce_p + stop_margin, cross=~is_merge,
-        merge=is_merge, lower=col < row, accel=a, accel2=2.0 * a, rows=rows, starts=starts,
-        row_start=v * order, order=order, stop_margin=stop_margin,
-        any_cross=bool(np.count_nonzero(~is_merge)), any_merge=bool(np.count_nonzero(is_merge)))
+        size=v,
+        index=index,
+        row=row,
+        col=col,
+        transpose=position[col * v + row],
+        cs=cs_p,
+        ce=ce_p,
+        ce_margin=ce_p + stop_margin,
+        cross=~is_merge,
+        merge=is_merge,
+        lower=col < row,
+        accel=a,
+        accel2=2.0 * a,
+        rows=rows,
+        starts=starts,
+        row_start=v * order,
+        order=order,
+        stop_margin=stop_margin,
+        any_cross=bool(np.count_nonzero(~is_merge)),
+        any_merge=bool(np.count_nonzero(is_merge)),
+    )
 
 
 def _row_min(t: PairTables, values: np.ndarray) -> np.ndarray:
@@ -298,8 +324,12 @@ def yield_gaps(
             # never stand inside a crossing zone: stop before the first one the body would
             # reach
             end = stop + margin
-            blocking = (t.cross & ahead_of & (d < end.take(row))
-                        & ((t.ce - front_r) > (end - length).take(row)))
+            blocking = (
+                t.cross
+                & ahead_of
+                & (d < end.take(row))
+                & ((t.ce - front_r) > (end - length).take(row))
+            )
             stop = np.minimum(stop, _row_min(t, np.where(blocking, before, INF)))
             gives_way[t.index] = must
     if t.any_merge:

@@ -27,13 +27,16 @@ class DrivableArea:
     grid: np.ndarray
 
     @classmethod
-    def from_lane_graph(cls, graph: LaneGraph, resolution: float = 0.25,
-                        margin: float = 2.0) -> DrivableArea:
+    def from_lane_graph(
+        cls, graph: LaneGraph, resolution: float = 0.25, margin: float = 2.0
+    ) -> DrivableArea:
         """Rasterise every vehicle lanelet of ``graph`` (polygon: left bound, then the
         right bound reversed) at ``resolution`` metres per cell."""
         ids = graph.vehicle_ids if graph.vehicle_ids is not None else tuple(graph.lanelets)
-        polys = [np.concatenate([graph.lanelets[i].left_bound, graph.lanelets[i].right_bound[::-1]])
-                 for i in ids]
+        polys = [
+            np.concatenate([graph.lanelets[i].left_bound, graph.lanelets[i].right_bound[::-1]])
+            for i in ids
+        ]
         if not polys:
             raise ValueError(f"map {graph.name!r} has no drivable lanelet")
         allpts = np.concatenate(polys)
@@ -45,10 +48,12 @@ class DrivableArea:
             c1 = np.ceil((poly.max(0) - origin) / resolution).astype(int) + 1
             cols = np.arange(c0[0], min(c1[0], shape[0]))
             rows = np.arange(c0[1], min(c1[1], shape[1]))
-            xx, yy = np.meshgrid(origin[0] + (cols + 0.5) * resolution,
-                                 origin[1] + (rows + 0.5) * resolution)
-            inside = PolygonPath(poly).contains_points(np.stack([xx.ravel(), yy.ravel()], -1),
-                                                       radius=1e-9)
+            xx, yy = np.meshgrid(
+                origin[0] + (cols + 0.5) * resolution, origin[1] + (rows + 0.5) * resolution
+            )
+            inside = PolygonPath(poly).contains_points(
+                np.stack([xx.ravel(), yy.ravel()], -1), radius=1e-9
+            )
             grid[np.ix_(rows, cols)] |= inside.reshape(xx.shape)
         return cls(origin=origin, resolution=resolution, grid=grid)
 

@@ -50,8 +50,9 @@ def step_after_end(env: _Ended, actions: dict[str, Any]) -> tuple[dict, dict, di
         raise RuntimeError("step() called before reset(): call reset() first")
     unknown = sorted(set(actions) - set(env.possible_agents), key=str)
     if unknown:
-        raise ValueError(f"actions for unknown agent(s) {unknown}; the possible agents are "
-                         f"{env.possible_agents}")
+        raise ValueError(
+            f"actions for unknown agent(s) {unknown}; the possible agents are {env.possible_agents}"
+        )
     if not env.warned_step_after_end:
         env.warned_step_after_end = True
         warnings.warn(STEP_AFTER_END_WARNING, UserWarning, stacklevel=3)

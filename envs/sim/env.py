@@ -89,11 +89,20 @@ class DrivingEnv(ParallelEnv):
             draw forecasts (matplotlib axes in map metres).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"name": "driving", "render_modes": ["rgb_array"],
-                                "render_fps": 10, "is_parallelizable": True}
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "driving",
+        "render_modes": ["rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
 
-    def __init__(self, scenario: Scenario, config: EnvConfig, render_mode: str | None = None,
-                 overlay: Overlay | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        config: EnvConfig,
+        render_mode: str | None = None,
+        overlay: Overlay | None = None,
+    ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if config.num_agents < 1:
@@ -116,7 +125,9 @@ class DrivingEnv(ParallelEnv):
         wc = config.world
         self._action_space = spaces.Box(
             low=np.array([-wc.max_accel, -wc.max_steer], dtype=np.float32),
-            high=np.array([wc.max_accel, wc.max_steer], dtype=np.float32), dtype=np.float32)
+            high=np.array([wc.max_accel, wc.max_steer], dtype=np.float32),
+            dtype=np.float32,
+        )
         size = config.observation.size
         self._observation_space = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
 
@@ -131,8 +142,9 @@ class DrivingEnv(ParallelEnv):
         return self._action_space
 
     # -------------------------------------------------------------- episode
-    def reset(self, seed: int | None = None, options: dict | None = None
-              ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         """Start an episode; ``seed`` makes it reproducible."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -146,8 +158,10 @@ class DrivingEnv(ParallelEnv):
         self.history.record(self.world)
         obs = build_observations(self.world, slots, self.config.observation)
         flags = {"collision": False, "offroad": False, "goal": False}
-        return ({a: obs[i] for i, a in enumerate(self.agents)},
-                {a: dict(flags) for a in self.agents})
+        return (
+            {a: obs[i] for i, a in enumerate(self.agents)},
+            {a: dict(flags) for a in self.agents},
+        )
 
     def _actions(self, actions: dict[str, Any]) -> np.ndarray:
         """``[C, 2]`` float64 actions of the live agents, in agent order (checked)."""
@@ -155,8 +169,11 @@ class DrivingEnv(ParallelEnv):
             out = np.array([actions[a] for a in self.agents], dtype=np.float64)
         except (KeyError, ValueError, TypeError):
             out = None
-        if (out is None or out.shape != (len(self.agents), 2)
-                or np.count_nonzero(np.isfinite(out)) != out.size):
+        if (
+            out is None
+            or out.shape != (len(self.agents), 2)
+            or np.count_nonzero(np.isfinite(out)) != out.size
+        ):
             for agent in self.agents:  # find the culprit for the message
                 if agent not in actions:
                     raise ValueError(f"no action given for live agent {agent!r}")
@@ -182,9 +199,17 @@ class DrivingEnv(ParallelEnv):
         ev = world.step(slots, act, self.scenario.replay(world))
         self.num_steps += 1
         col, off, goal = ev.collided[slots], ev.offroad[slots], ev.goal[slots]
-        rew = rewards(cfg.reward, ev.progress[slots], goal, col, off,
-                      world.action.take(slots, axis=0), previous, cfg.world.max_accel,
-                      cfg.world.max_steer)
+        rew = rewards(
+            cfg.reward,
+            ev.progress[slots],
+            goal,
+            col,
+            off,
+            world.action.take(slots, axis=0),
+            previous,
+            cfg.world.max_accel,
+            cfg.world.max_steer,
+        )
         obs = build_observations(world, slots, cfg.observation)
         term = col | off | goal
         trunc = self.num_steps >= self.max_cycles
@@ -197,16 +222,18 @@ class DrivingEnv(ParallelEnv):
             truncations = {a: not t for a, t in zip(agents, term_l, strict=True)}
         else:
             truncations = dict.fromkeys(agents, False)
-        infos = {a: {"collision": c, "offroad": o, "goal": g}
-                 for a, c, o, g in zip(agents, col_l, off_l, goal_l, strict=True)}
+        infos = {
+            a: {"collision": c, "offroad": o, "goal": g}
+            for a, c, o, g in zip(agents, col_l, off_l, goal_l, strict=True)
+        }
         gone = slots if trunc else slots[term]
         if np.count_nonzero(ev.collided):  # background vehicles that crashed leave too
-            gone = np.concatenate([gone, (ev.collided & world.active
-                                          & (world.kind == int(Kind.IDM))).nonzero()[0]])
+            gone = np.concatenate(
+                [gone, (ev.collided & world.active & (world.kind == int(Kind.IDM))).nonzero()[0]]
+            )
         world.remove(gone)
         if trunc or any(term_l):  # someone ended: update the agent list and slots
-            self.agents = [] if trunc else [a for a, t in zip(agents, term_l, strict=True)
-                                            if not t]
+            self.agents = [] if trunc else [a for a, t in zip(agents, term_l, strict=True) if not t]
             self._slots = slots[:0] if trunc else slots[~term]
         self.scenario.maintain(world, self._rng)
         self.history.record(world)
@@ -221,8 +248,9 @@ class DrivingEnv(ParallelEnv):
         """The last ``num_frames`` frames of every vehicle on the map now (controlled and
         background), with the map, as an :class:`envs.Scene`; see :meth:`History.scene`."""
         self._require_reset()
-        return self.history.scene(self.world, self.scenario.lane_graph, num_frames,
-                                  self.scenario.name)
+        return self.history.scene(
+            self.world, self.scenario.lane_graph, num_frames, self.scenario.name
+        )
 
     def agent_track_id(self, agent: str) -> str:
         """The track id of a (possible) agent in :meth:`current_scene`'s Scene."""
@@ -237,10 +265,15 @@ class DrivingEnv(ParallelEnv):
         self._require_reset()
         w = self.world
         idx = np.flatnonzero(w.active)
-        return {"position": w.position[idx].copy(), "heading": w.heading[idx].copy(),
-                "velocity": w.velocity[idx].copy(), "length": w.length[idx].copy(),
-                "width": w.width[idx].copy(), "track_id": w.track_id[idx].astype(str),
-                "controlled": w.kind[idx] == Kind.CONTROLLED}
+        return {
+            "position": w.position[idx].copy(),
+            "heading": w.heading[idx].copy(),
+            "velocity": w.velocity[idx].copy(),
+            "length": w.length[idx].copy(),
+            "width": w.width[idx].copy(),
+            "track_id": w.track_id[idx].astype(str),
+            "controlled": w.kind[idx] == Kind.CONTROLLED,
+        }
 
     # -------------------------------------------------------------- rendering
     def render(self) -> np.ndarray | None:
@@ -265,6 +298,8 @@ def _numeric_action(agent: str, action: Any) -> np.ndarray:
     numbers (a string, a mapping, complex values) is a ``ValueError`` naming the agent."""
     array = np.asarray(action)
     if array.dtype.kind not in "biuf":
-        raise ValueError(f"action of {agent!r} must be 2 real numbers, got "
-                         f"{type(action).__name__} {action!r:.80}")
+        raise ValueError(
+            f"action of {agent!r} must be 2 real numbers, got "
+            f"{type(action).__name__} {action!r:.80}"
+        )
     return array.astype(np.float64).reshape(-1)

@@ -39,8 +39,7 @@ class History:
         self.frame_id[k] = world.frame
         self.count += 1
 
-    def scene(self, world: World, lane_graph: LaneGraph, num_frames: int, scenario: str
-              ) -> Scene:
+    def scene(self, world: World, lane_graph: LaneGraph, num_frames: int, scenario: str) -> Scene:
         """The last ``num_frames`` frames of every vehicle active now, as a :class:`Scene`.
 
         Agents are ordered by slot; frames before a vehicle appeared (or before the episode
@@ -75,5 +74,10 @@ class History:
             predict=np.ones(n, dtype=bool),
             interest=np.zeros(n, dtype=bool),
         )
-        return Scene(scenario=scenario, lane_graph=lane_graph, agents=agents,
-                     frame_ids=frame_ids.astype(np.int64), dt=DT)
+        return Scene(
+            scenario=scenario,
+            lane_graph=lane_graph,
+            agents=agents,
+            frame_ids=frame_ids.astype(np.int64),
+            dt=DT,
+        )

@@ -101,8 +101,9 @@ def inverse_bicycle(
     for t in range(len(delta)):  # sequential by nature: each heading depends on the last
         if dist[t] < min_step:
             continue
-        beta = float(np.clip(wrap_angle(np.arctan2(delta[t, 1], delta[t, 0]) - heading),
-                             -limit, limit))
+        beta = float(
+            np.clip(wrap_angle(np.arctan2(delta[t, 1], delta[t, 0]) - heading), -limit, limit)
+        )
         steer[t] = np.arctan(2.0 * np.tan(beta))
         heading = float(wrap_angle(heading + speeds[t] * np.sin(beta) / (0.5 * wheelbase) * dt))
     return np.stack([accel, steer], axis=-1)

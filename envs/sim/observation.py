@@ -37,10 +37,17 @@ from envs.sim.paths import DS_0D, INV_DS, nearest_point
 from envs.sim.scalars import INF, ONE, ZERO
 from envs.sim.world import World
 
-EGO_FIELDS = ("speed", "heading_cos", "heading_sin", "lateral", "length", "width",
-              "progress", "remaining")
-NEIGHBOUR_FIELDS = ("valid", "x", "y", "vx", "vy", "heading_cos", "heading_sin", "length",
-                    "width")
+EGO_FIELDS = (
+    "speed",
+    "heading_cos",
+    "heading_sin",
+    "lateral",
+    "length",
+    "width",
+    "progress",
+    "remaining",
+)
+NEIGHBOUR_FIELDS = ("valid", "x", "y", "vx", "vy", "heading_cos", "heading_sin", "length", "width")
 
 
 @dataclass(frozen=True)
@@ -147,9 +154,14 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     pair = t.pair_rows + near  # [C, m] flat index into the [O, O] offsets
     # lane points, neighbour offsets and velocities, [2, C, K + 2m] (x then y), turned into
     # the ego frame at once
-    v = np.concatenate([g[:2] + g[2:] * frac - pos.T[:, :, None],
-                        dxy.reshape(2, -1).take(pair, axis=1),
-                        world.velocity.take(order, axis=0).transpose(2, 0, 1)], axis=2)
+    v = np.concatenate(
+        [
+            g[:2] + g[2:] * frac - pos.T[:, :, None],
+            dxy.reshape(2, -1).take(pair, axis=1),
+            world.velocity.take(order, axis=0).transpose(2, 0, 1),
+        ],
+        axis=2,
+    )
     vc, vs = v * cos_a[:n, None], v * sin_a[:n, None]
     e = np.empty_like(v)
     np.add(vc[0], vs[1], out=e[0])  # cos x + sin y

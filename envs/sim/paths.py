@@ -162,8 +162,9 @@ class PathSet:
         dense = [resample_polyline(p) for p in polylines]
         num = np.array([len(d) for d in dense])
         width = int(num.max())
-        points = np.stack([np.concatenate([d, np.repeat(d[-1:], width - len(d), 0)])
-                           for d in dense])
+        points = np.stack(
+            [np.concatenate([d, np.repeat(d[-1:], width - len(d), 0)]) for d in dense]
+        )
         diff = np.diff(points, axis=1)
         heading = np.arctan2(diff[..., 1], diff[..., 0])
         # padding repeats points: give them the last real segment's heading
@@ -177,8 +178,9 @@ class PathSet:
         padded = np.concatenate([kappa, np.zeros((len(dense), window))], axis=1)
         ahead = _window_max(padded, window)[:, :width]
         curvature_speed = np.sqrt(lateral_accel / np.maximum(ahead, 1e-6))
-        segment = np.concatenate([points[:, 1:] - points[:, :-1], np.zeros((len(dense), 1, 2))],
-                                 axis=1)
+        segment = np.concatenate(
+            [points[:, 1:] - points[:, :-1], np.zeros((len(dense), 1, 2))], axis=1
+        )
         square_norm = (points * points).sum(-1)
         xy = points.reshape(-1, 2).T
         return cls(
@@ -191,8 +193,9 @@ class PathSet:
             last_segment=np.maximum(num - 2, 0),
             last_point=num - 1,
             flat_segment=np.ascontiguousarray(np.concatenate([xy, segment.reshape(-1, 2).T])),
-            flat_direction=np.ascontiguousarray(np.concatenate(
-                [xy, np.cos(heading).reshape(1, -1), np.sin(heading).reshape(1, -1)])),
+            flat_direction=np.ascontiguousarray(
+                np.concatenate([xy, np.cos(heading).reshape(1, -1), np.sin(heading).reshape(1, -1)])
+            ),
             flat_minus_two_points=(-2.0 * points).reshape(-1, 2),
             flat_square_norm=square_norm.reshape(-1),
             flat_heading=heading.reshape(-1),
@@ -204,11 +207,13 @@ class PathSet:
     def interpolate(self, path: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Position ``[N, 2]`` and heading ``[N]`` at arc lengths ``s`` ``[N]`` (clipped to the
         path)."""
-        return self.interpolate_flat(path * self.stride, self.length[path],
-                                     self.last_segment[path], s)
+        return self.interpolate_flat(
+            path * self.stride, self.length[path], self.last_segment[path], s
+        )
 
-    def interpolate_flat(self, base: np.ndarray, length: np.ndarray, last_segment: np.ndarray,
-                         s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def interpolate_flat(
+        self, base: np.ndarray, length: np.ndarray, last_segment: np.ndarray, s: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`interpolate` given each path's flat index ``base = path * stride``, its
         ``length`` (metres) and ``last_segment`` (``[N]`` each), for callers that keep them.
         The positions are a transposed view of a ``[2, N]`` array."""
@@ -220,8 +225,12 @@ class PathSet:
         return (g[:2] + g[2:] * frac).T, self.flat_heading.take(flat)
 
     def project(
-        self, path: np.ndarray, position: np.ndarray, s_guess: np.ndarray,
-        behind: float = 4.0, ahead: float = 16.0,
+        self,
+        path: np.ndarray,
+        position: np.ndarray,
+        s_guess: np.ndarray,
+        behind: float = 4.0,
+        ahead: float = 16.0,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Project positions onto their paths, searching near a previous arc length.
 
@@ -235,19 +244,26 @@ class PathSet:
             ``(s [N], lateral [N])``: arc length in metres and signed lateral offset in metres
             (positive to the left of the path).
         """
-        return self.project_flat(path * self.stride, self.last_segment[path], position, s_guess,
-                                 behind, ahead)
+        return self.project_flat(
+            path * self.stride, self.last_segment[path], position, s_guess, behind, ahead
+        )
 
     def project_flat(
-        self, base: np.ndarray, last_segment: np.ndarray, position: np.ndarray,
-        s_guess: np.ndarray, behind: float = 4.0, ahead: float = 16.0,
+        self,
+        base: np.ndarray,
+        last_segment: np.ndarray,
+        position: np.ndarray,
+        s_guess: np.ndarray,
+        behind: float = 4.0,
+        ahead: float = 16.0,
     ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`project` given each path's flat index ``base = path * stride`` and its
         ``last_segment`` (``[N]`` int each), for callers that keep them."""
         offsets = _window(-int(behind / DS), int(ahead / DS) + 1)
         centre = np.rint(s_guess / DS_0D).astype(np.int64)
-        idx = np.minimum(np.maximum(centre[:, None] + offsets, ZERO_INDEX),
-                         last_segment[:, None])  # [N, W]
+        idx = np.minimum(
+            np.maximum(centre[:, None] + offsets, ZERO_INDEX), last_segment[:, None]
+        )  # [N, W]
         flat = base[:, None] + idx  # [N, W]
         g = self.flat_segment.take(flat, axis=1)  # [4, N, W]: points x, y, segments x, y
         seg = g[2:]

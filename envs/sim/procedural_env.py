@@ -33,16 +33,22 @@ class ProceduralEnv(DrivingEnv):
         overlay: drawing hook, see :class:`DrivingEnv`.
     """
 
-    def __init__(self, kind: str, config: ProceduralConfig, render_mode: str | None = None,
-                 overlay: Overlay | None = None) -> None:
+    def __init__(
+        self,
+        kind: str,
+        config: ProceduralConfig,
+        render_mode: str | None = None,
+        overlay: Overlay | None = None,
+    ) -> None:
         params = tuple(sorted(dict(config.map_params).items()))  # pairs or a dict
         data = procedural_map_data(kind, params)
         scenario = RouteTraffic(data, config.num_agents, config.traffic, config.world)
         super().__init__(scenario, config, render_mode, overlay)
 
 
-def make_config(cls: type[ProceduralConfig], config: ProceduralConfig | None,
-                overrides: dict[str, Any]) -> ProceduralConfig:
+def make_config(
+    cls: type[ProceduralConfig], config: ProceduralConfig | None, overrides: dict[str, Any]
+) -> ProceduralConfig:
     """``config`` (default ``cls()``) with keyword overrides of its fields.
 
     Raises:
@@ -54,6 +60,7 @@ def make_config(cls: type[ProceduralConfig], config: ProceduralConfig | None,
     names = {f.name for f in fields(base)}
     unknown = sorted(set(overrides) - names)
     if unknown:
-        raise ValueError(f"unknown config field(s) {unknown} for {cls.__name__}; "
-                         f"fields: {sorted(names)}")
+        raise ValueError(
+            f"unknown config field(s) {unknown} for {cls.__name__}; fields: {sorted(names)}"
+        )
     return replace(base, **overrides)

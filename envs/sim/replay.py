@@ -91,21 +91,28 @@ def load_log(root: str, scenario: str, recording: int = 0) -> LogData:
     table = read_tracks(path)
     table = table.take(table.agent_type == AgentType.CAR)
     if len(table) == 0:
-        raise InteractionDataError(path, "expected at least one vehicle (agent_type car) to "
-                                   "replay, found none", field="agent_type")
+        raise InteractionDataError(
+            path,
+            "expected at least one vehicle (agent_type car) to replay, found none",
+            field="agent_type",
+        )
     digits = np.char.isdigit(table.track_id.astype(str))
     if not digits.all():
         bad = str(table.track_id[~digits][0])
         raise InteractionDataError(
-            path, f"expected integer track ids for vehicles, got {bad!r}", field="track_id")
+            path, f"expected integer track ids for vehicles, got {bad!r}", field="track_id"
+        )
     ids, k = np.unique(table.track_id.astype(np.int64), return_inverse=True)
     f0 = int(table.frame_id.min())
     f = table.frame_id - f0
     if int(f.max()) >= MAX_LOG_FRAMES:
         row = int(np.argmax(f))
         raise InteractionDataError(
-            path, f"the vehicles' frames span {f0}..{int(table.frame_id[row])}: expected at "
-            f"most {MAX_LOG_FRAMES} frames in one recording", field="frame_id")
+            path,
+            f"the vehicles' frames span {f0}..{int(table.frame_id[row])}: expected at "
+            f"most {MAX_LOG_FRAMES} frames in one recording",
+            field="frame_id",
+        )
     shape = (len(ids), int(f.max()) + 1)
     position = np.zeros((*shape, 2))
     velocity = np.zeros((*shape, 2))
@@ -119,8 +126,20 @@ def load_log(root: str, scenario: str, recording: int = 0) -> LogData:
     width = np.zeros(len(ids))
     length[k], width[k] = table.length, table.width
     last = shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
-    return LogData(scenario, graph, DrivableArea.from_lane_graph(graph), ids, f0, position,
-                   heading, velocity, valid, length, width, last)
+    return LogData(
+        scenario,
+        graph,
+        DrivableArea.from_lane_graph(graph),
+        ids,
+        f0,
+        position,
+        heading,
+        velocity,
+        valid,
+        length,
+        width,
+        last,
+    )
 
 
 def logged_path(log: LogData, track: int, start: int) -> np.ndarray:
@@ -150,8 +169,16 @@ class LogScenario:
         world: physics settings.
     """
 
-    def __init__(self, log: LogData, num_agents: int, background: str, start_frame: int | None,
-                 min_frames: int, max_cycles: int, world: WorldConfig) -> None:
+    def __init__(
+        self,
+        log: LogData,
+        num_agents: int,
+        background: str,
+        start_frame: int | None,
+        min_frames: int,
+        max_cycles: int,
+        world: WorldConfig,
+    ) -> None:
         if background not in ("log", "idm"):
             raise ValueError(f"background must be 'log' or 'idm', got {background!r}")
         self.log = log
@@ -172,7 +199,8 @@ class LogScenario:
             if not 0 <= index < log.num_frames:
                 raise ValueError(
                     f"start_frame {start_frame} is outside the recording's frames "
-                    f"{log.first_frame}..{log.first_frame + log.num_frames - 1}")
+                    f"{log.first_frame}..{log.first_frame + log.num_frames - 1}"
+                )
         self.start_frame = start_frame
         self._top_speed = np.max(np.linalg.norm(log.velocity, axis=-1), axis=1)  # [K] m/s
         # per episode (set by reset), indexed by track row of the log:
@@ -201,8 +229,9 @@ class LogScenario:
         f = self.start = self._start_index(rng)
         present = np.flatnonzero(log.valid[:, f])
         eligible = present[self.eligible[present, f]]
-        moved = np.array([np.linalg.norm(log.position[k, log.last[k]] - log.position[k, f])
-                          for k in eligible])
+        moved = np.array(
+            [np.linalg.norm(log.position[k, log.last[k]] - log.position[k, f]) for k in eligible]
+        )
         movers = eligible[moved >= MIN_PATH] if np.any(moved >= MIN_PATH) else eligible
         agents = rng.permutation(movers)[: self.num_agents]
         if len(agents) < self.num_agents:  # movers are preferred; the others fill up
@@ -217,16 +246,23 @@ class LogScenario:
         if self.background == "idm":
             cand = np.concatenate([others, later])
             cand_first = np.concatenate([np.full(len(others), f), first])
-            travel = np.array([np.linalg.norm(log.position[k, log.last[k]] - log.position[k, s])
-                               for k, s in zip(cand, cand_first, strict=True)])
+            travel = np.array(
+                [
+                    np.linalg.norm(log.position[k, log.last[k]] - log.position[k, s])
+                    for k, s in zip(cand, cand_first, strict=True)
+                ]
+            )
             movable = travel >= MIN_PATH
             idm_tracks, idm_first = cand[movable], cand_first[movable]
         polylines = [logged_path(log, int(k), f) for k in agents]
-        polylines += [logged_path(log, int(k), int(s)) for k, s in zip(idm_tracks, idm_first,
-                                                                         strict=True)]
+        polylines += [
+            logged_path(log, int(k), int(s)) for k, s in zip(idm_tracks, idm_first, strict=True)
+        ]
         if not polylines:
-            raise ValueError(f"interaction_v0: no vehicle to control at frame "
-                             f"{f + log.first_frame} of {log.scenario}")
+            raise ValueError(
+                f"interaction_v0: no vehicle to control at frame "
+                f"{f + log.first_frame} of {log.scenario}"
+            )
         paths = PathSet.from_polylines(polylines)
         world = World(paths, len(log.track_ids) + 1, self.world_config, log.drivable)
         self.slot_of = np.full(len(log.track_ids), -1, dtype=np.int64)
@@ -235,12 +271,21 @@ class LogScenario:
         self.path_of[idm_tracks] = len(agents) + np.arange(len(idm_tracks))
         self.idm_first = np.full(len(log.track_ids), -1, dtype=np.int64)
         self.idm_first[idm_tracks] = idm_first
-        self.replayed = np.setdiff1d(np.arange(len(log.track_ids)),
-                                     np.concatenate([agents, idm_tracks]))
+        self.replayed = np.setdiff1d(
+            np.arange(len(log.track_ids)), np.concatenate([agents, idm_tracks])
+        )
         speed = np.linalg.norm(log.velocity[agents, f], axis=-1)
-        slots = world.add(Kind.CONTROLLED, self.path_of[agents], np.zeros(len(agents)), speed,
-                          log.length[agents], log.width[agents], position=log.position[agents, f],
-                          heading=log.heading[agents, f], track_id=log.track_ids[agents])
+        slots = world.add(
+            Kind.CONTROLLED,
+            self.path_of[agents],
+            np.zeros(len(agents)),
+            speed,
+            log.length[agents],
+            log.width[agents],
+            position=log.position[agents, f],
+            heading=log.heading[agents, f],
+            track_id=log.track_ids[agents],
+        )
         self.slot_of[agents] = slots
         # which replayed tracks are logged at each frame of the episode, and where that set
         # changes (the replay has nothing to add or remove in between)
@@ -271,21 +316,33 @@ class LogScenario:
         log = self.log
         speed = np.linalg.norm(log.velocity[due, start], axis=-1)
         idm = IDMParams(desired_speed=np.maximum(self._top_speed[due], 3.0))
-        self.slot_of[due] = world.add(Kind.IDM, self.path_of[due], np.zeros(len(due)), speed,
-                                      log.length[due], log.width[due], idm=idm,
-                                      track_id=log.track_ids[due])
+        self.slot_of[due] = world.add(
+            Kind.IDM,
+            self.path_of[due],
+            np.zeros(len(due)),
+            speed,
+            log.length[due],
+            log.width[due],
+            idm=idm,
+            track_id=log.track_ids[due],
+        )
         self.idm_first[due] = -1  # entered
 
-    def _sync_replay(self, world: World, f: int, apply: bool
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    def _sync_replay(
+        self, world: World, f: int, apply: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         """Make the replayed vehicles those logged at frame index ``f``."""
         log = self.log
         rep = self.replayed
         j = f - self.start
         if apply and self._current is not None and j < len(self._same) and self._same[j]:
             cur, slots = self._current  # nobody to add or remove
-            return (slots, log.position[:, f].take(cur, axis=0), log.heading[:, f].take(cur),
-                    log.velocity[:, f].take(cur, axis=0))
+            return (
+                slots,
+                log.position[:, f].take(cur, axis=0),
+                log.heading[:, f].take(cur),
+                log.velocity[:, f].take(cur, axis=0),
+            )
         if j < self._here.shape[1]:
             here = self._here[:, j]
         else:
@@ -297,24 +354,29 @@ class LogScenario:
         new = rep[here & (self.slot_of[rep] < 0)]
         if len(new):
             self.slot_of[new] = world.add(
-                Kind.REPLAY, np.zeros(len(new), dtype=np.int64), np.zeros(len(new)),
-                np.linalg.norm(log.velocity[new, f], axis=-1), log.length[new], log.width[new],
-                position=log.position[new, f], heading=log.heading[new, f],
-                track_id=log.track_ids[new])
+                Kind.REPLAY,
+                np.zeros(len(new), dtype=np.int64),
+                np.zeros(len(new)),
+                np.linalg.norm(log.velocity[new, f], axis=-1),
+                log.length[new],
+                log.width[new],
+                position=log.position[new, f],
+                heading=log.heading[new, f],
+                track_id=log.track_ids[new],
+            )
             world.velocity[self.slot_of[new]] = log.velocity[new, f]
         if not apply:
             return None
         cur = rep[here]
         self._current = cur, self.slot_of[cur]
         g = min(f, log.num_frames - 1)  # past the recording's end nobody is replayed
-        return (self._current[1], log.position[cur, g], log.heading[cur, g],
-                log.velocity[cur, g])
+        return (self._current[1], log.position[cur, g], log.heading[cur, g], log.velocity[cur, g])
 
     def replay(self, world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         f = self.start + world.frame + 1
         if world.generation != self._generation:
             # slots freed by the world (IDM vehicles that left, terminated agents) are forgotten
-            stale = (self.slot_of >= 0)
+            stale = self.slot_of >= 0
             stale[stale] = world.track_id[self.slot_of[stale]] != self.log.track_ids[stale]
             self.slot_of[stale] = -1
         if self.background == "idm" and f >= self._next_due:

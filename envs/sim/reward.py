@@ -27,9 +27,17 @@ class RewardWeights:
     comfort: float = 0.05
 
 
-def rewards(weights: RewardWeights, progress: np.ndarray, goal: np.ndarray, collided: np.ndarray,
-            offroad: np.ndarray, action: np.ndarray, previous_action: np.ndarray,
-            max_accel: float, max_steer: float) -> np.ndarray:
+def rewards(
+    weights: RewardWeights,
+    progress: np.ndarray,
+    goal: np.ndarray,
+    collided: np.ndarray,
+    offroad: np.ndarray,
+    action: np.ndarray,
+    previous_action: np.ndarray,
+    max_accel: float,
+    max_steer: float,
+) -> np.ndarray:
     """Rewards of ``C`` agents, ``[C]`` float64.
 
     Args:
@@ -39,19 +47,37 @@ def rewards(weights: RewardWeights, progress: np.ndarray, goal: np.ndarray, coll
         max_accel, max_steer: the action bounds used to normalise the comfort term.
     """
     w_progress, w_goal, w_collision, w_offroad, w_comfort, scale = _constants(
-        weights, max_accel, max_steer)
+        weights, max_accel, max_steer
+    )
     jerk = (action - previous_action) / scale
     jerk *= jerk
-    return (w_progress * progress + w_goal * goal - w_collision * collided
-            - w_offroad * offroad - w_comfort * (jerk[:, 0] + jerk[:, 1]))
+    return (
+        w_progress * progress
+        + w_goal * goal
+        - w_collision * collided
+        - w_offroad * offroad
+        - w_comfort * (jerk[:, 0] + jerk[:, 1])
+    )
 
 
 @functools.lru_cache(maxsize=8)
-def _constants(weights: RewardWeights, max_accel: float, max_steer: float
-               ) -> tuple[np.ndarray, ...]:
+def _constants(
+    weights: RewardWeights, max_accel: float, max_steer: float
+) -> tuple[np.ndarray, ...]:
     """The weights as 0-d float64 arrays (see :mod:`envs.sim.scalars`) and the ``[2]`` action
     scale ``(max_accel, max_steer)``, all read-only (cached and shared between calls)."""
     scale = np.array([max_accel, max_steer])
     scale.flags.writeable = False
-    return (*(const(w) for w in (weights.progress, weights.goal, weights.collision,
-                                 weights.offroad, weights.comfort)), scale)
+    return (
+        *(
+            const(w)
+            for w in (
+                weights.progress,
+                weights.goal,
+                weights.collision,
+                weights.offroad,
+                weights.comfort,
+            )
+        ),
+        scale,
+    )

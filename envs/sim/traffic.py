@@ -112,8 +112,9 @@ class RouteTraffic:
         world: physics settings.
     """
 
-    def __init__(self, data: MapData, num_agents: int, traffic: TrafficConfig,
-                 world: WorldConfig) -> None:
+    def __init__(
+        self, data: MapData, num_agents: int, traffic: TrafficConfig, world: WorldConfig
+    ) -> None:
         self.data = data
         self.name = data.lane_graph.name
         self.lane_graph = data.lane_graph
@@ -135,9 +136,13 @@ class RouteTraffic:
 
     def _idm(self, rng: np.random.Generator, n: int) -> IDMParams:
         t = self.traffic
-        return IDMParams(rng.uniform(*t.desired_speed, n), rng.uniform(*t.time_headway, n),
-                         rng.uniform(*t.min_gap, n), rng.uniform(*t.max_accel, n),
-                         rng.uniform(*t.comfort_decel, n))
+        return IDMParams(
+            rng.uniform(*t.desired_speed, n),
+            rng.uniform(*t.time_headway, n),
+            rng.uniform(*t.min_gap, n),
+            rng.uniform(*t.max_accel, n),
+            rng.uniform(*t.comfort_decel, n),
+        )
 
     @staticmethod
     def _occupied(world: World) -> tuple[np.ndarray, np.ndarray]:
@@ -145,8 +150,15 @@ class RouteTraffic:
         act = world.active_slots()
         return world.position[act, 0], world.position[act, 1]
 
-    def _place(self, world: World, rng: np.random.Generator, kind: Kind, count: int,
-               s_range: tuple[float, float] | None, tries: int = 30) -> np.ndarray:
+    def _place(
+        self,
+        world: World,
+        rng: np.random.Generator,
+        kind: Kind,
+        count: int,
+        s_range: tuple[float, float] | None,
+        tries: int = 30,
+    ) -> np.ndarray:
         """Place up to ``count`` vehicles one by one where they are clear of the others."""
         paths, t = self._scalar_paths, self.traffic
         lengths = paths.length
@@ -169,8 +181,9 @@ class RouteTraffic:
             else:
                 idm = self._idm(rng, 1)
                 speed = 0.7 * np.asarray(idm.desired_speed)
-            slots.append(int(world.add(kind, np.array([r]), np.array([s]), speed, length, width,
-                                       idm=idm)[0]))
+            slots.append(
+                int(world.add(kind, np.array([r]), np.array([s]), speed, length, width, idm=idm)[0])
+            )
             ox, oy = self._occupied(world)
         return np.array(slots, dtype=np.int64)
 
@@ -186,8 +199,7 @@ class RouteTraffic:
     def maintain(self, world: World, rng: np.random.Generator) -> None:
         """Spawn background vehicles at free route starts, up to the configured number."""
         t = self.traffic
-        deficit = t.background_vehicles - int(np.count_nonzero(world.active
-                                                               & (world.kind == _IDM)))
+        deficit = t.background_vehicles - int(np.count_nonzero(world.active & (world.kind == _IDM)))
         if deficit <= 0:
             return
         groups = self.data.starts
@@ -199,5 +211,12 @@ class RouteTraffic:
         n = len(routes)
         length, width = self._sizes(rng, n)
         idm = self._idm(rng, n)
-        world.add(Kind.IDM, routes, np.zeros(n), 0.7 * np.asarray(idm.desired_speed), length,
-                  width, idm=idm)
+        world.add(
+            Kind.IDM,
+            routes,
+            np.zeros(n),
+            0.7 * np.asarray(idm.desired_speed),
+            length,
+            width,
+            idm=idm,
+        )

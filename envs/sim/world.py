@@ -163,24 +163,49 @@ class _Population:
         half_o = np.empty((len(others), 2))
         half_o[:, 0], half_o[:, 1] = length_o, width_o
         half_o *= 0.5
-        tables = pair_tables(world.conflicts, path_o, np.ones(len(others), dtype=bool),
-                             world.idm[others, 3], zone=zone)
+        tables = pair_tables(
+            world.conflicts,
+            path_o,
+            np.ones(len(others), dtype=bool),
+            world.idm[others, 3],
+            zone=zone,
+        )
         return cls(
-            others=others, others_xy=_flat_rows(others), idm=i, idm_xy=_flat_rows(i),
-            idm_x=2 * i, at=at, path_o=path_o,
-            length_o=length_o, all_o=np.ones(len(others), dtype=bool), is_idm_o=is_idm_o,
-            tables=tables, idm_base_b=idm_base_b, idm_base=idm_base_b[:, None],
-            window=stride * np.arange(win)[None, :], window_rows=win * np.arange(len(i))[:, None],
-            last_point_b=last_point_b, last_point=last_point_b[:, None],
+            others=others,
+            others_xy=_flat_rows(others),
+            idm=i,
+            idm_xy=_flat_rows(i),
+            idm_x=2 * i,
+            at=at,
+            path_o=path_o,
+            length_o=length_o,
+            all_o=np.ones(len(others), dtype=bool),
+            is_idm_o=is_idm_o,
+            tables=tables,
+            idm_base_b=idm_base_b,
+            idm_base=idm_base_b[:, None],
+            window=stride * np.arange(win)[None, :],
+            window_rows=win * np.arange(len(i))[:, None],
+            last_point_b=last_point_b,
+            last_point=last_point_b[:, None],
             idm_length=world.paths.length[idm_path],
             idm_last_segment=world.paths.last_segment[idm_path],
             row_start=len(others) * np.arange(len(i)),
-            lane=np.where(others[None, :] != i[:, None],
-                          0.5 * (width_o[at][:, None] + width_o[None]) + 0.3, -np.inf),
+            lane=np.where(
+                others[None, :] != i[:, None],
+                0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
+                -np.inf,
+            ),
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
-            idm_params=idm_params, idm_root=2.0 * np.sqrt(idm_params[3] * idm_params[4]),
-            half_o=half_o, reach2=np.where(order[None, :] > order[:, None],  # above the diagonal
-                                           (reach[:, None] + reach[None]) ** 2, -np.inf))
+            idm_params=idm_params,
+            idm_root=2.0 * np.sqrt(idm_params[3] * idm_params[4]),
+            half_o=half_o,
+            reach2=np.where(
+                order[None, :] > order[:, None],  # above the diagonal
+                (reach[:, None] + reach[None]) ** 2,
+                -np.inf,
+            ),
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,12 +237,21 @@ class SlotTables:
         rows = world.active_rows(slots)
         o = len(world.active_slots())
         return cls(
-            key=key, xy=_flat_rows(slots), path=path, base=path * paths.stride,
-            last_segment=paths.last_segment[path], last_point=paths.last_point[path],
-            route_length=total, goal_at=total - world.config.goal_tolerance,
-            length=world.length[slots], width=world.width[slots], rows=rows,
-            pair_rows=(rows * o)[:, None], take_rows=(o * np.arange(len(slots)))[:, None],
-            not_self=np.arange(o)[None, :] != rows[:, None])
+            key=key,
+            xy=_flat_rows(slots),
+            path=path,
+            base=path * paths.stride,
+            last_segment=paths.last_segment[path],
+            last_point=paths.last_point[path],
+            route_length=total,
+            goal_at=total - world.config.goal_tolerance,
+            length=world.length[slots],
+            width=world.width[slots],
+            rows=rows,
+            pair_rows=(rows * o)[:, None],
+            take_rows=(o * np.arange(len(slots)))[:, None],
+            not_self=np.arange(o)[None, :] != rows[:, None],
+        )
 
 
 class World:
@@ -232,8 +266,14 @@ class World:
             from ``paths``).
     """
 
-    def __init__(self, paths: PathSet, capacity: int, config: WorldConfig | None = None,
-                 drivable: DrivableArea | None = None, conflicts: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        paths: PathSet,
+        capacity: int,
+        config: WorldConfig | None = None,
+        drivable: DrivableArea | None = None,
+        conflicts: np.ndarray | None = None,
+    ) -> None:
         self.paths = paths
         self.config = config or WorldConfig()
         self.drivable = drivable
@@ -268,10 +308,19 @@ class World:
         self.frame = 0
 
     # ------------------------------------------------------------------ population
-    def add(self, kind: Kind, path: np.ndarray, s: np.ndarray, speed: np.ndarray,
-            length: np.ndarray, width: np.ndarray, idm: IDMParams | None = None,
-            position: np.ndarray | None = None, heading: np.ndarray | None = None,
-            track_id: np.ndarray | None = None) -> np.ndarray:
+    def add(
+        self,
+        kind: Kind,
+        path: np.ndarray,
+        s: np.ndarray,
+        speed: np.ndarray,
+        length: np.ndarray,
+        width: np.ndarray,
+        idm: IDMParams | None = None,
+        position: np.ndarray | None = None,
+        heading: np.ndarray | None = None,
+        track_id: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Put ``N`` vehicles into free slots.
 
         Args:
@@ -400,8 +449,9 @@ class World:
             ab = np.concatenate(np.divmod(f, o))  # [2P] the a vehicles, then the b vehicles
             offset = dxy.reshape(2, -1).take(f, axis=1)  # [2, P]
             offset = np.concatenate([offset, offset], axis=1).T  # [2P, 2]
-            hit = stacked_overlaps(offset, box_axes(self.heading[pop.others[ab]]),
-                                   pop.half_o.take(ab, axis=0))
+            hit = stacked_overlaps(
+                offset, box_axes(self.heading[pop.others[ab]]), pop.half_o.take(ab, axis=0)
+            )
             if np.count_nonzero(hit):
                 collided[pop.others[ab[np.concatenate([hit, hit])]]] = True
         return collided
@@ -412,8 +462,9 @@ class World:
             self._pop = _Population.build(self)
         return self._pop
 
-    def _idm_accel(self, pop: _Population,
-                   pairs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    def _idm_accel(
+        self, pop: _Population, pairs: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> np.ndarray:
         """IDM accelerations of the IDM slots ``pop.idm`` from the current state, ``[B]`` m/s².
 
         The obstacle ahead is the nearest active vehicle whose centre lies within half the two
@@ -433,8 +484,17 @@ class World:
         s_o, speed_o = self.s[others], self.speed[others]
         yields = pop.is_idm_o & (waited_o < np.asarray(cfg.patience))
         ygap, fgap, fspeed, gives_way = yield_gaps(
-            self.conflicts, pop.path_o, s_o, speed_o, pop.length_o, pop.all_o, yields, waited_o,
-            blocked_at=self.blocked_at[others], tables=pop.tables)
+            self.conflicts,
+            pop.path_o,
+            s_o,
+            speed_o,
+            pop.length_o,
+            pop.all_o,
+            yields,
+            waited_o,
+            blocked_at=self.blocked_at[others],
+            tables=pop.tables,
+        )
         s_i = s_o[at]
         k0 = nearest_point(s_i, pop.last_point_b)  # IDM arc lengths are never negative
         idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
@@ -442,9 +502,10 @@ class World:
         opos = self.position.reshape(-1)[pop.others_xy]  # [O, 2]
         # nearest sample of each path to each vehicle: argmin over W of |a|^2 - 2 a.o (|o|^2 is
         # the same for every sample); one matrix product (of -2 a: scaling by 2 is exact)
-        d2 = (paths.flat_square_norm.take(flat).reshape(-1, 1)
-              + paths.flat_minus_two_points.take(flat.reshape(-1), axis=0) @ opos.T
-              ).reshape(len(i), pop.window.shape[1], -1)
+        d2 = (
+            paths.flat_square_norm.take(flat).reshape(-1, 1)
+            + paths.flat_minus_two_points.take(flat.reshape(-1), axis=0) @ opos.T
+        ).reshape(len(i), pop.window.shape[1], -1)
         k = d2.argmin(axis=1)  # [B, O] nearest sample
         kidx = idx.take(pop.window_rows + k)  # [B, O] path point index
         # the sample's position and the cosine and sine of the path heading there, [4, B, O]
@@ -469,9 +530,13 @@ class World:
         lead_gap = gap.take(flat_j)
         self.blocked_at[i] = lead_gap
         lead_speed = np.maximum(
-            speed_o[j] * np.cos(self.heading[others[j]]
-                                - paths.flat_heading.take(pop.idm_base_b + kidx.take(flat_j))),
-            ZERO)
+            speed_o[j]
+            * np.cos(
+                self.heading[others[j]]
+                - paths.flat_heading.take(pop.idm_base_b + kidx.take(flat_j))
+            ),
+            ZERO,
+        )
         ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
         gap = np.where(use_follow, fgap, lead_gap)
@@ -480,15 +545,27 @@ class World:
         gap = np.where(use_yield, ygap, gap)
         lead_speed[use_yield] = 0.0
         prm = pop.idm_params
-        desired = np.maximum(np.minimum(prm[0], paths.flat_curvature_speed.take(
-            pop.idm_base_b + k0)), ONE)
-        return idm_acceleration(speed_o[at], desired, gap, lead_speed, max_accel=prm[3],
-                                comfort_decel=prm[4], time_headway=prm[1], min_gap=prm[2],
-                                root=pop.idm_root)
+        desired = np.maximum(
+            np.minimum(prm[0], paths.flat_curvature_speed.take(pop.idm_base_b + k0)), ONE
+        )
+        return idm_acceleration(
+            speed_o[at],
+            desired,
+            gap,
+            lead_speed,
+            max_accel=prm[3],
+            comfort_decel=prm[4],
+            time_headway=prm[1],
+            min_gap=prm[2],
+            root=pop.idm_root,
+        )
 
-    def step(self, controlled: np.ndarray, actions: np.ndarray,
-             replay: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-             ) -> StepEvents:
+    def step(
+        self,
+        controlled: np.ndarray,
+        actions: np.ndarray,
+        replay: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> StepEvents:
         """Advance every vehicle by ``dt``.
 
         Args:
@@ -525,8 +602,9 @@ class World:
             self.speed[i] = spd
             waited = np.where(spd < HALF, self.waited[i] + dt, ZERO)
             self.waited[i] = waited
-            pos, hdg = paths.interpolate_flat(pop.idm_base_b, pop.idm_length,
-                                              pop.idm_last_segment, s_i)
+            pos, hdg = paths.interpolate_flat(
+                pop.idm_base_b, pop.idm_length, pop.idm_last_segment, s_i
+            )
             position[pop.idm_xy] = pos
             self.heading[i] = hdg
             vel = np.empty((len(i), 2))
@@ -545,8 +623,9 @@ class World:
             ct = self.slot_tables(c)
             act = np.minimum(np.maximum(actions, self._action_low), self._action_high)
             old = position[ct.xy]
-            pos, hdg, spd = bicycle_step(old, self.heading[c], self.speed[c], act[:, 0],
-                                         act[:, 1], ct.length, dt, cfg.v_max)
+            pos, hdg, spd = bicycle_step(
+                old, self.heading[c], self.speed[c], act[:, 0], act[:, 1], ct.length, dt, cfg.v_max
+            )
             move = pos - old
             motion = np.arctan2(move[:, 1], move[:, 0])
             vel = np.empty((len(c), 2))

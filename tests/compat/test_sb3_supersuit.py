@@ -16,8 +16,9 @@ import pytest
 import envs  # noqa: F401  (registers the Gymnasium ids)
 
 ss = pytest.importorskip("supersuit", reason="the compat extra (supersuit) is not installed")
-sb3 = pytest.importorskip("stable_baselines3",
-                          reason="the compat extra (stable-baselines3) is not installed")
+sb3 = pytest.importorskip(
+    "stable_baselines3", reason="the compat extra (stable-baselines3) is not installed"
+)
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
 PROCEDURAL = ["intersection_v0", "roundabout_v0", "merge_v0"]
@@ -41,7 +42,8 @@ class CountEpisodes(BaseCallback):
 def recipe_env(name: str, **config):
     """The recipe's vector env: black_death_v3, pettingzoo_env_to_vec_env_v1 and two copies."""
     env = importlib.import_module(f"envs.{name}").parallel_env(
-        num_agents=NUM_AGENTS, max_cycles=MAX_CYCLES, **config)
+        num_agents=NUM_AGENTS, max_cycles=MAX_CYCLES, **config
+    )
     env = ss.black_death_v3(env)
     env = ss.pettingzoo_env_to_vec_env_v1(env)
     return ss.concat_vec_envs_v1(env, COPIES, num_cpus=0, base_class="stable_baselines3")
@@ -82,8 +84,7 @@ def train_single(env_id: str, **config) -> None:
     env = gymnasium.make(env_id, max_cycles=MAX_CYCLES, **config)
     with pytest.warns(UserWarning, match="symmetric and normalized"):  # physical units
         check_env(env.unwrapped)
-    model = sb3.PPO("MlpPolicy", env, n_steps=256, batch_size=64, n_epochs=2, seed=0,
-                    device="cpu")
+    model = sb3.PPO("MlpPolicy", env, n_steps=256, batch_size=64, n_epochs=2, seed=0, device="cpu")
     model.learn(512)
     assert model.num_timesteps >= 512
     env.close()

@@ -27,16 +27,24 @@ def _tracks(tmp_path: Path, rows: str) -> Path:
     return path
 
 
-@pytest.mark.parametrize(("field", "row"), [
-    ("x", "1,1,100,car,1e308,2,0,0,0,4,2"), ("x", "1,1,100,car,1e39,2,0,0,0,4,2"),
-    ("y", "1,1,100,car,1,-2e5,0,0,0,4,2"), ("vx", "1,1,100,car,1,2,500,0,0,4,2"),
-    ("psi_rad", "1,1,100,car,1,2,0,0,1e30,4,2"), ("length", "1,1,100,car,1,2,0,0,0,1e308,2"),
-    ("width", "1,1,100,car,1,2,0,0,0,4,11"), ("frame_id", "1,100000000,100,car,1,2,0,0,0,4,2"),
-])
+@pytest.mark.parametrize(
+    ("field", "row"),
+    [
+        ("x", "1,1,100,car,1e308,2,0,0,0,4,2"),
+        ("x", "1,1,100,car,1e39,2,0,0,0,4,2"),
+        ("y", "1,1,100,car,1,-2e5,0,0,0,4,2"),
+        ("vx", "1,1,100,car,1,2,500,0,0,4,2"),
+        ("psi_rad", "1,1,100,car,1,2,0,0,1e30,4,2"),
+        ("length", "1,1,100,car,1,2,0,0,0,1e308,2"),
+        ("width", "1,1,100,car,1,2,0,0,0,4,11"),
+        ("frame_id", "1,100000000,100,car,1,2,0,0,0,4,2"),
+    ],
+)
 def test_probe1_values_outside_the_physical_range(tmp_path: Path, field: str, row: str) -> None:
     path = _tracks(tmp_path, row + "\n")
-    with pytest.raises(InteractionDataError, match=f"line 2, field '{field}': expected a value "
-                       "in") as info:
+    with pytest.raises(
+        InteractionDataError, match=f"line 2, field '{field}': expected a value in"
+    ) as info:
         read_tracks(path)
     assert str(path) in str(info.value)
 
@@ -56,12 +64,18 @@ def test_probe3_header_only_recording_counts_zero(tmp_path: Path) -> None:
     assert len(InteractionDataset(tmp_path, "train")) == 0
 
 
-@pytest.mark.parametrize(("text", "message"), [
-    ('<osm><node id="1" x="1e12" y="0"/></osm>', "node 1, field 'x': expected metres within"),
-    ("<osm>" + "<a>" * 100_000 + "</a>" * 100_000 + "</osm>", "nested at most 3 deep"),
-    ('<osm><node id="1" x="0" y="0"/><node id="2" x="0" y="5"/>'
-     '<way id="3"><nd ref="1"/><nd ref="2"/></way></osm>', "the map has no lanelet"),
-])
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('<osm><node id="1" x="1e12" y="0"/></osm>', "node 1, field 'x': expected metres within"),
+        ("<osm>" + "<a>" * 100_000 + "</a>" * 100_000 + "</osm>", "nested at most 3 deep"),
+        (
+            '<osm><node id="1" x="0" y="0"/><node id="2" x="0" y="5"/>'
+            '<way id="3"><nd ref="1"/><nd ref="2"/></way></osm>',
+            "the map has no lanelet",
+        ),
+    ],
+)
 def test_probe3_bad_maps(tmp_path: Path, text: str, message: str) -> None:
     path = tmp_path / "m.osm_xy"
     path.write_text(text)
@@ -85,13 +99,19 @@ def _log_root(tmp_path: Path, rows: str) -> Path:
     return tmp_path
 
 
-@pytest.mark.parametrize(("rows", "message"), [
-    ("a,1,100,car,10,1,1,0,0,4,2\n", "field 'track_id': expected an integer track id"),
-    ("P1,1,100,car,10,1,1,0,0,4,2\n", "expected integer track ids for vehicles"),
-    ("P1,1,100,pedestrian/bicycle,10,1,1,0,,,\n", "expected at least one vehicle"),
-    ("1,1,100,car,10,1,1,0,0,4,2\n2,100000000,100,car,10,1,1,0,0,4,2\n", "field 'frame_id'"),
-    ("1,1,100,car,10,1,1,0,0,4,2\n2,200001,100,car,10,1,1,0,0,4,2\n", "expected at most 100000"),
-])
+@pytest.mark.parametrize(
+    ("rows", "message"),
+    [
+        ("a,1,100,car,10,1,1,0,0,4,2\n", "field 'track_id': expected an integer track id"),
+        ("P1,1,100,car,10,1,1,0,0,4,2\n", "expected integer track ids for vehicles"),
+        ("P1,1,100,pedestrian/bicycle,10,1,1,0,,,\n", "expected at least one vehicle"),
+        ("1,1,100,car,10,1,1,0,0,4,2\n2,100000000,100,car,10,1,1,0,0,4,2\n", "field 'frame_id'"),
+        (
+            "1,1,100,car,10,1,1,0,0,4,2\n2,200001,100,car,10,1,1,0,0,4,2\n",
+            "expected at most 100000",
+        ),
+    ],
+)
 def test_probe3_interaction_v0_bad_recordings(tmp_path: Path, rows: str, message: str) -> None:
     root = _log_root(tmp_path, rows)
     with pytest.raises(InteractionDataError, match=message):

@@ -22,8 +22,7 @@ def synthetic_log() -> LogData:
     at 8 m/s from x=40, track 3 parked at x=150; track 4 appears at frame 20 at x=0, 12 m/s."""
     c = np.array([[0.0, 0.0], [200.0, 0.0]])
     up = np.array([0.0, 1.75])
-    lane = Lanelet(1, c, c + up, c - up, 200.0, "lanelet", "road", (), (), None,
-                   None)
+    lane = Lanelet(1, c, c + up, c - up, 200.0, "lanelet", "road", (), (), None, None)
     graph = LaneGraph("synthetic", {1: lane})
     frames = 100
     t = np.arange(frames) * 0.1
@@ -38,19 +37,30 @@ def synthetic_log() -> LogData:
     vel = np.zeros_like(pos)
     vel[:, :, 0] = np.array([10.0, 8.0, 0.0, 12.0])[:, None]
     vel[3, :20] = 0
-    return LogData("synthetic", graph, DrivableArea.from_lane_graph(graph),
-                   np.array([1, 2, 3, 4]), 1, pos, np.zeros((4, frames)), vel, valid,
-                   np.full(4, 4.5), np.full(4, 1.8), np.full(4, frames - 1))
+    return LogData(
+        "synthetic",
+        graph,
+        DrivableArea.from_lane_graph(graph),
+        np.array([1, 2, 3, 4]),
+        1,
+        pos,
+        np.zeros((4, frames)),
+        vel,
+        valid,
+        np.full(4, 4.5),
+        np.full(4, 1.8),
+        np.full(4, frames - 1),
+    )
 
 
 def synthetic_env(background: str, **kw) -> DrivingEnv:
     from envs.interaction_v0 import InteractionConfig
 
-    cfg = InteractionConfig(num_agents=1, background=background, start_frame=1, max_cycles=60,
-                            **kw)
+    cfg = InteractionConfig(num_agents=1, background=background, start_frame=1, max_cycles=60, **kw)
     log = synthetic_log()
-    scenario = LogScenario(log, cfg.num_agents, background, cfg.start_frame, cfg.min_frames,
-                           cfg.max_cycles, cfg.world)
+    scenario = LogScenario(
+        log, cfg.num_agents, background, cfg.start_frame, cfg.min_frames, cfg.max_cycles, cfg.world
+    )
     return DrivingEnv(scenario, cfg)
 
 
@@ -63,8 +73,9 @@ def test_synthetic_log_replay_follows_the_log() -> None:
     for t in range(40):
         env.step({"agent_0": np.zeros(2)})
         states = env.vehicle_states()
-        for tid, pos, controlled in zip(states["track_id"], states["position"],
-                                        states["controlled"], strict=True):
+        for tid, pos, controlled in zip(
+            states["track_id"], states["position"], states["controlled"], strict=True
+        ):
             if not controlled:
                 np.testing.assert_allclose(pos, log.position[int(tid) - 1, t + 1])
         # track 4 enters at frame index 20
@@ -93,20 +104,30 @@ def real_env(root, **kw) -> DrivingEnv:
 
 @pytest.mark.real_data
 @pytest.mark.parametrize("background", ["log", "idm"])
-def test_inverse_kinematics_reproduce_the_log_within_half_a_metre(interaction_root,
-                                                                   background) -> None:
+def test_inverse_kinematics_reproduce_the_log_within_half_a_metre(
+    interaction_root, background
+) -> None:
     env = real_env(interaction_root, num_agents=4, background=background)
     log = env.log
     checked = 0
     for seed in range(3):
         env.reset(seed=seed)
         f0 = env.scenario.start
-        rows = {a: int(np.flatnonzero(log.track_ids == int(env.agent_track_id(a)))[0])
-                for a in env.agents}
+        rows = {
+            a: int(np.flatnonzero(log.track_ids == int(env.agent_track_id(a)))[0])
+            for a in env.agents
+        }
         w = env.world
-        actions = {a: inverse_bicycle(log.position[k, f0:f0 + 31], w.heading[env._slot[a]],
-                                      w.speed[env._slot[a]], w.length[env._slot[a]], 0.1)
-                   for a, k in rows.items()}
+        actions = {
+            a: inverse_bicycle(
+                log.position[k, f0 : f0 + 31],
+                w.heading[env._slot[a]],
+                w.speed[env._slot[a]],
+                w.length[env._slot[a]],
+                0.1,
+            )
+            for a, k in rows.items()
+        }
         for t in range(30):
             if not env.agents:
                 break
@@ -152,8 +173,9 @@ def test_real_log_background_replays_exactly(interaction_root) -> None:
 @pytest.mark.real_data
 @pytest.mark.parametrize("background", ["log", "idm"])
 def test_real_parallel_api_and_seed(interaction_root, background) -> None:
-    parallel_api_test(real_env(interaction_root, background=background, max_cycles=30),
-                      num_cycles=30)
+    parallel_api_test(
+        real_env(interaction_root, background=background, max_cycles=30), num_cycles=30
+    )
     parallel_seed_test(lambda: real_env(interaction_root, background=background), num_cycles=10)
 
 
@@ -180,8 +202,9 @@ def test_synthetic_episode_runs_past_the_end_of_the_log() -> None:
     from envs.interaction_v0 import InteractionConfig
 
     log = synthetic_log()
-    cfg = InteractionConfig(num_agents=1, background="log", start_frame=60, max_cycles=80,
-                            min_frames=31)
+    cfg = InteractionConfig(
+        num_agents=1, background="log", start_frame=60, max_cycles=80, min_frames=31
+    )
     scenario = LogScenario(log, 1, "log", 60, 31, 80, cfg.world)
     env = DrivingEnv(scenario, cfg)
     env.reset(seed=0)
@@ -200,10 +223,10 @@ def test_agents_prefer_moving_vehicles_and_fill_up_with_parked_ones(num_agents) 
     (SuperSuit's vector envs need every possible agent at reset)."""
     from envs.interaction_v0 import InteractionConfig
 
-    cfg = InteractionConfig(num_agents=num_agents, background="log", start_frame=1,
-                            max_cycles=20)
-    scenario = LogScenario(synthetic_log(), num_agents, "log", 1, cfg.min_frames,
-                           cfg.max_cycles, cfg.world)
+    cfg = InteractionConfig(num_agents=num_agents, background="log", start_frame=1, max_cycles=20)
+    scenario = LogScenario(
+        synthetic_log(), num_agents, "log", 1, cfg.min_frames, cfg.max_cycles, cfg.world
+    )
     env = DrivingEnv(scenario, cfg)
     for seed in range(5):
         env.reset(seed=seed)

@@ -116,9 +116,21 @@ def test_contains_agrees_with_matplotlib_on_random_lanelets(seed: int) -> None:
         xr[0], xr[-1] = x[0], x[-1]
         left = np.stack([x, mid + half], axis=-1)
         right = np.stack([xr, np.interp(xr, x, mid - half)], axis=-1)
-        lanes.append(Lanelet(id=lid, centerline=0.5 * (left + right), left_bound=left,
-                             right_bound=right, length=1.0, type="lanelet", subtype="road",
-                             successors=(), predecessors=(), left=None, right=None))
+        lanes.append(
+            Lanelet(
+                id=lid,
+                centerline=0.5 * (left + right),
+                left_bound=left,
+                right_bound=right,
+                length=1.0,
+                type="lanelet",
+                subtype="road",
+                successors=(),
+                predecessors=(),
+                left=None,
+                right=None,
+            )
+        )
     graph = _graph(*lanes)
     points = rng.uniform(-22, 22, size=(400, 2))
     expected = np.zeros(len(points), dtype=bool)
@@ -149,21 +161,26 @@ def test_nearest_lanelet_uses_heading_where_lanelets_cross() -> None:
 
 
 def test_nearest_lanelets_batches_poses() -> None:
-    graph = _graph(_lanelet(1, [[-10, 0], [10, 0]]), _lanelet(2, [[0, -10], [0, 10]]),
-                   _lanelet(3, [[-10, 6], [10, 6]]))
+    graph = _graph(
+        _lanelet(1, [[-10, 0], [10, 0]]),
+        _lanelet(2, [[0, -10], [0, 10]]),
+        _lanelet(3, [[-10, 6], [10, 6]]),
+    )
     rng = np.random.default_rng(5)
     positions = rng.uniform(-8, 8, size=(3000, 2))  # 3000 x 3 segments: two blocks
     headings = rng.uniform(-3 * np.pi, 3 * np.pi, size=3000)
     batch = graph.nearest_lanelets(positions, headings)
     assert batch.dtype == np.int64 and batch.shape == (3000,)
-    single = [graph.nearest_lanelet(p, h)
-              for p, h in zip(positions[::7], headings[::7], strict=True)]
+    single = [
+        graph.nearest_lanelet(p, h) for p, h in zip(positions[::7], headings[::7], strict=True)
+    ]
     assert batch[::7].tolist() == single
     # Headings wrap: adding full turns changes nothing.
     assert graph.nearest_lanelets(positions, headings + 2 * np.pi).tolist() == batch.tolist()
     # Without headings: the nearest centerline, computable by hand for this layout.
-    dist = np.stack([np.abs(positions[:, 1]), np.abs(positions[:, 0]),
-                     np.abs(positions[:, 1] - 6)], axis=1)
+    dist = np.stack(
+        [np.abs(positions[:, 1]), np.abs(positions[:, 0]), np.abs(positions[:, 1] - 6)], axis=1
+    )
     assert graph.nearest_lanelets(positions).tolist() == (np.argmin(dist, 1) + 1).tolist()
     with pytest.raises(ValueError, match="headings must be"):
         graph.nearest_lanelets(positions, headings[:3])
@@ -448,8 +465,11 @@ def test_every_real_map_loads_into_a_consistent_graph(
 
 @pytest.mark.real_data
 def test_real_osm_and_osm_xy_versions_agree(real_graphs: dict[Path, LaneGraph]) -> None:
-    pairs = [(p, p.with_suffix(".osm_xy")) for p in real_graphs
-             if p.suffix == ".osm" and p.with_suffix(".osm_xy") in real_graphs]
+    pairs = [
+        (p, p.with_suffix(".osm_xy"))
+        for p in real_graphs
+        if p.suffix == ".osm" and p.with_suffix(".osm_xy") in real_graphs
+    ]
     assert len(pairs) >= 18
     for osm, osm_xy in pairs:
         # .osm_xy stores metres with 5 decimals (<= 5e-6 m rounding); interpolating the
@@ -460,8 +480,9 @@ def test_real_osm_and_osm_xy_versions_agree(real_graphs: dict[Path, LaneGraph]) 
 _MANGLE_CHARS = '<>/"= -.0123456789abcdeflnotwxy\n'
 
 
-@settings(max_examples=150, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(data=st.data())
 def test_mangled_osm_raises_only_interaction_data_error(
     tmp_path: Path, data: st.DataObject
@@ -472,7 +493,7 @@ def test_mangled_osm_raises_only_interaction_data_error(
         at = data.draw(st.integers(0, len(text) - 1))
         action = data.draw(st.sampled_from(["delete", "replace", "insert"]))
         if action == "delete":
-            del text[at:at + data.draw(st.integers(1, 30))]
+            del text[at : at + data.draw(st.integers(1, 30))]
         elif action == "replace":
             text[at] = data.draw(st.sampled_from(_MANGLE_CHARS))
         else:

@@ -16,9 +16,15 @@ MODULES = [intersection_v0, roundabout_v0, merge_v0]
 
 def small(module, **overrides):
     traffic = module.raw_env().config.traffic  # the module's own speed ranges
-    cfg = {"num_agents": 3, "traffic": TrafficConfig(
-        background_vehicles=6, desired_speed=traffic.desired_speed,
-        agent_speed=traffic.agent_speed), **overrides}
+    cfg = {
+        "num_agents": 3,
+        "traffic": TrafficConfig(
+            background_vehicles=6,
+            desired_speed=traffic.desired_speed,
+            agent_speed=traffic.agent_speed,
+        ),
+        **overrides,
+    }
     return module.parallel_env(**cfg)
 
 
@@ -56,8 +62,12 @@ def test_same_seed_same_episode_other_seed_other_episode(module) -> None:
 
 def test_metadata_and_spaces() -> None:
     env = intersection_v0.parallel_env()
-    assert env.metadata == {"name": "intersection_v0", "render_modes": ["rgb_array"],
-                            "render_fps": 10, "is_parallelizable": True}
+    assert env.metadata == {
+        "name": "intersection_v0",
+        "render_modes": ["rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
     assert env.possible_agents == [f"agent_{i}" for i in range(8)]
     space = env.action_space("agent_0")
     np.testing.assert_allclose(space.low, [-4.0, -0.6])
@@ -115,8 +125,9 @@ def test_truncation_and_terminations_shrink_agents() -> None:
     steps = 0
     while env.agents:
         before = list(env.agents)
-        _, _, term, trunc, info = env.step({a: np.array([4.0, 0.6], np.float32)
-                                              for a in env.agents})
+        _, _, term, trunc, info = env.step(
+            {a: np.array([4.0, 0.6], np.float32) for a in env.agents}
+        )
         steps += 1
         assert set(term) == set(before)
         for a in before:
@@ -144,8 +155,9 @@ def test_offroad_penalty_and_removal() -> None:
 
 
 def test_background_density_is_kept() -> None:
-    env = intersection_v0.parallel_env(num_agents=1, max_cycles=400,
-                                       traffic=TrafficConfig(background_vehicles=12))
+    env = intersection_v0.parallel_env(
+        num_agents=1, max_cycles=400, traffic=TrafficConfig(background_vehicles=12)
+    )
     env.reset(seed=2)
     counts, speeds = [], []
     for _ in range(300):
@@ -179,8 +191,9 @@ def test_current_scene_and_vehicle_states() -> None:
         tid = env.unwrapped.agent_track_id(agent)
         n = scene.agents.track_ids.index(tid)
         assert states["controlled"][n]
-        np.testing.assert_allclose(scene.agents.position[n, -1],
-                                   env.world.position[env._slot[agent]])
+        np.testing.assert_allclose(
+            scene.agents.position[n, -1], env.world.position[env._slot[agent]]
+        )
         # agents were there from the start: valid for the 5 recorded frames
         assert scene.agents.valid[n, 5:].all()
         # velocity is consistent with the displacement between frames (10 Hz)
@@ -200,8 +213,10 @@ def test_environment_modules_never_import_torch() -> None:
     import subprocess
     import sys
 
-    code = ("import sys, envs.intersection_v0, envs.roundabout_v0, envs.merge_v0, "
-            "envs.interaction_v0, envs.render, envs.generate; print('torch' in sys.modules)")
+    code = (
+        "import sys, envs.intersection_v0, envs.roundabout_v0, envs.merge_v0, "
+        "envs.interaction_v0, envs.render, envs.generate; print('torch' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 

@@ -20,13 +20,29 @@ def straight(a: tuple[float, float], b: tuple[float, float]) -> np.ndarray:
     return np.array([a, b], dtype=np.float64)
 
 
-def lanelet(lid: int, start: tuple[float, float], end: tuple[float, float],
-            succ: tuple[int, ...] = (), pred: tuple[int, ...] = ()) -> Lanelet:
+def lanelet(
+    lid: int,
+    start: tuple[float, float],
+    end: tuple[float, float],
+    succ: tuple[int, ...] = (),
+    pred: tuple[int, ...] = (),
+) -> Lanelet:
     c = np.array([start, end], dtype=np.float64)
     d = (c[1] - c[0]) / np.linalg.norm(c[1] - c[0])
     n = np.array([-d[1], d[0]]) * 1.75
-    return Lanelet(lid, c, c + n, c - n, float(np.linalg.norm(c[1] - c[0])), "lanelet", "road",
-                   succ, pred, None, None)
+    return Lanelet(
+        lid,
+        c,
+        c + n,
+        c - n,
+        float(np.linalg.norm(c[1] - c[0])),
+        "lanelet",
+        "road",
+        succ,
+        pred,
+        None,
+        None,
+    )
 
 
 def test_resample_spacing_and_ends() -> None:
@@ -39,8 +55,9 @@ def test_resample_spacing_and_ends() -> None:
 
 def test_project_and_interpolate_on_a_line() -> None:
     ps = PathSet.from_polylines([straight((0, 0), (100, 0))])
-    s, lat = ps.project(np.array([0, 0]), np.array([[20.3, 1.5], [40.0, -2.0]]),
-                        np.array([18.0, 35.0]))
+    s, lat = ps.project(
+        np.array([0, 0]), np.array([[20.3, 1.5], [40.0, -2.0]]), np.array([18.0, 35.0])
+    )
     np.testing.assert_allclose(s, [20.3, 40.0], atol=1e-9)
     np.testing.assert_allclose(lat, [1.5, -2.0], atol=1e-9)
     pos, hdg = ps.interpolate(np.array([0]), np.array([12.25]))
@@ -50,8 +67,9 @@ def test_project_and_interpolate_on_a_line() -> None:
 
 
 def test_curve_speed_limit_slows_for_a_turn() -> None:
-    arc = np.stack([10 * np.cos(np.linspace(0, np.pi / 2, 50)),
-                    10 * np.sin(np.linspace(0, np.pi / 2, 50))], -1)
+    arc = np.stack(
+        [10 * np.cos(np.linspace(0, np.pi / 2, 50)), 10 * np.sin(np.linspace(0, np.pi / 2, 50))], -1
+    )
     ps = PathSet.from_polylines([arc, straight((0, 0), (50, 0))], lateral_accel=2.5)
     # radius 10 m -> sqrt(2.5 * 10) = 5 m/s
     assert ps.curvature_speed[0, 0] == pytest.approx(5.0, rel=0.05)
@@ -59,12 +77,14 @@ def test_curve_speed_limit_slows_for_a_turn() -> None:
 
 
 def test_conflicts_crossing_merge_and_diverge() -> None:
-    ps = PathSet.from_polylines([
-        straight((0, 0), (100, 0)),        # 0: east
-        straight((50, -40), (50, 40)),     # 1: north, crosses 0 at x=50 (s=50 on 0, 40 on 1)
-        np.array([[0.0, 0], [30, 0], [60, 20]]),  # 2: shares 0's start, then diverges
-        np.array([[20.0, -30], [70, 0], [100, 0]]),  # 3: joins 0 at x=70, 31 deg
-    ])
+    ps = PathSet.from_polylines(
+        [
+            straight((0, 0), (100, 0)),  # 0: east
+            straight((50, -40), (50, 40)),  # 1: north, crosses 0 at x=50 (s=50 on 0, 40 on 1)
+            np.array([[0.0, 0], [30, 0], [60, 20]]),  # 2: shares 0's start, then diverges
+            np.array([[20.0, -30], [70, 0], [100, 0]]),  # 3: joins 0 at x=70, 31 deg
+        ]
+    )
     table = conflict_table(ps, threshold=2.5)
     # the crossing zone begins 2.5 m before the crossing point on each path, ends after it
     assert table[0, 1, 0] == pytest.approx(47.5, abs=1.5)
@@ -83,11 +103,14 @@ def test_conflicts_crossing_merge_and_diverge() -> None:
 
 
 def test_lane_routes_follow_successors() -> None:
-    graph = LaneGraph("t", {
-        1: lanelet(1, (0, 0), (10, 0), succ=(2, 3)),
-        2: lanelet(2, (10, 0), (20, 0), pred=(1,)),
-        3: lanelet(3, (10, 0), (20, 10), pred=(1,)),
-    })
+    graph = LaneGraph(
+        "t",
+        {
+            1: lanelet(1, (0, 0), (10, 0), succ=(2, 3)),
+            2: lanelet(2, (10, 0), (20, 0), pred=(1,)),
+            3: lanelet(3, (10, 0), (20, 10), pred=(1,)),
+        },
+    )
     assert lane_routes(graph) == [(1, 2), (1, 3)]
     np.testing.assert_allclose(route_polyline(graph, (1, 3)), [[0, 0], [10, 0], [20, 10]])
 
@@ -110,8 +133,8 @@ def test_box_overlaps_hand_cases() -> None:
     length, width = np.full(6, 4.5), np.full(6, 1.8)
     only = np.array([True, True, True, True, True, False])
     out = box_overlaps(pos, hdg, length, width, only)
-    assert out[0, 1] and out[1, 0]          # 0.1 m overlap nose to tail
-    assert not out[0, 2]                     # side by side, 0.7 m apart
+    assert out[0, 1] and out[1, 0]  # 0.1 m overlap nose to tail
+    assert not out[0, 2]  # side by side, 0.7 m apart
     assert out[3, 4]
     assert not out.diagonal().any()
     without_4 = np.array([True, True, True, True, False, True])
@@ -121,24 +144,51 @@ def test_box_overlaps_hand_cases() -> None:
 
 
 def test_idm_free_road_and_standstill() -> None:
-    a = idm_acceleration(np.array([5.0, 10.0]), np.array([10.0, 10.0]), np.array([np.inf] * 2),
-                         np.zeros(2), max_accel=2.0, comfort_decel=3.0, time_headway=1.5,
-                         min_gap=2.0)
-    np.testing.assert_allclose(a, [2.0 * (1 - 0.5 ** 4), 0.0])
+    a = idm_acceleration(
+        np.array([5.0, 10.0]),
+        np.array([10.0, 10.0]),
+        np.array([np.inf] * 2),
+        np.zeros(2),
+        max_accel=2.0,
+        comfort_decel=3.0,
+        time_headway=1.5,
+        min_gap=2.0,
+    )
+    np.testing.assert_allclose(a, [2.0 * (1 - 0.5**4), 0.0])
     # at standstill exactly at the minimum gap: a * (1 - 0 - 1) = 0
-    b = idm_acceleration(np.array([0.0]), np.array([10.0]), np.array([2.0]), np.array([0.0]),
-                         max_accel=2.0, comfort_decel=3.0, time_headway=1.5, min_gap=2.0)
+    b = idm_acceleration(
+        np.array([0.0]),
+        np.array([10.0]),
+        np.array([2.0]),
+        np.array([0.0]),
+        max_accel=2.0,
+        comfort_decel=3.0,
+        time_headway=1.5,
+        min_gap=2.0,
+    )
     assert b[0] == pytest.approx(0.0)
 
 
 def test_idm_follower_behind_braking_leader_keeps_a_safe_gap() -> None:
     ps = PathSet.from_polylines([straight((0, 0), (400, 0))])
     world = World(ps, 3)
-    leader = world.add(Kind.CONTROLLED, np.array([0]), np.array([45.0]), np.array([15.0]),
-                       np.array([4.5]), np.array([1.8]))
-    follower = world.add(Kind.IDM, np.array([0]), np.array([20.0]), np.array([15.0]),
-                         np.array([4.5]), np.array([1.8]),
-                         idm=IDMParams(desired_speed=15.0, time_headway=1.5, min_gap=2.0))
+    leader = world.add(
+        Kind.CONTROLLED,
+        np.array([0]),
+        np.array([45.0]),
+        np.array([15.0]),
+        np.array([4.5]),
+        np.array([1.8]),
+    )
+    follower = world.add(
+        Kind.IDM,
+        np.array([0]),
+        np.array([20.0]),
+        np.array([15.0]),
+        np.array([4.5]),
+        np.array([1.8]),
+        idm=IDMParams(desired_speed=15.0, time_headway=1.5, min_gap=2.0),
+    )
     gaps = []
     for t in range(200):
         accel = -4.0 if 10 <= t < 60 else (2.0 if t >= 120 else 0.0)
@@ -155,8 +205,14 @@ def test_idm_follower_behind_braking_leader_keeps_a_safe_gap() -> None:
 def test_scripted_head_on_collision() -> None:
     ps = PathSet.from_polylines([straight((0, 0), (100, 0)), straight((100, 0), (0, 0))])
     world = World(ps, 2)
-    slots = world.add(Kind.CONTROLLED, np.array([0, 1]), np.array([40.0, 40.0]),
-                      np.array([10.0, 10.0]), np.full(2, 4.5), np.full(2, 1.8))
+    slots = world.add(
+        Kind.CONTROLLED,
+        np.array([0, 1]),
+        np.array([40.0, 40.0]),
+        np.array([10.0, 10.0]),
+        np.full(2, 4.5),
+        np.full(2, 1.8),
+    )
     hit_at = None
     for t in range(30):
         ev = world.step(slots, np.zeros((2, 2)))
@@ -171,8 +227,15 @@ def test_scripted_head_on_collision() -> None:
 def test_two_idm_vehicles_at_a_crossing_one_gives_way() -> None:
     ps = PathSet.from_polylines([straight((0, 50), (100, 50)), straight((50, 0), (50, 100))])
     world = World(ps, 2)
-    world.add(Kind.IDM, np.array([0, 1]), np.array([27.0, 25.0]), np.array([8.0, 8.0]),
-              np.full(2, 4.5), np.full(2, 1.8), idm=IDMParams(desired_speed=8.0))
+    world.add(
+        Kind.IDM,
+        np.array([0, 1]),
+        np.array([27.0, 25.0]),
+        np.array([8.0, 8.0]),
+        np.full(2, 4.5),
+        np.full(2, 1.8),
+        idm=IDMParams(desired_speed=8.0),
+    )
     min_speed = np.full(2, np.inf)
     for _ in range(150):
         ev = world.step(np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
@@ -187,13 +250,21 @@ def test_two_idm_vehicles_at_a_crossing_one_gives_way() -> None:
 def test_idm_vehicles_zip_at_a_merge_without_colliding() -> None:
     main = straight((0, 0), (200, 0))
     bend = np.linspace(0.0, 1.0, 30)
-    ramp = np.concatenate([np.stack([60.0 * bend, -20.0 * (1 - bend) ** 2], -1),
-                           [[200.0, 0.0]]])  # a smooth ramp, tangent to the main road at x=60
+    ramp = np.concatenate(
+        [np.stack([60.0 * bend, -20.0 * (1 - bend) ** 2], -1), [[200.0, 0.0]]]
+    )  # a smooth ramp, tangent to the main road at x=60
     ps = PathSet.from_polylines([main, ramp])
     world = World(ps, 2)
     # both 50 m before the merge area, the ramp car slightly ahead
-    world.add(Kind.IDM, np.array([0, 1]), np.array([10.0, 15.0]), np.array([10.0, 10.0]),
-              np.full(2, 4.5), np.full(2, 1.8), idm=IDMParams(desired_speed=10.0))
+    world.add(
+        Kind.IDM,
+        np.array([0, 1]),
+        np.array([10.0, 15.0]),
+        np.array([10.0, 10.0]),
+        np.full(2, 4.5),
+        np.full(2, 1.8),
+        idm=IDMParams(desired_speed=10.0),
+    )
     gaps = []
     for _ in range(200):
         ev = world.step(np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
@@ -207,8 +278,19 @@ def test_idm_vehicles_zip_at_a_merge_without_colliding() -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.tuples(st.floats(-6, 6), st.floats(-6, 6), st.floats(-np.pi, np.pi),
-                          st.floats(1, 8), st.floats(0.5, 3)), min_size=2, max_size=6))
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(-6, 6),
+            st.floats(-6, 6),
+            st.floats(-np.pi, np.pi),
+            st.floats(1, 8),
+            st.floats(0.5, 3),
+        ),
+        min_size=2,
+        max_size=6,
+    )
+)
 def test_box_overlaps_match_corner_projections(boxes: list) -> None:
     # the closed-form separating axis test against projecting all corners on the 4 edge
     # normals (boxes apart when one's corners all lie beyond the other's on some axis)
@@ -245,14 +327,27 @@ def test_idm_sees_vehicles_added_and_removed_between_steps() -> None:
     # between two steps must make it brake at once, and removing it must free the road again
     ps = PathSet.from_polylines([straight((0, 0), (400, 0))])
     world = World(ps, 3)
-    car = world.add(Kind.IDM, np.array([0]), np.array([10.0]), np.array([10.0]),
-                    np.array([4.5]), np.array([1.8]), idm=IDMParams(desired_speed=10.0))
+    car = world.add(
+        Kind.IDM,
+        np.array([0]),
+        np.array([10.0]),
+        np.array([10.0]),
+        np.array([4.5]),
+        np.array([1.8]),
+        idm=IDMParams(desired_speed=10.0),
+    )
     none = np.zeros(0, dtype=np.int64), np.zeros((0, 2))
     world.step(*none)
     free_accel = world.action[car[0], 0]
     assert abs(free_accel) < 0.1  # at its desired speed on a free road
-    block = world.add(Kind.CONTROLLED, np.array([0]), np.array([world.s[car[0]] + 12.0]),
-                      np.array([0.0]), np.array([4.5]), np.array([1.8]))
+    block = world.add(
+        Kind.CONTROLLED,
+        np.array([0]),
+        np.array([world.s[car[0]] + 12.0]),
+        np.array([0.0]),
+        np.array([4.5]),
+        np.array([1.8]),
+    )
     world.step(block, np.zeros((1, 2)))
     assert world.action[car[0], 0] < -5.0  # hard braking for the car standing 7.5 m ahead
     world.remove(block)
@@ -266,10 +361,21 @@ def test_step_collisions_match_box_overlaps() -> None:
     rng = np.random.default_rng(6)  # 4 of the 10 boxes overlap another
     ps = PathSet.from_polylines([straight((0, 0), (100, 0)), straight((50, -50), (50, 50))])
     world = World(ps, 12)
-    slots = world.add(Kind.CONTROLLED, rng.integers(0, 2, 10), rng.uniform(0, 100, 10),
-                      np.zeros(10), rng.uniform(3, 6, 10), rng.uniform(1.5, 2.2, 10))
+    slots = world.add(
+        Kind.CONTROLLED,
+        rng.integers(0, 2, 10),
+        rng.uniform(0, 100, 10),
+        np.zeros(10),
+        rng.uniform(3, 6, 10),
+        rng.uniform(1.5, 2.2, 10),
+    )
     ev = world.step(slots, np.zeros((10, 2)))
-    expect = box_overlaps(world.position[slots], world.heading[slots], world.length[slots],
-                          world.width[slots], np.ones(10, dtype=bool)).any(1)
+    expect = box_overlaps(
+        world.position[slots],
+        world.heading[slots],
+        world.length[slots],
+        world.width[slots],
+        np.ones(10, dtype=bool),
+    ).any(1)
     assert expect.sum() == 4
     assert ev.collided[slots].tolist() == expect.tolist()

@@ -15,8 +15,20 @@ from envs.sim.traffic import procedural_map_data
 from envs.sim.world import Kind, World
 
 
-def dense_yield_gaps(conflict, path, s, speed, length, yields, waited, max_accel, blocked_at,
-                     horizon=40.0, time_horizon=8.0, margin=1.0):
+def dense_yield_gaps(
+    conflict,
+    path,
+    s,
+    speed,
+    length,
+    yields,
+    waited,
+    max_accel,
+    blocked_at,
+    horizon=40.0,
+    time_horizon=8.0,
+    margin=1.0,
+):
     """The giving-way rules of :func:`yield_gaps` on dense ``[V, V]`` tables, written plainly."""
     v = len(s)
     zone = conflict[path[:, None], path[None, :]]
@@ -49,8 +61,12 @@ def dense_yield_gaps(conflict, path, s, speed, length, yields, waited, max_accel
         before = d - margin
         stop = np.where(must, before, np.inf).min(axis=1)
         end = stop + margin
-        blocking = (cross & ahead_of & (d < end[:, None])
-                    & ((ce - front[:, None]) > (end - length)[:, None]))
+        blocking = (
+            cross
+            & ahead_of
+            & (d < end[:, None])
+            & ((ce - front[:, None]) > (end - length)[:, None])
+        )
         stop = np.minimum(stop, np.where(blocking, before, np.inf).min(axis=1))
         ahead = (d_other < d) | ((d_other == d) & lower)
         follow = merge & gives & ahead & near.T
@@ -76,10 +92,21 @@ def test_sparse_giving_way_matches_the_dense_rules(kind: str) -> None:
         waited = np.where(rng.random(v) < 0.3, rng.uniform(0.0, 8.0, v), 0.0)
         accel = rng.uniform(1.0, 2.0, v)
         blocked = np.where(rng.random(v) < 0.5, rng.uniform(0.0, 30.0, v), np.inf)
-        got = yield_gaps(data.conflicts, path, s, speed, length, np.ones(v, dtype=bool), yields,
-                         waited, accel, blocked_at=blocked)
-        want = dense_yield_gaps(data.conflicts, path, s, speed, length, yields, waited, accel,
-                                blocked)
+        got = yield_gaps(
+            data.conflicts,
+            path,
+            s,
+            speed,
+            length,
+            np.ones(v, dtype=bool),
+            yields,
+            waited,
+            accel,
+            blocked_at=blocked,
+        )
+        want = dense_yield_gaps(
+            data.conflicts, path, s, speed, length, yields, waited, accel, blocked
+        )
         for g, w in zip(got, want, strict=True):
             assert g.shape == w.shape
             assert np.array_equal(g, w)
@@ -106,8 +133,16 @@ def test_inactive_slots_neither_give_way_nor_are_given_way_to(kind: str) -> None
         active = rng.random(v) < 0.6
         got = yield_gaps(data.conflicts, path, s, speed, length, active, yields, waited)
         a = active.nonzero()[0]
-        alone = yield_gaps(data.conflicts, path[a], s[a], speed[a], length[a],
-                           np.ones(len(a), dtype=bool), yields[a], waited[a])
+        alone = yield_gaps(
+            data.conflicts,
+            path[a],
+            s[a],
+            speed[a],
+            length[a],
+            np.ones(len(a), dtype=bool),
+            yields[a],
+            waited[a],
+        )
         for g, w in zip(got[:3], alone[:3], strict=True):
             assert np.array_equal(g[a], w)
         assert np.array_equal(got[3][np.ix_(a, a)], alone[3])
@@ -157,8 +192,14 @@ def test_population_counter_and_row_map() -> None:
     data = procedural_map_data("merge")
     world = World(data.paths, 6, conflicts=data.conflicts)
     g0 = world.generation
-    slots = world.add(Kind.IDM, np.array([0, 1, 0]), np.array([0.0, 5.0, 30.0]), np.full(3, 5.0),
-                      np.full(3, 4.5), np.full(3, 1.8))
+    slots = world.add(
+        Kind.IDM,
+        np.array([0, 1, 0]),
+        np.array([0.0, 5.0, 30.0]),
+        np.full(3, 5.0),
+        np.full(3, 4.5),
+        np.full(3, 1.8),
+    )
     assert world.generation == g0 + 1
     world.remove(np.zeros(0, dtype=np.int64))  # nobody: nothing changes
     assert world.generation == g0 + 1

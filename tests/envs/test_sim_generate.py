@@ -9,8 +9,9 @@ from envs.generate import generate, record_episode
 
 
 def test_generated_root_reads_back_with_the_recorded_positions(tmp_path) -> None:
-    counts = generate("intersection", 2, tmp_path, seed=3, frames=60, warmup=20, stride=10,
-                      progress=False)
+    counts = generate(
+        "intersection", 2, tmp_path, seed=3, frames=60, warmup=20, stride=10, progress=False
+    )
     assert (tmp_path / "maps" / "intersection.osm").is_file()
     # 60 frames -> windows starting at 1, 11, 21 (40 frames each) per episode
     assert counts == {"train": 3, "val": 3}
@@ -24,13 +25,16 @@ def test_generated_root_reads_back_with_the_recorded_positions(tmp_path) -> None
         assert scene.num_frames == 40 and a.predict.any()
         for n, tid in enumerate(a.track_ids):
             for t in np.flatnonzero(a.valid[n]):
-                row = np.flatnonzero((table.track_id == tid)
-                                     & (table.frame_id == scene.frame_ids[t]))
+                row = np.flatnonzero(
+                    (table.track_id == tid) & (table.frame_id == scene.frame_ids[t])
+                )
                 assert len(row) == 1
-                np.testing.assert_allclose(a.position[n, t], [table.x[row[0]], table.y[row[0]]],
-                                           atol=1e-9)
-                np.testing.assert_allclose(a.velocity[n, t], [table.vx[row[0]],
-                                                              table.vy[row[0]]], atol=1e-9)
+                np.testing.assert_allclose(
+                    a.position[n, t], [table.x[row[0]], table.y[row[0]]], atol=1e-9
+                )
+                np.testing.assert_allclose(
+                    a.velocity[n, t], [table.vx[row[0]], table.vy[row[0]]], atol=1e-9
+                )
     # the map read back from the .osm is the procedural one
     assert len(train[0].lane_graph.lanelets) == 32
 

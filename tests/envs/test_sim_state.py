@@ -23,9 +23,15 @@ def _policy_actions(env, obs) -> dict[str, np.ndarray]:
 
 def test_a_deep_copy_runs_on_like_the_original() -> None:
     traffic = roundabout_v0.raw_env().config.traffic
-    env = roundabout_v0.parallel_env(num_agents=4, traffic=TrafficConfig(
-        background_vehicles=10, desired_speed=traffic.desired_speed,
-        agent_speed=traffic.agent_speed), max_cycles=200)
+    env = roundabout_v0.parallel_env(
+        num_agents=4,
+        traffic=TrafficConfig(
+            background_vehicles=10,
+            desired_speed=traffic.desired_speed,
+            agent_speed=traffic.agent_speed,
+        ),
+        max_cycles=200,
+    )
     obs, _ = env.reset(seed=4)
     for _ in range(15):  # the caches of this population are filled
         obs, *_ = env.step(_policy_actions(env, obs))
@@ -50,10 +56,22 @@ def test_a_deep_copy_runs_on_like_the_original() -> None:
 def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
     data = procedural_map_data("merge")
     world = World(data.paths, 8, conflicts=data.conflicts)
-    idm = world.add(Kind.IDM, np.array([0, 1]), np.array([0.0, 5.0]), np.full(2, 5.0),
-                    np.full(2, 4.5), np.full(2, 1.8))
-    agents = world.add(Kind.CONTROLLED, np.array([1, 0]), np.array([20.0, 30.0]),
-                       np.full(2, 5.0), np.array([4.0, 5.0]), np.array([1.7, 1.9]))
+    idm = world.add(
+        Kind.IDM,
+        np.array([0, 1]),
+        np.array([0.0, 5.0]),
+        np.full(2, 5.0),
+        np.full(2, 4.5),
+        np.full(2, 1.8),
+    )
+    agents = world.add(
+        Kind.CONTROLLED,
+        np.array([1, 0]),
+        np.array([20.0, 30.0]),
+        np.full(2, 5.0),
+        np.array([4.0, 5.0]),
+        np.array([1.7, 1.9]),
+    )
     t = world.slot_tables(agents)
     assert world.slot_tables(agents.copy()) is t  # the same slots: the cached tables
     assert t.path.tolist() == [1, 0]
@@ -63,8 +81,7 @@ def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
     assert t.length.tolist() == [4.0, 5.0] and t.width.tolist() == [1.7, 1.9]
     assert t.rows.tolist() == [2, 3]  # after the two IDM vehicles
     assert t.not_self.tolist() == [[True, True, False, True], [True, True, True, False]]
-    assert t.xy.tolist() == [[2 * agents[0], 2 * agents[0] + 1],
-                             [2 * agents[1], 2 * agents[1] + 1]]
+    assert t.xy.tolist() == [[2 * agents[0], 2 * agents[0] + 1], [2 * agents[1], 2 * agents[1] + 1]]
     assert world.slot_tables(agents[::-1]).path.tolist() == [0, 1]  # other slots: rebuilt
     world.remove(idm[:1])  # the population changes: rows are recomputed
     t2 = world.slot_tables(agents)
@@ -76,10 +93,15 @@ def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
 def test_scalar_constants_are_read_only_and_compute_as_floats() -> None:
     from envs.sim.scalars import HALF, INF, ONE, ZERO, const
 
-    assert (ZERO.shape, float(ZERO), float(HALF), float(ONE), float(INF)) == ((), 0.0, 0.5, 1.0,
-                                                                              np.inf)
+    assert (ZERO.shape, float(ZERO), float(HALF), float(ONE), float(INF)) == (
+        (),
+        0.0,
+        0.5,
+        1.0,
+        np.inf,
+    )
     with pytest.raises(ValueError):
         ZERO[...] = 1.0
     x = np.array([-0.3, 0.1, 7.25])
     assert (x * const(0.1)).tobytes() == (x * 0.1).tobytes()  # the same float64 products
-    assert (x ** const(4.0)).tobytes() == (x ** 4.0).tobytes()
+    assert (x ** const(4.0)).tobytes() == (x**4.0).tobytes()

@@ -17,13 +17,19 @@ from envs import intersection_v0, merge_v0, roundabout_v0
 from envs.registration import GYM_IDS
 from envs.single_agent import SingleAgentEnv, make_single_agent_env
 
-PROCEDURAL = {"hpnet_marl/Intersection-v0": intersection_v0,
-              "hpnet_marl/Roundabout-v0": roundabout_v0, "hpnet_marl/Merge-v0": merge_v0}
+PROCEDURAL = {
+    "hpnet_marl/Intersection-v0": intersection_v0,
+    "hpnet_marl/Roundabout-v0": roundabout_v0,
+    "hpnet_marl/Merge-v0": merge_v0,
+}
 
 # What check_env says of the spaces the multi-agent envs have (physical action units, an
 # unbounded observation); any other warning fails the check.
-SPACE_WARNINGS = ("symmetric and normalized space", "minimum value is -infinity",
-                  "maximum value is infinity")
+SPACE_WARNINGS = (
+    "symmetric and normalized space",
+    "minimum value is -infinity",
+    "maximum value is infinity",
+)
 
 
 def checked(env: gymnasium.Env) -> list[str]:
@@ -31,8 +37,11 @@ def checked(env: gymnasium.Env) -> list[str]:
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
         check_env(env.unwrapped)
-    return [str(w.message) for w in record
-            if not any(known in str(w.message) for known in SPACE_WARNINGS)]
+    return [
+        str(w.message)
+        for w in record
+        if not any(known in str(w.message) for known in SPACE_WARNINGS)
+    ]
 
 
 def test_every_environment_has_an_id() -> None:
@@ -51,8 +60,12 @@ def test_check_env_passes(env_id) -> None:
 @pytest.mark.real_data
 def test_check_env_passes_on_interaction(interaction_root) -> None:
     for background in ("log", "idm"):
-        env = gymnasium.make("hpnet_marl/Interaction-v0", root=str(interaction_root),
-                             background=background, max_cycles=40)
+        env = gymnasium.make(
+            "hpnet_marl/Interaction-v0",
+            root=str(interaction_root),
+            background=background,
+            max_cycles=40,
+        )
         assert checked(env) == []
         assert env.unwrapped.par_env.unwrapped.config.background == background
 
@@ -75,7 +88,11 @@ def test_same_observations_and_rewards_as_one_agent_of_the_parallel_env(env_id) 
         pobs, prew, pterm, ptrunc, pinfo = par.step({"agent_0": action})
         np.testing.assert_array_equal(obs, pobs["agent_0"])
         assert (reward, terminated, truncated, info) == (
-            prew["agent_0"], pterm["agent_0"], ptrunc["agent_0"], pinfo["agent_0"])
+            prew["agent_0"],
+            pterm["agent_0"],
+            ptrunc["agent_0"],
+            pinfo["agent_0"],
+        )
         assert isinstance(reward, float) and type(terminated) is bool
         done = terminated or truncated
     assert not par.agents
@@ -121,8 +138,10 @@ def test_render_gives_the_parallel_env_frame() -> None:
 
 
 def test_a_fresh_interpreter_makes_an_id_by_module_prefix_without_torch() -> None:
-    code = ("import sys, gymnasium; env = gymnasium.make('envs:hpnet_marl/Merge-v0'); "
-            "env.reset(seed=0); env.step(env.action_space.sample()); "
-            "print('torch' in sys.modules)")
+    code = (
+        "import sys, gymnasium; env = gymnasium.make('envs:hpnet_marl/Merge-v0'); "
+        "env.reset(seed=0); env.step(env.action_space.sample()); "
+        "print('torch' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

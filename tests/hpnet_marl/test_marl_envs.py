@@ -86,6 +86,7 @@ def test_fast_wrapper_steps_as_torchrl_wrapper_does(forecaster) -> None:
 def test_fast_wrapper_takes_torchrl_step_for_dict_observations() -> None:
     """Observations that are dicts (here ForecastWrapper's) are not the kind its group step
     handles: it steps as torchrl's wrapper, and check_env_specs passes."""
+
     def base():
         return ForecastWrapper(
             intersection_v0.parallel_env(num_agents=3, max_cycles=30), ConstantVelocityForecaster()
@@ -182,8 +183,9 @@ def test_make_env_on_real_maps_with_the_real_data_checkpoint(interaction_root) -
     """``make_env`` offers ``interaction_v0``; with the default forecaster for that environment
     (the shipped real-data checkpoint) the specs hold and a rollout has forecasts."""
     forecaster = HPNetForecaster.default("interaction_v0")
-    env = make_env("interaction_v0", forecaster, num_neighbors=3, num_agents=3,
-                   root=str(interaction_root))
+    env = make_env(
+        "interaction_v0", forecaster, num_neighbors=3, num_agents=3, root=str(interaction_root)
+    )
     check_env_specs(env)
     rollout = env.rollout(8, break_when_any_done=False)
     forecast = rollout["agents", "forecast"]

@@ -145,7 +145,8 @@ def test_the_default_on_real_maps_is_the_real_data_checkpoint() -> None:
         torch.testing.assert_close(value, weights(real)[key], rtol=0, atol=0)
     for key, value in weights(on_procedural).items():
         torch.testing.assert_close(value, weights(procedural)[key], rtol=0, atol=0)
-    assert any(not torch.equal(value, weights(procedural)[key])
-               for key, value in weights(real).items())
+    assert any(
+        not torch.equal(value, weights(procedural)[key]) for key, value in weights(real).items()
+    )
     with pytest.raises(ValueError, match="expected one of \\['interaction', 'procedural'\\]"):
         HPNetForecaster.pretrained("highway")

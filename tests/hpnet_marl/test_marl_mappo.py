@@ -231,8 +231,10 @@ def test_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path) ->
     for key in ("loc", "scale"):
         torch.testing.assert_close(new_out[GROUP, key], old_out[GROUP, key], atol=1e-6, rtol=0)
     torch.testing.assert_close(
-        critic(td.clone())[GROUP, "state_value"], old_critic(td.clone())[GROUP, "state_value"],
-        atol=1e-6, rtol=0,
+        critic(td.clone())[GROUP, "state_value"],
+        old_critic(td.clone())[GROUP, "state_value"],
+        atol=1e-6,
+        rtol=0,
     )
     first = next(v for k, v in policy.state_dict().items() if k.endswith("params.0.weight"))
     assert first.shape[1] == 129 and first[:, 100:].abs().sum() == 0

@@ -30,8 +30,9 @@ def test_a_short_gif_with_forecasts(forecasts: str, tmp_path: Path, capsys) -> N
     plain = tmp_path / "plain.gif"
     assert render.main(["--forecasts", "off", "--steps", "1", "--num-agents", "2",
                         "--out", str(plain)]) == 0  # fmt: skip
-    coloured = [int((np.ptp(f.astype(int), axis=2) > 60).sum()) for f in (frames[0],
-                                                                        _frames(plain)[0])]
+    coloured = [
+        int((np.ptp(f.astype(int), axis=2) > 60).sum()) for f in (frames[0], _frames(plain)[0])
+    ]
     assert coloured[0] > coloured[1]
 
 

@@ -170,8 +170,12 @@ def test_set_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path
     new, old = policy.module[0](td.clone()), old_policy.module[0](td.clone())
     for key in ("loc", "scale"):
         torch.testing.assert_close(new[GROUP, key], old[GROUP, key], atol=1e-6, rtol=0)
-    torch.testing.assert_close(critic(td.clone())[GROUP, "state_value"],
-                               old_critic(td.clone())[GROUP, "state_value"], atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        critic(td.clone())[GROUP, "state_value"],
+        old_critic(td.clone())[GROUP, "state_value"],
+        atol=1e-6,
+        rtol=0,
+    )
     # a set policy cannot start from an mlp file, nor a policy of another environment
     assert marl.main(["--forecasts", "off", *TINY, "--output", str(tmp_path / "mlp")]) == 0
     with pytest.raises(ValueError, match=r"a mlp policy of hidden width 32.*this run's is set"):

@@ -17,14 +17,16 @@ from hpnet_marl.wrapper import ForecastWrapper
 
 
 def test_forecast_wrapper_gives_the_single_agent_env_its_dict_observation() -> None:
-    forecasts = partial(ForecastWrapper, forecaster=ConstantVelocityForecaster(),
-                        num_neighbors=3)
-    env = gymnasium.make("hpnet_marl/Intersection-v0", parallel_wrapper=forecasts,
-                         max_cycles=20)
+    forecasts = partial(ForecastWrapper, forecaster=ConstantVelocityForecaster(), num_neighbors=3)
+    env = gymnasium.make("hpnet_marl/Intersection-v0", parallel_wrapper=forecasts, max_cycles=20)
     multi = forecasts(intersection_v0.parallel_env(num_agents=1, max_cycles=20))
     assert env.observation_space == multi.observation_space("agent_0")
-    assert set(env.observation_space.spaces) == {"observation", "forecast", "forecast_mask",
-                                                 "forecast_probs"}
+    assert set(env.observation_space.spaces) == {
+        "observation",
+        "forecast",
+        "forecast_mask",
+        "forecast_probs",
+    }
     obs, _ = env.reset(seed=2)
     expected, _ = multi.reset(seed=2)
     for _ in range(5):

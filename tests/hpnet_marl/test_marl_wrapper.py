@@ -47,8 +47,11 @@ def test_an_env_without_the_scene_api_is_refused() -> None:
 def test_a_step_after_the_end_passes_through_without_a_forecast() -> None:
     from envs import intersection_v0
 
-    env = ForecastWrapper(intersection_v0.parallel_env(num_agents=1, max_cycles=2),
-                          ConstantVelocityForecaster(), num_neighbors=2)
+    env = ForecastWrapper(
+        intersection_v0.parallel_env(num_agents=1, max_cycles=2),
+        ConstantVelocityForecaster(),
+        num_neighbors=2,
+    )
     env.reset(seed=0)
     while env.agents:
         env.step({a: np.zeros(2, np.float32) for a in env.agents})

@@ -83,7 +83,9 @@ def _close(actual: torch.Tensor, expected: list[float], tol: float = 1e-4) -> No
 def test_scored_agents() -> None:
     batch = _batch()
     assert scored_agents(batch, 9).tolist() == [
-        [True, True, False, False], [False, True, False, False], [False] * 4
+        [True, True, False, False],
+        [False, True, False, False],
+        [False] * 4,
     ]
     assert scored_agents(batch, 0)[1].tolist() == [True, True, False, False]
 
@@ -101,8 +103,16 @@ def test_constant_velocity_on_straight_cars() -> None:
     out = constant_velocity(batch)
     values = joint_metrics(out["trajectory"], out["logits"], batch)
     assert tuple(values) == JOINT_METRICS
-    for name in ("min_joint_ade", "min_joint_fde", "min_joint_mr", "cross_collision_rate",
-                 "consistent_min_joint_mr", "min_ade", "min_fde", "miss_rate"):
+    for name in (
+        "min_joint_ade",
+        "min_joint_fde",
+        "min_joint_mr",
+        "cross_collision_rate",
+        "consistent_min_joint_mr",
+        "min_ade",
+        "min_fde",
+        "miss_rate",
+    ):
         _close(values[name], [0.0, 0.0, NAN])
     _close(values["brier_min_fde"], [0.36, 0.36, NAN])  # (1 - 0.4)² for the factor-1 mode
 
@@ -180,8 +190,7 @@ def test_constant_velocity_on_synthetic_scenes_matches_a_direct_computation() ->
             guess = agent["position"][b, n, 4] + 3.0 * agent["velocity"][b, n, 4]
             errors.append(float(torch.linalg.vector_norm(guess - agent["position"][b, n, 34])))
         assert errors  # agent 0 of every synthetic scene is predicted
-        assert math.isclose(float(values["min_joint_fde"][b]), float(np.mean(errors)),
-                            rel_tol=1e-4)
+        assert math.isclose(float(values["min_joint_fde"][b]), float(np.mean(errors)), rel_tol=1e-4)
 
 
 def test_evaluate_averages_over_scored_scenes() -> None:

@@ -118,8 +118,9 @@ def _label(terms: dict[str, torch.Tensor], logits: torch.Tensor, step: int) -> i
     """Which mode the cross-entropy of a one-step case labelled: the mode whose log-softmax
     gives ``cls``."""
     log_probs = torch.log_softmax(logits[0, step], dim=-1)
-    matches = [k for k in range(K) if math.isclose(float(-log_probs[k]), float(terms["cls"]),
-                                                   rel_tol=1e-5)]
+    matches = [
+        k for k in range(K) if math.isclose(float(-log_probs[k]), float(terms["cls"]), rel_tol=1e-5)
+    ]
     assert len(matches) == 1
     return matches[0]
 

@@ -165,16 +165,21 @@ def test_travel_heading_holds_through_stops() -> None:
 
 def test_vehicle_circles() -> None:
     fraction, valid = M.vehicle_circles(torch.tensor([[3.9, 7.0, 9.0]]))
-    assert valid.tolist() == [[[True, True, False, False, False],
-                               [True, True, True, False, False],
-                               [True, True, True, True, True]]]
+    assert valid.tolist() == [
+        [
+            [True, True, False, False, False],
+            [True, True, True, False, False],
+            [True, True, True, True, True],
+        ]
+    ]
     _close(fraction[0, 0, :2], [-0.5, 0.5])
     _close(fraction[0, 1, :3], [-0.5, 0.0, 0.5])
     _close(fraction[0, 2], [-0.5, -0.25, 0.0, 0.25, 0.5])
 
 
-def _two_cars(first: tuple[float, float], second: tuple[float, float], velocity: tuple[float, float]
-              ) -> torch.Tensor:
+def _two_cars(
+    first: tuple[float, float], second: tuple[float, float], velocity: tuple[float, float]
+) -> torch.Tensor:
     """Two cars starting at ``first`` / ``second``, driving at ``velocity`` for F = 3 frames:
     ``[N = 2, F = 3, 2]``."""
     steps = torch.arange(1, 4, dtype=torch.float32)[:, None] * 0.1 * torch.tensor(velocity)
@@ -232,9 +237,7 @@ def test_consistent_min_joint_mr() -> None:
     _close(M.min_joint_mr(pred, gt, heading, speed, mask), [0.0])
     _close(M.consistent_min_joint_mr(pred, gt, heading, speed, length, width, mask), [0.5])
     every_crash = crash.expand(1, 2, 2, 3, 2)
-    _close(
-        M.consistent_min_joint_mr(every_crash, gt, heading, speed, length, width, mask), [1.0]
-    )
+    _close(M.consistent_min_joint_mr(every_crash, gt, heading, speed, length, width, mask), [1.0])
 
 
 def test_stability_hand_case() -> None:

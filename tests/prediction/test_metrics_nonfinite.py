@@ -23,29 +23,36 @@ def _scene(bad: float) -> dict[str, torch.Tensor]:
     gt[0, 1, :, 1] = 50.0 + torch.arange(30) * 1.0
     pred = gt.unsqueeze(1).repeat(1, 2, 1, 1, 1)
     pred[0, 1, 0, -1, 0] = bad
-    return {"pred": pred, "gt": gt, "mask": torch.ones(1, 2, dtype=torch.bool),
-            "heading": torch.zeros(1, 2), "speed": torch.full((1, 2), 10.0),
-            "length": torch.full((1, 2), 4.5), "width": torch.full((1, 2), 1.8)}
+    return {
+        "pred": pred,
+        "gt": gt,
+        "mask": torch.ones(1, 2, dtype=torch.bool),
+        "heading": torch.zeros(1, 2),
+        "speed": torch.full((1, 2), 10.0),
+        "length": torch.full((1, 2), 4.5),
+        "width": torch.full((1, 2), 1.8),
+    }
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_non_finite_mode_is_missed_and_collides(bad: float) -> None:
     s = _scene(bad)
     only_bad = s["pred"][:, 1:]
-    assert metrics.min_joint_mr(only_bad, s["gt"], s["heading"], s["speed"], s["mask"]).item() \
-        == 0.5
+    assert (
+        metrics.min_joint_mr(only_bad, s["gt"], s["heading"], s["speed"], s["mask"]).item() == 0.5
+    )
     assert metrics.min_joint_fde(only_bad, s["gt"], s["mask"]).item() == math.inf
     assert metrics.min_joint_ade(only_bad, s["gt"], s["mask"]).item() == math.inf
     assert metrics.min_fde(only_bad, s["gt"], s["mask"]).item() == math.inf
     assert metrics.miss_rate(only_bad, s["gt"], s["mask"]).item() == 0.5
     collide = metrics.mode_collisions(s["pred"], s["length"], s["width"], s["mask"])
     assert collide.tolist() == [[False, True]]
-    assert metrics.cross_collision_rate(s["pred"], s["length"], s["width"], s["mask"]).item() \
-        == 0.5
+    assert metrics.cross_collision_rate(s["pred"], s["length"], s["width"], s["mask"]).item() == 0.5
     # the finite mode still wins the min-over-modes metrics
     assert metrics.min_joint_fde(s["pred"], s["gt"], s["mask"]).item() == 0.0
     consistent = metrics.consistent_min_joint_mr(
-        only_bad, s["gt"], s["heading"], s["speed"], s["length"], s["width"], s["mask"])
+        only_bad, s["gt"], s["heading"], s["speed"], s["length"], s["width"], s["mask"]
+    )
     assert consistent.item() == 1.0  # its only mode collides
 
 
@@ -71,8 +78,14 @@ def test_nan_model_output_scores_worst_not_best() -> None:
     result = acc.compute()
     for name in ("min_joint_mr", "miss_rate", "cross_collision_rate", "consistent_min_joint_mr"):
         assert result[name] == 1.0, name
-    for name in ("min_joint_ade", "min_joint_fde", "min_ade", "min_fde", "brier_min_fde",
-                 "stability"):
+    for name in (
+        "min_joint_ade",
+        "min_joint_fde",
+        "min_ade",
+        "min_fde",
+        "brier_min_fde",
+        "stability",
+    ):
         assert result[name] == math.inf, name
     finite = joint_metrics(cv["trajectory"], cv["logits"], batch)
     assert all(torch.isfinite(v[~v.isnan()]).all() for v in finite.values())

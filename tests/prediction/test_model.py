@@ -384,8 +384,12 @@ def test_constant_velocity_prior_is_where_a_silent_decoder_ends(tiny_config: HPN
     plain.load_state_dict(model.state_dict())
     with torch.no_grad():
         standing = plain(batch)["proposal"][:, :, 0]
-    torch.testing.assert_close(standing, position[..., None, :].expand_as(expected)
-                               * out["valid"][..., None, None], atol=1e-4, rtol=0)
+    torch.testing.assert_close(
+        standing,
+        position[..., None, :].expand_as(expected) * out["valid"][..., None, None],
+        atol=1e-4,
+        rtol=0,
+    )
 
 
 def test_constant_velocity_modes_prior_is_the_baseline_of_a_silent_decoder(

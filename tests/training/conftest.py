@@ -11,20 +11,37 @@ import yaml
 from training import joint
 from training.quickstart_data import write_route_cases
 
-TINY_MODEL = {"hidden_dim": 8, "num_heads": 2, "num_tfa_layers": 1, "ff_multiplier": 1,
-              "dropout": 0.1}
+TINY_MODEL = {
+    "hidden_dim": 8,
+    "num_heads": 2,
+    "num_tfa_layers": 1,
+    "ff_multiplier": 1,
+    "dropout": 0.1,
+}
 """A model small enough for a training step in a fraction of a second."""
 
 
 def write_tiny_config(path: Path, root: Path, output: Path) -> Path:
     """A run config for ``root``: 2 epochs of 2 steps (8 training scenes, batch 4), tiny model."""
-    path.write_text(yaml.safe_dump({
-        "model_config": "configs/model/small.yaml", "model": TINY_MODEL,
-        "data_source": "cases", "data_root": str(root), "output": str(output),
-        "cache_dir": str(root.parent / f"{root.name}_cache"),
-        "epochs": 2, "batch_size": 4, "eval_batch_size": 8, "lr": 1e-3, "warmup_epochs": 0.5,
-        "num_plots": 2, "seed": 3,
-    }))
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "model_config": "configs/model/small.yaml",
+                "model": TINY_MODEL,
+                "data_source": "cases",
+                "data_root": str(root),
+                "output": str(output),
+                "cache_dir": str(root.parent / f"{root.name}_cache"),
+                "epochs": 2,
+                "batch_size": 4,
+                "eval_batch_size": 8,
+                "lr": 1e-3,
+                "warmup_epochs": 0.5,
+                "num_plots": 2,
+                "seed": 3,
+            }
+        )
+    )
     return path
 
 

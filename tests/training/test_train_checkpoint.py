@@ -13,8 +13,12 @@ from training import checkpoint as ckpt
 
 
 def _state(value: float) -> dict:
-    return {"model": {"w": torch.full((3,), value)}, "epoch": 2, "model_config": {"hidden_dim": 8},
-            "rng": ckpt.rng_state()}
+    return {
+        "model": {"w": torch.full((3,), value)},
+        "epoch": 2,
+        "model_config": {"hidden_dim": 8},
+        "rng": ckpt.rng_state(),
+    }
 
 
 def test_round_trip_with_weights_only(tmp_path: Path) -> None:

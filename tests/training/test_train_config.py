@@ -14,8 +14,16 @@ REPO = Path(__file__).resolve().parents[2]
 
 def test_overrides_are_parsed_by_field_type() -> None:
     config = TrainConfig().with_overrides(
-        ["epochs=3", "lr=1e-3", "data_root=none", "output=/tmp/x", "model.hidden_dim=32",
-         "model.use_hp_attention=false", "flip_prob=0", "grad_clip=2"]
+        [
+            "epochs=3",
+            "lr=1e-3",
+            "data_root=none",
+            "output=/tmp/x",
+            "model.hidden_dim=32",
+            "model.use_hp_attention=false",
+            "flip_prob=0",
+            "grad_clip=2",
+        ]
     )
     assert config.epochs == 3 and isinstance(config.epochs, int)
     assert config.lr == pytest.approx(1e-3)
@@ -34,9 +42,13 @@ def test_unknown_override_lists_valid_keys() -> None:
 
 @pytest.mark.parametrize(
     ("item", "message"),
-    [("epochs=2.5", "expected an integer"), ("lr=fast", "expected a number"),
-     ("seed", "expected key=value"), ("amp=fp8", "amp: expected one of"),
-     ("epochs=0", "epochs: expected an integer >= 1")],
+    [
+        ("epochs=2.5", "expected an integer"),
+        ("lr=fast", "expected a number"),
+        ("seed", "expected key=value"),
+        ("amp=fp8", "amp: expected one of"),
+        ("epochs=0", "epochs: expected an integer >= 1"),
+    ],
 )
 def test_bad_override_values(item: str, message: str) -> None:
     with pytest.raises(ValueError, match=message):
@@ -66,6 +78,9 @@ def test_round_trip_and_shipped_configs() -> None:
     cpu = TrainConfig.from_yaml(REPO / "configs" / "interaction_cpu.yaml")
     assert cpu.model == {"trajectory_prior": "constant_velocity_modes"}
     assert cpu.objective().score_target == "refined"
-    assert HPNetConfig.from_dict(
-        {**HPNetConfig.from_yaml(REPO / cpu.model_config).to_dict(), **cpu.model}
-    ).trajectory_prior == "constant_velocity_modes"
+    assert (
+        HPNetConfig.from_dict(
+            {**HPNetConfig.from_yaml(REPO / cpu.model_config).to_dict(), **cpu.model}
+        ).trajectory_prior
+        == "constant_velocity_modes"
+    )

@@ -20,11 +20,18 @@ REPO = Path(__file__).resolve().parents[2]
 def test_two_process_gloo_run_reduces_metrics(tiny_config: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
-    command = [sys.executable, "-m", "torch.distributed.run", "--standalone",
-               "--nproc_per_node", "2", str(REPO / "training" / "joint.py"),
-               "--config", str(tiny_config)]
-    done = subprocess.run(command, env=env, cwd=REPO, capture_output=True, text=True,
-                          timeout=300)
+    command = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        str(REPO / "training" / "joint.py"),
+        "--config",
+        str(tiny_config),
+    ]
+    done = subprocess.run(command, env=env, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "2 process(es)" in done.stdout
     with (run / "train_steps.csv").open(newline="") as file:
@@ -34,8 +41,20 @@ def test_two_process_gloo_run_reduces_metrics(tiny_config: Path, tmp_path: Path)
 
     # The same checkpoint evaluated by one process: the all-reduced means must agree.
     single = tmp_path / "single"
-    assert joint.main(["--config", str(tiny_config), "--output", str(single), "--eval-only",
-                       "--checkpoint", str(run / "best.pt")]) == 0
+    assert (
+        joint.main(
+            [
+                "--config",
+                str(tiny_config),
+                "--output",
+                str(single),
+                "--eval-only",
+                "--checkpoint",
+                str(run / "best.pt"),
+            ]
+        )
+        == 0
+    )
     alone = json.loads((single / "metrics_table.json").read_text())["results"]
     for method in ("HPNet", "constant velocity"):
         for name, value in alone[method].items():

@@ -43,8 +43,17 @@ def test_tiny_run_writes_every_output(tiny_config: Path, tmp_path: Path, capsys)
     table = json.loads((run / "metrics_table.json").read_text())
     assert set(table["results"]) == {"HPNet", "constant velocity"}
     assert table["results"]["HPNet"]["minJointFDE"] == pytest.approx(min(fdes))
-    for name in ("minJointADE", "minJointMR", "CrossCollisionRate", "ConsistentMinJointMR",
-                 "minADE", "minFDE", "MR", "brier-minFDE", "stability"):
+    for name in (
+        "minJointADE",
+        "minJointMR",
+        "CrossCollisionRate",
+        "ConsistentMinJointMR",
+        "minADE",
+        "minFDE",
+        "MR",
+        "brier-minFDE",
+        "stability",
+    ):
         assert name in table["results"]["constant velocity"]
     assert sorted(p.name for p in (run / "plots").iterdir()) == ["scene_00.png", "scene_01.png"]
     assert (run / "plots" / "scene_00.png").read_bytes()[:4] == b"\x89PNG"
@@ -70,7 +79,8 @@ def _same_run(a: Path, b: Path) -> None:
     assert _rows(a / "train_steps.csv") == _rows(b / "train_steps.csv")
     drop = {"train_seconds", "train_scenes_per_s"}
     assert [{k: v for k, v in r.items() if k not in drop} for r in _rows(a / "metrics.csv")] == [
-        {k: v for k, v in r.items() if k not in drop} for r in _rows(b / "metrics.csv")]
+        {k: v for k, v in r.items() if k not in drop} for r in _rows(b / "metrics.csv")
+    ]
     last_a, last_b = load_checkpoint(a / "last.pt"), load_checkpoint(b / "last.pt")
     for name, tensor in last_a["model"].items():
         assert torch.equal(tensor, last_b["model"][name]), name
@@ -100,32 +110,46 @@ def test_resume_continues_exactly(tiny_config: Path, tmp_path: Path, monkeypatch
             joint.main(["--config", str(tiny_config), "--output", str(mid), "checkpoint_every=1"])
     state = load_checkpoint(mid / "last.pt")
     assert (state["epoch"], state["step"]) == (1, 3)
-    assert joint.main(["--config", str(tiny_config), "--output", str(mid), "--resume",
-                       "checkpoint_every=1"]) == 0
+    assert (
+        joint.main(
+            ["--config", str(tiny_config), "--output", str(mid), "--resume", "checkpoint_every=1"]
+        )
+        == 0
+    )
     _same_run(whole, mid)
 
 
 def test_other_config_or_bad_checkpoint_is_refused(trained_run, tmp_path: Path, capsys) -> None:
     config, run = trained_run
     before = _tree(run)
-    assert joint.main(["--config", str(config), "epochs=1", "--resume",
-                       "model.hidden_dim=16"]) == 2
+    assert joint.main(["--config", str(config), "epochs=1", "--resume", "model.hidden_dim=16"]) == 2
     assert "hidden_dim: checkpoint 8 vs run 16" in capsys.readouterr().err
     assert joint.main(["--config", str(config), "epochs=1", "--resume", "lr=0.5"]) == 2
     assert "lr: checkpoint 0.001 vs run 0.5" in capsys.readouterr().err
-    assert joint.main(["--config", str(config), "--eval-only", "--checkpoint",
-                       str(run / "best.pt"), "model.num_tfa_layers=2"]) == 2
+    assert (
+        joint.main(
+            [
+                "--config",
+                str(config),
+                "--eval-only",
+                "--checkpoint",
+                str(run / "best.pt"),
+                "model.num_tfa_layers=2",
+            ]
+        )
+        == 2
+    )
     assert "num_tfa_layers: checkpoint 1 vs run 2" in capsys.readouterr().err
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes((run / "best.pt").read_bytes()[:1000])
-    assert joint.main(["--config", str(config), "--eval-only", "--checkpoint",
-                       str(corrupt)]) == 2
+    assert joint.main(["--config", str(config), "--eval-only", "--checkpoint", str(corrupt)]) == 2
     assert "not a readable checkpoint" in capsys.readouterr().err
     assert _tree(run) == before
 
 
-def test_bad_data_roots_change_nothing(tiny_config: Path, tiny_root: Path, tmp_path: Path,
-                                       capsys) -> None:
+def test_bad_data_roots_change_nothing(
+    tiny_config: Path, tiny_root: Path, tmp_path: Path, capsys
+) -> None:
     run = tmp_path / "run"
     run.mkdir()
     (run / "keep.txt").write_text("precious")
@@ -154,8 +178,9 @@ def test_train_roots_add_training_scenes(tiny_config: Path, tmp_path: Path, caps
     assert "16 training and 2 validation scenes" in out
 
 
-def test_overlapping_or_bad_train_roots_change_nothing(tiny_config: Path, tiny_root: Path,
-                                                       tmp_path: Path, capsys) -> None:
+def test_overlapping_or_bad_train_roots_change_nothing(
+    tiny_config: Path, tiny_root: Path, tmp_path: Path, capsys
+) -> None:
     run = tmp_path / "run"
     run.mkdir()
     (run / "keep.txt").write_text("precious")

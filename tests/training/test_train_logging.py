@@ -15,8 +15,12 @@ def test_rows_union_header_and_truncate(tmp_path: Path) -> None:
     logger.log(3, {"train_loss": 1.0, "val_minJointFDE": 2.0})
     with (tmp_path / "metrics.csv").open(newline="") as file:
         rows = list(csv.reader(file))
-    assert rows == [["epoch", "train_loss", "val_minJointFDE"], ["1", "2.5", ""],
-                    ["2", "1.25", "3.0"], ["3", "1.0", "2.0"]]
+    assert rows == [
+        ["epoch", "train_loss", "val_minJointFDE"],
+        ["1", "2.5", ""],
+        ["2", "1.25", "3.0"],
+        ["3", "1.0", "2.0"],
+    ]
     resumed = MetricsLogger(tmp_path, tensorboard=False)
     resumed.truncate_after(1)
     resumed.log(2, {"train_loss": 0.5, "val_minJointFDE": 4.0})

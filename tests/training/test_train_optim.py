@@ -29,7 +29,12 @@ def test_decay_only_on_weight_matrices() -> None:
     assert decay["weight_decay"] == 1e-4 and no_decay["weight_decay"] == 0.0
     assert sorted(names[id(p)] for p in decay["params"]) == ["linear.weight", "query"]
     assert sorted(names[id(p)] for p in no_decay["params"]) == [
-        "embed.weight", "linear.bias", "norm.bias", "norm.weight", "scale"]
+        "embed.weight",
+        "linear.bias",
+        "norm.bias",
+        "norm.weight",
+        "scale",
+    ]
 
 
 def test_warmup_then_cosine_values() -> None:

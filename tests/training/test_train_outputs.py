@@ -35,8 +35,14 @@ def test_travel_heading_hand_computed() -> None:
 
 
 def _history_batch():
-    batch = random_batch(np.random.default_rng(0), batch_size=2, num_agents=(3, 5),
-                         num_frames=10, partial_fraction=0.0, pedestrian_fraction=0.0)
+    batch = random_batch(
+        np.random.default_rng(0),
+        batch_size=2,
+        num_agents=(3, 5),
+        num_frames=10,
+        partial_fraction=0.0,
+        pedestrian_fraction=0.0,
+    )
     batch["agent", "predict"][1, 0] = False
     return batch
 
@@ -68,8 +74,10 @@ def test_submission_round_trip_and_atomic(tmp_path: Path, monkeypatch) -> None:
     with zipfile.ZipFile(path) as archive:
         header = archive.read("synthetic_sub.csv").decode().splitlines()[0]
     assert header == ",".join(submission_header(6))
-    assert header.startswith("case_id,track_id,frame_id,timestamp_ms,agent_type,"
-                             "track_to_predict,interesting_agent,x1,y1,psi_rad1,x2")
+    assert header.startswith(
+        "case_id,track_id,frame_id,timestamp_ms,agent_type,"
+        "track_to_predict,interesting_agent,x1,y1,psi_rad1,x2"
+    )
     back = read_submission(path)["synthetic"]
     for case in cases:
         got = back[case.case_id]
@@ -79,8 +87,10 @@ def test_submission_round_trip_and_atomic(tmp_path: Path, monkeypatch) -> None:
         assert np.array_equal(got["heading"], case.heading)
 
     before = path.read_bytes()
-    monkeypatch.setattr("training.submission._scenario_csv",
-                        lambda cases: (_ for _ in ()).throw(OSError("disk full")))
+    monkeypatch.setattr(
+        "training.submission._scenario_csv",
+        lambda cases: (_ for _ in ()).throw(OSError("disk full")),
+    )
     with pytest.raises(OSError, match="disk full"):
         write_submission(path, cases)
     assert path.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == [path.name]
@@ -94,8 +104,20 @@ def test_official_example_header(interaction_root: Path) -> None:
 def test_test_split_submission_reads_back(trained_run, tiny_root: Path, tmp_path: Path) -> None:
     config, run = trained_run
     out = tmp_path / "sub"
-    assert joint.main(["--config", str(config), "--output", str(out), "--test",
-                       "--checkpoint", str(run / "best.pt")]) == 0
+    assert (
+        joint.main(
+            [
+                "--config",
+                str(config),
+                "--output",
+                str(out),
+                "--test",
+                "--checkpoint",
+                str(run / "best.pt"),
+            ]
+        )
+        == 0
+    )
     back = read_submission(out / "submission.zip")
     obs = tiny_root / "test_multi-agent" / "quickstart_intersection_obs.csv"
     graph = load_lane_graph(tiny_root / "maps" / "quickstart_intersection.osm")
@@ -105,8 +127,9 @@ def test_test_split_submission_reads_back(trained_run, tiny_root: Path, tmp_path
     assert sorted(cases) == sorted(s.case_id for s in scenes)
     for scene in scenes:
         got = cases[scene.case_id]
-        predicted = [t for t, p in zip(scene.agents.track_ids, scene.agents.predict, strict=True)
-                     if p]
+        predicted = [
+            t for t, p in zip(scene.agents.track_ids, scene.agents.predict, strict=True) if p
+        ]
         assert list(got["track_ids"]) == predicted
         assert got["frame_id"].tolist() == list(range(11, 41))
         assert got["position"].shape == (6, len(predicted), 30, 2)
@@ -116,8 +139,13 @@ def test_test_split_submission_reads_back(trained_run, tiny_root: Path, tmp_path
 
 
 def test_scene_figure_shades_modes_by_probability() -> None:
-    batch = random_batch(np.random.default_rng(1), batch_size=1, num_agents=2,
-                         partial_fraction=0.0, pedestrian_fraction=0.0)
+    batch = random_batch(
+        np.random.default_rng(1),
+        batch_size=1,
+        num_agents=2,
+        partial_fraction=0.0,
+        pedestrian_fraction=0.0,
+    )
     trajectory = torch.zeros(2, 2, 30, 2)
     figure = scene_figure(batch[0], trajectory, torch.tensor([0.8, 0.2]))
     lines = figure.axes[0].get_lines()
@@ -133,14 +161,18 @@ def test_augmentation_depends_only_on_seed_epoch_index() -> None:
     view = joint.AugmentedDataset(samples, flip_prob=0.5, occlusion=0.2, seed=7)
     first = [view[i] for i in range(6)]
     again = [view[i] for i in reversed(range(6))][::-1]
-    assert all(torch.equal(a["lane", "mask"], b["lane", "mask"]) and
-               torch.equal(a["agent", "position"], b["agent", "position"])
-               for a, b in zip(first, again, strict=True))
+    assert all(
+        torch.equal(a["lane", "mask"], b["lane", "mask"])
+        and torch.equal(a["agent", "position"], b["agent", "position"])
+        for a, b in zip(first, again, strict=True)
+    )
     view.set_epoch(1)
     other = [view[i] for i in range(6)]
-    assert any(not torch.equal(a["agent", "position"], b["agent", "position"])
-               or not torch.equal(a["lane", "mask"], b["lane", "mask"])
-               for a, b in zip(first, other, strict=True))
+    assert any(
+        not torch.equal(a["agent", "position"], b["agent", "position"])
+        or not torch.equal(a["lane", "mask"], b["lane", "mask"])
+        for a, b in zip(first, other, strict=True)
+    )
 
 
 def test_quickstart_data_generated_once(tmp_path: Path, monkeypatch, capsys) -> None:
