@@ -26,6 +26,7 @@ from prediction.data import scene_to_sample
 from prediction.encoders import LaneEncoder, lane_hop_relations
 from prediction.geometry import rotate
 from prediction.synthetic import random_batch, random_lane_graph, random_scene
+from tests.prediction.output_probe import assert_output_probe
 
 NONE, PRED, SUCC = RELATION_NONE, RELATION_PREDECESSOR, RELATION_SUCCESSOR
 
@@ -238,13 +239,7 @@ def test_packaged_checkpoint_gives_its_former_outputs(batch: TensorDict) -> None
         [-2.00029, 1.20696],
         [21.02499, -15.76794],
     ]
-    torch.testing.assert_close(out["logits"][1, -1], torch.tensor(logits), atol=1e-6, rtol=0)
-    torch.testing.assert_close(
-        out["trajectory"][1, -1, 0, :, -1], torch.tensor(trajectory), atol=1e-5, rtol=0
-    )
-    torch.testing.assert_close(
-        out["proposal"][0, 4, 3, :4, 14], torch.tensor(proposal), atol=1e-5, rtol=0
-    )
+    assert_output_probe(out, logits=logits, trajectory=trajectory, proposal=proposal)
 
 
 def test_config_checks_lane_hops() -> None:

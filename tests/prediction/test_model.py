@@ -15,6 +15,7 @@ from prediction import HPNet, HPNetConfig
 from prediction.baselines import constant_velocity
 from prediction.losses import joint_loss, marginal_loss
 from prediction.synthetic import random_batch
+from tests.prediction.output_probe import assert_output_probe
 
 
 def test_joint_output_shapes_and_finite(small_config: HPNetConfig, batch: TensorDict) -> None:
@@ -257,13 +258,7 @@ def test_outputs_match_the_reference_computation(batch: TensorDict) -> None:
         [-6.51391, 5.8112],
         [12.05882, -8.35971],
     ]
-    torch.testing.assert_close(out["logits"][1, -1], torch.tensor(logits), atol=1e-6, rtol=0)
-    torch.testing.assert_close(
-        out["trajectory"][1, -1, 0, :, -1], torch.tensor(trajectory), atol=1e-5, rtol=0
-    )
-    torch.testing.assert_close(
-        out["proposal"][0, 4, 3, :4, 14], torch.tensor(proposal), atol=1e-5, rtol=0
-    )
+    assert_output_probe(out, logits=logits, trajectory=trajectory, proposal=proposal)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
