@@ -4,6 +4,7 @@ and the relative spatio-temporal edges."""
 from __future__ import annotations
 
 import torch
+from tensordict import TensorDict
 from torch import nn
 
 from prediction.batch import RELATION_PREDECESSOR, RELATION_SUCCESSOR
@@ -159,6 +160,22 @@ class LaneEncoder(nn.Module):
         # their seeded initial values) are those it always had.
         self.polyline_embedding = nn.Embedding(POLYLINE_KINDS, dim) if boundaries else None
         self.hop_embedding = nn.Embedding(hops, dim) if hops > 1 and num_layers else None
+
+    def encode(self, lane: TensorDict | dict[str, torch.Tensor]) -> torch.Tensor:
+        """:meth:`forward` on a ``lane`` sub-batch (:mod:`prediction.batch` keys): lane
+        embeddings ``[B, M, D]``. ``left_bound`` / ``right_bound`` are passed when present (and
+        read only with ``boundaries``)."""
+        return self(
+            lane["position"],
+            lane["heading"],
+            lane["length"],
+            lane["type"],
+            lane["points"],
+            lane["mask"],
+            lane["relation"],
+            lane.get("left_bound", None),
+            lane.get("right_bound", None),
+        )
 
     def forward(
         self,

@@ -369,21 +369,7 @@ class HPNet(nn.Module):
     def encode_lanes(self, lane: TensorDict | dict[str, torch.Tensor]) -> torch.Tensor:
         """Lane embeddings ``[B, M, D]`` of a ``lane`` sub-batch (:mod:`prediction.batch` keys;
         ``left_bound`` / ``right_bound`` are read only with ``config.lane_boundaries``)."""
-        bounds = (
-            (lane.get("left_bound", None), lane.get("right_bound", None))
-            if self.config.lane_boundaries
-            else ()
-        )
-        return self.lane_encoder(
-            lane["position"],
-            lane["heading"],
-            lane["length"],
-            lane["type"],
-            lane["points"],
-            lane["mask"],
-            lane["relation"],
-            *bounds,
-        )
+        return self.lane_encoder.encode(lane)
 
     def context(
         self,

@@ -136,20 +136,6 @@ def _encoder(boundaries: bool, hops: int) -> LaneEncoder:
     return LaneEncoder(16, 2, 7, 5, 1, 0.0, 2, boundaries=boundaries, hops=hops).eval()
 
 
-def _encode(encoder: LaneEncoder, lane: TensorDict) -> torch.Tensor:
-    return encoder(
-        lane["position"],
-        lane["heading"],
-        lane["length"],
-        lane["type"],
-        lane["points"],
-        lane["mask"],
-        lane["relation"],
-        lane["left_bound"],
-        lane["right_bound"],
-    )
-
-
 def _moved(lane: TensorDict, angle: float, shift: tuple[float, float]) -> TensorDict:
     out = lane.clone()
     a, c = torch.tensor(angle), torch.tensor(shift)
@@ -163,20 +149,20 @@ def test_bounds_are_read_in_the_lanes_frame_and_only_when_switched_on() -> None:
     lane = random_batch(np.random.default_rng(2), batch_size=2, num_agents=3)["lane"]
     with torch.no_grad():
         on, off = _encoder(True, 1), _encoder(False, 1)
-        embedding = _encode(on, lane)
+        embedding = on.encode(lane)
         # lane-frame features: a rigid motion of the map changes no lane embedding
-        moved = _encode(on, _moved(lane, 2.1, (-300.0, 45.0)))
+        moved = on.encode(_moved(lane, 2.1, (-300.0, 45.0)))
         torch.testing.assert_close(moved, embedding, atol=1e-4, rtol=0)
         # a bound that moves within the lane's frame changes that lane's embedding
         wider = lane.clone()
         wider["left_bound"] = lane["left_bound"] + 0.5 * (lane["left_bound"] - lane["points"])
-        assert (_encode(on, wider) - embedding).abs().amax(-1)[lane["mask"]].min() > 1e-3
+        assert (on.encode(wider) - embedding).abs().amax(-1)[lane["mask"]].min() > 1e-3
         # left and right are told apart (the polyline-kind embedding)
         swapped = lane.clone()
         swapped["left_bound"], swapped["right_bound"] = lane["right_bound"], lane["left_bound"]
-        assert (_encode(on, swapped) - embedding).abs().amax(-1)[lane["mask"]].min() > 1e-3
+        assert (on.encode(swapped) - embedding).abs().amax(-1)[lane["mask"]].min() > 1e-3
         # without the switch the bounds are not read
-        assert torch.equal(_encode(off, wider), _encode(off, lane))
+        assert torch.equal(off.encode(wider), off.encode(lane))
     with pytest.raises(ValueError, match="left_bound"):
         on(*(lane[k] for k in ("position", "heading", "length", "type", "points", "mask")),
            lane["relation"])  # fmt: skip
@@ -195,7 +181,7 @@ def test_hops_reach_further_lanes() -> None:
     with torch.no_grad():
         for hops, reached in ((1, False), (2, False), (3, True)):
             encoder = _encoder(False, hops)
-            first = (_encode(encoder, changed) - _encode(encoder, lane))[0, 0]
+            first = (encoder.encode(changed) - encoder.encode(lane))[0, 0]
             assert (first.abs().max() > 1e-4) == reached, hops
 
 
