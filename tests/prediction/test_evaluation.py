@@ -103,16 +103,7 @@ def test_constant_velocity_on_straight_cars() -> None:
     out = constant_velocity(batch)
     values = joint_metrics(out["trajectory"], out["logits"], batch)
     assert tuple(values) == JOINT_METRICS
-    for name in (
-        "min_joint_ade",
-        "min_joint_fde",
-        "min_joint_mr",
-        "cross_collision_rate",
-        "consistent_min_joint_mr",
-        "min_ade",
-        "min_fde",
-        "miss_rate",
-    ):
+    for name in (name for name in JOINT_METRICS if name != "brier_min_fde"):
         _close(values[name], [0.0, 0.0, NAN])
     _close(values["brier_min_fde"], [0.36, 0.36, NAN])  # (1 - 0.4)² for the factor-1 mode
 
