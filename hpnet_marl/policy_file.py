@@ -30,8 +30,9 @@ LAYOUT_FIELDS = ("policy", "forecasts", "num_neighbors", "forecast_stride", "for
 """The settings that fix a policy's input layout and weights' shapes."""
 
 
-class PolicyFileError(ValueError):
-    """A policy file that is missing, unreadable, or does not fit the environment asked for."""
+class PolicyFileError(CheckpointError):
+    """A policy file that is missing, unreadable, or does not fit the environment asked for (a
+    :class:`~prediction.checkpoint_file.CheckpointError`, hence a ``ValueError``)."""
 
 
 def with_old_defaults(settings: Mapping[str, Any]) -> dict[str, Any]:
@@ -52,8 +53,18 @@ def read_policy_file(path: str | Path) -> dict[str, Any]:
         state = read_checkpoint(path)  # weights only, its digest checked where it has one
     except CheckpointError as error:
         raise PolicyFileError(str(error).splitlines()[0]) from error
+    return policy_state(state, path)
+
+
+def policy_state(state: dict[str, Any], path: str | Path) -> dict[str, Any]:
+    """``state``, a checkpoint's dict read from ``path``, as a policy file's: its ``args``
+    completed by :func:`with_old_defaults`.
+
+    Raises:
+        PolicyFileError: without ``policy`` and ``args``.
+    """
     if "policy" not in state or "args" not in state:
-        raise PolicyFileError(f"{path}: not a MAPPO policy file (no 'policy' or 'args')")
+        raise PolicyFileError(f"{path}: not a MAPPO policy checkpoint (no 'policy' or 'args')")
     state["args"] = with_old_defaults(state["args"])
     return state
 
@@ -111,10 +122,20 @@ def load_policy(
     settings = state["args"]
     check_policy_settings(settings, wanted or {}, path)
     env = env_from_settings(settings, **env_kwargs)
-    policy, _ = build_networks(env, network_config(settings))
+    return trained_policy(env, state, path), env, settings
+
+
+def trained_policy(env: EnvBase, state: Mapping[str, Any], path: str | Path) -> ProbabilisticActor:
+    """The policy its settings (``state["args"]``) describe, built for ``env``, with the file's
+    weights (``state["policy"]``).
+
+    Raises:
+        PolicyFileError: weights that do not fit that policy.
+    """
+    policy, _ = build_networks(env, network_config(state["args"]))
     try:
         policy.load_state_dict(state["policy"])
     except RuntimeError as error:
         raise PolicyFileError(f"{path}: its weights do not fit the policy its settings "
                               f"describe ({str(error).splitlines()[0]})") from error  # fmt: skip
-    return policy, env, settings
+    return policy

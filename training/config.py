@@ -10,7 +10,6 @@ then checked by ``HPNetConfig``). An unknown key is a :class:`ValueError` that l
 from __future__ import annotations
 
 import dataclasses
-import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ from typing import Any
 import yaml
 
 from prediction.losses import JointObjective
+from training.cli import optional_inner, parse_overrides
 from training.validation import check_ranges
 
 DATA_SOURCES = ("auto", "cases", "recordings", "quickstart")
@@ -197,95 +197,22 @@ class TrainConfig:
         return data
 
     def with_overrides(self, overrides: list[str]) -> TrainConfig:
-        """Apply ``key=value`` / ``model.key=value`` strings; the value is parsed by the key's type.
+        """Apply ``key=value`` / ``model.key=value`` strings; the value is parsed by the key's type
+        (:func:`training.cli.parse_overrides`).
 
         Raises:
             ValueError: a string without ``=``, an unknown key (the message lists the valid keys),
                 or a value that does not parse as the field's type.
         """
-        data = self.to_dict()
-        hints = typing.get_type_hints(TrainConfig)
-        for item in overrides:
-            key, sep, text = item.partition("=")
-            key = key.strip()
-            if not sep or not key:
-                raise ValueError(f"override {item!r}: expected key=value")
-            if key.startswith("model."):
-                data["model"] = {**data["model"], key[len("model.") :]: _parse_yaml_scalar(text)}
-                continue
-            if key not in hints:
-                raise ValueError(
-                    f"override {item!r}: unknown key {key!r}; valid keys are: "
-                    f"{', '.join(TrainConfig.valid_keys())} (and model.<field> for model fields)"
-                )
-            data[key] = parse_value(text, hints[key], what=f"override {item!r}")
+        values, entries = parse_overrides(overrides, TrainConfig, nested=("model",))
+        data = {**self.to_dict(), **values}
+        data["model"] = {**data["model"], **entries["model"]}
         return TrainConfig.from_dict(data, where="overrides")
-
-
-def _parse_yaml_scalar(text: str) -> Any:
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
-        return text
-
-
-def _optional_inner(annotation: Any) -> tuple[Any, bool]:
-    """``X | None`` -> ``(X, True)``; anything else -> ``(annotation, False)``."""
-    origin = typing.get_origin(annotation)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(annotation) if a is not type(None)]
-        if len(args) == 1:
-            return args[0], True
-    return annotation, False
-
-
-def parse_value(text: str, annotation: Any, *, what: str) -> Any:
-    """Parse the command-line text of one value by its field's type annotation.
-
-    ``bool`` accepts true/false/yes/no/1/0 (any case); ``int`` only integers; ``float`` any number;
-    an optional field also accepts ``none`` / ``null``; ``dict`` fields take YAML flow mappings.
-    """
-    inner, optional = _optional_inner(annotation)
-    stripped = text.strip()
-    if optional and stripped.lower() in ("none", "null", "~", ""):
-        return None
-    if inner is bool:
-        lowered = stripped.lower()
-        if lowered in ("true", "yes", "1", "on"):
-            return True
-        if lowered in ("false", "no", "0", "off"):
-            return False
-        raise ValueError(f"{what}: expected a boolean (true/false), got {text!r}")
-    if inner is int:
-        try:
-            return int(stripped)
-        except ValueError:
-            raise ValueError(f"{what}: expected an integer, got {text!r}") from None
-    if inner is float:
-        try:
-            return float(stripped)
-        except ValueError:
-            raise ValueError(f"{what}: expected a number, got {text!r}") from None
-    if inner is str:
-        return text
-    if typing.get_origin(inner) is list:
-        value = _parse_yaml_scalar(text)
-        if isinstance(value, str):
-            value = [value]
-        if not isinstance(value, list):
-            raise ValueError(f"{what}: expected a list such as [a, b], got {text!r}")
-        return value
-    if typing.get_origin(inner) is dict:
-        value = _parse_yaml_scalar(text)
-        if not isinstance(value, dict):
-            raise ValueError(f"{what}: expected a mapping such as {{a: 1}}, got {text!r}")
-        return value
-    raise TypeError(f"{what}: no parser for type {annotation}")
 
 
 def _check_type(key: str, value: Any, annotation: Any, where: str) -> Any:
     """Check a YAML value against the field type (ints are accepted for floats)."""
-    inner, optional = _optional_inner(annotation)
+    inner, optional = optional_inner(annotation)
     if value is None:
         if optional:
             return None

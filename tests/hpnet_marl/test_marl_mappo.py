@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDict
 
 from envs.sim.observation import ObservationLayout
+from tests.hpnet_marl.warm_start_check import warm_started_like_its_source
 from training import marl
 from training.checkpoint import CheckpointError, save_checkpoint
 
@@ -217,25 +218,10 @@ def test_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path) ->
             "--frames-per-batch", "20", "--minibatch-size", "10", "--epochs", "1"]  # fmt: skip
     assert marl.main(["--forecasts", "off", *tiny, "--output", str(tmp_path)]) == 0
     saved = tmp_path / "marl_off_seed0.pt"
-    old_policy, old_env, old_args = marl.load_policy(saved)
-    _, old_critic = marl.build_networks(old_env, old_args)
-    old_critic.load_state_dict(torch.load(saved, weights_only=True)["critic"])
-
     args = marl.Args(forecasts="cv", num_agents=2, max_cycles=12, forecast_modes=1,
                      forecast_stride=10)  # fmt: skip
-    env = marl.build_env(args)
-    policy, critic = marl.build_networks(env, args)
-    marl.warm_start(policy, critic, saved, args)
-    td = env.reset()
-    new_out, old_out = policy.module[0](td.clone()), old_policy.module[0](td.clone())
-    for key in ("loc", "scale"):
-        torch.testing.assert_close(new_out[GROUP, key], old_out[GROUP, key], atol=1e-6, rtol=0)
-    torch.testing.assert_close(
-        critic(td.clone())[GROUP, "state_value"],
-        old_critic(td.clone())[GROUP, "state_value"],
-        atol=1e-6,
-        rtol=0,
-    )
+    policy, _, env = warm_started_like_its_source(saved, args)
+    env.close()
     first = next(v for k, v in policy.state_dict().items() if k.endswith("params.0.weight"))
     assert first.shape[1] == 129 and first[:, 100:].abs().sum() == 0
     assert first[:, :100].abs().sum() > 0

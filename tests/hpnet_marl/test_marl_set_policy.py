@@ -12,6 +12,7 @@ from hpnet_marl.policy import SET_KEYS, NetworkConfig, build_networks, observati
 from hpnet_marl.policy_file import PolicyFileError
 from hpnet_marl.policy_file import load_policy as load_policy_file
 from hpnet_marl.set_policy import NeighbourTokens, SetCriticNet, SetPolicyNet
+from tests.hpnet_marl.warm_start_check import warm_started_like_its_source
 from training import marl
 
 GROUP = "agents"
@@ -159,23 +160,8 @@ def test_set_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path
     assert marl.main(["--policy", "set", "--forecasts", "off", *TINY,
                       "--output", str(tmp_path)]) == 0  # fmt: skip
     saved = tmp_path / "marl_off_seed0.pt"
-    old_policy, old_env, old_args = marl.load_policy(saved)
-    _, old_critic = marl.build_networks(old_env, old_args)
-    old_critic.load_state_dict(torch.load(saved, weights_only=True)["critic"])
     args = marl.Args(forecasts="cv", policy="set", num_agents=2, max_cycles=12, hidden=32)
-    env = marl.build_env(args)
-    policy, critic = marl.build_networks(env, args)
-    marl.warm_start(policy, critic, saved, args)
-    td = env.reset()
-    new, old = policy.module[0](td.clone()), old_policy.module[0](td.clone())
-    for key in ("loc", "scale"):
-        torch.testing.assert_close(new[GROUP, key], old[GROUP, key], atol=1e-6, rtol=0)
-    torch.testing.assert_close(
-        critic(td.clone())[GROUP, "state_value"],
-        old_critic(td.clone())[GROUP, "state_value"],
-        atol=1e-6,
-        rtol=0,
-    )
+    policy, critic, env = warm_started_like_its_source(saved, args)
     # a set policy cannot start from an mlp file, nor a policy of another environment
     assert marl.main(["--forecasts", "off", *TINY, "--output", str(tmp_path / "mlp")]) == 0
     with pytest.raises(ValueError, match=r"a mlp policy of hidden width 32.*this run's is set"):
@@ -185,7 +171,7 @@ def test_set_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path
     p2, c2 = marl.build_networks(other_env, other)
     with pytest.raises(PolicyFileError, match="a policy of intersection_v0, not of merge_v0"):
         marl.warm_start(p2, c2, saved, other)
-    env.close(), old_env.close(), other_env.close()
+    env.close(), other_env.close()
 
 
 def test_observation_scale_is_shared_by_both_policies() -> None:

@@ -1,0 +1,236 @@
+"""MAPPO: the collect / learn loop of one seeded run and the figures of each batch's CSV row.
+
+Read top to bottom: the batch's outcome figures, the PPO health figures, the advantage
+normalisation, then :func:`train` (environment, networks, loss, the loop, the log).
+
+The CSV (``<output>/marl_<forecasts>_seed<seed>.csv``) has one row per collected batch, its
+columns :data:`CSV_FIELDS`: ``episodes`` counts agent-episodes that ended in the batch; the rates
+are fractions of them (the rest ran out of time); ``episode_return`` is their mean summed reward
+(empty when none ended); ``speed`` is the mean speed (m/s) over the live agent-steps of the
+batch; the losses are means over the batch's minibatch steps; ``approx_kl``, ``clip_fraction``
+and ``explained_variance`` are the PPO health figures (:func:`policy_shift`,
+:func:`explained_variance`).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.modules import ProbabilisticActor
+from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from tqdm import tqdm
+
+from envs.sim.observation import EGO_FIELDS
+from training.marl_policy_file import check_paths, save_policy, warm_start
+from training.marl_settings import GROUP, Args, build_env, build_networks
+
+LOSS_FIELDS = ("loss_objective", "loss_critic", "loss_entropy")
+HEALTH_FIELDS = ("approx_kl", "clip_fraction", "explained_variance")
+CSV_FIELDS = (
+    "iteration", "frames", "seconds", "episodes", "episode_return", "collision_rate",
+    "goal_rate", "offroad_rate", "speed", *LOSS_FIELDS, *HEALTH_FIELDS,
+)  # fmt: skip
+"""The columns of a run's CSV, one row per collected batch (the health figures came last, so
+CSVs written before them lack only those)."""
+
+
+# ----------------------------------------------------------------------------- batch figures
+def batch_stats(data: TensorDictBase) -> dict[str, float]:
+    """Agent-episodes that ended in a collected batch ``[T]``: count, mean return and rates.
+
+    An agent-episode ends at step ``t`` when the agent was live at ``t`` (``mask``) and is done
+    at ``t + 1``; its outcome is the ``info`` flag of that step.
+    """
+    live = data[GROUP, "mask"]  # [T, A]
+    ended = live & data["next", GROUP, "done"].squeeze(-1)
+    count = int(ended.sum())
+    info = data["next", GROUP, "info"]
+    speed = data[GROUP, "observation"][..., EGO_FIELDS.index("speed")][live]  # m/s
+    stats: dict[str, float] = {
+        "episodes": float(count),
+        "speed": float(speed.mean()) if speed.numel() else float("nan"),
+    }
+    if count == 0:
+        return {**stats, "episode_return": float("nan"), "collision_rate": float("nan"),
+                "goal_rate": float("nan"), "offroad_rate": float("nan")}  # fmt: skip
+    returns = data["next", GROUP, "episode_reward"].squeeze(-1)[ended]
+    stats["episode_return"] = float(returns.mean())
+    for flag in ("collision", "goal", "offroad"):
+        stats[f"{flag}_rate"] = float(info[flag][ended].float().mean())
+    return stats
+
+
+# ----------------------------------------------------------------------------- PPO health
+@torch.no_grad()
+def policy_shift(
+    data: TensorDictBase,
+    policy: ProbabilisticActor,
+    log_prob_key: str | tuple[str, ...],
+    clip_epsilon: float,
+) -> dict[str, float]:
+    """How far a batch's update moved the policy, over the batch's live agent-steps.
+
+    With ``r = pi_new(a | o) / pi_old(a | o)`` the probability ratio of each collected action
+    under the updated ``policy`` against the policy that collected it (``data[log_prob_key]``
+    ``[T, A]``): ``approx_kl``, the k3 estimator of KL(old || new), the mean of
+    ``(r - 1) - log r`` (non-negative, 0 when the policy is unchanged); ``clip_fraction``, the
+    fraction of agent-steps with ``|r - 1| > clip_epsilon`` (outside PPO's clip range). NaN for a
+    batch without live agent-steps.
+    """
+    live = data[GROUP, "mask"]  # [T, A]
+    if not live.any():
+        return {"approx_kl": float("nan"), "clip_fraction": float("nan")}
+    dist = policy.get_dist(data.clone(False))  # writes loc and scale into the copy only
+    log_ratio = (dist.log_prob(data[GROUP, "action"]) - data[log_prob_key])[live]
+    ratio = log_ratio.exp()
+    return {
+        "approx_kl": float(((ratio - 1) - log_ratio).mean()),
+        "clip_fraction": float(((ratio - 1).abs() > clip_epsilon).float().mean()),
+    }
+
+
+def explained_variance(value: torch.Tensor, target: torch.Tensor, live: torch.Tensor) -> float:
+    """``1 - Var(target - value) / Var(target)`` over the live entries: the fraction of the value
+    targets' variance the critic's values explain (1: exact, 0: no better than their mean,
+    negative: worse). NaN without live entries or when the targets do not vary.
+
+    Args:
+        value: the critic's values ``[T, A, 1]`` of a collected batch (before its update).
+        target: the value targets ``[T, A, 1]`` (GAE's ``value + advantage``).
+        live: the live agent-steps ``[T, A]``.
+    """
+    target, value = target.squeeze(-1)[live], value.squeeze(-1)[live]
+    spread = target.var(correction=0) if target.numel() else torch.tensor(0.0)
+    if spread <= 0:
+        return float("nan")
+    return float(1 - (target - value).var(correction=0) / spread)
+
+
+# ----------------------------------------------------------------------------- training
+def normalize_advantage(data: TensorDictBase, key: str | tuple[str, ...]) -> None:
+    """Standardise the advantage ``[T, A, 1]`` of a batch in place over the live agent-steps
+    (``(GROUP, "mask")`` ``[T, A]``); the others are set to 0."""
+    advantage = data[key]
+    live = data[GROUP, "mask"].unsqueeze(-1).expand_as(advantage)
+    values = advantage[live]
+    if values.numel() < 2:
+        data[key] = torch.zeros_like(advantage)
+        return
+    normalised = (advantage - values.mean()) / (values.std() + 1e-8)
+    data[key] = torch.where(live, normalised, torch.zeros_like(advantage))
+
+
+def ppo_loss(policy: ProbabilisticActor, critic: nn.Module, args: Args) -> ClipPPOLoss:
+    """``ClipPPOLoss`` over the agents' group with GAE, keeping done agents out of the loss."""
+    loss_module = ClipPPOLoss(
+        actor_network=policy,
+        critic_network=critic,
+        clip_epsilon=args.clip_epsilon,
+        entropy_coeff=args.entropy_coef,
+        loss_critic_type=args.critic_loss,
+        normalize_advantage=False,  # done by normalize_advantage(), over live agents only
+    )
+    # agents that are done (masked out by the env) see zeros and get no reward: keep their
+    # steps out of the loss
+    loss_module.loss_mask_key = (GROUP, "mask")
+    loss_module.set_keys(
+        reward=(GROUP, "reward"),
+        action=(GROUP, "action"),
+        value=(GROUP, "state_value"),
+        done=(GROUP, "done"),
+        terminated=(GROUP, "terminated"),
+    )
+    loss_module.make_value_estimator(ValueEstimators.GAE, gamma=args.gamma, lmbda=args.lmbda)
+    return loss_module
+
+
+def train(args: Args) -> Path:
+    """One seeded MAPPO run; returns the CSV path (the policy file lies beside it)."""
+    check_paths(args)  # before anything is built
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    env = build_env(args)
+    env.set_seed(args.seed)
+    policy, critic = build_networks(env, args)
+    if args.init_from is not None:
+        warm_start(policy, critic, args.init_from, args)
+
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=args.frames_per_batch,
+        total_frames=args.total_frames,
+    )
+    buffer = ReplayBuffer(
+        storage=LazyTensorStorage(args.frames_per_batch),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=args.minibatch_size,
+    )
+    loss_module = ppo_loss(policy, critic, args)
+    keys = loss_module.tensor_keys
+    optimizer = torch.optim.Adam(loss_module.parameters(), args.lr)
+
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
+    csv_path = output / f"marl_{args.forecasts}_seed{args.seed}.csv"
+    policy_path = csv_path.with_suffix(".pt")
+    start = time.perf_counter()
+    frames = 0
+    with open(csv_path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS)
+        writer.writeheader()
+        progress = tqdm(total=args.total_frames, desc=f"mappo {args.forecasts} seed {args.seed}")
+        for iteration, data in enumerate(collector):
+            frames += data.numel()
+            stats = batch_stats(data)
+            with torch.no_grad():
+                loss_module.value_estimator(
+                    data,
+                    params=loss_module.critic_network_params,
+                    target_params=loss_module.target_critic_network_params,
+                )
+            stats["explained_variance"] = explained_variance(
+                data[keys.value], data[keys.value_target], data[GROUP, "mask"]
+            )
+            normalize_advantage(data, keys.advantage)
+            buffer.extend(data.reshape(-1))
+            losses: dict[str, list[float]] = {key: [] for key in LOSS_FIELDS}
+            for _ in range(args.epochs):
+                for _ in range(args.frames_per_batch // args.minibatch_size):
+                    loss = loss_module(buffer.sample())
+                    total = loss["loss_objective"] + loss["loss_critic"] + loss["loss_entropy"]
+                    total.backward()
+                    nn.utils.clip_grad_norm_(loss_module.parameters(), args.max_grad_norm)
+                    optimizer.step()
+                    optimizer.zero_grad()
+                    for key in losses:
+                        losses[key].append(loss[key].item())
+            stats |= policy_shift(data, policy, keys.sample_log_prob, args.clip_epsilon)
+            collector.update_policy_weights_()
+            save_policy(policy_path, policy, critic, args)
+            row = {
+                "iteration": iteration,
+                "frames": frames,
+                "seconds": round(time.perf_counter() - start, 2),
+                **{k: round(v, 4) for k, v in stats.items() if k not in HEALTH_FIELDS},
+                **{k: round(float(np.mean(v)), 4) for k, v in losses.items()},
+                **{k: round(stats[k], 6) for k in HEALTH_FIELDS},  # a KL is often ~1e-4
+            }
+            writer.writerow(row)
+            handle.flush()
+            progress.update(data.numel())
+            progress.set_postfix(ret=row["episode_return"], col=row["collision_rate"],
+                                 goal=row["goal_rate"])  # fmt: skip
+        progress.close()
+    collector.shutdown()
+    env.close()
+    return csv_path

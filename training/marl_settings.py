@@ -1,0 +1,154 @@
+"""The settings of a MAPPO run (:class:`Args`) and what they build: the environment and the
+networks.
+
+Each field is a ``--flag`` and a ``key=value`` override of ``training/marl.py``
+(:mod:`training.cli`); its entry under ``Attributes`` is its ``--help`` text.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from torch import nn
+from torchrl.envs import RewardSum, TransformedEnv
+from torchrl.modules import ProbabilisticActor
+
+from envs.sim.reward import RewardWeights
+from hpnet_marl.policy import NetworkConfig
+from hpnet_marl.policy import build_networks as _build_networks
+from hpnet_marl.policy_file import network_config as settings_network_config
+from hpnet_marl.tasks import (
+    REWARD_TERMS,
+    check_forecasts,
+    env_from_settings,
+    task_config,
+    task_reward,
+    task_steps,
+)
+
+GROUP = "agents"
+"""The torchrl group of the controlled agents."""
+
+
+@dataclass(frozen=True)
+class Args:
+    """Every setting of a run.
+
+    Attributes:
+        forecasts: what the observation adds: off | cv | hpnet | oracle.
+        checkpoint: HPNet checkpoint file or shipped name (with --forecasts hpnet); none: the
+            environment's default.
+        streaming: HPNet fed one frame per step (false: recompute its window every step).
+        env: the environment: intersection_v0 | roundabout_v0 | merge_v0.
+        task: default | crossing | roundabout_entry (hpnet_marl.tasks.TASKS): its episode
+            length and reward apply unless --max-cycles / --reward-* are given.
+        policy: the networks: mlp (flat MLP) | set (neighbours as tokens, hpnet_marl.policy).
+        heads: attention heads of the set policy.
+        set_pooling: how the set policy pools its tokens: attention | mean (deep sets).
+        num_agents: controlled agents.
+        max_cycles: steps per episode; none: the task's (default task: 200).
+        num_neighbors: nearest vehicles in each agent's forecast input.
+        forecast_stride: keep future frames stride-1, 2*stride-1, ... (5: 0.5 s apart).
+        forecast_scale: metres per unit of the forecast features.
+        forecast_modes: keep the N most probable modes (0: all).
+        seed: seed of the environment, the networks and the sampling.
+        total_frames: environment steps of the run.
+        frames_per_batch: environment steps per collected batch (a CSV row each).
+        epochs: passes over each batch.
+        minibatch_size: environment steps per optimiser step (divides --frames-per-batch).
+        lr: Adam learning rate.
+        gamma: discount per step.
+        lmbda: GAE lambda.
+        clip_epsilon: PPO ratio clip.
+        entropy_coef: weight of the entropy bonus.
+        critic_loss: the value loss: l1 | l2 | smooth_l1.
+        max_grad_norm: gradient clipping at this global L2 norm.
+        hidden: hidden width of the networks.
+        init_scale: the policy's std (pre-tanh) at initialisation.
+        reward_progress: reward per metre of progress; none: the task's (default task: 0.3).
+        reward_goal: reward at the goal; none: the task's (default task: 10).
+        reward_collision: penalty of a collision; none: the task's (default task: 10).
+        reward_offroad: penalty of leaving the road; none: the task's (default task: 5).
+        reward_comfort: weight of the comfort penalty; none: the task's (default task: 0.05).
+        output: the folder of the CSV and the policy file.
+        init_from: a saved policy (.pt) to start from (training.marl_policy_file.warm_start).
+    """
+
+    forecasts: str = "cv"
+    checkpoint: str | None = None
+    streaming: bool = True
+    env: str = "intersection_v0"
+    task: str = "default"
+    policy: str = "mlp"
+    heads: int = 4
+    set_pooling: str = "attention"
+    num_agents: int = 4
+    max_cycles: int | None = None
+    num_neighbors: int = 4
+    forecast_stride: int = 5
+    forecast_scale: float = 10.0
+    forecast_modes: int = 0
+    seed: int = 0
+    total_frames: int = 24000
+    frames_per_batch: int = 600
+    epochs: int = 4
+    minibatch_size: int = 150
+    lr: float = 3e-4
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coef: float = 1e-3
+    critic_loss: str = "smooth_l1"
+    max_grad_norm: float = 1.0
+    hidden: int = 128
+    init_scale: float = 0.3
+    reward_progress: float | None = None
+    reward_goal: float | None = None
+    reward_collision: float | None = None
+    reward_offroad: float | None = None
+    reward_comfort: float | None = None
+    output: str = "runs/marl"
+    init_from: str | None = None
+
+    @property
+    def reward(self) -> RewardWeights:
+        """The environment's reward weights: the task's, each flag given replacing its one."""
+        return task_reward(self.task, **{k: getattr(self, f"reward_{k}") for k in REWARD_TERMS})
+
+    @property
+    def episode_steps(self) -> int:
+        """``max_cycles``, or the task's (200 for the default task)."""
+        return task_steps(self.task, self.max_cycles)
+
+    def __post_init__(self) -> None:
+        check_forecasts(self.forecasts)
+        task_config(self.task, self.env)  # checks the task and the environment
+        NetworkConfig(
+            policy=self.policy, hidden=self.hidden, heads=self.heads, pooling=self.set_pooling
+        )  # checks them
+        if self.forecast_modes < 0:
+            raise ValueError(f"--forecast-modes must be >= 0 (0: all), got {self.forecast_modes}")
+        if self.frames_per_batch % self.minibatch_size:
+            raise ValueError("--frames-per-batch must be a multiple of --minibatch-size")
+
+
+def build_env(args: Args) -> TransformedEnv:
+    """``args.env`` with the task's config, the chosen forecasts and a per-agent episode reward
+    sum ``(GROUP, "episode_reward")``."""
+    env = env_from_settings(dataclasses.asdict(args))
+    env.append_transform(
+        RewardSum(in_keys=[(GROUP, "reward")], out_keys=[(GROUP, "episode_reward")])
+    )
+    return env
+
+
+def network_config(args: Args) -> NetworkConfig:
+    """The :class:`hpnet_marl.policy.NetworkConfig` of a run."""
+    return settings_network_config(dataclasses.asdict(args))
+
+
+def build_networks(env: TransformedEnv, args: Args) -> tuple[ProbabilisticActor, nn.Module]:
+    """The shared policy (TanhNormal over the action box) and the centralised critic of
+    ``args.policy`` (:func:`hpnet_marl.policy.build_networks`)."""
+    return _build_networks(env, network_config(args))
