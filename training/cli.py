@@ -28,6 +28,13 @@ from typing import Any
 import yaml
 
 _ATTRIBUTE = re.compile(r"^(\s*)(\w+):\s*(.*)$")
+_ROLE = re.compile(r":\w+:`~?([^`]+)`")
+
+
+def plain(text: str) -> str:
+    """reST markup as plain text for ``--help``: ``:func:`~a.b``` -> ``a.b``, double backquotes
+    dropped."""
+    return _ROLE.sub(r"\1", text).replace("``", "")
 
 
 def field_help(cls: type) -> dict[str, str]:
@@ -170,7 +177,7 @@ def add_field_options(
             type=_option_type(hints[f.name]),
             default=argparse.SUPPRESS,
             metavar=_metavar(hints[f.name]),
-            help=f"{helps[f.name]} (default: {default!r})".replace("%", "%%"),
+            help=f"{plain(helps[f.name])} (default: {default!r})".replace("%", "%%"),
         )
 
 
