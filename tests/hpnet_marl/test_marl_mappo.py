@@ -1,5 +1,6 @@
 """training/marl.py: the observation scale, the policy input, the advantage normalisation, the
-per-batch episode statistics, a tiny seeded run and its saved policy."""
+per-batch episode statistics and PPO health figures, a tiny seeded run and its saved policy, the
+summary with its Welch t-tests."""
 
 from __future__ import annotations
 
@@ -10,11 +11,14 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torchrl.modules import ProbabilisticActor, TanhNormal
 
 from envs.sim.observation import ObservationLayout
 from tests.hpnet_marl.warm_start_check import warm_started_like_its_source
-from training import marl
+from training import mappo, marl
 from training.checkpoint import CheckpointError, save_checkpoint
+from training.significance import welch_t_test
 
 GROUP = marl.GROUP
 
@@ -229,3 +233,73 @@ def test_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path) ->
     with pytest.raises(ValueError, match="2 agents"):
         other = marl.Args(forecasts="cv", num_agents=3, max_cycles=12)
         marl.warm_start(*marl.build_networks(marl.build_env(other), other), saved, other)
+
+
+def _tiny_actor() -> ProbabilisticActor:
+    net = torch.nn.Sequential(torch.nn.Linear(3, 2), NormalParamExtractor())
+    torch.manual_seed(0)
+    return ProbabilisticActor(
+        TensorDictModule(
+            net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "loc"), (GROUP, "scale")]
+        ),
+        in_keys=[(GROUP, "loc"), (GROUP, "scale")],
+        out_keys=[(GROUP, "action")],
+        distribution_class=TanhNormal,
+        return_log_prob=True,
+    )
+
+
+def test_policy_shift_is_the_k3_kl_and_the_clip_fraction_of_live_agent_steps() -> None:
+    """With the collecting policy's log-probabilities lowered by ``c``, ``log r = c``: the k3
+    KL is ``e^c - 1 - c`` and an agent-step is clipped when ``e^c - 1 > epsilon``."""
+    actor = _tiny_actor()
+    mask = torch.tensor([[True, True], [True, False]])  # [T=2, A=2]; one agent gone at t=1
+    data = TensorDict({GROUP: {"observation": torch.randn(2, 2, 3), "mask": mask}}, [2])
+    data = actor(data)
+    key = (GROUP, "action_log_prob")
+    unchanged = mappo.policy_shift(data, actor, key, clip_epsilon=0.2)
+    assert unchanged["approx_kl"] == pytest.approx(0.0, abs=1e-6)
+    assert unchanged["clip_fraction"] == 0.0
+    lowered = torch.tensor([[0.1, 0.3], [0.1, 50.0]])  # the dead agent's entry is ignored
+    data[key] = data[key] - lowered
+    shift = mappo.policy_shift(data, actor, key, clip_epsilon=0.2)
+    kl = [math.exp(c) - 1 - c for c in (0.1, 0.3, 0.1)]
+    assert shift["approx_kl"] == pytest.approx(sum(kl) / 3, rel=1e-4)
+    assert shift["clip_fraction"] == pytest.approx(1 / 3)  # e^0.3 - 1 = 0.35 > 0.2 > e^0.1 - 1
+
+
+def test_explained_variance_over_live_agent_steps() -> None:
+    target = torch.tensor([[1.0, 7.0], [3.0, -40.0]]).unsqueeze(-1)
+    value = torch.tensor([[2.0, 7.0], [3.0, 99.0]]).unsqueeze(-1)
+    live = torch.tensor([[True, True], [True, False]])
+    # live targets 1, 7, 3 (variance 56/9), residuals -1, 0, 0 (variance 2/9): 1 - 2/56
+    assert mappo.explained_variance(value, target, live) == pytest.approx(1 - 2 / 56)
+    assert mappo.explained_variance(target, target, live) == pytest.approx(1.0)
+    assert math.isnan(mappo.explained_variance(value, torch.ones_like(target), live))
+
+
+def test_summary_tests_each_setting_against_off(tmp_path: Path) -> None:
+    for seed, ret in enumerate([1.0, 2.0, 3.0]):
+        _write_run(tmp_path / f"marl_off_seed{seed}.csv", [ret], [0.0])
+    for seed, ret in enumerate([4.0, 6.0]):
+        _write_run(tmp_path / f"marl_cv_seed{seed}.csv", [ret], [0.5])
+    table = marl.summary_table(sorted(tmp_path.glob("*.csv")), batches=1)
+    test = welch_t_test([4.0, 6.0], [1.0, 2.0, 3.0])
+    row = next(line for line in table.splitlines() if line.startswith("| cv vs off (Welch) |"))
+    assert f"| 2 vs 3 | t {test.t:.2f}, df {test.df:.1f}, p {test.p:.3f} |" in row
+    assert "nan" in row  # the goal rates do not vary: no test
+    assert sum("(Welch)" in line for line in table.splitlines()) == 1
+
+
+def test_csvs_from_before_the_health_columns_are_still_read(tmp_path: Path) -> None:
+    old_fields = marl.CSV_FIELDS[: marl.CSV_FIELDS.index("approx_kl")]
+    assert old_fields[-1] == "loss_entropy" and len(old_fields) == 12
+    for seed in (0, 1):
+        with open(tmp_path / f"marl_off_seed{seed}.csv", "w", newline="", encoding="utf-8") as f:
+            writer = csv.DictWriter(f, fieldnames=old_fields, restval="0")
+            writer.writeheader()
+            writer.writerow({"frames": 100, "episode_return": 1.0 + seed})
+    paths = sorted(tmp_path.glob("*.csv"))
+    assert marl.summarise(paths, batches=1)["off"]["episode_return"] == pytest.approx((1.5, 0.5, 2))
+    png = tmp_path / "curves.png"
+    assert marl.main(["--plot", *map(str, paths), "--png", str(png)]) == 0 and png.exists()
