@@ -2,9 +2,11 @@
 
 A config file is a YAML mapping whose keys are the fields of :class:`TrainConfig`. ``model`` is a
 mapping of :class:`prediction.HPNetConfig` fields that override the model YAML named by
-``model_config``. On the command line every field can be overridden as ``key=value`` (the value
-parsed by the field's type) and every model field as ``model.key=value`` (the value parsed as YAML,
-then checked by ``HPNetConfig``). An unknown key is a :class:`ValueError` that lists the valid ones.
+``model_config``. On the command line every field can be overridden as ``key=value`` or
+``--field-name VALUE`` (the value parsed by the field's type, :mod:`training.cli`; each field's
+``Attributes`` entry is its ``--help`` text) and every model field as ``model.key=value`` (the value
+parsed as YAML, then checked by ``HPNetConfig``). An unknown key is a :class:`ValueError` that
+lists the valid ones.
 """
 
 from __future__ import annotations

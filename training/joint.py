@@ -9,10 +9,13 @@ Usage::
     python training/joint.py ... --test --checkpoint RUN/best.pt          # submission zip
     torchrun --nproc_per_node 2 training/joint.py ...                     # DDP (gloo on CPU)
 
-Read top to bottom: configuration, data, model and optimiser, the epoch loop (train, validate,
-checkpoint, log), then the final evaluation table (HPNet beside the constant-velocity baseline on
-the same cases), plots, and the optional submission. Every file the run writes lies in the
-output folder:
+Read top to bottom: the command line (every :class:`~training.config.TrainConfig` field also a
+``--field-name`` flag, :mod:`training.cli`), then training: :func:`setup` (inputs checked, data,
+model and optimiser), :func:`resume`, the epoch loop (:func:`train_steps_of_epoch`,
+:func:`end_epoch`: validate, checkpoint, log), then the final evaluation table (HPNet beside the
+constant-velocity baseline on the same cases, :mod:`training.joint_eval`), plots, and the
+optional submission. The data lies in :mod:`training.joint_data`, a run's state between steps in
+:mod:`training.joint_state`. Every file the run writes lies in the output folder:
 
 - ``last.pt`` / ``best.pt`` checkpoints (:mod:`training.checkpoint`; best by validation
   minJointFDE), ``metrics.csv`` (one row per epoch), ``train_steps.csv`` (one row per step),
