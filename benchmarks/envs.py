@@ -6,11 +6,11 @@
 
 For each procedural environment (and ``interaction_v0`` when ``$HPNET_INTERACTION_ROOT`` is
 set) it runs ``--agents`` controlled agents among ``--background`` background vehicles, driven
-by :func:`envs.render.lane_keeping_policy` (so they live longer than with random actions), and
-times ``env.step`` and the resets that episodes need; the policy is not timed. Agents leave
-when they crash, go off-road or arrive, so the live agents per step are printed too. An
-agent-step is one agent acting once (0.1 s of simulated time here). With highway-env installed
-(the ``bench`` extra), it measures ``intersection-multi-agent-v1`` in the same run (4
+by :func:`envs.lane_keeping.lane_keeping_policy` (so they live longer than with random
+actions), and times ``env.step`` and the resets that episodes need; the policy is not timed.
+Agents leave when they crash, go off-road or arrive, so the live agents per step are printed
+too. An agent-step is one agent acting once (0.1 s of simulated time here). With highway-env
+installed (the ``bench`` extra), it measures ``intersection-multi-agent-v1`` in the same run (4
 controlled vehicles, continuous actions, policy frequency 5, i.e. 0.2 s per agent-step, at its
 default simulation frequency of 15 Hz) and prints the ratio of agent-steps per second.
 """
@@ -30,7 +30,7 @@ import numpy as np
 # Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
 # stand in for the envs package: drop the folder from the path.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-from envs.render import lane_keeping_policy
+from envs.lane_keeping import lane_keeping_policy
 
 
 def bench_env(env, seconds: float, seed: int = 0) -> dict[str, float]:
@@ -122,7 +122,7 @@ def main() -> None:
 
     results = {}
     for module in (intersection_v0, roundabout_v0, merge_v0):
-        base = module.raw_env().config.traffic  # the module's own speeds and starts
+        base = module.parallel_env.config_class().traffic  # the module's own speeds and starts
         traffic = dataclasses.replace(base, background_vehicles=args.background)
         env = module.parallel_env(num_agents=args.agents, traffic=traffic, max_cycles=300)
         results[module.metadata["name"]] = bench_env(env, args.seconds)

@@ -27,20 +27,21 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from envs.intersection_v0 import IntersectionConfig
-from envs.merge_v0 import MergeConfig
-from envs.roundabout_v0 import RoundaboutConfig
+from envs.builders import procedural_map_data
+from envs.cases import write_cases
+from envs.procedural import BUILDERS, write_osm
+from envs.registry import PROCEDURAL
 from envs.scene import AgentType, Scene
-from envs.sim.traffic import RouteTraffic, TrafficConfig, procedural_map_data
+from envs.segment import segment_recording
+from envs.sim.traffic import RouteTraffic, TrafficConfig
 from envs.sim.world import WorldConfig
 from envs.tracks import TrackTable
 
-TRAFFIC = {
-    "intersection": IntersectionConfig().traffic,
-    "roundabout": RoundaboutConfig().traffic,
-    "merge": MergeConfig().traffic,
+TRAFFIC: dict[str, TrafficConfig] = {
+    entry.short_name: entry.default_config().traffic for entry in PROCEDURAL
 }
-"""Default traffic of each scenario: that of its environment."""
+"""Default traffic of each procedural scenario (by short name, :mod:`envs.registry`): that of
+its environment."""
 
 
 def record_episode(
@@ -133,9 +134,6 @@ def generate(
     Returns:
         ``{"train": cases, "val": cases}``.
     """
-    from envs.procedural import BUILDERS, write_osm
-    from envs.segment import segment_recording
-
     if episodes < 2:
         raise ValueError(f"generate needs at least 2 episodes (train and val), got {episodes}")
     out = Path(out)
@@ -151,8 +149,6 @@ def generate(
         split = "train" if i < episodes - n_val else "val"
         for case in segment_recording(table, graph, scenario, stride=stride):
             scenes[split].append(dataclasses.replace(case, case_id=len(scenes[split]) + 1))
-    from envs.cases import write_cases
-
     for split, cases in scenes.items():
         write_cases(out / split / f"{scenario}_{split}.csv", cases, with_flags=False)
     return {split: len(cases) for split, cases in scenes.items()}

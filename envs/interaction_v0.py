@@ -5,7 +5,7 @@ vehicles replay the recording (``background="log"``) or are driven by IDM along 
 paths from their logged state (``background="idm"``); see :mod:`envs.sim.replay`. Each agent's
 route is its own logged path, and reaching its end is the goal. Everything else (actions,
 observation layout, rewards, ``infos``, ``current_scene`` / ``agent_track_id`` /
-``vehicle_states``) is as in the procedural environments (:mod:`envs.intersection_v0`).
+``vehicle_states``) is as in the procedural environments (:mod:`envs.environment`).
 
 Usage::
 
@@ -18,27 +18,21 @@ Usage::
 
 ``root`` is an INTERACTION folder laid out as the release (``maps/`` and
 ``recorded_trackfiles/<scenario>/vehicle_tracks_000.csv``); by default
-``$HPNET_INTERACTION_ROOT``. Agents' track ids in the Scene are the log's track ids.
+``$HPNET_INTERACTION_ROOT``. Agents' track ids in the Scene are the log's track ids. The
+recording is read by :func:`envs.recordings.load_log`; ``env.unwrapped.log`` is it.
 """
 
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import Any
 
-from envs.sim.env import DrivingEnv, EnvConfig, Overlay
-from envs.sim.procedural_env import make_config
-from envs.sim.replay import LogData, LogScenario, load_log
+from envs.environment import DeclaredEnv, aec_constructors, metadata_for
+from envs.recordings import load_log
+from envs.sim.env import EnvConfig
+from envs.sim.replay import LogData, LogScenario
 
 __all__ = ["InteractionConfig", "env", "metadata", "parallel_env", "raw_env"]
-
-metadata = {
-    "name": "interaction_v0",
-    "render_modes": ["rgb_array"],
-    "render_fps": 10,
-    "is_parallelizable": True,
-}
 
 
 @dataclass(frozen=True)
@@ -66,52 +60,43 @@ class InteractionConfig(EnvConfig):
     min_frames: int = 31
 
 
-class raw_env(DrivingEnv):
-    """The ``interaction_v0`` ParallelEnv.
-
-    Args:
-        config: a full :class:`InteractionConfig` (default: its defaults).
-        render_mode: None or ``"rgb_array"``.
-        overlay: drawing hook ``overlay(axes, env)`` for rendered frames.
-        **overrides: fields of the config to change.
+class parallel_env(DeclaredEnv):
+    """The ``interaction_v0`` ParallelEnv. Keywords: ``config=``, ``render_mode``, ``overlay`` and
+    config fields, as for :class:`~envs.environment.DeclaredEnv`.
 
     Raises:
         ValueError: no root given and ``$HPNET_INTERACTION_ROOT`` unset, or a bad setting.
         FileNotFoundError: the recording does not exist.
+        InteractionDataError: a bad recording or map.
     """
 
-    metadata = metadata
+    metadata = metadata_for("interaction_v0")
+    config_class = InteractionConfig
+    scenario: LogScenario
 
-    def __init__(
-        self,
-        config: InteractionConfig | None = None,
-        render_mode: str | None = None,
-        overlay: Overlay | None = None,
-        **overrides: Any,
-    ) -> None:
-        cfg = make_config(InteractionConfig, config, overrides)
-        root = cfg.root or os.environ.get("HPNET_INTERACTION_ROOT")
+    def build_scenario(self, config: InteractionConfig) -> LogScenario:
+        """The recording's traffic (``config.root`` or ``$HPNET_INTERACTION_ROOT``)."""
+        root = config.root or os.environ.get("HPNET_INTERACTION_ROOT")
         if not root:
             raise ValueError(
                 "interaction_v0 needs root=... or $HPNET_INTERACTION_ROOT: an "
                 "INTERACTION folder with maps/ and recorded_trackfiles/"
             )
-        self.log: LogData = load_log(str(root), cfg.scenario, cfg.recording)
-        scenario = LogScenario(
-            self.log,
-            cfg.num_agents,
-            cfg.background,
-            cfg.start_frame,
-            cfg.min_frames,
-            cfg.max_cycles,
-            cfg.world,
+        return LogScenario(
+            load_log(str(root), config.scenario, config.recording),
+            config.num_agents,
+            config.background,
+            config.start_frame,
+            config.min_frames,
+            config.max_cycles,
+            config.world,
         )
-        super().__init__(scenario, cfg, render_mode, overlay)
+
+    @property
+    def log(self) -> LogData:
+        """The recording the traffic comes from."""
+        return self.scenario.log
 
 
-def parallel_env(**config: Any) -> raw_env:
-    """A new ``interaction_v0`` environment; keywords as for :class:`raw_env`."""
-    return raw_env(**config)
-
-
-env = parallel_env
+raw_env, env = aec_constructors(parallel_env)
+metadata = parallel_env.metadata

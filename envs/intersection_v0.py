@@ -1,6 +1,5 @@
 """``intersection_v0``: PettingZoo driving on a signal-free four-way intersection, two lanes
-each way
-(:func:`envs.procedural.four_way_intersection`).
+each way (:func:`envs.procedural.four_way_intersection`).
 
 Usage, as PettingZoo environments are used::
 
@@ -12,35 +11,20 @@ Usage, as PettingZoo environments are used::
         actions = {agent: env.action_space(agent).sample() for agent in env.agents}
         observations, rewards, terminations, truncations, infos = env.step(actions)
 
-Agents are ``agent_0 .. agent_{N-1}``, kinematic bicycles at 10 Hz. Action: ``Box([-a, -d],
-[a, d])`` float32, acceleration (m/s², ``a = world.max_accel`` = 4) and front-wheel steering
-angle (rad, ``d = world.max_steer`` = 0.6); values outside are clipped, NaN or inf raise
-``ValueError`` naming the agent. Observation: a flat float32 vector of
-``config.observation.size`` (100 by default) values, laid out in :mod:`envs.sim.observation`
-(ego state, route progress, the next route centerline points and the nearest 8 vehicles, all in
-the ego frame); ``ObservationLayout.split`` names its fields. Rewards: :mod:`envs.sim.reward`.
-Episode rules, ``infos`` and the scene access for forecasters
-(``env.unwrapped.current_scene()``, ``agent_track_id``, ``vehicle_states``):
-:mod:`envs.sim.env`. Background traffic: :mod:`envs.sim.traffic`.
+Agents, actions, observations and the names ``parallel_env``, ``raw_env``, ``env``:
+:mod:`envs.environment`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
-from envs.sim.env import Overlay
-from envs.sim.procedural_env import ProceduralConfig, ProceduralEnv, make_config
-from envs.sim.traffic import TrafficConfig
+from envs.builders import route_traffic
+from envs.environment import DeclaredEnv, aec_constructors, metadata_for
+from envs.sim.procedural_env import ProceduralConfig
+from envs.sim.traffic import RouteTraffic, TrafficConfig
 
 __all__ = ["IntersectionConfig", "env", "metadata", "parallel_env", "raw_env"]
-
-metadata = {
-    "name": "intersection_v0",
-    "render_modes": ["rgb_array"],
-    "render_fps": 10,
-    "is_parallelizable": True,
-}
 
 
 @dataclass(frozen=True)
@@ -57,32 +41,17 @@ class IntersectionConfig(ProceduralConfig):
     )
 
 
-class raw_env(ProceduralEnv):
-    """The ``intersection_v0`` ParallelEnv.
+class parallel_env(DeclaredEnv):
+    """The ``intersection_v0`` ParallelEnv. Keywords: ``config=``, ``render_mode``, ``overlay`` and
+    config fields, as for :class:`~envs.environment.DeclaredEnv`."""
 
-    Args:
-        config: a full :class:`IntersectionConfig` (default: its defaults).
-        render_mode: None or ``"rgb_array"``.
-        overlay: drawing hook ``overlay(axes, env)`` for rendered frames.
-        **overrides: fields of the config to change, e.g. ``num_agents=4``.
-    """
+    metadata = metadata_for("intersection_v0")
+    config_class = IntersectionConfig
 
-    metadata = metadata
-
-    def __init__(
-        self,
-        config: IntersectionConfig | None = None,
-        render_mode: str | None = None,
-        overlay: Overlay | None = None,
-        **overrides: Any,
-    ) -> None:
-        cfg = make_config(IntersectionConfig, config, overrides)
-        super().__init__("intersection", cfg, render_mode, overlay)
+    def build_scenario(self, config: IntersectionConfig) -> RouteTraffic:
+        """Route traffic on the procedural intersection map."""
+        return route_traffic("intersection", config)
 
 
-def parallel_env(**config: Any) -> raw_env:
-    """A new ``intersection_v0`` environment; keywords as for :class:`raw_env`."""
-    return raw_env(**config)
-
-
-env = parallel_env
+raw_env, env = aec_constructors(parallel_env)
+metadata = parallel_env.metadata

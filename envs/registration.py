@@ -13,20 +13,20 @@ id                             environment          other traffic
 
 Without importing anything first, ``gymnasium.make("envs:hpnet_marl/Merge-v0")`` imports
 ``envs`` itself. The entry points are strings, so registering imports no environment module;
-this module imports only Gymnasium's registry (never torch).
+this module imports only Gymnasium's registry and :mod:`envs.registry` (never torch).
 """
 
 from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
+from envs.registry import ENVIRONMENTS
+
 GYM_IDS: dict[str, str] = {
-    "hpnet_marl/Intersection-v0": "envs.single_agent:intersection",
-    "hpnet_marl/Roundabout-v0": "envs.single_agent:roundabout",
-    "hpnet_marl/Merge-v0": "envs.single_agent:merge",
-    "hpnet_marl/Interaction-v0": "envs.single_agent:interaction",
+    entry.gym_id: f"envs.single_agent:{entry.short_name}" for entry in ENVIRONMENTS.values()
 }
-"""Gymnasium id -> entry point."""
+"""Gymnasium id -> entry point (a function of :mod:`envs.single_agent` named by the
+environment's short name), for every environment of :data:`envs.registry.ENVIRONMENTS`."""
 
 
 def register_gym_envs() -> None:

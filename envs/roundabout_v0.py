@@ -11,35 +11,20 @@ Usage, as PettingZoo environments are used::
         actions = {agent: env.action_space(agent).sample() for agent in env.agents}
         observations, rewards, terminations, truncations, infos = env.step(actions)
 
-Agents are ``agent_0 .. agent_{N-1}``, kinematic bicycles at 10 Hz. Action: ``Box([-a, -d],
-[a, d])`` float32, acceleration (m/s², ``a = world.max_accel`` = 4) and front-wheel steering
-angle (rad, ``d = world.max_steer`` = 0.6); values outside are clipped, NaN or inf raise
-``ValueError`` naming the agent. Observation: a flat float32 vector of
-``config.observation.size`` (100 by default) values, laid out in :mod:`envs.sim.observation`
-(ego state, route progress, the next route centerline points and the nearest 8 vehicles, all in
-the ego frame); ``ObservationLayout.split`` names its fields. Rewards: :mod:`envs.sim.reward`.
-Episode rules, ``infos`` and the scene access for forecasters
-(``env.unwrapped.current_scene()``, ``agent_track_id``, ``vehicle_states``):
-:mod:`envs.sim.env`. Background traffic: :mod:`envs.sim.traffic`.
+Agents, actions, observations and the names ``parallel_env``, ``raw_env``, ``env``:
+:mod:`envs.environment`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
-from envs.sim.env import Overlay
-from envs.sim.procedural_env import ProceduralConfig, ProceduralEnv, make_config
-from envs.sim.traffic import TrafficConfig
+from envs.builders import route_traffic
+from envs.environment import DeclaredEnv, aec_constructors, metadata_for
+from envs.sim.procedural_env import ProceduralConfig
+from envs.sim.traffic import RouteTraffic, TrafficConfig
 
 __all__ = ["RoundaboutConfig", "env", "metadata", "parallel_env", "raw_env"]
-
-metadata = {
-    "name": "roundabout_v0",
-    "render_modes": ["rgb_array"],
-    "render_fps": 10,
-    "is_parallelizable": True,
-}
 
 
 @dataclass(frozen=True)
@@ -56,32 +41,17 @@ class RoundaboutConfig(ProceduralConfig):
     )
 
 
-class raw_env(ProceduralEnv):
-    """The ``roundabout_v0`` ParallelEnv.
+class parallel_env(DeclaredEnv):
+    """The ``roundabout_v0`` ParallelEnv. Keywords: ``config=``, ``render_mode``, ``overlay`` and
+    config fields, as for :class:`~envs.environment.DeclaredEnv`."""
 
-    Args:
-        config: a full :class:`RoundaboutConfig` (default: its defaults).
-        render_mode: None or ``"rgb_array"``.
-        overlay: drawing hook ``overlay(axes, env)`` for rendered frames.
-        **overrides: fields of the config to change, e.g. ``num_agents=4``.
-    """
+    metadata = metadata_for("roundabout_v0")
+    config_class = RoundaboutConfig
 
-    metadata = metadata
-
-    def __init__(
-        self,
-        config: RoundaboutConfig | None = None,
-        render_mode: str | None = None,
-        overlay: Overlay | None = None,
-        **overrides: Any,
-    ) -> None:
-        cfg = make_config(RoundaboutConfig, config, overrides)
-        super().__init__("roundabout", cfg, render_mode, overlay)
+    def build_scenario(self, config: RoundaboutConfig) -> RouteTraffic:
+        """Route traffic on the procedural roundabout map."""
+        return route_traffic("roundabout", config)
 
 
-def parallel_env(**config: Any) -> raw_env:
-    """A new ``roundabout_v0`` environment; keywords as for :class:`raw_env`."""
-    return raw_env(**config)
-
-
-env = parallel_env
+raw_env, env = aec_constructors(parallel_env)
+metadata = parallel_env.metadata

@@ -32,17 +32,15 @@ Episode: ``terminated`` when the vehicle collides, leaves the road or reaches it
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from typing import Any, ClassVar
 
 import gymnasium
 from pettingzoo import ParallelEnv
 
-ParallelWrapper = Callable[[ParallelEnv], ParallelEnv]
+from envs.registry import environment, make_parallel_env
 
-ENVIRONMENTS = ("intersection_v0", "roundabout_v0", "merge_v0", "interaction_v0")
-"""The :mod:`envs` environments with a single-agent version."""
+ParallelWrapper = Callable[[ParallelEnv], ParallelEnv]
 
 
 class SingleAgentEnv(gymnasium.Env):
@@ -126,16 +124,14 @@ def make_single_agent_env(
     """``SingleAgentEnv(parallel_wrapper(envs.<name>.parallel_env(num_agents=1, **config)))``.
 
     Args:
-        name: ``"intersection_v0"``, ``"roundabout_v0"``, ``"merge_v0"`` or
-            ``"interaction_v0"``.
+        name: an environment of :data:`envs.registry.ENVIRONMENTS`, e.g. ``"merge_v0"``.
         parallel_wrapper: applied to the one-agent parallel env, e.g. a forecast wrapper.
         **config: keywords of ``parallel_env`` (config fields, ``config=``, ``render_mode``).
 
     Raises:
         ValueError: an unknown environment or config field, or more than one agent asked for.
     """
-    if name not in ENVIRONMENTS:
-        raise ValueError(f"unknown environment {name!r}; expected one of {ENVIRONMENTS}")
+    environment(name)  # a clear error for an unknown name
     whole = config.get("config")
     num_agents = config.pop("num_agents", getattr(whole, "num_agents", 1))
     if num_agents != 1:
@@ -143,7 +139,7 @@ def make_single_agent_env(
             f"the single-agent {name} controls one vehicle, got num_agents="
             f"{num_agents}; use envs.{name}.parallel_env for several"
         )
-    par_env = importlib.import_module(f"envs.{name}").parallel_env(num_agents=1, **config)
+    par_env = make_parallel_env(name, num_agents=1, **config)
     if parallel_wrapper is not None:
         par_env = parallel_wrapper(par_env)
     return SingleAgentEnv(par_env)

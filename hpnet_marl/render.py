@@ -7,7 +7,7 @@
     python -m hpnet_marl.render --policy runs/marl/marl_hpnet_seed0.pt --steps 200 \
         --out trained.gif
 
-Each frame is the environment's own drawing (``render_mode="rgb_array"``, :mod:`envs.render`:
+Each frame is the environment's own drawing (``render_mode="rgb_array"``, :mod:`envs.drawing`:
 lanes grey, background vehicles blue, controlled agents red) with, drawn through its overlay hook
 (``DrivingEnv.overlay(axes, env)``, map metres):
 
@@ -21,7 +21,7 @@ lanes grey, background vehicles blue, controlled agents red) with, drawn through
 
 The agents are driven by the policy of ``--policy`` (a ``training/marl.py`` policy file: its
 environment, task and forecasts are the file's; the mean action, no sampling), or else by
-:func:`envs.render.lane_keeping_policy`. Episodes restart when every agent is done.
+:func:`envs.lane_keeping.lane_keeping_policy`. Episodes restart when every agent is done.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from matplotlib.collections import LineCollection
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from envs.render import lane_keeping_policy
+from envs.lane_keeping import lane_keeping_policy
 from hpnet_marl.policy_file import PolicyFileError, load_policy
 from hpnet_marl.tasks import FORECASTS, TASKS, env_from_settings
 from hpnet_marl.torchrl_env import ENVIRONMENTS

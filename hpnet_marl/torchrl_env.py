@@ -10,24 +10,18 @@ drive on, and the episode ends when every agent is done. A module-level function
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
-from pettingzoo import ParallelEnv
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import MarlGroupMapType
 
+from envs import registry
+from envs.registry import make_parallel_env
 from hpnet_marl.fast_wrapper import FastPettingZooWrapper
 from hpnet_marl.transform import ForecastObservation
 
-ENVIRONMENTS = ("intersection_v0", "roundabout_v0", "merge_v0", "interaction_v0")
-
-
-def make_parallel_env(name: str, **config: Any) -> ParallelEnv:
-    """``envs.<name>.parallel_env(**config)``, ``name`` one of :data:`ENVIRONMENTS`."""
-    if name not in ENVIRONMENTS:
-        raise ValueError(f"unknown environment {name!r}; expected one of {ENVIRONMENTS}")
-    return importlib.import_module(f"envs.{name}").parallel_env(**config)
+ENVIRONMENTS: tuple[str, ...] = tuple(registry.ENVIRONMENTS)
+"""The environment names :func:`make_env` takes: those of :data:`envs.registry.ENVIRONMENTS`."""
 
 
 def make_env(

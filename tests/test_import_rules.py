@@ -1,11 +1,11 @@
-"""Every import rule of docs/architecture.md, read from the source (function-level imports too).
+"""Every import rule of docs/architecture.md, read from the source (function-level and relative
+imports too).
 
 Rules: ``envs`` never imports torch (nor tensordict, torchrl), ``prediction``, ``hpnet_marl`` or
 ``training``; ``prediction`` never imports ``hpnet_marl`` or ``training``; ``hpnet_marl`` never
 imports ``training``; ``envs/sim`` imports, above itself, only the contract modules
-(:data:`SIM_MAY_IMPORT`). :data:`KNOWN_SIM_VIOLATIONS` lists the lazy imports that still break
-the last rule (issue 13 removes them); the test fails on a new violation and on a listed one
-that is gone, so the list stays true.
+(:data:`SIM_MAY_IMPORT`). The checks run on the repository and, to show that they can fail, on a
+small tree that breaks each rule once.
 """
 
 from __future__ import annotations
@@ -27,24 +27,26 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
 SIM_MAY_IMPORT = ("envs.sim", "envs.lanegraph", "envs.scene", "envs.errors")
 """What ``envs/sim`` may import from ``envs``: itself and the contracts below the I/O layer."""
 
-KNOWN_SIM_VIOLATIONS = {
-    ("envs/sim/env.py", "envs.render"),
-    ("envs/sim/replay.py", "envs.datasets"),
-    ("envs/sim/replay.py", "envs.maps"),
-    ("envs/sim/replay.py", "envs.tracks"),
-    ("envs/sim/traffic.py", "envs.procedural"),
-}
-"""``(file, module)`` imports of ``envs/sim`` that reach up into the I/O layer today."""
+
+def _module_name(path: Path, root: Path) -> str:
+    """``envs.sim.env`` for ``root/envs/sim/env.py`` (``envs.sim`` for its ``__init__.py``)."""
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def imported_modules(path: Path) -> set[str]:
-    """Every absolute module name ``path`` imports, anywhere in the file."""
+def imported_modules(path: Path, root: Path = ROOT) -> set[str]:
+    """Every absolute module name ``path`` imports, anywhere in the file; relative imports
+    (``from ..render import x``) are resolved against ``path``'s package under ``root``."""
+    package = _module_name(path, root).split(".")
+    if path.name != "__init__.py":
+        package = package[:-1]
     names: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.add(node.module)
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            names.add(".".join([*base, *([node.module] if node.module else [])]))
     return names
 
 
@@ -53,33 +55,78 @@ def _within(name: str, modules: tuple[str, ...]) -> bool:
     return any(name == module or name.startswith(f"{module}.") for module in modules)
 
 
-def _files(package: str) -> list[Path]:
-    return sorted((ROOT / package).rglob("*.py"))
+def _files(root: Path, package: str) -> list[Path]:
+    return sorted((root / package).rglob("*.py"))
+
+
+def downward_violations(root: Path, package: str) -> list[str]:
+    """``"<file> imports <module>"`` for every import of ``package`` that its
+    :data:`FORBIDDEN` list names."""
+    return [
+        f"{path.relative_to(root)} imports {name}"
+        for path in _files(root, package)
+        for name in sorted(imported_modules(path, root))
+        if name.split(".")[0] in FORBIDDEN[package]
+    ]
+
+
+def simulator_violations(root: Path) -> set[tuple[str, str]]:
+    """``(file, module)`` for every import of ``envs/sim`` of an ``envs`` module above it."""
+    return {
+        (str(path.relative_to(root)), name)
+        for path in _files(root, "envs/sim")
+        for name in imported_modules(path, root)
+        if name.split(".")[0] == "envs" and not _within(name, SIM_MAY_IMPORT)
+    }
 
 
 @pytest.mark.parametrize("package", sorted(FORBIDDEN))
 def test_packages_import_only_downwards(package: str) -> None:
-    broken = [
-        f"{path.relative_to(ROOT)} imports {name}"
-        for path in _files(package)
-        for name in sorted(imported_modules(path))
-        if name.split(".")[0] in FORBIDDEN[package]
-    ]
-    assert _files(package) and not broken, broken
+    broken = downward_violations(ROOT, package)
+    assert _files(ROOT, package) and not broken, broken
 
 
-def test_the_simulator_imports_nothing_above_it_but_the_known_cases() -> None:
-    found = {
-        (str(path.relative_to(ROOT)), name)
-        for path in _files("envs/sim")
-        for name in imported_modules(path)
-        if name.split(".")[0] == "envs" and not _within(name, SIM_MAY_IMPORT)
+def test_the_simulator_imports_nothing_above_it() -> None:
+    assert _files(ROOT, "envs/sim")
+    assert simulator_violations(ROOT) == set(), "envs/sim imports modules above it"
+
+
+def test_the_reader_sees_function_level_and_relative_imports(tmp_path: Path) -> None:
+    source = tmp_path / "envs" / "sim" / "probe.py"
+    source.parent.mkdir(parents=True)
+    source.write_text(
+        "import os\nfrom . import world\nfrom ..render import x\n\n"
+        "def f():\n    from torch import nn\n    import envs.render\n"
+    )
+    assert imported_modules(source, tmp_path) == {
+        "os",
+        "envs.sim",
+        "envs.render",
+        "torch",
     }
-    assert found - KNOWN_SIM_VIOLATIONS == set(), "new imports above envs/sim"
-    assert KNOWN_SIM_VIOLATIONS - found == set(), "fixed: remove them from KNOWN_SIM_VIOLATIONS"
 
 
-def test_the_reader_sees_function_level_imports(tmp_path: Path) -> None:
-    source = tmp_path / "probe.py"
-    source.write_text("import os\n\ndef f():\n    from torch import nn\n    import envs.render\n")
-    assert imported_modules(source) == {"os", "torch", "envs.render"}
+BROKEN_TREE = {
+    "envs/sim/env.py": "def render():\n    from envs.drawing import FrameRenderer\n",
+    "envs/sim/replay.py": "from ..recordings import load_log\nfrom envs.scene import Scene\n",
+    "envs/sim/world.py": "import numpy\nfrom envs.sim import paths\nfrom envs.errors import E\n",
+    "envs/maps.py": "def f():\n    import torch\n",
+    "prediction/model.py": "from hpnet_marl import make_env\n",
+    "hpnet_marl/glue.py": "import training.marl\n",
+}
+"""A tree that breaks each rule once (and keeps some allowed imports)."""
+
+
+def test_each_rule_fails_when_broken(tmp_path: Path) -> None:
+    for name, text in BROKEN_TREE.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    assert simulator_violations(tmp_path) == {
+        ("envs/sim/env.py", "envs.drawing"),
+        ("envs/sim/replay.py", "envs.recordings"),
+    }
+    assert downward_violations(tmp_path, "envs") == ["envs/maps.py imports torch"]
+    assert downward_violations(tmp_path, "prediction") == ["prediction/model.py imports hpnet_marl"]
+    assert downward_violations(tmp_path, "hpnet_marl") == [
+        "hpnet_marl/glue.py imports training.marl"
+    ]

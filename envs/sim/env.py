@@ -13,6 +13,10 @@ Once ``agents`` is empty a step returns five empty dicts and warns the first tim
 ``infos[agent]`` holds the ``collision``, ``offroad`` and ``goal`` flags (booleans only, so
 RL wrappers such as torchrl's can make specs of them); an agent's track id in the scene is
 :meth:`DrivingEnv.agent_track_id`.
+
+Frames are drawn by the :class:`Renderer` the environment is given (the environment modules give
+an :class:`envs.drawing.FrameRenderer`, which owns its figure): the simulator imports nothing
+above ``envs.sim`` but the contracts (``envs.scene``, ``envs.lanegraph``, ``envs.errors``).
 """
 
 from __future__ import annotations
@@ -76,6 +80,23 @@ class Scenario(Protocol):
 
 
 Overlay = Callable[[Any, "DrivingEnv"], None]
+"""``overlay(axes, env)``: draws extra things on a rendered frame (matplotlib axes, map metres)."""
+
+
+class Renderer(Protocol):
+    """Draws frames of one environment and owns what it draws on (e.g. a figure).
+
+    :class:`envs.drawing.FrameRenderer` is the one the environment modules give; the simulator
+    only calls it, so it imports no drawing code.
+    """
+
+    def draw(self, env: DrivingEnv, overlay: Overlay | None) -> np.ndarray:
+        """An ``[H, W, 3]`` uint8 frame of ``env``'s current state, ``overlay`` drawn on top."""
+        ...
+
+    def close(self) -> None:
+        """Release what the renderer holds (it may draw again afterwards)."""
+        ...
 
 
 class DrivingEnv(ParallelEnv):
@@ -86,7 +107,13 @@ class DrivingEnv(ParallelEnv):
         config: settings.
         render_mode: None or ``"rgb_array"``.
         overlay: called as ``overlay(axes, env)`` after each rendered frame is drawn, e.g. to
-            draw forecasts (matplotlib axes in map metres).
+            draw forecasts (matplotlib axes in map metres); the attribute ``overlay`` may be
+            set later too.
+        renderer: draws the frames of ``render_mode="rgb_array"`` (required with it).
+
+    Raises:
+        ValueError: a bad ``render_mode``, ``"rgb_array"`` without a renderer, or fewer than
+            one agent.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -102,15 +129,21 @@ class DrivingEnv(ParallelEnv):
         config: EnvConfig,
         render_mode: str | None = None,
         overlay: Overlay | None = None,
+        renderer: Renderer | None = None,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if render_mode == "rgb_array" and renderer is None:
+            raise ValueError(
+                "render_mode='rgb_array' needs a renderer, e.g. envs.drawing.FrameRenderer()"
+            )
         if config.num_agents < 1:
             raise ValueError(f"num_agents must be at least 1, got {config.num_agents}")
         self.scenario = scenario
         self.config = config
         self.render_mode = render_mode
         self.overlay = overlay
+        self.renderer = renderer
         self.max_cycles = config.max_cycles
         self.possible_agents = [f"agent_{i}" for i in range(config.num_agents)]
         self.agents: list[str] = []
@@ -282,15 +315,13 @@ class DrivingEnv(ParallelEnv):
             return None
         if self.world is None:
             raise RuntimeError("render() before reset(): call reset() first")
-        from envs.render import render_frame
-
-        return render_frame(self, overlay=self.overlay)
+        assert self.renderer is not None  # checked by __init__
+        return self.renderer.draw(self, self.overlay)
 
     def close(self) -> None:
         """Release the renderer's figure, if any."""
-        from envs.render import close_figure
-
-        close_figure(self)
+        if self.renderer is not None:
+            self.renderer.close()
 
 
 def _numeric_action(agent: str, action: Any) -> np.ndarray:

@@ -8,7 +8,6 @@ parameters drawn from the configured ranges (so speeds, gaps and turns vary).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
@@ -68,15 +67,6 @@ def map_data(lane_graph: LaneGraph) -> MapData:
     starts = tuple(np.flatnonzero(first == f) for f in dict.fromkeys(first.tolist()))
     drivable = DrivableArea.from_lane_graph(lane_graph)
     return MapData(lane_graph, paths, conflict_table(paths), drivable, starts)
-
-
-@functools.lru_cache(maxsize=16)
-def procedural_map_data(kind: str, params: tuple[tuple[str, float], ...] = ()) -> MapData:
-    """:func:`map_data` of :func:`envs.procedural.procedural_lane_graph` ``(kind, **params)``,
-    cached."""
-    from envs.procedural import procedural_lane_graph
-
-    return map_data(procedural_lane_graph(kind, **dict(params)))
 
 
 class _ScalarPaths:

@@ -13,7 +13,7 @@ import pytest
 from envs import InteractionDataError, intersection_v0
 from envs.datasets import InteractionDataset
 from envs.maps import load_lane_graph
-from envs.sim.replay import load_log
+from envs.recordings import load_log
 from envs.tracks import VALUE_RANGES, read_tracks
 
 FIXTURES = Path(__file__).parent / "fixtures" / "interaction"

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 from envs import interaction_v0
 from envs.lanegraph import LaneGraph, Lanelet
@@ -15,6 +17,8 @@ from envs.sim.replay import LogData, LogScenario
 from envs.sim.world import Kind
 
 SCENARIO = "DR_USA_Intersection_EP0"
+FIXTURE_ROOT = Path(__file__).parent / "fixtures" / "interaction"
+"""The synthetic INTERACTION-layout root of ``fixtures/make_fixtures.py`` (``SYN_Straight``)."""
 
 
 def synthetic_log() -> LogData:
@@ -98,6 +102,32 @@ def test_synthetic_idm_background_reacts_and_never_collides() -> None:
     np.testing.assert_allclose(w.position[parked], [[150.0, 0.0]])
 
 
+def fixture_config(background: str) -> dict:
+    """``interaction_v0`` on the synthetic fixture recording (100 frames, 4 cars)."""
+    return {
+        "root": str(FIXTURE_ROOT),
+        "scenario": "SYN_Straight",
+        "num_agents": 2,
+        "min_frames": 20,
+        "max_cycles": 30,
+        "background": background,
+    }
+
+
+@pytest.mark.parametrize("background", ["log", "idm"])
+def test_parallel_and_aec_api_on_the_fixture_recording(background) -> None:
+    parallel_api_test(interaction_v0.parallel_env(**fixture_config(background)), num_cycles=30)
+    api_test(interaction_v0.env(**fixture_config(background)), num_cycles=30)
+    parallel_seed_test(lambda: interaction_v0.parallel_env(**fixture_config(background)))
+
+
+def test_the_recording_is_the_environments_log() -> None:
+    env = interaction_v0.parallel_env(**fixture_config("log"))
+    assert env.log is env.scenario.log
+    assert env.log.scenario == "SYN_Straight" and sorted(env.log.track_ids) == [1, 2, 3, 4]
+    assert interaction_v0.raw_env(**fixture_config("log")).unwrapped.log is env.log  # cached
+
+
 def real_env(root, **kw) -> DrivingEnv:
     return interaction_v0.parallel_env(root=str(root), scenario=SCENARIO, **kw)
 
@@ -172,9 +202,15 @@ def test_real_log_background_replays_exactly(interaction_root) -> None:
 
 @pytest.mark.real_data
 @pytest.mark.parametrize("background", ["log", "idm"])
-def test_real_parallel_api_and_seed(interaction_root, background) -> None:
+def test_real_parallel_and_aec_api_and_seed(interaction_root, background) -> None:
     parallel_api_test(
         real_env(interaction_root, background=background, max_cycles=30), num_cycles=30
+    )
+    api_test(
+        interaction_v0.env(
+            root=str(interaction_root), scenario=SCENARIO, background=background, max_cycles=30
+        ),
+        num_cycles=30,
     )
     parallel_seed_test(lambda: real_env(interaction_root, background=background), num_cycles=10)
 

@@ -1,12 +1,22 @@
-"""The procedural PettingZoo environments: API conformance, seeding, rules and scene access."""
+"""The procedural PettingZoo environments: API conformance (parallel and AEC), the module
+names, seeding, rules, scene access and rendering."""
 
 from __future__ import annotations
 
+import pickle
+from functools import partial
+
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo import AECEnv
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+from pettingzoo.utils.conversions import aec_to_parallel
+from pettingzoo.utils.wrappers import ClipOutOfBoundsWrapper, OrderEnforcingWrapper
 
 from envs import Scene, intersection_v0, merge_v0, roundabout_v0
+from envs.drawing import FrameRenderer
+from envs.environment import DeclaredEnv
+from envs.sim.env import DrivingEnv
 from envs.sim.observation import ObservationLayout
 from envs.sim.traffic import TrafficConfig
 from envs.sim.world import Kind
@@ -14,9 +24,9 @@ from envs.sim.world import Kind
 MODULES = [intersection_v0, roundabout_v0, merge_v0]
 
 
-def small(module, **overrides):
-    traffic = module.raw_env().config.traffic  # the module's own speed ranges
-    cfg = {
+def small_config(module, **overrides) -> dict:
+    traffic = module.parallel_env.config_class().traffic  # the module's own speed ranges
+    return {
         "num_agents": 3,
         "traffic": TrafficConfig(
             background_vehicles=6,
@@ -25,12 +35,59 @@ def small(module, **overrides):
         ),
         **overrides,
     }
-    return module.parallel_env(**cfg)
+
+
+def small(module, **overrides):
+    return module.parallel_env(**small_config(module, **overrides))
 
 
 @pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
 def test_parallel_api(module) -> None:
     parallel_api_test(small(module, max_cycles=40), num_cycles=40)
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
+def test_aec_api(module) -> None:
+    api_test(module.env(**small_config(module, max_cycles=40)), num_cycles=40)
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
+def test_module_names_are_pettingzoos(module) -> None:
+    """``parallel_env`` the class, ``raw_env`` its AEC conversion, ``env`` that in the Box-action
+    wrappers, ``metadata`` the class's; the functions pickle by name (worker factories)."""
+    assert isinstance(module.parallel_env, type)
+    assert issubclass(module.parallel_env, DeclaredEnv)
+    assert module.metadata is module.parallel_env.metadata
+    assert module.metadata["name"] == module.__name__.split(".")[-1]
+    raw = module.raw_env(num_agents=2)
+    assert isinstance(raw, AECEnv) and not isinstance(raw, DrivingEnv)
+    assert isinstance(raw.unwrapped, module.parallel_env)
+    assert raw.unwrapped.config.num_agents == 2
+    assert isinstance(aec_to_parallel(raw), module.parallel_env)  # the conversion round-trips
+    wrapped = module.env(num_agents=2)
+    assert isinstance(wrapped, OrderEnforcingWrapper)
+    assert isinstance(wrapped.env, ClipOutOfBoundsWrapper)
+    assert isinstance(wrapped.unwrapped, module.parallel_env)
+    for function in (module.raw_env, module.env):
+        assert function.__module__ == module.__name__
+        assert module.metadata["name"] in function.__doc__
+        factory = pickle.loads(pickle.dumps(partial(function, num_agents=1)))
+        assert factory().unwrapped.possible_agents == ["agent_0"]
+    with pytest.raises(ValueError, match="unknown config field"):
+        module.env(num_agent=3)
+
+
+def test_the_aec_env_clips_and_warns_as_pettingzoo_does(caplog) -> None:
+    env = intersection_v0.env(**small_config(intersection_v0))
+    env.reset(seed=0)
+    agent = env.agent_selection
+    with caplog.at_level("WARNING", logger="pettingzoo.utils.env_logger"):
+        env.step(np.array([100.0, -5.0], np.float32))
+    assert "outside action space" in caplog.text
+    for _ in list(env.agents)[1:]:  # the parallel step runs once every agent has acted
+        env.step(np.zeros(2, np.float32))
+    raw = env.unwrapped
+    np.testing.assert_allclose(raw.world.action[raw._slot[agent]], [4.0, -0.6])
 
 
 @pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)
@@ -215,7 +272,8 @@ def test_environment_modules_never_import_torch() -> None:
 
     code = (
         "import sys, envs.intersection_v0, envs.roundabout_v0, envs.merge_v0, "
-        "envs.interaction_v0, envs.render, envs.generate; print('torch' in sys.modules)"
+        "envs.interaction_v0, envs.render, envs.drawing, envs.lane_keeping, envs.generate, "
+        "envs.registry, envs.single_agent; print('torch' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
@@ -240,6 +298,31 @@ def test_render_rgb_array_and_overlay() -> None:
     assert red.sum() > 20 and blue.sum() > 20 and lime.sum() > 20
     assert intersection_v0.parallel_env().render() is None  # no render mode
     env.close()
+
+
+def test_each_environment_owns_its_figure() -> None:
+    envs_ = [intersection_v0.parallel_env(num_agents=1, render_mode="rgb_array") for _ in "ab"]
+    assert all(isinstance(e.renderer, FrameRenderer) for e in envs_)
+    assert envs_[0].renderer is not envs_[1].renderer
+    frames = []
+    for seed, e in enumerate(envs_):
+        e.reset(seed=seed)
+        frames.append(e.render())
+    assert envs_[0].renderer._figure is not envs_[1].renderer._figure
+    assert not np.array_equal(*frames)  # other seeds, other frames: no shared canvas
+    envs_[0].close()
+    assert envs_[0].renderer._figure is None and envs_[1].renderer._figure is not None
+    np.testing.assert_array_equal(envs_[1].render(), frames[1])
+    np.testing.assert_array_equal(envs_[0].render(), frames[0])  # drawn again after close
+
+
+def test_rgb_array_without_a_renderer_is_a_clear_error() -> None:
+    scenario = intersection_v0.parallel_env(num_agents=1).scenario
+    config = intersection_v0.IntersectionConfig(num_agents=1)
+    with pytest.raises(ValueError, match="needs a renderer"):
+        DrivingEnv(scenario, config, render_mode="rgb_array")
+    with pytest.raises(ValueError, match="render_mode"):
+        intersection_v0.parallel_env(render_mode="human")
 
 
 def test_scene_access_before_reset_is_a_clear_error() -> None:

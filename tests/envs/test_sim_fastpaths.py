@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from envs.builders import procedural_map_data
 from envs.sim.collision import box_axes, pair_overlaps, stacked_overlaps
 from envs.sim.conflicts import yield_gaps
 from envs.sim.paths import nearest_point
-from envs.sim.traffic import procedural_map_data
 from envs.sim.world import Kind, World
 
 

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from envs import roundabout_v0
-from envs.render import lane_keeping_policy
-from envs.sim.traffic import TrafficConfig, procedural_map_data
+from envs.builders import procedural_map_data
+from envs.lane_keeping import lane_keeping_policy
+from envs.sim.traffic import TrafficConfig
 from envs.sim.world import Kind, World
 
 
@@ -22,7 +23,7 @@ def _policy_actions(env, obs) -> dict[str, np.ndarray]:
 
 
 def test_a_deep_copy_runs_on_like_the_original() -> None:
-    traffic = roundabout_v0.raw_env().config.traffic
+    traffic = roundabout_v0.RoundaboutConfig().traffic
     env = roundabout_v0.parallel_env(
         num_agents=4,
         traffic=TrafficConfig(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,11 +14,11 @@ from torchrl.envs import ParallelEnv, TransformedEnv
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.envs.utils import MarlGroupMapType, check_env_specs
 
-from envs import intersection_v0
+from envs import intersection_v0, registry
 from hpnet_marl.fast_wrapper import FastPettingZooWrapper
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.streams import HPNetStream
-from hpnet_marl.torchrl_env import make_env
+from hpnet_marl.torchrl_env import ENVIRONMENTS, make_env
 from hpnet_marl.transform import ForecastObservation
 from hpnet_marl.wrapper import ForecastWrapper
 from prediction import HPNet, HPNetConfig
@@ -177,6 +178,19 @@ def test_cache_cleared_on_reset_and_bounded(tiny_forecaster: HPNetForecaster) ->
 @pytest.mark.slow
 def test_cache_bounded_over_2000_steps(tiny_forecaster: HPNetForecaster) -> None:
     _check_cache_bounded(tiny_forecaster, steps=2000, max_cycles=300)
+
+
+def test_make_env_offers_every_registered_environment() -> None:
+    """The names come from ``envs.registry``; ``interaction_v0`` runs on the synthetic fixture
+    recording of tests/envs/fixtures (no real data needed)."""
+    assert tuple(registry.ENVIRONMENTS) == ENVIRONMENTS
+    fixture = Path(__file__).parents[1] / "envs" / "fixtures" / "interaction"
+    env = make_env(
+        "interaction_v0", root=str(fixture), scenario="SYN_Straight", num_agents=2, min_frames=20
+    )
+    check_env_specs(env, seed=0)
+    with pytest.raises(ValueError, match="unknown environment 'highway_v0'"):
+        make_env("highway_v0")
 
 
 def test_make_env_on_real_maps_with_the_real_data_checkpoint(interaction_root) -> None:
