@@ -1,7 +1,6 @@
-"""Episode GIFs from the command line (drawing: :mod:`envs.drawing`; the driver:
-:mod:`envs.lane_keeping`).
+"""Render an episode of a driving environment as a GIF, headless.
 
-::
+Drawing is :mod:`envs.drawing`'s, the driver :mod:`envs.lane_keeping`'s::
 
     python -m envs.render --scenario intersection --steps 100 --out episode.gif
 

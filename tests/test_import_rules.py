@@ -4,7 +4,9 @@ imports too).
 Rules: ``envs`` never imports torch (nor tensordict, torchrl), ``prediction``, ``hpnet_marl`` or
 ``training``; ``prediction`` never imports ``hpnet_marl`` or ``training``; ``hpnet_marl`` never
 imports ``training``; ``envs/sim`` imports, above itself, only the contract modules
-(:data:`SIM_MAY_IMPORT`). The checks run on the repository and, to show that they can fail, on a
+(:data:`SIM_MAY_IMPORT`); the contracts and the file I/O modules beside the simulator import
+only each other (:data:`IO_MODULES`), never ``envs.sim`` nor the modules that join it to them.
+The checks run on the repository and, to show that they can fail, on a
 small tree that breaks each rule once.
 """
 
@@ -26,6 +28,19 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
 
 SIM_MAY_IMPORT = ("envs.sim", "envs.lanegraph", "envs.scene", "envs.errors")
 """What ``envs/sim`` may import from ``envs``: itself and the contracts below the I/O layer."""
+
+IO_MODULES = (
+    "envs.scene",
+    "envs.lanegraph",
+    "envs.errors",
+    "envs.maps",
+    "envs.tracks",
+    "envs.cases",
+    "envs.segment",
+    "envs.datasets",
+    "envs.procedural",
+)
+"""The contracts and the file I/O modules: they import, of ``envs``, only one another."""
 
 
 def _module_name(path: Path, root: Path) -> str:
@@ -80,6 +95,18 @@ def simulator_violations(root: Path) -> set[tuple[str, str]]:
     }
 
 
+def io_violations(root: Path) -> set[tuple[str, str]]:
+    """``(file, module)`` for every import of an :data:`IO_MODULES` file of another ``envs``
+    module."""
+    return {
+        (str(path.relative_to(root)), name)
+        for module in IO_MODULES
+        if (path := root / f"{module.replace('.', '/')}.py").is_file()
+        for name in imported_modules(path, root)
+        if name.split(".")[0] == "envs" and not _within(name, IO_MODULES)
+    }
+
+
 @pytest.mark.parametrize("package", sorted(FORBIDDEN))
 def test_packages_import_only_downwards(package: str) -> None:
     broken = downward_violations(ROOT, package)
@@ -89,6 +116,11 @@ def test_packages_import_only_downwards(package: str) -> None:
 def test_the_simulator_imports_nothing_above_it() -> None:
     assert _files(ROOT, "envs/sim")
     assert simulator_violations(ROOT) == set(), "envs/sim imports modules above it"
+
+
+def test_the_io_modules_import_neither_the_simulator_nor_the_modules_above() -> None:
+    assert all((ROOT / f"{m.replace('.', '/')}.py").is_file() for m in IO_MODULES)
+    assert io_violations(ROOT) == set()
 
 
 def test_the_reader_sees_function_level_and_relative_imports(tmp_path: Path) -> None:
@@ -111,6 +143,8 @@ BROKEN_TREE = {
     "envs/sim/replay.py": "from ..recordings import load_log\nfrom envs.scene import Scene\n",
     "envs/sim/world.py": "import numpy\nfrom envs.sim import paths\nfrom envs.errors import E\n",
     "envs/maps.py": "def f():\n    import torch\n",
+    "envs/tracks.py": "from envs.errors import E\nfrom envs.sim.world import World\n",
+    "envs/cases.py": "from .tracks import read_tracks\nfrom .registry import ENVIRONMENTS\n",
     "prediction/model.py": "from hpnet_marl import make_env\n",
     "hpnet_marl/glue.py": "import training.marl\n",
 }
@@ -124,6 +158,10 @@ def test_each_rule_fails_when_broken(tmp_path: Path) -> None:
     assert simulator_violations(tmp_path) == {
         ("envs/sim/env.py", "envs.drawing"),
         ("envs/sim/replay.py", "envs.recordings"),
+    }
+    assert io_violations(tmp_path) == {
+        ("envs/tracks.py", "envs.sim.world"),
+        ("envs/cases.py", "envs.registry"),
     }
     assert downward_violations(tmp_path, "envs") == ["envs/maps.py imports torch"]
     assert downward_violations(tmp_path, "prediction") == ["prediction/model.py imports hpnet_marl"]
