@@ -13,6 +13,23 @@ parallel-native environments:
 ``raw_env`` and ``env`` come from :func:`aec_constructors`; :mod:`envs.registry` lists the
 modules.
 
+Usage, as PettingZoo environments are used::
+
+    from envs import intersection_v0  # or roundabout_v0, merge_v0, interaction_v0
+
+    env = intersection_v0.parallel_env(num_agents=8, max_cycles=300)
+    observations, infos = env.reset(seed=0)
+    while env.agents:
+        actions = {agent: env.action_space(agent).sample() for agent in env.agents}
+        observations, rewards, terminations, truncations, infos = env.step(actions)
+
+    aec = intersection_v0.env(num_agents=8)  # the same environment, one agent at a time
+    aec.reset(seed=0)
+    for agent in aec.agent_iter():
+        observation, reward, termination, truncation, info = aec.last()
+        done = termination or truncation
+        aec.step(None if done else aec.action_space(agent).sample())
+
 What every environment has: agents ``agent_0 .. agent_{N-1}``, kinematic bicycles at 10 Hz.
 Action: ``Box([-a, -d], [a, d])`` float32, acceleration (m/s², ``a = world.max_accel`` = 4) and
 front-wheel steering angle (rad, ``d = world.max_steer`` = 0.6); values outside are clipped (by

@@ -1,18 +1,8 @@
 """``roundabout_v0``: PettingZoo driving on a single-lane roundabout with four arms
 (:func:`envs.procedural.roundabout`).
 
-Usage, as PettingZoo environments are used::
-
-    from envs import roundabout_v0
-
-    env = roundabout_v0.parallel_env(num_agents=8, max_cycles=300)
-    observations, infos = env.reset(seed=0)
-    while env.agents:
-        actions = {agent: env.action_space(agent).sample() for agent in env.agents}
-        observations, rewards, terminations, truncations, infos = env.step(actions)
-
-Agents, actions, observations and the names ``parallel_env``, ``raw_env``, ``env``:
-:mod:`envs.environment`.
+Its names (``parallel_env``, ``raw_env``, ``env``, ``metadata``), usage, agents, actions and
+observations: :mod:`envs.environment`.
 """
 
 from __future__ import annotations

@@ -7,7 +7,12 @@ Modules, each with one job: :mod:`~envs.sim.kinematics` (bicycle model and its i
 (the vectorised state and step), :mod:`~envs.sim.observation`, :mod:`~envs.sim.reward`,
 :mod:`~envs.sim.history` (ring buffer and Scene), :mod:`~envs.sim.traffic` (route traffic on
 procedural maps), :mod:`~envs.sim.replay` (logged traffic of INTERACTION recordings),
-:mod:`~envs.sim.env` (the PettingZoo ParallelEnv) and :mod:`~envs.sim.procedural_env`.
+:mod:`~envs.sim.env` (the PettingZoo ParallelEnv) and :mod:`~envs.sim.procedural_env` (the
+procedural environments' config).
+
+The simulator imports, of :mod:`envs`, only itself and the contracts (``envs.scene``,
+``envs.lanegraph``, ``envs.errors``): maps, recordings and the renderer are handed to it by the
+modules above (:mod:`envs.builders`, :mod:`envs.recordings`, :mod:`envs.drawing`).
 """
 
 from envs.sim.env import DrivingEnv, EnvConfig
