@@ -25,7 +25,8 @@ from envs.sim.world import Kind
 
 class FrameRenderer:
     """Draws frames of one :class:`~envs.sim.env.DrivingEnv` on a figure of its own (made at the
-    first frame, released by :meth:`close`); an :class:`envs.sim.env.Renderer`.
+    first frame, released by :meth:`close`, left out when pickled); an
+    :class:`envs.sim.env.Renderer`.
 
     Args:
         size_px: frame width and height in pixels.
@@ -77,6 +78,11 @@ class FrameRenderer:
     def close(self) -> None:
         """Forget the figure (a later :meth:`draw` makes a new one)."""
         self._figure = self._axes = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without the figure (an unpickled figure loses its Agg canvas): a copy makes
+        its own at its first frame, as environments sent to worker processes do."""
+        return {**self.__dict__, "_figure": None, "_axes": None}
 
 
 def _lanelet_polygons(env: DrivingEnv) -> list[np.ndarray]:

@@ -20,7 +20,10 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass
 from types import ModuleType
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # for the annotations only: importing the registry imports no environment
+    from envs.environment import DeclaredEnv
 
 
 @dataclass(frozen=True)
@@ -88,7 +91,7 @@ def by_short_name(short_name: str) -> EnvironmentEntry:
     raise ValueError(f"unknown scenario {short_name!r}; expected one of {known}")
 
 
-def make_parallel_env(name: str, **config: Any) -> Any:
+def make_parallel_env(name: str, **config: Any) -> DeclaredEnv:
     """``envs.<name>.parallel_env(**config)``: the environment's PettingZoo ``ParallelEnv``.
 
     Raises:

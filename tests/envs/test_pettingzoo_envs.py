@@ -314,6 +314,9 @@ def test_each_environment_owns_its_figure() -> None:
     assert envs_[0].renderer._figure is None and envs_[1].renderer._figure is not None
     np.testing.assert_array_equal(envs_[1].render(), frames[1])
     np.testing.assert_array_equal(envs_[0].render(), frames[0])  # drawn again after close
+    copy = pickle.loads(pickle.dumps(envs_[1]))  # e.g. sent to a worker process
+    assert copy.renderer._figure is None
+    np.testing.assert_array_equal(copy.render(), frames[1])
 
 
 def test_rgb_array_without_a_renderer_is_a_clear_error() -> None:
