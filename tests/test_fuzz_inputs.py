@@ -28,6 +28,7 @@ from envs.tracks import VALUE_RANGES, read_tracks
 from hpnet_marl.checkpoint import load_hpnet
 from prediction import HPNet, HPNetConfig
 from prediction.checkpoint_file import CheckpointError
+from tests.file_tree import file_tree
 from training import checkpoint as ckpt
 from training import joint
 from training.config import TrainConfig
@@ -280,15 +281,6 @@ OVERRIDE_VALUES = st.one_of(
 )
 
 
-def _tree(folder: Path) -> dict[str, bytes | None]:
-    if not folder.exists():
-        return {}
-    return {
-        str(p.relative_to(folder)): None if p.is_dir() else p.read_bytes()
-        for p in sorted(folder.rglob("*"))
-    }
-
-
 @pytest.fixture(scope="module")
 def broken_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny official-layout root whose validation file has a bad value: any run that gets
@@ -340,12 +332,12 @@ def test_fuzz_config_values_never_touch_the_output(
             }
         )
     )
-    before = _tree(out)
+    before = file_tree(out)
     args = [f"{key}={value}" for key, value in overrides]
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         code = joint.main(["--config", str(config), *args])
     assert code == 2
-    assert _tree(out) == before
+    assert file_tree(out) == before
     for value in args:
         if "cache_dir=" in value:
             cache = Path(value.split("=", 1)[1])

@@ -21,6 +21,14 @@ TINY_MODEL = {
 """A model small enough for a training step in a fraction of a second."""
 
 
+def evaluate_checkpoint(config: Path, checkpoint: Path | str, *arguments: str) -> int:
+    """``training/joint.py --config CONFIG --eval-only --checkpoint CHECKPOINT ARGUMENTS``: its
+    exit status."""
+    return joint.main(
+        ["--config", str(config), "--eval-only", "--checkpoint", str(checkpoint), *arguments]
+    )
+
+
 def write_tiny_config(path: Path, root: Path, output: Path) -> Path:
     """A run config for ``root``: 2 epochs of 2 steps (8 training scenes, batch 4), tiny model."""
     path.write_text(

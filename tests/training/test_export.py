@@ -7,7 +7,7 @@ from pathlib import Path
 import torch
 
 from hpnet_marl.forecaster import HPNetForecaster
-from tests.training.conftest import write_tiny_config
+from tests.training.conftest import evaluate_checkpoint, write_tiny_config
 from training import export, joint
 from training.checkpoint import load_checkpoint
 
@@ -26,20 +26,7 @@ def test_export_keeps_the_weights_and_loads_for_evaluation(
     forecaster = HPNetForecaster.from_checkpoint(out)
     assert forecaster.model.config.to_dict() == source["model_config"]
     evaluation = tmp_path / "eval"
-    assert (
-        joint.main(
-            [
-                "--config",
-                str(config),
-                "--eval-only",
-                "--checkpoint",
-                str(out),
-                "--output",
-                str(evaluation),
-            ]
-        )
-        == 0
-    )
+    assert evaluate_checkpoint(config, out, "--output", str(evaluation)) == 0
     assert (evaluation / "metrics_table.json").is_file()
     assert out.stat().st_size < (run / "best.pt").stat().st_size  # the optimiser is gone
 
@@ -59,19 +46,7 @@ def test_evaluation_reuses_the_run_folders_cache(tmp_path: Path, tiny_root: Path
     assert joint.main(["--config", str(config), "epochs=1", "cache_dir=null"]) == 0
     before = sorted(p.name for p in (tmp_path / "run" / "cache").rglob("*.pt"))
     assert before
-    assert (
-        joint.main(
-            [
-                "--config",
-                str(config),
-                "cache_dir=null",
-                "--eval-only",
-                "--checkpoint",
-                str(tmp_path / "run" / "best.pt"),
-            ]
-        )
-        == 0
-    )
+    assert evaluate_checkpoint(config, tmp_path / "run" / "best.pt", "cache_dir=null") == 0
     evaluation = tmp_path / "run" / "eval-001"
     assert (evaluation / "metrics_table.json").is_file()
     assert not (evaluation / "cache").exists()

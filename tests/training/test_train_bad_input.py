@@ -21,6 +21,8 @@ from envs.maps import load_lane_graph
 from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT
 from hpnet_marl.forecaster import HPNetForecaster
 from prediction.checkpoint_file import CheckpointError
+from tests.file_tree import file_tree
+from tests.training.conftest import evaluate_checkpoint
 from training import checkpoint as ckpt
 from training import joint
 from training.submission import (
@@ -29,16 +31,6 @@ from training.submission import (
     submission_header,
     write_submission,
 )
-
-
-def _tree(folder: Path) -> dict[str, bytes | None]:
-    """Every path under ``folder`` with its bytes (None for folders); {} when absent."""
-    if not folder.exists():
-        return {}
-    return {
-        str(p.relative_to(folder)): None if p.is_dir() else p.read_bytes()
-        for p in sorted(folder.rglob("*"))
-    }
 
 
 def _error(capsys: pytest.CaptureFixture[str]) -> str:
@@ -178,10 +170,10 @@ def test_probe2_flipped_bytes_refused_by_resume_and_forecaster(
     copy = tmp_path / "run"
     shutil.copytree(run, copy)
     _flip_tensor_bytes(run / "last.pt", copy / "last.pt")
-    before = _tree(copy)
+    before = file_tree(copy)
     assert joint.main(["--config", str(config), "epochs=1", "--resume", "--output", str(copy)]) == 2
     assert "corrupted checkpoint" in _error(capsys)
-    assert _tree(copy) == before
+    assert file_tree(copy) == before
     with pytest.raises(CheckpointError, match="corrupted checkpoint"):
         HPNetForecaster.from_checkpoint(copy / "last.pt")
 
@@ -229,20 +221,7 @@ def test_shipped_checkpoint_loads_everywhere(tiny_root: Path, tmp_path: Path, ca
             }
         )
     )
-    assert (
-        joint.main(
-            [
-                "--config",
-                str(config),
-                "--eval-only",
-                "--checkpoint",
-                str(DEFAULT_CHECKPOINT),
-                "--output",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert evaluate_checkpoint(config, DEFAULT_CHECKPOINT, "--output", str(out)) == 0
     table = json.loads((out / "metrics_table.json").read_text())
     assert math.isfinite(table["results"]["HPNet"]["minJointFDE"])
 
@@ -283,20 +262,7 @@ def test_probe3_checkpoint_that_is_not_one(
         path.write_text("hello\n")
     else:
         path = tiny_root / "train" / "quickstart_intersection_train.csv"
-    assert (
-        joint.main(
-            [
-                "--config",
-                str(config),
-                "--eval-only",
-                "--checkpoint",
-                str(path),
-                "--output",
-                str(tmp_path / "ev"),
-            ]
-        )
-        == 2
-    )
+    assert evaluate_checkpoint(config, path, "--output", str(tmp_path / "ev")) == 2
     assert "not a readable checkpoint" in _error(capsys)
     with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         HPNetForecaster.from_checkpoint(path)
@@ -325,10 +291,10 @@ def test_probe3_malformed_resume_fields_are_named(
     state = ckpt.load_checkpoint(copy / "last.pt")
     change(state)
     ckpt.save_checkpoint(copy / "last.pt", state)
-    before = _tree(copy)
+    before = file_tree(copy)
     assert joint.main(["--config", str(config), "epochs=1", "--resume", "--output", str(copy)]) == 2
     assert f"field '{field}'" in _error(capsys)
-    assert _tree(copy) == before
+    assert file_tree(copy) == before
 
 
 # --------------------------------------------------------------------------- probe 4
@@ -355,7 +321,7 @@ def test_probe4_data_error_leaves_no_output(
         )
         == 2
     )
-    assert _tree(out) == {"keep.txt": b"mine"}
+    assert file_tree(out) == {"keep.txt": b"mine"}
 
 
 @pytest.mark.parametrize(
@@ -387,17 +353,17 @@ def test_probe4_folder_with_run_outputs_is_refused(trained_run, tmp_path: Path, 
     copy = tmp_path / "run"
     shutil.copytree(run, copy)
     (copy / "last.pt").unlink()
-    before = _tree(copy)
+    before = file_tree(copy)
     assert joint.main(["--config", str(config), "--output", str(copy)]) == 2
     assert "already holds a run (best.pt" in _error(capsys)
-    assert _tree(copy) == before
+    assert file_tree(copy) == before
 
 
 def test_probe4_eval_and_test_never_overwrite_a_run(trained_run, tmp_path: Path, capsys) -> None:
     config, run = trained_run
     copy = tmp_path / "run"
     shutil.copytree(run, copy)
-    before = _tree(copy)
+    before = file_tree(copy)
     best = str(copy / "best.pt")
     assert (
         joint.main(
@@ -406,7 +372,7 @@ def test_probe4_eval_and_test_never_overwrite_a_run(trained_run, tmp_path: Path,
         == 2
     )
     assert "already holds a run" in _error(capsys)
-    assert _tree(copy) == before
+    assert file_tree(copy) == before
     # without --output: fresh subfolders of the config's output, one per call
     assert (
         joint.main(["--config", str(config), f"output={copy}", "--eval-only", "--checkpoint", best])
@@ -422,7 +388,7 @@ def test_probe4_eval_and_test_never_overwrite_a_run(trained_run, tmp_path: Path,
     assert (copy / "eval-001" / "metrics_table.json").is_file()
     assert (copy / "eval-002" / "metrics_table.json").is_file()
     assert (copy / "test-001" / "submission.zip").is_file()
-    after = _tree(copy)
+    after = file_tree(copy)
     assert {k: v for k, v in after.items() if k in before} == before
 
 

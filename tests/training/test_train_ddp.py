@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from training import joint
+from tests.training.conftest import evaluate_checkpoint
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -41,20 +41,7 @@ def test_two_process_gloo_run_reduces_metrics(tiny_config: Path, tmp_path: Path)
 
     # The same checkpoint evaluated by one process: the all-reduced means must agree.
     single = tmp_path / "single"
-    assert (
-        joint.main(
-            [
-                "--config",
-                str(tiny_config),
-                "--output",
-                str(single),
-                "--eval-only",
-                "--checkpoint",
-                str(run / "best.pt"),
-            ]
-        )
-        == 0
-    )
+    assert evaluate_checkpoint(tiny_config, run / "best.pt", "--output", str(single)) == 0
     alone = json.loads((single / "metrics_table.json").read_text())["results"]
     for method in ("HPNet", "constant velocity"):
         for name, value in alone[method].items():

@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from tests.file_tree import file_tree
+from tests.training.conftest import evaluate_checkpoint
 from training import joint
 from training.checkpoint import load_checkpoint
 from training.quickstart_data import write_route_cases
@@ -18,10 +20,6 @@ from training.quickstart_data import write_route_cases
 def _rows(path: Path) -> list[dict[str, str]]:
     with path.open(newline="") as file:
         return list(csv.DictReader(file))
-
-
-def _tree(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
 
 
 def test_tiny_run_writes_every_output(tiny_config: Path, tmp_path: Path, capsys) -> None:
@@ -121,30 +119,18 @@ def test_resume_continues_exactly(tiny_config: Path, tmp_path: Path, monkeypatch
 
 def test_other_config_or_bad_checkpoint_is_refused(trained_run, tmp_path: Path, capsys) -> None:
     config, run = trained_run
-    before = _tree(run)
+    before = file_tree(run)
     assert joint.main(["--config", str(config), "epochs=1", "--resume", "model.hidden_dim=16"]) == 2
     assert "hidden_dim: checkpoint 8 vs run 16" in capsys.readouterr().err
     assert joint.main(["--config", str(config), "epochs=1", "--resume", "lr=0.5"]) == 2
     assert "lr: checkpoint 0.001 vs run 0.5" in capsys.readouterr().err
-    assert (
-        joint.main(
-            [
-                "--config",
-                str(config),
-                "--eval-only",
-                "--checkpoint",
-                str(run / "best.pt"),
-                "model.num_tfa_layers=2",
-            ]
-        )
-        == 2
-    )
+    assert evaluate_checkpoint(config, run / "best.pt", "model.num_tfa_layers=2") == 2
     assert "num_tfa_layers: checkpoint 1 vs run 2" in capsys.readouterr().err
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes((run / "best.pt").read_bytes()[:1000])
     assert joint.main(["--config", str(config), "--eval-only", "--checkpoint", str(corrupt)]) == 2
     assert "not a readable checkpoint" in capsys.readouterr().err
-    assert _tree(run) == before
+    assert file_tree(run) == before
 
 
 def test_bad_data_roots_change_nothing(
@@ -166,7 +152,7 @@ def test_bad_data_roots_change_nothing(
     assert "no map for scenario 'quickstart_intersection'" in capsys.readouterr().err
     assert joint.main(["--config", str(tiny_config), "epochs=two"]) == 2
     assert "expected an integer" in capsys.readouterr().err
-    assert _tree(run) == {"keep.txt": b"precious"}
+    assert file_tree(run) == {"keep.txt": b"precious"}
 
 
 def test_train_roots_add_training_scenes(tiny_config: Path, tmp_path: Path, capsys) -> None:
@@ -202,4 +188,4 @@ def test_overlapping_or_bad_train_roots_change_nothing(
     shutil.rmtree(no_map / "maps")
     assert joint.main([*args, f"train_roots=[{no_map}]"]) == 2
     assert "no map for scenario" in capsys.readouterr().err
-    assert _tree(run) == {"keep.txt": b"precious"}
+    assert file_tree(run) == {"keep.txt": b"precious"}
