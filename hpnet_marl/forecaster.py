@@ -1,8 +1,9 @@
-"""Scene forecasters as ``tensordict.nn.TensorDictModule``: a scene batch in, the joint forecast
-made at its last history step out.
+"""Scene forecasters as ``tensordict.nn`` modules: a scene batch in, the joint forecast made at
+its last history step out.
 
 In keys: scene-batch keys of :mod:`prediction.batch` (``in_keys`` of each forecaster lists the
-ones it reads). Out keys:
+ones it reads; the predictor sees only those). Out keys (the defaults, :data:`OUT_KEYS`;
+``out_keys=`` names others, in this order):
 
 ========================== ==================== ==========================================
 key                        shape                meaning
@@ -23,14 +24,15 @@ wrapper use (:meth:`SceneForecaster.stream`).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-from torch import Tensor, nn
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
 
 from envs.scene import Scene
 from hpnet_marl.checkpoint import default_checkpoint_name, load_hpnet, shipped_checkpoint
@@ -42,91 +44,115 @@ from hpnet_marl.streams import (
 )
 from prediction import HPNet
 from prediction.baselines import CV_MODES, constant_velocity
-from prediction.batch import FUTURE_STEPS
+from prediction.batch import FUTURE_STEPS, HISTORY_STEPS
 from prediction.data import collate_scenes, scene_to_sample
 from prediction.streaming import StreamingHPNet
 
-Key = str | tuple[str, ...]
+OUT_KEYS: tuple[NestedKey, NestedKey] = (("forecast", "trajectory"), ("forecast", "probs"))
+"""The keys a forecaster writes by default (see the module docstring)."""
 
-OUT_KEYS: tuple[Key, Key] = (("forecast", "trajectory"), ("forecast", "probs"))
-"""The keys every forecaster writes (see the module docstring)."""
-
-PredictFn = Callable[[TensorDict], TensorDict]
+PredictFn = Callable[[TensorDictBase], TensorDictBase]
 """A batch predictor: scene batch ``[B]`` -> ``"trajectory" [B, T, K, N, F, 2]``,
 ``"logits" [B, T, K]`` (the output keys of :class:`prediction.HPNet`)."""
 
 
-class _LastStep(nn.Module):
-    """Rebuilds a scene batch from ``in_keys`` tensors, predicts, keeps the last step."""
-
-    def __init__(self, predict: PredictFn, in_keys: Sequence[Key], model: nn.Module | None):
-        super().__init__()
-        self.predict = predict
-        self.keys = list(in_keys)
-        self.model = model  # registered so .to(), .eval(), parameters() see the weights
-
-    def forward(self, *tensors: Tensor) -> tuple[Tensor, Tensor]:
-        batch = _rebuild_batch(self.keys, tensors)
-        out = self.predict(batch)
-        trajectory = out["trajectory"][:, -1]  # [B, K, N, F, 2]
-        probs = torch.softmax(out["logits"][:, -1].float(), dim=-1)  # [B, K]
-        return trajectory, probs
-
-
-def _rebuild_batch(keys: Sequence[Key], tensors: Sequence[Tensor]) -> TensorDict:
-    """A scene batch with the given entries; ``agent`` ``[B, N]`` and ``lane`` ``[B, M]``."""
-    groups: dict[str, dict[str, Tensor]] = {}
-    top: dict[str, Tensor] = {}
-    for key, tensor in zip(keys, tensors, strict=True):
-        if isinstance(key, tuple) and len(key) == 2:
-            groups.setdefault(key[0], {})[key[1]] = tensor
-        else:
-            top[key if isinstance(key, str) else key[0]] = tensor
-    batch = TensorDict(top, batch_size=[tensors[0].shape[0]])
-    for name, entries in groups.items():
-        first = next(iter(entries.values()))
-        batch[name] = TensorDict(entries, batch_size=first.shape[:2])
-    return batch
-
-
-class SceneForecaster(TensorDictModule):
-    """A batch predictor as a TensorDictModule writing :data:`OUT_KEYS` at the last step.
+class SceneForecaster(TensorDictModuleBase):
+    """A batch predictor as a TensorDict module: reads ``in_keys`` of a scene batch, writes the
+    forecast made at its last frame under ``out_keys`` (trajectory ``[B, K, N, F, 2]`` metres,
+    scene frame; mode probabilities ``[B, K]``).
 
     Args:
-        predict: the batch predictor (see :data:`PredictFn`).
+        predict: the batch predictor (see :data:`PredictFn`); it is given the batch's
+            ``in_keys`` entries only.
         in_keys: the scene-batch keys it reads.
         num_modes: ``K``.
-        model: the ``nn.Module`` holding its weights, if any.
+        model: the ``nn.Module`` holding its weights, if any (registered, so ``.to()``,
+            ``.eval()`` and ``parameters()`` see them).
+        out_keys: the trajectory key and the probabilities key; default :data:`OUT_KEYS`.
+        window: the frames a window stream feeds it (:meth:`stream` with ``streaming=False``).
+
+    Examples:
+        >>> import numpy as np
+        >>> from hpnet_marl import ConstantVelocityForecaster
+        >>> from prediction.synthetic import random_batch
+        >>> rng = np.random.default_rng(0)
+        >>> batch = random_batch(rng, batch_size=2, num_agents=5, num_frames=10)  # history only
+        >>> forecaster = ConstantVelocityForecaster(out_keys=["cv_trajectory", "cv_probs"])
+        >>> forecaster.in_keys
+        [('agent', 'position'), ('agent', 'velocity')]
+        >>> out = forecaster(batch)
+        >>> out is batch, out["cv_trajectory"].shape, out["cv_probs"].shape
+        (True, torch.Size([2, 6, 5, 30, 2]), torch.Size([2, 6]))
     """
 
     def __init__(
         self,
         predict: PredictFn,
-        in_keys: Sequence[Key],
+        in_keys: Sequence[NestedKey],
         num_modes: int,
         model: nn.Module | None = None,
+        out_keys: Sequence[NestedKey] = OUT_KEYS,
+        window: int = HISTORY_STEPS,
     ) -> None:
-        super().__init__(
-            _LastStep(predict, in_keys, model), in_keys=list(in_keys), out_keys=list(OUT_KEYS)
-        )
+        super().__init__()
+        if len(out_keys) != 2:
+            raise ValueError(
+                f"{type(self).__name__} out_keys: expected two keys (trajectory, probs), "
+                f"got {list(out_keys)}"
+            )
+        self.in_keys = list(in_keys)
+        self.out_keys = list(out_keys)
+        self.predict = predict
+        self.model = model
         self.num_modes = num_modes
         self.horizon = FUTURE_STEPS
+        self.window = window
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Writes the forecast made at the batch's last frame into ``tensordict`` (in place).
+
+        Args:
+            tensordict: a scene batch ``[B]`` (:mod:`prediction.batch`) with ``in_keys``.
+
+        Returns:
+            ``tensordict`` with ``out_keys``: trajectory ``[B, K, N, F, 2]`` (scene frame,
+            metres) and probabilities ``[B, K]`` (softmax of the last step's logits).
+        """
+        out = self.predict(tensordict.select(*self.in_keys))
+        trajectory_key, probs_key = self.out_keys_source
+        tensordict.set(trajectory_key, out["trajectory"][:, -1])
+        tensordict.set(probs_key, torch.softmax(out["logits"][:, -1].float(), dim=-1))
+        return tensordict
 
     def stream(self, streaming: bool = True) -> ForecastStream:
-        """A per-environment stream that recomputes the whole window at every frame."""
-        return WindowStream(self)
+        """A per-environment stream (:mod:`hpnet_marl.streams`).
+
+        A plain batch predictor caches nothing between frames, so it only offers the window
+        stream (``streaming=False``: the last ``window`` frames forecast afresh at every step);
+        subclasses with a streaming form override this.
+
+        Raises:
+            ValueError: ``streaming`` is True.
+        """
+        if streaming:
+            raise ValueError(
+                f"{type(self).__name__} has no streaming form (nothing cached between frames): "
+                "ask for stream(streaming=False), e.g. ForecastObservation(..., streaming=False)"
+            )
+        return WindowStream(self, num_frames=self.window)
 
     @torch.no_grad()
     def forecast_scene(self, scene: Scene) -> JointForecast:
         """The joint forecast made at the scene's last frame from all its frames, map frame."""
         batch = collate_scenes([scene_to_sample(scene, with_future=False)])
-        out = self(batch)
+        out = self.forward(batch)  # not self(): select_out_keys' hook would drop an output
+        trajectory_key, probs_key = self.out_keys_source
         origin = batch["origin"][0].numpy()
-        trajectory = out["forecast", "trajectory"][0].double().numpy() + origin
+        trajectory = out[trajectory_key][0].double().numpy() + origin
         return JointForecast(
             track_ids=tuple(scene.agents.track_ids),
             trajectory=trajectory.astype(np.float32),
-            probs=out["forecast", "probs"][0].numpy().astype(np.float32),
+            probs=out[probs_key][0].numpy().astype(np.float32),
             valid=scene.agents.valid[:, -1].copy(),
         )
 
@@ -139,7 +165,7 @@ class WindowStream:
         num_frames: the frames fed at every step (the model's 10 history steps for HPNet).
     """
 
-    def __init__(self, forecaster: SceneForecaster, num_frames: int = 10) -> None:
+    def __init__(self, forecaster: SceneForecaster, num_frames: int = HISTORY_STEPS) -> None:
         self.forecaster = forecaster
         self.num_frames = num_frames
         self.num_modes = forecaster.num_modes
@@ -155,6 +181,11 @@ class WindowStream:
         return 0
 
 
+def _constant_velocity_at_last_frame(batch: TensorDictBase, num_modes: int) -> TensorDict:
+    """:func:`prediction.baselines.constant_velocity` of the batch's last frame only."""
+    return constant_velocity(_last_frame(batch), num_modes=num_modes)
+
+
 class ConstantVelocityForecaster(SceneForecaster):
     """:func:`prediction.baselines.constant_velocity` as a forecaster (no weights).
 
@@ -163,26 +194,29 @@ class ConstantVelocityForecaster(SceneForecaster):
 
     Args:
         num_modes: ``K`` (at most ``len(CV_MODES)`` = 6).
+        out_keys: see :class:`SceneForecaster`.
     """
 
-    def __init__(self, num_modes: int = 6) -> None:
+    def __init__(self, num_modes: int = 6, out_keys: Sequence[NestedKey] = OUT_KEYS) -> None:
         if not 1 <= num_modes <= len(CV_MODES):
             raise ValueError(f"num_modes: expected 1 .. {len(CV_MODES)}, got {num_modes}")
         super().__init__(
-            lambda batch: constant_velocity(_last_frame(batch), num_modes=num_modes),
+            functools.partial(_constant_velocity_at_last_frame, num_modes=num_modes),
             in_keys=[("agent", "position"), ("agent", "velocity")],
             num_modes=num_modes,
+            out_keys=out_keys,
+            window=1,
         )
 
     def stream(self, streaming: bool = True) -> ForecastStream:
         """The stateless streaming equivalent (:class:`ConstantVelocityStream`) when
-        ``streaming``, else a :class:`WindowStream` through the batch module."""
+        ``streaming``, else a :class:`WindowStream` of the newest frame through the module."""
         if streaming:
             return ConstantVelocityStream(self.num_modes, self.horizon)
-        return WindowStream(self, num_frames=1)
+        return super().stream(streaming=False)
 
 
-HPNET_IN_KEYS: tuple[Key, ...] = (
+HPNET_IN_KEYS: tuple[NestedKey, ...] = (
     ("agent", "position"),
     ("agent", "velocity"),
     ("agent", "heading"),
@@ -203,7 +237,7 @@ HPNET_IN_KEYS: tuple[Key, ...] = (
 :func:`hpnet_in_keys`)."""
 
 
-def hpnet_in_keys(model: HPNet) -> tuple[Key, ...]:
+def hpnet_in_keys(model: HPNet) -> tuple[NestedKey, ...]:
     """The scene-batch keys ``model`` reads: :data:`HPNET_IN_KEYS`, plus the lanes' bound
     polylines when its config has ``lane_boundaries``."""
     if model.config.lane_boundaries:
@@ -211,7 +245,7 @@ def hpnet_in_keys(model: HPNet) -> tuple[Key, ...]:
     return HPNET_IN_KEYS
 
 
-def _last_frame(batch: TensorDict) -> TensorDict:
+def _last_frame(batch: TensorDictBase) -> TensorDictBase:
     """The batch's agents at its last frame only (``T_all = 1``)."""
     out = batch.clone(recurse=False)
     agent = batch["agent"]
@@ -227,9 +261,12 @@ class HPNetForecaster(SceneForecaster):
 
     Args:
         model: a joint-mode HPNet; put in eval mode.
+        out_keys: see :class:`SceneForecaster`.
     """
 
-    def __init__(self, model: HPNet) -> None:
+    model: HPNet
+
+    def __init__(self, model: HPNet, out_keys: Sequence[NestedKey] = OUT_KEYS) -> None:
         if model.config.output_mode != "joint":
             raise ValueError(
                 f"HPNetForecaster needs a joint-mode HPNet, got output_mode="
@@ -237,14 +274,14 @@ class HPNetForecaster(SceneForecaster):
             )
         model.eval()
         super().__init__(
-            model, in_keys=hpnet_in_keys(model), num_modes=model.config.num_modes, model=model
+            model,
+            in_keys=hpnet_in_keys(model),
+            num_modes=model.config.num_modes,
+            model=model,
+            out_keys=out_keys,
+            window=model.config.history_steps,
         )
         self.horizon = model.config.future_steps
-        self.window = model.config.history_steps
-
-    @property
-    def model(self) -> HPNet:
-        return self.module.model
 
     @classmethod
     def from_checkpoint(
@@ -271,4 +308,4 @@ class HPNetForecaster(SceneForecaster):
         the whole ``window`` recomputed at every step."""
         if streaming:
             return HPNetStream(StreamingHPNet(self.model))
-        return WindowStream(self, num_frames=self.window)
+        return super().stream(streaming=False)

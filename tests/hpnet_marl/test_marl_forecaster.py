@@ -3,15 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
+import doctest
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModuleBase
 
 from hpnet_marl.checkpoint import SHIPPED_CHECKPOINTS
-from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
+from hpnet_marl.forecaster import (
+    ConstantVelocityForecaster,
+    HPNetForecaster,
+    SceneForecaster,
+    WindowStream,
+)
 from hpnet_marl.streams import ConstantVelocityStream
 from prediction import HPNet, HPNetConfig
 from prediction.baselines import constant_velocity
@@ -30,7 +36,7 @@ def tiny_model() -> HPNet:
 def test_cv_forecaster_is_a_module_writing_the_last_step() -> None:
     batch = random_batch(np.random.default_rng(0), batch_size=2, num_agents=5, num_frames=10)
     forecaster = ConstantVelocityForecaster()
-    assert isinstance(forecaster, TensorDictModule)
+    assert isinstance(forecaster, TensorDictModuleBase)
     out = forecaster(batch.clone())
     assert out["forecast", "trajectory"].shape == (2, 6, 5, 30, 2)
     assert out["forecast", "probs"].shape == (2, 6)
@@ -150,3 +156,66 @@ def test_the_default_on_real_maps_is_the_real_data_checkpoint() -> None:
     )
     with pytest.raises(ValueError, match="expected one of \\['interaction', 'procedural'\\]"):
         HPNetForecaster.pretrained("highway")
+
+
+def test_out_keys_are_configurable_and_the_values_the_same(tiny_model: HPNet) -> None:
+    batch = random_batch(np.random.default_rng(6), batch_size=2, num_agents=4, num_frames=10)
+    custom_keys = [("hpnet", "trajectory"), "hpnet_probs"]
+    custom = HPNetForecaster(tiny_model, out_keys=custom_keys)
+    assert custom.out_keys == custom_keys
+    with torch.no_grad():
+        default_out = HPNetForecaster(tiny_model)(batch.clone())
+        custom_out = custom(batch.clone())
+    assert "forecast" not in custom_out
+    assert torch.equal(custom_out["hpnet", "trajectory"], default_out["forecast", "trajectory"])
+    assert torch.equal(custom_out["hpnet_probs"], default_out["forecast", "probs"])
+    scene = random_scene(np.random.default_rng(7), num_agents=3, num_frames=10)
+    np.testing.assert_array_equal(
+        custom.forecast_scene(scene).trajectory,
+        HPNetForecaster(tiny_model).forecast_scene(scene).trajectory,
+    )
+    with pytest.raises(ValueError, match="out_keys: expected two keys"):
+        ConstantVelocityForecaster(out_keys=["trajectory"])
+
+
+def test_the_predictor_sees_only_the_in_keys_and_select_out_keys_applies() -> None:
+    batch = random_batch(np.random.default_rng(8), batch_size=2, num_agents=3, num_frames=10)
+    seen: list[set] = []
+
+    def predict(scene_batch):
+        seen.append(set(scene_batch.keys(include_nested=True, leaves_only=True)))
+        return constant_velocity(scene_batch)
+
+    in_keys = [("agent", "position"), ("agent", "velocity")]
+    forecaster = SceneForecaster(predict, in_keys=in_keys, num_modes=6)
+    out = forecaster(batch.clone())
+    assert seen == [set(in_keys)]
+    torch.testing.assert_close(
+        out["forecast", "trajectory"], constant_velocity(batch)["trajectory"][:, -1]
+    )
+    forecaster.select_out_keys(("forecast", "probs"))
+    out = forecaster(batch.clone())
+    assert ("forecast", "probs") in out and ("forecast", "trajectory") not in out
+    scene = random_scene(np.random.default_rng(9), num_agents=3, num_frames=10)
+    assert forecaster.forecast_scene(scene).trajectory.shape == (6, 3, 30, 2)
+
+
+def test_stream_honours_its_argument() -> None:
+    """A plain batch predictor has no streaming form: asking for one is an error, the window
+    stream feeds it ``window`` frames; the subclasses stream when asked to."""
+    plain = SceneForecaster(constant_velocity, [("agent", "position")], num_modes=6, window=3)
+    with pytest.raises(ValueError, match=r"no streaming form.*streaming=False"):
+        plain.stream(streaming=True)
+    window = plain.stream(streaming=False)
+    assert isinstance(window, WindowStream) and window.num_frames == 3
+    cv = ConstantVelocityForecaster()
+    assert isinstance(cv.stream(streaming=True), ConstantVelocityStream)
+    assert isinstance(cv.stream(streaming=False), WindowStream)
+    assert cv.stream(streaming=False).num_frames == 1
+
+
+def test_the_docstring_example_runs() -> None:
+    import hpnet_marl.forecaster
+
+    results = doctest.testmod(hpnet_marl.forecaster)
+    assert results.attempted >= 3 and results.failed == 0
