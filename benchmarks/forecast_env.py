@@ -31,6 +31,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT, SHIPPED_CHECKPOINTS
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.torchrl_env import make_env
+from hpnet_marl.unwrap import pettingzoo_env
 from prediction import HPNet, HPNetConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,7 +59,7 @@ def measure(name: str, forecaster, streaming: bool, args: argparse.Namespace) ->
     torch.manual_seed(args.seed)  # rand_action draws from torch's generator: the same actions
     td = env.reset()
     vehicles = 0
-    raw = env.base_env._env.unwrapped
+    raw = pettingzoo_env(env).unwrapped
     for _ in range(args.warmup):
         _, td = env.step_and_maybe_reset(env.rand_action(td))
     stepping = acting = 0.0

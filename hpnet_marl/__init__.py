@@ -1,14 +1,16 @@
 """The glue users import: HPNet forecasts as torchrl modules and transforms and as a PettingZoo
 wrapper.
 
-- :class:`HPNetForecaster`, :class:`ConstantVelocityForecaster`: ``TensorDictModule`` s from a
-  scene batch to joint forecasts ``("forecast", "trajectory") [B, K, N, F, 2]`` and
-  ``("forecast", "probs") [B, K]``; ``HPNetForecaster.default()`` loads the packaged checkpoint.
+- :class:`HPNetForecaster`, :class:`ConstantVelocityForecaster`: TensorDict modules
+  (:class:`SceneForecaster`, a ``TensorDictModuleBase``) from a scene batch to joint forecasts
+  ``("forecast", "trajectory") [B, K, N, F, 2]`` and ``("forecast", "probs") [B, K]`` (keys
+  configurable); ``HPNetForecaster.default()`` loads the packaged checkpoint.
 - :class:`OracleForecaster`: the simulator's own future in the same layout (an upper bound).
 - :class:`ForecastObservation`: torchrl transform adding every agent's neighbour forecasts.
 - :class:`ForecastWrapper`: the same for plain PettingZoo parallel envs.
 - :func:`make_env`: an :mod:`envs` environment as a torchrl env, with forecasts, in a
-  :class:`FastPettingZooWrapper` (torchrl's ``PettingZooWrapper`` with a cheaper step).
+  :class:`FastPettingZooWrapper` (torchrl's ``PettingZooWrapper`` with a cheaper step);
+  :func:`pettingzoo_env` gives the PettingZoo env inside such a torchrl env.
 - :mod:`hpnet_marl.policy` (MLP and set policies), :mod:`hpnet_marl.tasks` (named forecast
   settings and tasks), :mod:`hpnet_marl.render` (GIFs with forecasts).
 
@@ -22,6 +24,7 @@ from hpnet_marl.oracle import OracleForecaster
 from hpnet_marl.streams import ForecastStream, JointForecast
 from hpnet_marl.torchrl_env import make_env
 from hpnet_marl.transform import ForecastObservation
+from hpnet_marl.unwrap import pettingzoo_env
 from hpnet_marl.wrapper import ForecastWrapper
 
 __all__ = [
@@ -35,6 +38,7 @@ __all__ = [
     "OracleForecaster",
     "SceneForecaster",
     "make_env",
+    "pettingzoo_env",
     "to_agent_frame",
     "to_map_frame",
 ]

@@ -26,6 +26,7 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 
 from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
 from hpnet_marl.set_policy import POOLINGS, NeighbourTokens, SetCriticNet, SetPolicyNet
+from hpnet_marl.unwrap import pettingzoo_env
 
 GROUP = "agents"
 POLICIES = ("mlp", "set")
@@ -154,7 +155,7 @@ def input_keys(forecasts: bool) -> list[tuple[str, str]]:
 
 def observation_layout(env: EnvBase) -> ObservationLayout:
     """The observation layout of a :func:`hpnet_marl.make_env` environment."""
-    return env.base_env._env.unwrapped.config.observation
+    return pettingzoo_env(env).unwrapped.config.observation
 
 
 def build_networks(

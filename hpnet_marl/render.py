@@ -43,6 +43,7 @@ from hpnet_marl.policy_file import PolicyFileError, load_policy
 from hpnet_marl.tasks import FORECASTS, TASKS, env_from_settings
 from hpnet_marl.torchrl_env import ENVIRONMENTS
 from hpnet_marl.transform import ForecastObservation
+from hpnet_marl.unwrap import pettingzoo_env
 
 GROUP = "agents"
 MARK_FRAMES = 20
@@ -112,7 +113,7 @@ def record(env: Any, steps: int, out: str | Path, policy: Callable | None = None
     the number of frames (``steps + 1``)."""
     from PIL import Image
 
-    raw = env.base_env._env.unwrapped
+    raw = pettingzoo_env(env).unwrapped
     overlay = ForecastOverlay(forecast_transform(env))
     raw.overlay = overlay  # the environment's drawing hook
     layout, wc = raw.config.observation, raw.config.world

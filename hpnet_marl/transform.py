@@ -8,15 +8,16 @@ Use it directly on a :class:`torchrl.envs.PettingZooWrapper` around an :mod:`env
         ForecastObservation(HPNetForecaster.default(), num_neighbors=4),
     )
 
-How it reaches the simulator: ``self.parent.base_env`` is the ``PettingZooWrapper``; its ``_env``
-attribute is the PettingZoo environment, whose ``unwrapped`` offers ``current_scene`` and
-``agent_track_id`` (:mod:`hpnet_marl.provider`). So the transform must sit on the wrapper itself,
-not on a batched env: for batched environments put it inside each worker's env factory,
-``ParallelEnv(2, lambda: TransformedEnv(PettingZooWrapper(...), ForecastObservation(...)))``; every
-worker then holds its own stream (one cache per sub-environment).
+How it reaches the simulator: ``self.parent.base_env`` is the ``PettingZooWrapper``;
+:func:`hpnet_marl.unwrap.pettingzoo_env` gives the PettingZoo environment in it, whose
+``unwrapped`` offers ``current_scene`` and ``agent_track_id`` (:mod:`hpnet_marl.provider`). So the
+transform must sit on the wrapper itself, not on a batched env: for batched environments put it
+inside each worker's env factory,
+``ParallelEnv(2, lambda: TransformedEnv(PettingZooWrapper(...), ForecastObservation(...)))``;
+every worker then holds its own stream (one cache per sub-environment).
 
 Keys written after reset and every step, for group ``g`` of ``A`` agents (``M`` neighbours,
-``K`` modes, ``F`` frames):
+``K`` modes, ``F`` frames); these are the defaults, ``out_keys=`` names others (in this order):
 
 =============================== =================== =========================================
 key                             shape               meaning
@@ -31,19 +32,27 @@ key                             shape               meaning
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import NestedKey, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
 from hpnet_marl.provider import ForecastProvider
+from hpnet_marl.unwrap import pettingzoo_env
 
 FORECAST_KEY = "forecast"
 MASK_KEY = "forecast_mask"
 PROBS_KEY = "forecast_probs"
+
+
+def default_out_keys(group: str) -> list[tuple[str, str]]:
+    """The keys :class:`ForecastObservation` writes by default: forecast, mask and probabilities
+    inside the group (module docstring)."""
+    return [(group, FORECAST_KEY), (group, MASK_KEY), (group, PROBS_KEY)]
 
 
 class ForecastObservation(Transform):
@@ -58,6 +67,9 @@ class ForecastObservation(Transform):
             ``MarlGroupMapType.ALL_IN_ONE_GROUP``).
         streaming: feed the forecaster one frame per step, reusing its cache (True), or
             recompute its whole window at every step (False).
+        out_keys: the three keys to write, forecast ``[A, K, M, F, 2]``, mask ``[A, M]`` and
+            probabilities ``[A, K]``, in that order; default :func:`default_out_keys` of
+            ``group``. A key outside the group gets the group's leading ``A`` dimension too.
     """
 
     def __init__(
@@ -66,10 +78,15 @@ class ForecastObservation(Transform):
         num_neighbors: int = 4,
         group: str = "agents",
         streaming: bool = True,
+        out_keys: Sequence[NestedKey] | None = None,
     ) -> None:
-        super().__init__(
-            in_keys=[], out_keys=[(group, k) for k in (FORECAST_KEY, MASK_KEY, PROBS_KEY)]
-        )
+        out_keys = default_out_keys(group) if out_keys is None else list(out_keys)
+        if len(out_keys) != 3:
+            raise ValueError(
+                "ForecastObservation out_keys: expected three keys (forecast, mask, probs), "
+                f"got {out_keys}"
+            )
+        super().__init__(in_keys=[], out_keys=out_keys)
         self.group = group
         self.provider = ForecastProvider(forecaster.stream(streaming), num_neighbors)
 
@@ -96,11 +113,14 @@ class ForecastObservation(Transform):
 
     def _write(self, out: TensorDictBase, *, reset: bool) -> TensorDictBase:
         wrapper = self._wrapper()
-        features = self.provider.observe(wrapper._env, wrapper.group_map[self.group], reset=reset)
+        features = self.provider.observe(
+            pettingzoo_env(wrapper), wrapper.group_map[self.group], reset=reset
+        )
+        forecast_key, mask_key, probs_key = self.out_keys
         device = out.device
-        out.set((self.group, FORECAST_KEY), torch.as_tensor(features.forecast, device=device))
-        out.set((self.group, MASK_KEY), torch.as_tensor(features.mask, device=device))
-        out.set((self.group, PROBS_KEY), torch.as_tensor(features.probs, device=device))
+        out.set(forecast_key, torch.as_tensor(features.forecast, device=device))
+        out.set(mask_key, torch.as_tensor(features.mask, device=device))
+        out.set(probs_key, torch.as_tensor(features.probs, device=device))
         return out
 
     def _reset(
@@ -116,11 +136,14 @@ class ForecastObservation(Transform):
         agents = group_spec.shape[0]
         k, m, f = self.provider.num_modes, self.num_neighbors, self.provider.horizon
         device = group_spec.device
-        group_spec[FORECAST_KEY] = Unbounded(
+        forecast_key, mask_key, probs_key = self.out_keys
+        observation_spec[forecast_key] = Unbounded(
             shape=(agents, k, m, f, 2), dtype=torch.float32, device=device
         )
-        group_spec[MASK_KEY] = Categorical(n=2, shape=(agents, m), dtype=torch.bool, device=device)
-        group_spec[PROBS_KEY] = Bounded(
+        observation_spec[mask_key] = Categorical(
+            n=2, shape=(agents, m), dtype=torch.bool, device=device
+        )
+        observation_spec[probs_key] = Bounded(
             low=0.0, high=1.0, shape=(agents, k), dtype=torch.float32, device=device
         )
         return observation_spec

@@ -12,6 +12,7 @@ from hpnet_marl.policy import SET_KEYS, NetworkConfig, build_networks, observati
 from hpnet_marl.policy_file import PolicyFileError
 from hpnet_marl.policy_file import load_policy as load_policy_file
 from hpnet_marl.set_policy import NeighbourTokens, SetCriticNet, SetPolicyNet
+from hpnet_marl.unwrap import pettingzoo_env
 from training import marl
 
 GROUP = "agents"
@@ -85,7 +86,7 @@ def test_forecasts_are_attached_to_the_right_vehicles_on_intersection() -> None:
     args = marl.Args(forecasts="cv", num_agents=4, policy="set")
     env = marl.build_env(args)
     td = env.reset(seed=1)
-    layout = env.base_env._env.unwrapped.config.observation
+    layout = pettingzoo_env(env).unwrapped.config.observation
     layer = NeighbourTokens(layout, torch.ones(layout.size), stride=1, scale=1.0)
     found = valid_near = 0
     for _ in range(40):
@@ -143,7 +144,7 @@ def test_a_tiny_set_policy_run_on_the_crossing_task_saves_and_loads(tmp_path: Pa
     saved = tmp_path / "marl_oracle_seed0.pt"
     policy, env, args = marl.load_policy(saved)
     assert (args.policy, args.task, args.forecasts) == ("set", "crossing", "oracle")
-    assert env.base_env._env.unwrapped.config.traffic.background_vehicles == 16
+    assert pettingzoo_env(env).unwrapped.config.traffic.background_vehicles == 16
     again, env2, _ = load_policy_file(saved, {"env": "intersection_v0"})
     for key, value in again.state_dict().items():
         assert torch.equal(value, policy.state_dict()[key]), key
@@ -207,7 +208,7 @@ def test_tasks_build_their_env_and_put_agents_before_the_conflicts(task: str) ->
     assert args.reward == TASKS[task]["reward"]
     assert marl.Args(forecasts="off", task=task, env=env_name, reward_goal=5.0).reward.goal == 5.0
     env = marl.build_env(args)
-    raw = env.base_env._env.unwrapped
+    raw = pettingzoo_env(env).unwrapped
     for seed in range(3):
         env.reset(seed=seed)
         s = raw.world.s[raw._slots]

@@ -121,3 +121,24 @@ def test_specs_under_a_two_worker_parallel_env(straight_env_factory) -> None:
         assert data["next", "agents", "forecast"].shape == (2, 3, 3, 6, 2, 30, 2)
     finally:
         env.close()
+
+
+def test_out_keys_name_where_the_forecasts_go(straight_env_factory) -> None:
+    """Other keys, inside the group or not, get the same values and specs as the defaults."""
+    keys = [("agents", "cv_forecast"), ("agents", "cv_mask"), ("scene", "cv_probs")]
+    custom = TransformedEnv(
+        PettingZooWrapper(env=straight_env_factory(), group_map=MarlGroupMapType.ALL_IN_ONE_GROUP),
+        ForecastObservation(ConstantVelocityForecaster(), num_neighbors=2, out_keys=keys),
+    )
+    check_env_specs(custom, seed=0)
+    assert custom.observation_spec["scene", "cv_probs"].shape == (3, 6)
+    assert "forecast" not in custom.observation_spec["agents"]
+    runs = []
+    for env in (custom, _env(straight_env_factory)):
+        torch.manual_seed(0)  # the same random actions
+        runs.append(env.rollout(4, break_when_any_done=False))
+    got, want = runs
+    for key, default in zip(keys, ["forecast", "forecast_mask", "forecast_probs"], strict=True):
+        assert torch.equal(got["next"][key], want["next", "agents", default]), key
+    with pytest.raises(ValueError, match=r"out_keys: expected three keys"):
+        ForecastObservation(ConstantVelocityForecaster(), out_keys=keys[:2])
