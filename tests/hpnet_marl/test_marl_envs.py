@@ -19,6 +19,7 @@ from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.streams import HPNetStream
 from hpnet_marl.torchrl_env import make_env
 from hpnet_marl.transform import ForecastObservation
+from hpnet_marl.unwrap import pettingzoo_env
 from hpnet_marl.wrapper import ForecastWrapper
 from prediction import HPNet, HPNetConfig
 
@@ -74,11 +75,37 @@ def test_fast_wrapper_steps_as_torchrl_wrapper_does(forecaster) -> None:
         env.set_seed(3)
         torch.manual_seed(3)
         runs.append(env.rollout(60, break_when_any_done=False))
-    assert fast.base_env.agents == fast.base_env._env.agents
+    assert fast.base_env.agents == pettingzoo_env(fast).agents
     masks = runs[0]["next", "agents", "mask"]
     assert not masks[-1].all() and masks[0].all()  # some agents were done, masked out
     assert runs[0]["next", "agents", "info", "offroad"].any()  # infos are filled in
     assert set(runs[0].keys(True, True)) == set(runs[1].keys(True, True))
+    for key in runs[1].keys(include_nested=True, leaves_only=True):
+        assert torch.equal(runs[0][key], runs[1][key]), key
+
+
+def test_fast_wrapper_ends_on_any_done_as_torchrl_wrapper_does() -> None:
+    """With ``done_on_any=True`` the episode ends with the first agent done, in both wrappers
+    alike (the seeded episodes equal key by key, resets included)."""
+    config = {"num_agents": 4, "max_cycles": 60}
+    fast, plain = (
+        wrapper(
+            env=intersection_v0.parallel_env(**config),
+            group_map=MarlGroupMapType.ALL_IN_ONE_GROUP,
+            use_mask=True,
+            done_on_any=True,
+        )
+        for wrapper in (FastPettingZooWrapper, PettingZooWrapper)
+    )
+    assert fast.takes_group_step
+    runs = []
+    for env in (fast, plain):
+        env.set_seed(3)
+        torch.manual_seed(3)
+        runs.append(env.rollout(60, break_when_any_done=False))
+    assert runs[0]["next", "done"].any()  # some episode ended
+    first_done = runs[0]["next", "agents", "done"].any(-2).squeeze(-1)
+    assert torch.equal(runs[0]["next", "done"].squeeze(-1), first_done)
     for key in runs[1].keys(include_nested=True, leaves_only=True):
         assert torch.equal(runs[0][key], runs[1][key]), key
 
