@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from envs.angles import wrap_angle
 from envs.intersection_v0 import IntersectionConfig
 from envs.merge_v0 import MergeConfig
 from envs.roundabout_v0 import RoundaboutConfig
@@ -90,7 +91,7 @@ def record_episode(
         cols["width"].append(world.width[idx])
     c = {k: np.concatenate(v) for k, v in cols.items()}
     frame = c["frame_id"].astype(np.int64)
-    psi = (c["psi"] + np.pi) % (2 * np.pi) - np.pi
+    psi = wrap_angle(c["psi"])
     psi = np.where(psi == -np.pi, np.pi, psi)  # (-pi, pi] as the files have it
     return TrackTable(
         track_id=c["track_id"].astype(str),

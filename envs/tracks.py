@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.angles import wrap_angle
 from envs.errors import InteractionDataError
 from envs.scene import AgentType
 
@@ -73,8 +74,10 @@ dtype): positions within 100 km, speeds within 100 m/s (360 km/h), headings with
 vehicles up to 50 m x 10 m, frame ids up to 10^7 (11.6 days at 10 Hz)."""
 
 
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Angles wrapped into (-pi, pi]; values already inside are returned unchanged (bit-exact).
+def file_heading(angle: np.ndarray) -> np.ndarray:
+    """Headings in the files' and the :class:`~envs.scene.Scene`'s range (-pi, pi]: the mirror
+    image of :func:`envs.angles.wrap_angle`; values already inside are returned unchanged
+    (bit-exact).
 
     Args:
         angle: ``[...]`` radians.
@@ -83,8 +86,7 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """
     angle = np.asarray(angle, dtype=np.float64)
     inside = (angle > -math.pi) & (angle <= math.pi)
-    wrapped = angle - 2.0 * math.pi * np.ceil((angle - math.pi) / (2.0 * math.pi))
-    return np.where(inside, angle, wrapped)
+    return np.where(inside, angle, -wrap_angle(-angle))
 
 
 @dataclass(frozen=True, eq=False)
@@ -539,7 +541,7 @@ def build_track_table(
     for name in ("length", "width"):
         check_constant(data, group, np.where(cars, shape[name], 0.0), name, key_name, key_label)
     heading = np.where(
-        cars, wrap_angle(np.where(cars, shape["psi_rad"], 0.0)), travel_heading(vx, vy, group)
+        cars, file_heading(np.where(cars, shape["psi_rad"], 0.0)), travel_heading(vx, vy, group)
     )
     size = {name: np.where(cars, shape[name], PEDESTRIAN_SIZE) for name in ("length", "width")}
     return TrackTable(
@@ -614,7 +616,7 @@ def travel_heading(vx: np.ndarray, vy: np.ndarray, group: np.ndarray) -> np.ndar
     count = len(group)
     order = np.argsort(group, kind="stable")
     sorted_group = group[order]
-    angle = wrap_angle(np.arctan2(vy[order], vx[order]))
+    angle = file_heading(np.arctan2(vy[order], vx[order]))
     fast = np.hypot(vx[order], vy[order]) >= HEADING_MIN_SPEED
     position = np.arange(count)
     starts = np.r_[True, sorted_group[1:] != sorted_group[:-1]] if count else np.zeros(0, bool)

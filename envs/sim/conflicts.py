@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from envs.angles import wrap_angle
 from envs.sim.paths import DS, PathSet
 from envs.sim.scalars import HALF, INF, ZERO
 
@@ -95,7 +96,7 @@ def conflict_table(
     ga, gb = pa[first], pb[first]
     ha = paths.heading[ga, ia[first] * step]
     hb = paths.heading[gb, ib[first] * step]
-    merge = (np.abs((ha - hb + np.pi) % (2 * np.pi) - np.pi) < merge_angle).astype(np.float64)
+    merge = (np.abs(wrap_angle(ha - hb)) < merge_angle).astype(np.float64)
     table[ga, gb, :2] = np.stack([ia[first], a_end], -1) * step * DS
     table[gb, ga, :2] = np.stack([ib[first], b_end], -1) * step * DS
     table[ga, gb, 2] = table[gb, ga, 2] = merge

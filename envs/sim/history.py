@@ -6,7 +6,7 @@ import numpy as np
 
 from envs.lanegraph import LaneGraph
 from envs.scene import DT, Agents, AgentType, Scene
-from envs.sim.kinematics import wrap_angle
+from envs.angles import wrap_angle
 from envs.sim.world import World
 
 
@@ -59,7 +59,8 @@ class History:
         valid = valid.T
         pos = np.where(valid[..., None], self.position[ring][:, slots].transpose(1, 0, 2), 0.0)
         vel = np.where(valid[..., None], self.velocity[ring][:, slots].transpose(1, 0, 2), 0.0)
-        hdg = np.where(valid, -wrap_angle(-self.heading[ring][:, slots].T), 0.0)  # (-pi, pi]
+        # (-pi, pi], the Scene's range: the mirror image of wrap_angle's
+        hdg = np.where(valid, -wrap_angle(-self.heading[ring][:, slots].T), 0.0)
         frame_ids = self.frame_id[newest % self.frames] - np.arange(num_frames - 1, -1, -1)
         n = len(slots)
         agents = Agents(

@@ -18,15 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.sim.scalars import HALF, ZERO, const
-
-_PI, _TWO_PI = const(np.pi), const(2.0 * np.pi)
-
-
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
-    """Wrap angles (radians, any shape) into ``[-pi, pi)``."""
-    return (np.asarray(angle) + _PI) % _TWO_PI - _PI
-
+from envs.angles import wrap_angle
 
 def bicycle_step(
     position: np.ndarray,
@@ -53,15 +45,14 @@ def bicycle_step(
     Returns:
         ``(position [N, 2], heading [N], speed [N])`` after the step; heading wrapped.
     """
-    dt = np.asarray(dt)  # 0-d: see envs.sim.scalars
-    new_speed = np.minimum(np.maximum(speed + accel * dt, ZERO), np.asarray(v_max))
-    beta = np.arctan(HALF * np.tan(steer))
+    new_speed = np.clip(speed + accel * dt, 0.0, v_max)
+    beta = np.arctan(0.5 * np.tan(steer))
     direction = heading + beta
     dist = new_speed * dt
     new_position = position.copy()
     new_position[:, 0] += dist * np.cos(direction)
     new_position[:, 1] += dist * np.sin(direction)
-    new_heading = wrap_angle(heading + new_speed * np.sin(beta) / (HALF * wheelbase) * dt)
+    new_heading = wrap_angle(heading + new_speed * np.sin(beta) / (0.5 * wheelbase) * dt)
     return new_position, new_heading, new_speed
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from envs.angles import wrap_angle
 from envs.lanegraph import LaneGraph
 from envs.sim.scalars import ONE, ZERO, ZERO_INDEX, const
 
@@ -172,7 +173,7 @@ class PathSet:
         idx = np.minimum(np.arange(width - 1)[None, :], last[:, None])
         heading = np.take_along_axis(heading, idx, axis=1)
         heading = np.concatenate([heading, heading[:, -1:]], axis=1)
-        turn = np.abs((np.diff(heading, axis=1) + np.pi) % (2 * np.pi) - np.pi) / DS
+        turn = np.abs(wrap_angle(np.diff(heading, axis=1))) / DS
         kappa = np.concatenate([turn, np.zeros((len(dense), 1))], axis=1)
         window = max(1, round(lookahead / DS))
         padded = np.concatenate([kappa, np.zeros((len(dense), window))], axis=1)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.sim.kinematics import bicycle_step, inverse_bicycle, wrap_angle
+from envs.sim.kinematics import bicycle_step, inverse_bicycle
 
 
 def test_straight_step_moves_by_new_speed() -> None:
@@ -68,7 +68,3 @@ def test_inverse_reproduces_a_smooth_path_exactly() -> None:
         )
     np.testing.assert_allclose(pos[0], path[-1], atol=1e-9)
 
-
-def test_wrap_angle_range() -> None:
-    out = wrap_angle(np.array([np.pi, -np.pi, 3 * np.pi + 0.1, -0.2]))
-    np.testing.assert_allclose(out, [-np.pi, -np.pi, -np.pi + 0.1, -0.2], atol=1e-12)

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from envs import tracks
 from envs.errors import InteractionDataError
 from envs.scene import AgentType
-from envs.tracks import TrackTable, read_tracks, travel_heading, wrap_angle
+from envs.tracks import TrackTable, file_heading, read_tracks, travel_heading
 
 FIXTURES = Path(__file__).parent / "fixtures"
 RECORDING = FIXTURES / "interaction" / "recorded_trackfiles" / "SYN_Straight"
@@ -79,12 +79,12 @@ def test_concat_keeps_rows_and_refuses_shared_ids() -> None:
         TrackTable.concat([cars, cars])
 
 
-def test_wrap_angle_range_and_identity_inside() -> None:
+def test_file_heading_range_and_identity_inside() -> None:
     angles = np.array([-math.pi, math.pi, 3 * math.pi, -3.0, 0.1 + 2 * math.pi, 7.0])
-    wrapped = wrap_angle(angles)
+    wrapped = file_heading(angles)
     np.testing.assert_allclose(wrapped, [math.pi, math.pi, math.pi, -3.0, 0.1, 7.0 - 2 * math.pi])
     inside = np.array([-3.0, 0.25, math.pi])
-    assert np.array_equal(wrap_angle(inside), inside)
+    assert np.array_equal(file_heading(inside), inside)
 
 
 def test_travel_heading_holds_per_track() -> None:
