@@ -21,7 +21,6 @@ from scipy.spatial import cKDTree
 
 from envs.angles import wrap_angle
 from envs.sim.paths import DS, PathSet
-from envs.sim.scalars import HALF, INF, ZERO
 
 
 def conflict_table(
@@ -282,19 +281,19 @@ def yield_gaps(
     gives_way = np.zeros(v * v, dtype=bool)
     if not len(t.index):
         return stop, follow_gap, follow_speed, gives_way.reshape(v, v)
-    row, col, tr, margin = t.row, t.col, t.transpose, np.asarray(t.stop_margin)
-    half = HALF * length
+    row, col, tr, margin = t.row, t.col, t.transpose, t.stop_margin
+    half = 0.5 * length
     front = s + half
     rear = s - half
     front_r = front.take(row)
     d = t.cs - front_r  # row vehicle's front to the zone start
     d_other = d.take(tr)  # the column vehicle's distance to the same zone
-    ahead_of = d > ZERO
-    near = d < np.asarray(horizon)
+    ahead_of = d > 0.0
+    near = d < horizon
     not_left = rear.take(row) <= t.ce_margin  # the row's rear has not left that zone
     gives = ahead_of & near & yields.take(row) & not_left.take(tr)
     if t.any_cross and np.count_nonzero(must := t.cross & gives):
-        reached = d <= ZERO
+        reached = d <= 0.0
         inside = t.cross & reached & not_left  # row is in that zone
         committed = np.zeros(v, dtype=bool)  # in a crossing: finishes it, gives way no more
         committed[t.rows] = np.logical_or.reduceat(inside, t.starts)
@@ -302,13 +301,13 @@ def yield_gaps(
         if np.count_nonzero(must):  # else nobody stops (and no stop makes a body block)
             # time to reach the zone accelerating from the current speed
             vv = speed.take(row)
-            eta = (np.sqrt(vv * vv + t.accel2 * np.maximum(d, ZERO)) - vv) / t.accel
+            eta = (np.sqrt(vv * vv + t.accel2 * np.maximum(d, 0.0)) - vv) / t.accel
             # one priority key per vehicle (a total order, so waits never go round in a
             # circle): the arrival time at its nearest zone ahead, less the time it has waited;
             # ties go to the lower index, so the column goes first where its (key, index)
             # ranks below the row's
-            key = _row_min(t, np.where(ahead_of, eta, INF))
-            key = np.where(key < INF, key, ZERO)
+            key = _row_min(t, np.where(ahead_of, eta, np.inf))
+            key = np.where(key < np.inf, key, 0.0)
             if waited is not None:
                 key = key - waited
             rank = np.empty(v, dtype=np.int64)
@@ -319,9 +318,9 @@ def yield_gaps(
             other_first |= reached.take(tr)  # the column has entered the zone
             other_first |= committed.take(col)  # or any crossing
             must &= other_first
-            must &= eta.take(tr) < np.asarray(time_horizon)
+            must &= eta.take(tr) < time_horizon
             before = d - margin
-            stop = _row_min(t, np.where(must, before, INF))
+            stop = _row_min(t, np.where(must, before, np.inf))
             # never stand inside a crossing zone: stop before the first one the body would
             # reach
             end = stop + margin
@@ -331,7 +330,7 @@ def yield_gaps(
                 & (d < end.take(row))
                 & ((t.ce - front_r) > (end - length).take(row))
             )
-            stop = np.minimum(stop, _row_min(t, np.where(blocking, before, INF)))
+            stop = np.minimum(stop, _row_min(t, np.where(blocking, before, np.inf)))
             gives_way[t.index] = must
     if t.any_merge:
         # merges: follow whoever is nearer the merge point
@@ -341,9 +340,9 @@ def yield_gaps(
             follow &= near.take(tr)
             fgap = np.empty(v * v)
             fgap.fill(np.inf)
-            fgap[t.index] = np.where(follow, d - d_other - length.take(col), INF)
+            fgap[t.index] = np.where(follow, d - d_other - length.take(col), np.inf)
             j = fgap.reshape(v, v).argmin(axis=1)
             follow_gap = fgap.take(t.row_start + j)
-            follow_speed = np.where(follow_gap < INF, speed[j], ZERO)
+            follow_speed = np.where(follow_gap < np.inf, speed[j], 0.0)
             gives_way[t.index[follow]] = True
     return stop, follow_gap, follow_speed, gives_way.reshape(v, v)

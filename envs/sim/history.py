@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.angles import wrap_angle
 from envs.lanegraph import LaneGraph
 from envs.scene import DT, Agents, AgentType, Scene
-from envs.angles import wrap_angle
 from envs.sim.world import World
 
 

@@ -2,11 +2,47 @@
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
 import numpy as np
 
-from envs.sim.scalars import ONE, ZERO, const
 
-_TENTH = const(0.1)
+@dataclass(frozen=True)
+class IDMParams:
+    """IDM parameters of one or more vehicles (scalars or ``[N]`` arrays).
+
+    Attributes:
+        desired_speed: m/s (``v0`` of IDM).
+        time_headway: seconds (``T``).
+        min_gap: metres (``s0``), the standstill gap.
+        max_accel: m/s² (``a``).
+        comfort_decel: m/s² (``b``), positive.
+    """
+
+    desired_speed: np.ndarray | float = 10.0
+    time_headway: np.ndarray | float = 1.5
+    min_gap: np.ndarray | float = 2.0
+    max_accel: np.ndarray | float = 1.5
+    comfort_decel: np.ndarray | float = 2.5
+
+    @classmethod
+    def per_slot(cls, count: int) -> IDMParams:
+        """``[count]`` float64 arrays holding the defaults, one entry per vehicle slot."""
+        return cls(**{f.name: np.full(count, f.default, dtype=np.float64) for f in _FIELDS})
+
+    def take(self, slots: np.ndarray) -> IDMParams:
+        """The parameters of ``slots`` (``[N]`` int) of per-slot arrays, as ``[N]`` arrays."""
+        return IDMParams(**{f.name: getattr(self, f.name)[slots] for f in _FIELDS})
+
+    def put(self, slots: np.ndarray, values: IDMParams) -> None:
+        """Write ``values`` (scalars or ``[N]`` arrays) into ``slots`` (``[N]`` int) of these
+        per-slot arrays."""
+        for f in _FIELDS:
+            getattr(self, f.name)[slots] = getattr(values, f.name)
+
+
+_FIELDS = dataclasses.fields(IDMParams)
 
 
 def idm_acceleration(
@@ -14,39 +50,34 @@ def idm_acceleration(
     desired_speed: np.ndarray,
     gap: np.ndarray,
     leader_speed: np.ndarray,
-    *,
-    max_accel: np.ndarray | float,
-    comfort_decel: np.ndarray | float,
-    time_headway: np.ndarray | float,
-    min_gap: np.ndarray | float,
+    params: IDMParams,
     max_decel: float = 9.0,
     exponent: float = 4.0,
-    root: np.ndarray | float | None = None,
 ) -> np.ndarray:
-    """IDM acceleration of ``N`` followers, m/s².
+    """IDM acceleration of ``N`` followers, m/s²::
+
+        s* = s0 + max(0, v T + v (v - v_lead) / (2 sqrt(a b)))
+        accel = a (1 - (v / v0)^delta - (s* / max(gap, 0.1))^2),  clipped to [-max_decel, a]
+
+    (the gap term is 0 on a free road).
 
     Args:
         speed: ``[N]`` m/s.
-        desired_speed: ``[N]`` m/s, > 0.
+        desired_speed: ``[N]`` m/s, > 0 (``v0``: ``params.desired_speed``, or less on a curve).
         gap: ``[N]`` metres bumper to bumper to the obstacle ahead; ``inf`` for a free road.
         leader_speed: ``[N]`` m/s of the obstacle ahead (ignored where ``gap`` is inf).
-        max_accel: m/s² (``a`` of IDM), scalar or ``[N]``.
-        comfort_decel: m/s² (``b``), positive.
-        time_headway: seconds (``T``).
-        min_gap: metres (``s0``), the standstill gap.
-        max_decel: physical braking limit, m/s²; the result is clipped to ``>= -max_decel``.
+        params: ``time_headway``, ``min_gap``, ``max_accel`` and ``comfort_decel``, scalars or
+            ``[N]`` (its ``desired_speed`` is not read).
+        max_decel: physical braking limit, m/s².
         exponent: ``delta`` of IDM.
-        root: ``2 * sqrt(max_accel * comfort_decel)`` if the caller keeps it.
 
     Returns:
         ``[N]`` accelerations in ``[-max_decel, max_accel]``.
     """
-    if root is None:
-        root = 2.0 * np.sqrt(max_accel * comfort_decel)
-    free = ONE - (speed / desired_speed) ** np.asarray(exponent)
+    a = params.max_accel
+    root = 2.0 * np.sqrt(a * params.comfort_decel)
+    free = 1.0 - (speed / desired_speed) ** exponent
     closing = speed - leader_speed
-    s_star = min_gap + np.maximum(ZERO, speed * time_headway + speed * closing / root)
-    safe_gap = np.maximum(gap, _TENTH)
-    interaction = np.where(np.isfinite(gap), (s_star / safe_gap) ** 2, ZERO)
-    accel = np.maximum(max_accel * (free - interaction), np.asarray(-max_decel))
-    return np.minimum(accel, max_accel)
+    s_star = params.min_gap + np.maximum(0.0, speed * params.time_headway + speed * closing / root)
+    interaction = np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
+    return np.clip(a * (free - interaction), -max_decel, a)

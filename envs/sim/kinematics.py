@@ -20,6 +20,7 @@ import numpy as np
 
 from envs.angles import wrap_angle
 
+
 def bicycle_step(
     position: np.ndarray,
     heading: np.ndarray,

@@ -33,8 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.sim.paths import DS_0D, INV_DS, nearest_point
-from envs.sim.scalars import INF, ONE, ZERO
+from envs.sim.paths import nearest_point
 from envs.sim.world import World
 
 EGO_FIELDS = (
@@ -121,9 +120,9 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     act = world.active_slots()  # the other vehicles, compact: [O]
     dxy, d2 = world.pair_offsets()
     dist = np.sqrt(d2.take(t.rows, axis=0))  # [C, O]
-    ok = dist < np.asarray(layout.radius)
+    ok = dist < layout.radius
     ok &= t.not_self
-    near = np.where(ok, dist, INF).argsort(axis=1, kind="stable")[:, :m]  # [C, m']
+    near = np.where(ok, dist, np.inf).argsort(axis=1, kind="stable")[:, :m]  # [C, m']
     valid = ok.take(t.take_rows + near)
     if near.shape[1] < m:  # fewer vehicles than neighbour rows: pad with invalid ones
         pad = m - near.shape[1]
@@ -142,21 +141,23 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     out = np.empty((n, layout.size), dtype=np.float32)
     out[:, 0], out[:, 1], out[:, 2] = world.speed[c], cos_a[n : 2 * n], sin_a[n : 2 * n]
     out[:, 3], out[:, 4], out[:, 5] = world.lateral[c], t.length, t.width
-    out[:, 6] = np.minimum(np.maximum(s / total, ZERO), ONE)
-    out[:, 7] = np.maximum(total - s, ZERO)
+    out[:, 6] = np.clip(s / total, 0.0, 1.0)
+    out[:, 7] = np.maximum(total - s, 0.0)
     k = layout.num_lane_points
-    # lane points: PathSet.interpolate at s + spacing, 2 spacing, ... (all positive)
-    s_pts = np.minimum(s[:, None] + _lane_offsets(k, layout.lane_spacing), total[:, None])
-    i0 = np.minimum((s_pts * INV_DS).astype(np.int64), t.last_segment[:, None])
-    frac = (s_pts - i0 * DS_0D) * INV_DS
-    g = paths.flat_segment.take(base[:, None] + i0, axis=1)  # [4, C, K] points, segments
+    # lane points at s + spacing, 2 spacing, ... along the route, [2, C, K]
+    lane_xy, _ = paths.sample(
+        base[:, None],
+        total[:, None],
+        t.last_segment[:, None],
+        s[:, None] + _lane_offsets(k, layout.lane_spacing),
+    )
 
     pair = t.pair_rows + near  # [C, m] flat index into the [O, O] offsets
     # lane points, neighbour offsets and velocities, [2, C, K + 2m] (x then y), turned into
     # the ego frame at once
     v = np.concatenate(
         [
-            g[:2] + g[2:] * frac - pos.T[:, :, None],
+            lane_xy - pos.T[:, :, None],
             dxy.reshape(2, -1).take(pair, axis=1),
             world.velocity.take(order, axis=0).transpose(2, 0, 1),
         ],

@@ -15,20 +15,15 @@ import numpy as np
 
 from envs.angles import wrap_angle
 from envs.lanegraph import LaneGraph
-from envs.sim.scalars import ONE, ZERO, ZERO_INDEX, const
 
 DS = 0.5
 """Arc-length spacing of path points, metres."""
-
-DS_0D, INV_DS, INV_DS2 = const(DS), const(1.0 / DS), const(1.0 / (DS * DS))
-"""``DS``, ``1 / DS`` and ``1 / DS²`` as 0-d arrays for the per-step arithmetic (see
-:mod:`envs.sim.scalars`)."""
 
 
 def nearest_point(s: np.ndarray, last_point: np.ndarray) -> np.ndarray:
     """``[N]`` int, the index of the path point nearest arc length ``s`` (``[N]`` metres, never
     negative: no clip below) on paths whose last point has index ``last_point`` (``[N]``)."""
-    return np.minimum(np.rint(s * INV_DS).astype(np.int64), last_point)
+    return np.minimum(np.rint(s / DS).astype(np.int64), last_point)
 
 
 def segment_lengths(points: np.ndarray) -> np.ndarray:
@@ -218,12 +213,33 @@ class PathSet:
         """:meth:`interpolate` given each path's flat index ``base = path * stride``, its
         ``length`` (metres) and ``last_segment`` (``[N]`` each), for callers that keep them.
         The positions are a transposed view of a ``[2, N]`` array."""
-        s = np.minimum(np.maximum(s, ZERO), length)
-        i0 = np.minimum((s * INV_DS).astype(np.int64), last_segment)
-        frac = (s - i0 * DS_0D) * INV_DS
-        flat = base + i0
-        g = self.flat_segment.take(flat, axis=1)  # [4, N]: point i0, segment to i0 + 1
-        return (g[:2] + g[2:] * frac).T, self.flat_heading.take(flat)
+        xy, flat = self.sample(base, length, last_segment, s)
+        return xy.T, self.flat_heading.take(flat)
+
+    def sample(
+        self, base: np.ndarray, length: np.ndarray, last_segment: np.ndarray, s: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The points at arc lengths ``s`` (any shape ``S``, metres; clipped to
+        ``[0, length]``), linearly between the path points either side::
+
+            k = min(floor(s / DS), last_segment),  point = points[k] + (s / DS - k) segment[k]
+
+        Args:
+            base: the paths' flat index ``path * stride``, int, broadcast against ``s``.
+            length: metres, the paths' lengths, broadcast against ``s``.
+            last_segment: int, the paths' last segment index, broadcast against ``s``.
+            s: ``[*S]`` metres.
+
+        Returns:
+            ``(xy [2, *S], flat [*S])``: the points' ``x`` and ``y`` (metres), and the flat index
+            ``base + k`` of the segment each lies on (for lookups in the other flat tables).
+        """
+        s = np.clip(s, 0.0, length)
+        k = np.minimum((s / DS).astype(np.int64), last_segment)
+        frac = (s - k * DS) / DS
+        flat = base + k
+        g = self.flat_segment.take(flat, axis=1)  # [4, *S]: point k, segment to k + 1
+        return g[:2] + g[2:] * frac, flat
 
     def project(
         self,
@@ -261,22 +277,20 @@ class PathSet:
         """:meth:`project` given each path's flat index ``base = path * stride`` and its
         ``last_segment`` (``[N]`` int each), for callers that keep them."""
         offsets = _window(-int(behind / DS), int(ahead / DS) + 1)
-        centre = np.rint(s_guess / DS_0D).astype(np.int64)
-        idx = np.minimum(
-            np.maximum(centre[:, None] + offsets, ZERO_INDEX), last_segment[:, None]
-        )  # [N, W]
+        centre = np.rint(s_guess / DS).astype(np.int64)
+        idx = np.clip(centre[:, None] + offsets, 0, last_segment[:, None])  # [N, W]
         flat = base[:, None] + idx  # [N, W]
         g = self.flat_segment.take(flat, axis=1)  # [4, N, W]: points x, y, segments x, y
         seg = g[2:]
         r = position.T[:, :, None] - g[:2]  # [2, N, W] from each point to the position
         rs = r * seg
-        t = np.minimum(np.maximum((rs[0] + rs[1]) * INV_DS2, ZERO), ONE)
+        t = np.clip((rs[0] + rs[1]) / (DS * DS), 0.0, 1.0)  # |segment| = DS
         o = r - seg * t  # from the nearest point of each segment
         o *= o
         dist = np.sqrt(o[0] + o[1])
         best = dist.argmin(axis=1)
         b = best + _row_starts(len(base), offsets.shape[1])  # [N] into the [N, W] arrays
-        s = (idx.take(b) + t.take(b)) * DS_0D
+        s = (idx.take(b) + t.take(b)) * DS
         rb, sb = r.reshape(2, -1).take(b, axis=1), seg.reshape(2, -1).take(b, axis=1)  # [2, N]
         lateral = np.sign(sb[0] * rb[1] - sb[1] * rb[0]) * dist.take(b)
         return s, lateral

@@ -7,8 +7,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.sim.scalars import const
-
 
 @dataclass(frozen=True)
 class RewardWeights:
@@ -46,38 +44,21 @@ def rewards(
         action, previous_action: ``[C, 2]`` clipped actions (m/s², radians).
         max_accel, max_steer: the action bounds used to normalise the comfort term.
     """
-    w_progress, w_goal, w_collision, w_offroad, w_comfort, scale = _constants(
-        weights, max_accel, max_steer
-    )
-    jerk = (action - previous_action) / scale
+    jerk = (action - previous_action) / _scale(max_accel, max_steer)
     jerk *= jerk
     return (
-        w_progress * progress
-        + w_goal * goal
-        - w_collision * collided
-        - w_offroad * offroad
-        - w_comfort * (jerk[:, 0] + jerk[:, 1])
+        weights.progress * progress
+        + weights.goal * goal
+        - weights.collision * collided
+        - weights.offroad * offroad
+        - weights.comfort * (jerk[:, 0] + jerk[:, 1])
     )
 
 
 @functools.lru_cache(maxsize=8)
-def _constants(
-    weights: RewardWeights, max_accel: float, max_steer: float
-) -> tuple[np.ndarray, ...]:
-    """The weights as 0-d float64 arrays (see :mod:`envs.sim.scalars`) and the ``[2]`` action
-    scale ``(max_accel, max_steer)``, all read-only (cached and shared between calls)."""
+def _scale(max_accel: float, max_steer: float) -> np.ndarray:
+    """The ``[2]`` action scale ``(max_accel, max_steer)``, read-only (cached and shared between
+    calls)."""
     scale = np.array([max_accel, max_steer])
     scale.flags.writeable = False
-    return (
-        *(
-            const(w)
-            for w in (
-                weights.progress,
-                weights.goal,
-                weights.collision,
-                weights.offroad,
-                weights.comfort,
-            )
-        ),
-        scale,
-    )
+    return scale

@@ -24,10 +24,9 @@ import numpy as np
 from envs.sim.collision import box_axes, stacked_overlaps
 from envs.sim.conflicts import PairTables, conflict_table, pair_tables, yield_gaps
 from envs.sim.drivable import DrivableArea
-from envs.sim.idm import idm_acceleration
+from envs.sim.idm import IDMParams, idm_acceleration
 from envs.sim.kinematics import bicycle_step
-from envs.sim.paths import DS, DS_0D, PathSet, nearest_point
-from envs.sim.scalars import HALF, INF, ONE, ZERO
+from envs.sim.paths import DS, PathSet, nearest_point
 
 
 class Kind(enum.IntEnum):
@@ -72,22 +71,6 @@ class WorldConfig:
     goal_tolerance: float = 2.0
     patience: float = 10.0
     stuck_timeout: float = 20.0
-
-
-@dataclass(frozen=True)
-class IDMParams:
-    """IDM parameters of one or more vehicles (scalars or ``[N]`` arrays).
-
-    Attributes:
-        desired_speed: m/s.  time_headway: s.  min_gap: m.  max_accel: m/s².
-        comfort_decel: m/s² (positive).
-    """
-
-    desired_speed: np.ndarray | float = 10.0
-    time_headway: np.ndarray | float = 1.5
-    min_gap: np.ndarray | float = 2.0
-    max_accel: np.ndarray | float = 1.5
-    comfort_decel: np.ndarray | float = 2.5
 
 
 class StepEvents(NamedTuple):
@@ -136,8 +119,7 @@ class _Population:
     window_rows: np.ndarray  # [B, 1] W * arange: the same for a [B, W] array
     lane: np.ndarray  # [B, O] metres, half the two widths + 0.3 (-inf: the vehicle itself)
     half_lengths: np.ndarray  # [B, O] metres, half the two lengths
-    idm_params: np.ndarray  # [5, B] desired speed, headway, min gap, max accel, comfort decel
-    idm_root: np.ndarray  # [B] 2 sqrt(max accel * comfort decel), m/s²
+    idm_params: IDMParams  # [B] arrays
     half_o: np.ndarray  # [O, 2] metres, half length and half width
     reach2: np.ndarray  # [O, O] m², squared sum of half diagonals above the diagonal, else -inf
 
@@ -158,7 +140,6 @@ class _Population:
         last_point_b = world.paths.last_point[idm_path]
         r = world.conflicts.shape[0]
         zone = world.conflicts.reshape(-1, 3).take(path_o[:, None] * r + path_o[None, :], axis=0)
-        idm_params = np.ascontiguousarray(world.idm[i].T)
         order = np.arange(len(others))
         half_o = np.empty((len(others), 2))
         half_o[:, 0], half_o[:, 1] = length_o, width_o
@@ -167,7 +148,7 @@ class _Population:
             world.conflicts,
             path_o,
             np.ones(len(others), dtype=bool),
-            world.idm[others, 3],
+            world.idm.max_accel[others],
             zone=zone,
         )
         return cls(
@@ -197,8 +178,7 @@ class _Population:
                 -np.inf,
             ),
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
-            idm_params=idm_params,
-            idm_root=2.0 * np.sqrt(idm_params[3] * idm_params[4]),
+            idm_params=world.idm.take(i),
             half_o=half_o,
             reach2=np.where(
                 order[None, :] > order[:, None],  # above the diagonal
@@ -300,7 +280,7 @@ class World:
         self._pop: _Population | None = None  # cached tables of the active vehicles
         self._slot_tables: SlotTables | None = None  # cached slot_tables()
         self._pairs: tuple[np.ndarray, np.ndarray] | None = None  # pair_offsets()
-        self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
+        self.idm = IDMParams.per_slot(v)  # [V] arrays
         self.next_track_id = 1
         self.generation = 0  # counts add() and remove() calls that changed the population
         self._action_high = np.array([self.config.max_accel, self.config.max_steer])
@@ -370,11 +350,8 @@ class World:
         self.blocked_at[slots] = np.inf
         self._active = self._rows = self._pop = self._pairs = self._slot_tables = None
         self.generation += 1
-        idm = idm or IDMParams()  # defaults also for agents: their max_accel enters priorities
-        prm = np.empty((n, 5))
-        prm[:, 0], prm[:, 1], prm[:, 2] = idm.desired_speed, idm.time_headway, idm.min_gap
-        prm[:, 3], prm[:, 4] = idm.max_accel, idm.comfort_decel
-        self.idm[slots] = prm
+        # defaults also for agents: their max_accel enters the giving-way priorities
+        self.idm.put(slots, idm or IDMParams())
         if kind == Kind.CONTROLLED and position is not None:
             self.s[slots], self.lateral[slots] = self.paths.project(path, pos, s)
         return slots
@@ -482,7 +459,7 @@ class World:
         # giving way, over the active slots only (compact arrays, ``O`` of them)
         waited_o = self.waited[others]
         s_o, speed_o = self.s[others], self.speed[others]
-        yields = pop.is_idm_o & (waited_o < np.asarray(cfg.patience))
+        yields = pop.is_idm_o & (waited_o < cfg.patience)
         ygap, fgap, fspeed, gives_way = yield_gaps(
             self.conflicts,
             pop.path_o,
@@ -513,7 +490,7 @@ class World:
         dk = opos.T[:, None, :] - g[:2]  # [2, B, O] from that sample to the vehicle
         on = dk * g[2:]  # cos dx, sin dy
         across = dk[::-1] * g[2:]  # cos dy, sin dx
-        along = (kidx - k0[:, None]) * DS_0D + on[0] + on[1]
+        along = (kidx - k0[:, None]) * DS + on[0] + on[1]
         lateral = np.abs(across[0] - across[1])
         hdg_i = self.heading[i]
         if pairs is None:
@@ -521,10 +498,10 @@ class World:
             rel_x, rel_y = ox - ox[at][:, None], oy - oy[at][:, None]
         else:  # the same offsets, kept from the last step (positions change only in a step)
             rel_x, rel_y = pairs[0].take(at, axis=1)  # [B, O] each
-        in_front = (rel_x * np.cos(hdg_i)[:, None] + rel_y * np.sin(hdg_i)[:, None]) > ZERO
+        in_front = (rel_x * np.cos(hdg_i)[:, None] + rel_y * np.sin(hdg_i)[:, None]) > 0.0
         hit = (lateral < pop.lane) & in_front  # (never oneself: lane is -inf there)
         hit = hit > gives_way.take(at, axis=1).T  # and not waiting for me: not in my way
-        gap = np.where(hit, along - pop.half_lengths, INF)
+        gap = np.where(hit, along - pop.half_lengths, np.inf)
         j = gap.argmin(axis=1)
         flat_j = pop.row_start + j
         lead_gap = gap.take(flat_j)
@@ -535,7 +512,7 @@ class World:
                 self.heading[others[j]]
                 - paths.flat_heading.take(pop.idm_base_b + kidx.take(flat_j))
             ),
-            ZERO,
+            0.0,
         )
         ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
@@ -545,20 +522,10 @@ class World:
         gap = np.where(use_yield, ygap, gap)
         lead_speed[use_yield] = 0.0
         prm = pop.idm_params
-        desired = np.maximum(
-            np.minimum(prm[0], paths.flat_curvature_speed.take(pop.idm_base_b + k0)), ONE
-        )
-        return idm_acceleration(
-            speed_o[at],
-            desired,
-            gap,
-            lead_speed,
-            max_accel=prm[3],
-            comfort_decel=prm[4],
-            time_headway=prm[1],
-            min_gap=prm[2],
-            root=pop.idm_root,
-        )
+        # the desired speed, lowered to what the curves ahead allow (at least 1 m/s)
+        curve = paths.flat_curvature_speed.take(pop.idm_base_b + k0)
+        desired = np.maximum(np.minimum(prm.desired_speed, curve), 1.0)
+        return idm_acceleration(speed_o[at], desired, gap, lead_speed, prm)
 
     def step(
         self,
@@ -579,7 +546,7 @@ class World:
             The step's events; IDM vehicles that reached their path's end have been removed.
         """
         cfg, paths = self.config, self.paths
-        dt = np.asarray(cfg.dt)  # 0-d, as the constants below: see envs.sim.scalars
+        dt = cfg.dt
         pairs, self._pairs = self._pairs, None  # offsets before the step, if known; all move
         pop = self._population()
         idm_slots = pop.idm
@@ -593,14 +560,14 @@ class World:
         if len(idm_slots):
             i = idm_slots
             accel = self._idm_accel(pop, pairs)
-            spd = np.maximum(self.speed[i] + accel * dt, ZERO)
+            spd = np.maximum(self.speed[i] + accel * dt, 0.0)
             action[pop.idm_x] = accel
             ds = spd * dt
             progress[i] = ds
             s_i = self.s[i] + ds
             self.s[i] = s_i
             self.speed[i] = spd
-            waited = np.where(spd < HALF, self.waited[i] + dt, ZERO)
+            waited = np.where(spd < 0.5, self.waited[i] + dt, 0.0)
             self.waited[i] = waited
             pos, hdg = paths.interpolate_flat(
                 pop.idm_base_b, pop.idm_length, pop.idm_last_segment, s_i
@@ -611,7 +578,7 @@ class World:
             vel[:, 0] = spd * np.cos(hdg)
             vel[:, 1] = spd * np.sin(hdg)
             velocity[pop.idm_xy] = vel
-            gone = (s_i >= pop.idm_length) | (waited > np.asarray(cfg.stuck_timeout))
+            gone = (s_i >= pop.idm_length) | (waited > cfg.stuck_timeout)
             if np.count_nonzero(gone):
                 left[i] = gone
 
@@ -621,7 +588,7 @@ class World:
         offroad = np.zeros(self.capacity, dtype=bool)
         if len(c):
             ct = self.slot_tables(c)
-            act = np.minimum(np.maximum(actions, self._action_low), self._action_high)
+            act = np.clip(actions, self._action_low, self._action_high)
             old = position[ct.xy]
             pos, hdg, spd = bicycle_step(
                 old, self.heading[c], self.speed[c], act[:, 0], act[:, 1], ct.length, dt, cfg.v_max

@@ -149,10 +149,7 @@ def test_idm_free_road_and_standstill() -> None:
         np.array([10.0, 10.0]),
         np.array([np.inf] * 2),
         np.zeros(2),
-        max_accel=2.0,
-        comfort_decel=3.0,
-        time_headway=1.5,
-        min_gap=2.0,
+        IDMParams(max_accel=2.0, comfort_decel=3.0, time_headway=1.5, min_gap=2.0),
     )
     np.testing.assert_allclose(a, [2.0 * (1 - 0.5**4), 0.0])
     # at standstill exactly at the minimum gap: a * (1 - 0 - 1) = 0
@@ -161,10 +158,7 @@ def test_idm_free_road_and_standstill() -> None:
         np.array([10.0]),
         np.array([2.0]),
         np.array([0.0]),
-        max_accel=2.0,
-        comfort_decel=3.0,
-        time_headway=1.5,
-        min_gap=2.0,
+        IDMParams(max_accel=2.0, comfort_decel=3.0, time_headway=1.5, min_gap=2.0),
     )
     assert b[0] == pytest.approx(0.0)
 

@@ -67,4 +67,3 @@ def test_inverse_reproduces_a_smooth_path_exactly() -> None:
             pos, hdg, spd, np.array([a]), np.array([d]), np.array([4.5]), 0.1
         )
     np.testing.assert_allclose(pos[0], path[-1], atol=1e-9)
-

@@ -7,7 +7,6 @@ from __future__ import annotations
 import copy
 
 import numpy as np
-import pytest
 
 from envs import roundabout_v0
 from envs.render import lane_keeping_policy
@@ -88,20 +87,3 @@ def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
     assert t2 is not t
     assert t2.rows.tolist() == [1, 2]
     assert t2.not_self.shape == (2, 3)
-
-
-def test_scalar_constants_are_read_only_and_compute_as_floats() -> None:
-    from envs.sim.scalars import HALF, INF, ONE, ZERO, const
-
-    assert (ZERO.shape, float(ZERO), float(HALF), float(ONE), float(INF)) == (
-        (),
-        0.0,
-        0.5,
-        1.0,
-        np.inf,
-    )
-    with pytest.raises(ValueError):
-        ZERO[...] = 1.0
-    x = np.array([-0.3, 0.1, 7.25])
-    assert (x * const(0.1)).tobytes() == (x * 0.1).tobytes()  # the same float64 products
-    assert (x ** const(4.0)).tobytes() == (x**4.0).tobytes()
