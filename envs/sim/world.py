@@ -38,13 +38,6 @@ class Kind(enum.IntEnum):
 
 
 _IDM = int(Kind.IDM)  # plain int: comparing arrays with an IntEnum member is slow
-_XY = np.arange(2)  # the two components of a row of a [V, 2] array
-
-
-def _flat_rows(slots: np.ndarray) -> np.ndarray:
-    """``[N, 2]`` flat indices of rows ``slots`` (``[N]``) of a ``[V, 2]`` array: indexing its
-    flat view with them costs a fraction of indexing its rows."""
-    return 2 * slots[:, None] + _XY
 
 
 @dataclass(frozen=True)
@@ -98,25 +91,17 @@ class _Population:
     and the ``B`` IDM slots among them, their static attributes and pairwise tables."""
 
     others: np.ndarray  # [O] active slots
-    others_xy: np.ndarray  # [O, 2] flat indices of their rows of [V, 2] arrays
     idm: np.ndarray  # [B] IDM slots
-    idm_xy: np.ndarray  # [B, 2] flat indices of their rows of [V, 2] arrays
-    idm_x: np.ndarray  # [B] the first column of idm_xy
     at: np.ndarray  # [B] position of each IDM slot in ``others``
     path_o: np.ndarray  # [O]
     length_o: np.ndarray  # [O]
-    all_o: np.ndarray  # [O] True
     is_idm_o: np.ndarray  # [O] bool
     tables: PairTables  # giving way between the O vehicles
-    idm_base_b: np.ndarray  # [B] flat index of each IDM path's first point (PathSet.stride)
-    idm_base: np.ndarray  # [B, 1] view of idm_base_b
-    window: np.ndarray  # [1, W] point offsets of the obstacle search
-    last_point_b: np.ndarray  # [B] last point index of each IDM path
-    last_point: np.ndarray  # [B, 1] view of last_point_b
+    idm_base: np.ndarray  # [B] flat index of each IDM path's first point (PathSet.stride)
+    window: np.ndarray  # [W] point offsets of the obstacle search
+    idm_last_point: np.ndarray  # [B] last point index of each IDM path
     idm_length: np.ndarray  # [B] metres, length of each IDM path
     idm_last_segment: np.ndarray  # [B] index of each IDM path's last segment
-    row_start: np.ndarray  # [B] O * arange: flat index of each row of a [B, O] array
-    window_rows: np.ndarray  # [B, 1] W * arange: the same for a [B, W] array
     lane: np.ndarray  # [B, O] metres, half the two widths + 0.3 (-inf: the vehicle itself)
     half_lengths: np.ndarray  # [B, O] metres, half the two lengths
     idm_params: IDMParams  # [B] arrays
@@ -136,8 +121,6 @@ class _Population:
         stride = 8
         win = int(world.config.lookahead / (stride * DS)) + 1
         idm_path = path_o[at]
-        idm_base_b = idm_path * world.paths.stride
-        last_point_b = world.paths.last_point[idm_path]
         r = world.conflicts.shape[0]
         zone = world.conflicts.reshape(-1, 3).take(path_o[:, None] * r + path_o[None, :], axis=0)
         order = np.arange(len(others))
@@ -153,25 +136,17 @@ class _Population:
         )
         return cls(
             others=others,
-            others_xy=_flat_rows(others),
             idm=i,
-            idm_xy=_flat_rows(i),
-            idm_x=2 * i,
             at=at,
             path_o=path_o,
             length_o=length_o,
-            all_o=np.ones(len(others), dtype=bool),
             is_idm_o=is_idm_o,
             tables=tables,
-            idm_base_b=idm_base_b,
-            idm_base=idm_base_b[:, None],
-            window=stride * np.arange(win)[None, :],
-            window_rows=win * np.arange(len(i))[:, None],
-            last_point_b=last_point_b,
-            last_point=last_point_b[:, None],
+            idm_base=idm_path * world.paths.stride,
+            window=stride * np.arange(win),
+            idm_last_point=world.paths.last_point[idm_path],
             idm_length=world.paths.length[idm_path],
             idm_last_segment=world.paths.last_segment[idm_path],
-            row_start=len(others) * np.arange(len(i)),
             lane=np.where(
                 others[None, :] != i[:, None],
                 0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
@@ -195,7 +170,6 @@ class SlotTables:
     their places among the ``O`` active slots (see :meth:`World.slot_tables`)."""
 
     key: bytes  # the slots as int64 bytes
-    xy: np.ndarray  # [C, 2] flat indices of their rows of [V, 2] arrays
     path: np.ndarray  # [C] path index
     base: np.ndarray  # [C] flat index of each path's first point (PathSet.stride)
     last_segment: np.ndarray  # [C] index of each path's last segment
@@ -218,7 +192,6 @@ class SlotTables:
         o = len(world.active_slots())
         return cls(
             key=key,
-            xy=_flat_rows(slots),
             path=path,
             base=path * paths.stride,
             last_segment=paths.last_segment[path],
@@ -466,27 +439,27 @@ class World:
             s_o,
             speed_o,
             pop.length_o,
-            pop.all_o,
+            np.ones(len(others), dtype=bool),  # (not read: the tables are given)
             yields,
             waited_o,
             blocked_at=self.blocked_at[others],
             tables=pop.tables,
         )
         s_i = s_o[at]
-        k0 = nearest_point(s_i, pop.last_point_b)  # IDM arc lengths are never negative
-        idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
-        flat = pop.idm_base + idx  # [B, W] into the flat path tables
-        opos = self.position.reshape(-1)[pop.others_xy]  # [O, 2]
+        k0 = nearest_point(s_i, pop.idm_last_point)  # IDM arc lengths are never negative
+        idx = np.minimum(k0[:, None] + pop.window, pop.idm_last_point[:, None])  # [B, W]
+        flat = pop.idm_base[:, None] + idx  # [B, W] into the flat path tables
+        opos = self.position[others]  # [O, 2]
         # nearest sample of each path to each vehicle: argmin over W of |a|^2 - 2 a.o (|o|^2 is
         # the same for every sample); one matrix product (of -2 a: scaling by 2 is exact)
         d2 = (
             paths.flat_square_norm.take(flat).reshape(-1, 1)
             + paths.flat_minus_two_points.take(flat.reshape(-1), axis=0) @ opos.T
-        ).reshape(len(i), pop.window.shape[1], -1)
+        ).reshape(len(i), len(pop.window), -1)
         k = d2.argmin(axis=1)  # [B, O] nearest sample
-        kidx = idx.take(pop.window_rows + k)  # [B, O] path point index
+        kidx = np.take_along_axis(idx, k, axis=1)  # [B, O] path point index
         # the sample's position and the cosine and sine of the path heading there, [4, B, O]
-        g = paths.flat_direction.take(pop.idm_base + kidx, axis=1)
+        g = paths.flat_direction.take(pop.idm_base[:, None] + kidx, axis=1)
         dk = opos.T[:, None, :] - g[:2]  # [2, B, O] from that sample to the vehicle
         on = dk * g[2:]  # cos dx, sin dy
         across = dk[::-1] * g[2:]  # cos dy, sin dx
@@ -502,18 +475,13 @@ class World:
         hit = (lateral < pop.lane) & in_front  # (never oneself: lane is -inf there)
         hit = hit > gives_way.take(at, axis=1).T  # and not waiting for me: not in my way
         gap = np.where(hit, along - pop.half_lengths, np.inf)
-        j = gap.argmin(axis=1)
-        flat_j = pop.row_start + j
-        lead_gap = gap.take(flat_j)
+        j = gap.argmin(axis=1)  # [B] the vehicle ahead (among ``others``)
+        lead_gap = gap.min(axis=1)
         self.blocked_at[i] = lead_gap
-        lead_speed = np.maximum(
-            speed_o[j]
-            * np.cos(
-                self.heading[others[j]]
-                - paths.flat_heading.take(pop.idm_base_b + kidx.take(flat_j))
-            ),
-            0.0,
-        )
+        # its speed along my path where it is
+        lead_k = np.take_along_axis(kidx, j[:, None], axis=1)[:, 0]
+        path_hdg = paths.flat_heading.take(pop.idm_base + lead_k)
+        lead_speed = np.maximum(speed_o[j] * np.cos(self.heading[others[j]] - path_hdg), 0.0)
         ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
         gap = np.where(use_follow, fgap, lead_gap)
@@ -523,7 +491,7 @@ class World:
         lead_speed[use_yield] = 0.0
         prm = pop.idm_params
         # the desired speed, lowered to what the curves ahead allow (at least 1 m/s)
-        curve = paths.flat_curvature_speed.take(pop.idm_base_b + k0)
+        curve = paths.flat_curvature_speed.take(pop.idm_base + k0)
         desired = np.maximum(np.minimum(prm.desired_speed, curve), 1.0)
         return idm_acceleration(speed_o[at], desired, gap, lead_speed, prm)
 
@@ -550,9 +518,6 @@ class World:
         pairs, self._pairs = self._pairs, None  # offsets before the step, if known; all move
         pop = self._population()
         idm_slots = pop.idm
-        # flat views of the [V, 2] arrays, indexed by _flat_rows
-        position, velocity = self.position.reshape(-1), self.velocity.reshape(-1)
-        action = self.action.reshape(-1)
         progress = np.zeros(self.capacity)
         left = np.zeros(self.capacity, dtype=bool)
 
@@ -561,7 +526,7 @@ class World:
             i = idm_slots
             accel = self._idm_accel(pop, pairs)
             spd = np.maximum(self.speed[i] + accel * dt, 0.0)
-            action[pop.idm_x] = accel
+            self.action[i, 0] = accel
             ds = spd * dt
             progress[i] = ds
             s_i = self.s[i] + ds
@@ -570,14 +535,11 @@ class World:
             waited = np.where(spd < 0.5, self.waited[i] + dt, 0.0)
             self.waited[i] = waited
             pos, hdg = paths.interpolate_flat(
-                pop.idm_base_b, pop.idm_length, pop.idm_last_segment, s_i
+                pop.idm_base, pop.idm_length, pop.idm_last_segment, s_i
             )
-            position[pop.idm_xy] = pos
+            self.position[i] = pos
             self.heading[i] = hdg
-            vel = np.empty((len(i), 2))
-            vel[:, 0] = spd * np.cos(hdg)
-            vel[:, 1] = spd * np.sin(hdg)
-            velocity[pop.idm_xy] = vel
+            self.velocity[i] = spd[:, None] * np.stack([np.cos(hdg), np.sin(hdg)], axis=-1)
             gone = (s_i >= pop.idm_length) | (waited > cfg.stuck_timeout)
             if np.count_nonzero(gone):
                 left[i] = gone
@@ -589,19 +551,16 @@ class World:
         if len(c):
             ct = self.slot_tables(c)
             act = np.clip(actions, self._action_low, self._action_high)
-            old = position[ct.xy]
+            old = self.position[c]
             pos, hdg, spd = bicycle_step(
                 old, self.heading[c], self.speed[c], act[:, 0], act[:, 1], ct.length, dt, cfg.v_max
             )
             move = pos - old
-            motion = np.arctan2(move[:, 1], move[:, 0])
-            vel = np.empty((len(c), 2))
-            vel[:, 0] = spd * np.cos(motion)
-            vel[:, 1] = spd * np.sin(motion)
-            velocity[ct.xy] = vel
-            position[ct.xy] = pos
+            motion = np.arctan2(move[:, 1], move[:, 0])  # the direction of travel
+            self.velocity[c] = spd[:, None] * np.stack([np.cos(motion), np.sin(motion)], axis=-1)
+            self.position[c] = pos
             self.heading[c], self.speed[c] = hdg, spd
-            action[ct.xy] = act
+            self.action[c] = act
             s_c = self.s[c]
             s_new, self.lateral[c] = paths.project_flat(ct.base, ct.last_segment, pos, s_c)
             progress[c] = s_new - s_c
@@ -612,9 +571,8 @@ class World:
 
         if replay is not None:
             q, qpos, qhdg, qvel = replay
-            xy = _flat_rows(q)
-            position[xy], velocity[xy], self.heading[q] = qpos, qvel, qhdg
-            self.speed[q] = np.sqrt(qvel[:, 0] * qvel[:, 0] + qvel[:, 1] * qvel[:, 1])
+            self.position[q], self.velocity[q], self.heading[q] = qpos, qvel, qhdg
+            self.speed[q] = np.linalg.norm(qvel, axis=-1)
 
         if len(idm_slots) and np.count_nonzero(left):
             self.remove(left.nonzero()[0])

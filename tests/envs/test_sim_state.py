@@ -80,7 +80,6 @@ def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
     assert t.length.tolist() == [4.0, 5.0] and t.width.tolist() == [1.7, 1.9]
     assert t.rows.tolist() == [2, 3]  # after the two IDM vehicles
     assert t.not_self.tolist() == [[True, True, False, True], [True, True, True, False]]
-    assert t.xy.tolist() == [[2 * agents[0], 2 * agents[0] + 1], [2 * agents[1], 2 * agents[1] + 1]]
     assert world.slot_tables(agents[::-1]).path.tolist() == [0, 1]  # other slots: rebuilt
     world.remove(idm[:1])  # the population changes: rows are recomputed
     t2 = world.slot_tables(agents)
