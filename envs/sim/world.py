@@ -449,7 +449,7 @@ class World:
         k0 = nearest_point(s_i, pop.idm_last_point)  # IDM arc lengths are never negative
         idx = np.minimum(k0[:, None] + pop.window, pop.idm_last_point[:, None])  # [B, W]
         flat = pop.idm_base[:, None] + idx  # [B, W] into the flat path tables
-        opos = self.position[others]  # [O, 2]
+        opos = self.position.take(others, axis=0)  # [O, 2]
         # nearest sample of each path to each vehicle: argmin over W of |a|^2 - 2 a.o (|o|^2 is
         # the same for every sample); one matrix product (of -2 a: scaling by 2 is exact)
         d2 = (
@@ -457,7 +457,10 @@ class World:
             + paths.flat_minus_two_points.take(flat.reshape(-1), axis=0) @ opos.T
         ).reshape(len(i), len(pop.window), -1)
         k = d2.argmin(axis=1)  # [B, O] nearest sample
-        kidx = np.take_along_axis(idx, k, axis=1)  # [B, O] path point index
+        # [B, O] path point index: idx[b, k[b, o]], gathered by flat index (a quarter of the
+        # cost of 2-d fancy indexing)
+        rows = np.arange(len(i))
+        kidx = idx.take(len(pop.window) * rows[:, None] + k)
         # the sample's position and the cosine and sine of the path heading there, [4, B, O]
         g = paths.flat_direction.take(pop.idm_base[:, None] + kidx, axis=1)
         dk = opos.T[:, None, :] - g[:2]  # [2, B, O] from that sample to the vehicle
@@ -479,8 +482,7 @@ class World:
         lead_gap = gap.min(axis=1)
         self.blocked_at[i] = lead_gap
         # its speed along my path where it is
-        lead_k = np.take_along_axis(kidx, j[:, None], axis=1)[:, 0]
-        path_hdg = paths.flat_heading.take(pop.idm_base + lead_k)
+        path_hdg = paths.flat_heading.take(pop.idm_base + kidx[rows, j])
         lead_speed = np.maximum(speed_o[j] * np.cos(self.heading[others[j]] - path_hdg), 0.0)
         ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
@@ -539,7 +541,8 @@ class World:
             )
             self.position[i] = pos
             self.heading[i] = hdg
-            self.velocity[i] = spd[:, None] * np.stack([np.cos(hdg), np.sin(hdg)], axis=-1)
+            self.velocity[i, 0] = spd * np.cos(hdg)
+            self.velocity[i, 1] = spd * np.sin(hdg)
             gone = (s_i >= pop.idm_length) | (waited > cfg.stuck_timeout)
             if np.count_nonzero(gone):
                 left[i] = gone
@@ -551,13 +554,14 @@ class World:
         if len(c):
             ct = self.slot_tables(c)
             act = np.clip(actions, self._action_low, self._action_high)
-            old = self.position[c]
+            old = self.position.take(c, axis=0)
             pos, hdg, spd = bicycle_step(
                 old, self.heading[c], self.speed[c], act[:, 0], act[:, 1], ct.length, dt, cfg.v_max
             )
             move = pos - old
             motion = np.arctan2(move[:, 1], move[:, 0])  # the direction of travel
-            self.velocity[c] = spd[:, None] * np.stack([np.cos(motion), np.sin(motion)], axis=-1)
+            self.velocity[c, 0] = spd * np.cos(motion)
+            self.velocity[c, 1] = spd * np.sin(motion)
             self.position[c] = pos
             self.heading[c], self.speed[c] = hdg, spd
             self.action[c] = act
