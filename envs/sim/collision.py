@@ -87,39 +87,3 @@ def stacked_overlaps(offset: np.ndarray, axes: np.ndarray, half: np.ndarray) -> 
     apart = off > half + reach
     apart = apart[:p] | apart[p:]
     return ~(apart[:, 0] | apart[:, 1])
-
-
-def box_overlaps(
-    position: np.ndarray,
-    heading: np.ndarray,
-    length: np.ndarray,
-    width: np.ndarray,
-    active: np.ndarray,
-) -> np.ndarray:
-    """Which pairs of boxes overlap.
-
-    Only pairs whose centres are closer than the sum of their half-diagonals are tested
-    (:func:`pair_overlaps`).
-
-    Args:
-        position, heading, length, width: as in :func:`box_corners`, ``N`` boxes.
-        active: ``[N]`` bool; inactive boxes overlap nothing.
-
-    Returns:
-        ``[N, N]`` bool, symmetric, False on the diagonal.
-    """
-    n = len(position)
-    out = np.zeros((n, n), dtype=bool)
-    reach = 0.5 * np.hypot(length, width)
-    diff = position[None] - position[:, None]  # [N, N, 2] row box to column box
-    d2 = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]
-    near = np.triu(d2 < (reach[:, None] + reach[None]) ** 2, 1) & active[:, None] & active[None]
-    a, b = np.nonzero(near)
-    if not len(a):
-        return out
-    axes = box_axes(heading)
-    half = 0.5 * np.stack([length, width], -1)
-    hit = pair_overlaps(diff[a, b], axes[a], axes[b], half[a], half[b])
-    out[a[hit], b[hit]] = True
-    out[b[hit], a[hit]] = True
-    return out

@@ -27,20 +27,35 @@ def path_points(paths: PathSet, path: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
-def project_on_path(paths: PathSet, path: int, position: np.ndarray) -> tuple[float, float]:
+def project_on_path(
+    paths: PathSet,
+    path: int,
+    position: np.ndarray,
+    s_guess: float,
+    behind: float = 4.0,
+    ahead: float = 16.0,
+) -> tuple[float, float]:
     """Arc length (metres) and signed lateral offset (metres, left +) of ``position`` (``[2]``)
-    on the nearest segment of the whole path ``path`` (:meth:`PathSet.project` searches a window
-    around a guess instead)."""
+    on the nearest segment of path ``path`` that starts within ``[s_guess - behind, s_guess +
+    ahead]`` (:meth:`PathSet.project`, one vehicle at a time, over a list of segments).
+
+    Segment ``k`` spans arc lengths ``k * DS`` to ``(k + 1) * DS``, and a position's parameter
+    on it is its offset from point ``k`` along the segment over ``DS²``, as the path's arc
+    length is defined (the points are ``DS`` apart along the original polyline; the chord
+    between them is shorter on a curve).
+    """
     pts = paths.points[path, : paths.num_points[path]]
-    a, b = pts[:-1], pts[1:]
+    first = max(round(s_guess / DS) - int(behind / DS), 0)
+    last = min(round(s_guess / DS) + int(ahead / DS), len(pts) - 2)
+    a, b = pts[first : last + 1], pts[first + 1 : last + 2]
     seg = b - a
-    t = np.clip(((position - a) * seg).sum(-1) / (seg * seg).sum(-1), 0.0, 1.0)
+    t = np.clip(((position - a) * seg).sum(-1) / (DS * DS), 0.0, 1.0)
     foot = a + seg * t[:, None]
     dist = np.linalg.norm(position - foot, axis=-1)
     k = int(dist.argmin())
     off = position - a[k]
     side = np.sign(seg[k, 0] * off[1] - seg[k, 1] * off[0])
-    return (k + t[k]) * DS, side * dist[k]
+    return (first + k + t[k]) * DS, side * dist[k]
 
 
 def box_overlaps(

@@ -8,11 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from envs.lanegraph import LaneGraph, Lanelet
-from envs.sim.collision import box_corners, box_overlaps
+from envs.sim.collision import box_corners
 from envs.sim.conflicts import conflict_table
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
 from envs.sim.paths import PathSet, lane_routes, resample_polyline, route_polyline
+from envs.sim.reference import box_overlaps
 from envs.sim.world import IDMParams, Kind, World
 
 

@@ -1,7 +1,9 @@
-"""The simulator's fast paths against plain reference computations: the sparse giving-way
-rules against the dense ``[V, V]`` formulation they replaced, the stacked collision test against
-:func:`pair_overlaps`, the flat path tables against the ``[R, P]`` ones, free slots in the
-giving-way arrays, the nearest-point index by hand, and the world's population counter."""
+"""The simulator's fast paths against the plain reference computations of
+:mod:`envs.sim.reference`: the sparse giving-way rules against the dense ``[V, V]`` formulation,
+path interpolation and windowed projection against interpolation and projection over the whole
+path; and against plain numpy: the stacked collision test against :func:`pair_overlaps`, the
+flat path tables against the ``[R, P]`` ones, free slots in the giving-way arrays, the
+nearest-point index by hand, and the world's population counter."""
 
 from __future__ import annotations
 
@@ -11,69 +13,9 @@ import pytest
 from envs.sim.collision import box_axes, pair_overlaps, stacked_overlaps
 from envs.sim.conflicts import yield_gaps
 from envs.sim.paths import nearest_point
+from envs.sim.reference import dense_yield_gaps, path_points, project_on_path
 from envs.sim.traffic import procedural_map_data
 from envs.sim.world import Kind, World
-
-
-def dense_yield_gaps(
-    conflict,
-    path,
-    s,
-    speed,
-    length,
-    yields,
-    waited,
-    max_accel,
-    blocked_at,
-    horizon=40.0,
-    time_horizon=8.0,
-    margin=1.0,
-):
-    """The giving-way rules of :func:`yield_gaps` on dense ``[V, V]`` tables, written plainly."""
-    v = len(s)
-    zone = conflict[path[:, None], path[None, :]]
-    cs, ce = zone[..., 0], zone[..., 1]
-    pair = ~np.eye(v, dtype=bool) & np.isfinite(cs)
-    is_merge = zone[..., 2] == 1.0
-    cross, merge = pair & ~is_merge, pair & is_merge
-    ce_margin = ce + margin
-    lower = np.arange(v)[None, :] < np.arange(v)[:, None]
-    accel = np.broadcast_to(max_accel, (v,))[:, None]
-    with np.errstate(invalid="ignore"):
-        front, rear = s + 0.5 * length, s - 0.5 * length
-        d = cs - front[:, None]
-        reached, ahead_of = d <= 0.0, d > 0.0
-        inside = cross & reached & (rear[:, None] <= ce_margin)
-        committed = inside.any(axis=1)
-        entered_other = reached.T | committed[None, :]
-        vv = speed[:, None]
-        eta = (np.sqrt(vv * vv + 2.0 * accel * np.maximum(d, 0.0)) - vv) / accel
-        key = np.where(pair & ahead_of, eta, np.inf).min(axis=1)
-        key = np.where(key < np.inf, key, 0.0) - waited
-        rank = np.empty(v, dtype=np.int64)
-        rank[np.argsort(key, kind="stable")] = np.arange(v)
-        other_first = entered_other | (rank[None, :] < rank[:, None])
-        other_first &= entered_other | (blocked_at[None, :] > d.T)
-        near = d < horizon
-        gives = yields[:, None] & ahead_of & near & (rear[None, :] <= ce_margin.T)
-        eta_other, d_other = eta.T, d.T
-        must = cross & gives & other_first & (eta_other < time_horizon) & ~committed[:, None]
-        before = d - margin
-        stop = np.where(must, before, np.inf).min(axis=1)
-        end = stop + margin
-        blocking = (
-            cross
-            & ahead_of
-            & (d < end[:, None])
-            & ((ce - front[:, None]) > (end - length)[:, None])
-        )
-        stop = np.minimum(stop, np.where(blocking, before, np.inf).min(axis=1))
-        ahead = (d_other < d) | ((d_other == d) & lower)
-        follow = merge & gives & ahead & near.T
-        fgap = np.where(follow, d - d_other - length[None, :], np.inf)
-    j = np.argmin(fgap, axis=1)
-    follow_gap = fgap[np.arange(v), j]
-    return stop, follow_gap, np.where(follow_gap < np.inf, speed[j], 0.0), must | follow
 
 
 @pytest.mark.parametrize("kind", ["intersection", "roundabout", "merge"])
@@ -211,3 +153,47 @@ def test_population_counter_and_row_map() -> None:
     offset = world.position[slots[2]] - world.position[slots[0]]
     assert (dx[0, 1], dy[0, 1]) == tuple(offset) and dx[1, 0] == -offset[0]
     assert d2[0, 1] == offset[0] ** 2 + offset[1] ** 2 and d2[0, 0] == 0.0
+
+
+@pytest.mark.parametrize("kind", ["intersection", "roundabout", "merge"])
+def test_path_interpolation_matches_the_reference(kind: str) -> None:
+    paths = procedural_map_data(kind).paths
+    rng = np.random.default_rng(8)
+    path = rng.integers(paths.num_paths, size=300)
+    s = rng.uniform(-5.0, paths.length[path] + 5.0)  # some beyond either end: clipped
+    pos, hdg = paths.interpolate(path, s)
+    np.testing.assert_allclose(pos, path_points(paths, path, s), rtol=0.0, atol=1e-9)
+    segment = np.minimum(np.clip(s, 0.0, None) // 0.5, paths.last_segment[path]).astype(int)
+    assert np.array_equal(hdg, paths.heading[path, segment])
+    # the observation's [C, K] form gives the same points as the [N] form
+    grid, _ = paths.sample(
+        (path * paths.stride)[:, None],
+        paths.length[path][:, None],
+        paths.last_segment[path][:, None],
+        s[:, None] + np.arange(3.0)[None, :],
+    )
+    assert np.array_equal(grid[:, :, 0].T, pos)
+
+
+@pytest.mark.parametrize("kind", ["intersection", "roundabout"])
+def test_windowed_projection_matches_the_reference(kind: str) -> None:
+    paths = procedural_map_data(kind).paths
+    rng = np.random.default_rng(9)
+    n = 200
+    path = rng.integers(paths.num_paths, size=n)
+    s_true = rng.uniform(0.0, paths.length[path])
+    on_path, hdg = paths.interpolate(path, s_true)
+    lateral = rng.uniform(-1.0, 1.0, n)
+    position = on_path + lateral[:, None] * np.stack([-np.sin(hdg), np.cos(hdg)], -1)
+    guess = s_true + rng.uniform(-2.0, 2.0, n)  # the last arc length: near the true one
+    s, lat = paths.project(path, position, guess)
+    want = np.array(
+        [
+            project_on_path(paths, int(r), p, g)
+            for r, p, g in zip(path, position, guess, strict=True)
+        ]
+    )
+    np.testing.assert_allclose(s, want[:, 0], rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(lat, want[:, 1], rtol=0.0, atol=1e-9)
+    assert np.abs(lat).max() > 0.5  # off the path to both sides
+    assert (lat < 0).any() and (lat > 0).any()
