@@ -62,28 +62,3 @@ def pair_overlaps(
     apart_a = off_a > half_a + (rot @ half_b[:, :, None])[..., 0]
     apart_b = off_b > half_b + (rot.transpose(0, 2, 1) @ half_a[:, :, None])[..., 0]
     return ~(apart_a | apart_b).any(-1)
-
-
-def stacked_overlaps(offset: np.ndarray, axes: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """:func:`pair_overlaps` of ``P`` pairs given as stacked arrays (the same arithmetic, four
-    matrix products instead of five).
-
-    Args:
-        offset: ``[2P, 2]`` metres, centre of box b minus centre of box a, twice (rows ``p`` and
-            ``P + p`` hold the same offset).
-        axes: ``[2P, 2, 2]`` from :func:`box_axes`, the a boxes then the b boxes.
-        half: ``[2P, 2]`` metres, half length and half width, the a boxes then the b boxes.
-
-    Returns:
-        ``[P]`` bool.
-    """
-    p = len(offset) // 2
-    axes_a, axes_b = axes[:p], axes[p:]
-    rot = np.abs(axes_a @ axes_b.transpose(0, 2, 1))  # [P, 2, 2] |u_a,i . u_b,j|
-    off = np.abs(axes @ offset[:, :, None])[..., 0]  # [2P, 2] offset on a's, then b's axes
-    reach = np.concatenate(
-        [(rot @ half[p:, :, None])[..., 0], (rot.transpose(0, 2, 1) @ half[:p, :, None])[..., 0]]
-    )
-    apart = off > half + reach
-    apart = apart[:p] | apart[p:]
-    return ~(apart[:, 0] | apart[:, 1])

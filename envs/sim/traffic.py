@@ -17,7 +17,7 @@ import numpy as np
 from envs.lanegraph import LaneGraph
 from envs.sim.conflicts import conflict_table
 from envs.sim.drivable import DrivableArea
-from envs.sim.paths import PathSet, path_set_from_graph
+from envs.sim.paths import DS, PathSet, path_set_from_graph
 from envs.sim.world import IDMParams, Kind, World, WorldConfig
 
 
@@ -79,6 +79,29 @@ def procedural_map_data(kind: str, params: tuple[tuple[str, float], ...] = ()) -
     return map_data(procedural_lane_graph(kind, **dict(params)))
 
 
+class _ScalarPaths:
+    """A :class:`PathSet` as Python lists, for placement tries one at a time.
+
+    Kept for speed: a try costs about 1 us here against about 20 us through
+    :meth:`PathSet.sample`, which made a reset twice as slow (see docs/envs.md, Speed).
+    """
+
+    def __init__(self, paths: PathSet) -> None:
+        self.num_paths = paths.num_paths
+        self.length = paths.length.tolist()
+        self.last_segment = paths.last_segment.tolist()
+        self.points = paths.points.tolist()
+
+    def point(self, r: int, s: float) -> tuple[float, float]:
+        """The point at ``s`` metres along path ``r``: :meth:`PathSet.sample`'s arithmetic on
+        Python floats (the same values, bit for bit)."""
+        s = min(max(s, 0.0), self.length[r])
+        k = min(int(s / DS), self.last_segment[r])
+        frac = (s - k * DS) / DS
+        (x0, y0), (x1, y1) = self.points[r][k], self.points[r][k + 1]
+        return x0 + (x1 - x0) * frac, y0 + (y1 - y0) * frac
+
+
 _IDM = int(Kind.IDM)  # plain int: comparing arrays with an IntEnum member is slow
 
 
@@ -103,6 +126,7 @@ class RouteTraffic:
         self.world_config = world
         # [G, 2] first point of each group of routes with the same start (the spawn points)
         self._start_points = data.paths.points[[g[0] for g in data.starts], 0]
+        self._scalar_paths = _ScalarPaths(data.paths)
 
     def _empty_world(self) -> World:
         d = self.data
@@ -139,7 +163,7 @@ class RouteTraffic:
         tries: int = 30,
     ) -> np.ndarray:
         """Place up to ``count`` vehicles one by one where they are clear of the others."""
-        paths, t = self.data.paths, self.traffic
+        paths, t = self._scalar_paths, self.traffic
         lengths = paths.length
         ox, oy = self._occupied(world)  # renewed after each add
         slots = []
@@ -150,7 +174,7 @@ class RouteTraffic:
             hi = lengths[r] - 10.0 if s_range is None else min(s_range[1], lengths[r])
             s = float(rng.uniform(0.0 if s_range is None else s_range[0], max(hi, 0.0)))
             if len(ox):
-                (x,), (y,) = paths.interpolate(np.array([r]), np.array([s]))[0].T
+                x, y = paths.point(r, s)
                 dx, dy = ox - x, oy - y
                 if math.sqrt(float((dx * dx + dy * dy).min())) < t.spawn_clearance:
                     continue

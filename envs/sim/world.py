@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from envs.sim.collision import box_axes, stacked_overlaps
+from envs.sim.collision import box_axes, pair_overlaps
 from envs.sim.conflicts import PairTables, conflict_table, pair_tables, yield_gaps
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import IDMParams, idm_acceleration
@@ -388,22 +388,25 @@ class World:
 
     def _collisions(self) -> np.ndarray:
         """``[V]`` bool, active vehicles whose box overlaps another's (separating axes,
-        :func:`~envs.sim.collision.stacked_overlaps`, on the pairs closer than the sum of their
+        :func:`~envs.sim.collision.pair_overlaps`, on the pairs closer than the sum of their
         half diagonals)."""
         collided = np.zeros(self.capacity, dtype=bool)
         pop = self._population()
         dxy, d2 = self.pair_offsets()
         f = (d2 < pop.reach2).ravel().nonzero()[0]  # the near pairs, flat over [O, O]
         if len(f):
-            o = len(pop.others)
-            ab = np.concatenate(np.divmod(f, o))  # [2P] the a vehicles, then the b vehicles
-            offset = dxy.reshape(2, -1).take(f, axis=1)  # [2, P]
-            offset = np.concatenate([offset, offset], axis=1).T  # [2P, 2]
-            hit = stacked_overlaps(
-                offset, box_axes(self.heading[pop.others[ab]]), pop.half_o.take(ab, axis=0)
+            a, b = np.divmod(f, len(pop.others))  # [P] each, rows of ``others``
+            offset = dxy.reshape(2, -1).take(f, axis=1).T  # [P, 2] from a to b
+            slot_a, slot_b = pop.others[a], pop.others[b]
+            hit = pair_overlaps(
+                offset,
+                box_axes(self.heading[slot_a]),
+                box_axes(self.heading[slot_b]),
+                pop.half_o[a],
+                pop.half_o[b],
             )
-            if np.count_nonzero(hit):
-                collided[pop.others[ab[np.concatenate([hit, hit])]]] = True
+            collided[slot_a[hit]] = True
+            collided[slot_b[hit]] = True
         return collided
 
     def _population(self) -> _Population:

@@ -1,20 +1,19 @@
 """The simulator's fast paths against the plain reference computations of
-:mod:`envs.sim.reference`: the sparse giving-way rules against the dense ``[V, V]`` formulation,
-path interpolation and windowed projection against interpolation and projection over the whole
-path; and against plain numpy: the stacked collision test against :func:`pair_overlaps`, the
-flat path tables against the ``[R, P]`` ones, free slots in the giving-way arrays, the
-nearest-point index by hand, and the world's population counter."""
+:mod:`envs.sim.reference` (the sparse giving-way rules against the dense ``[V, V]`` formulation,
+path interpolation and windowed projection against interpolation over each path's points and
+projection on a list of segments), and against plain numpy: the flat path tables against the
+``[R, P]`` ones, free slots in the giving-way arrays, the nearest-point index by hand, and the
+world's population counter."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from envs.sim.collision import box_axes, pair_overlaps, stacked_overlaps
 from envs.sim.conflicts import yield_gaps
 from envs.sim.paths import nearest_point
 from envs.sim.reference import dense_yield_gaps, path_points, project_on_path
-from envs.sim.traffic import procedural_map_data
+from envs.sim.traffic import _ScalarPaths, procedural_map_data
 from envs.sim.world import Kind, World
 
 
@@ -95,19 +94,6 @@ def test_inactive_slots_neither_give_way_nor_are_given_way_to(kind: str) -> None
     assert gave > 0  # someone gave way among the active vehicles
 
 
-def test_stacked_overlaps_match_pair_overlaps() -> None:
-    rng = np.random.default_rng(5)
-    p = 400
-    offset = rng.uniform(-4.0, 4.0, (p, 2))
-    heading = rng.uniform(-np.pi, np.pi, 2 * p)
-    half = np.stack([rng.uniform(1.5, 2.6, 2 * p), rng.uniform(0.7, 1.1, 2 * p)], -1)
-    axes = box_axes(heading)
-    want = pair_overlaps(offset, axes[:p], axes[p:], half[:p], half[p:])
-    got = stacked_overlaps(np.concatenate([offset, offset]), axes, half)
-    assert 0 < want.sum() < p  # both outcomes occur
-    assert np.array_equal(got, want)
-
-
 def test_flat_path_tables_hold_the_path_tables() -> None:
     paths = procedural_map_data("roundabout").paths
     r, k = np.meshgrid(np.arange(paths.num_paths), np.arange(paths.stride), indexing="ij")
@@ -173,6 +159,10 @@ def test_path_interpolation_matches_the_reference(kind: str) -> None:
         s[:, None] + np.arange(3.0)[None, :],
     )
     assert np.array_equal(grid[:, :, 0].T, pos)
+    # the placement tries' Python-float copy gives the same values, bit for bit
+    scalar = _ScalarPaths(paths)
+    points = [scalar.point(int(r), float(sn)) for r, sn in zip(path, s, strict=True)]
+    assert np.array_equal(np.array(points), pos)
 
 
 @pytest.mark.parametrize("kind", ["intersection", "roundabout"])
