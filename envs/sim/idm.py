@@ -80,4 +80,5 @@ def idm_acceleration(
     closing = speed - leader_speed
     s_star = params.min_gap + np.maximum(0.0, speed * params.time_headway + speed * closing / root)
     interaction = np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
-    return np.clip(a * (free - interaction), -max_decel, a)
+    # min/max: np.clip's Python wrapper is slower (docs/envs.md, Speed)
+    return np.minimum(np.maximum(a * (free - interaction), -max_decel), a)

@@ -46,7 +46,8 @@ def bicycle_step(
     Returns:
         ``(position [N, 2], heading [N], speed [N])`` after the step; heading wrapped.
     """
-    new_speed = np.clip(speed + accel * dt, 0.0, v_max)
+    # min/max: np.clip's Python wrapper is slower (docs/envs.md, Speed)
+    new_speed = np.minimum(np.maximum(speed + accel * dt, 0.0), v_max)
     beta = np.arctan(0.5 * np.tan(steer))
     direction = heading + beta
     dist = new_speed * dt

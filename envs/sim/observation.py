@@ -141,7 +141,7 @@ def build_observations(world: World, slots: np.ndarray, layout: ObservationLayou
     out = np.empty((n, layout.size), dtype=np.float32)
     out[:, 0], out[:, 1], out[:, 2] = world.speed[c], cos_a[n : 2 * n], sin_a[n : 2 * n]
     out[:, 3], out[:, 4], out[:, 5] = world.lateral[c], t.length, t.width
-    out[:, 6] = np.clip(s / total, 0.0, 1.0)
+    out[:, 6] = np.minimum(np.maximum(s / total, 0.0), 1.0)  # not np.clip: see PathSet.sample
     out[:, 7] = np.maximum(total - s, 0.0)
     k = layout.num_lane_points
     # lane points at s + spacing, 2 spacing, ... along the route, [2, C, K]

@@ -234,7 +234,8 @@ class PathSet:
             ``(xy [2, *S], flat [*S])``: the points' ``x`` and ``y`` (metres), and the flat index
             ``base + k`` of the segment each lies on (for lookups in the other flat tables).
         """
-        s = np.clip(s, 0.0, length)
+        # min/max: np.clip's Python wrapper is slower (docs/envs.md, Speed)
+        s = np.minimum(np.maximum(s, 0.0), length)
         k = np.minimum((s / DS).astype(np.int64), last_segment)
         frac = (s - k * DS) / DS
         flat = base + k
@@ -278,13 +279,14 @@ class PathSet:
         ``last_segment`` (``[N]`` int each), for callers that keep them."""
         offsets = _window(-int(behind / DS), int(ahead / DS) + 1)
         centre = np.rint(s_guess / DS).astype(np.int64)
-        idx = np.clip(centre[:, None] + offsets, 0, last_segment[:, None])  # [N, W]
+        # [N, W], clipped to the path (not np.clip: see sample)
+        idx = np.minimum(np.maximum(centre[:, None] + offsets, 0), last_segment[:, None])
         flat = base[:, None] + idx  # [N, W]
         g = self.flat_segment.take(flat, axis=1)  # [4, N, W]: points x, y, segments x, y
         seg = g[2:]
         r = position.T[:, :, None] - g[:2]  # [2, N, W] from each point to the position
         rs = r * seg
-        t = np.clip((rs[0] + rs[1]) / (DS * DS), 0.0, 1.0)  # |segment| = DS
+        t = np.minimum(np.maximum((rs[0] + rs[1]) / (DS * DS), 0.0), 1.0)  # |segment| = DS
         o = r - seg * t  # from the nearest point of each segment
         o *= o
         dist = np.sqrt(o[0] + o[1])

@@ -556,7 +556,8 @@ class World:
         offroad = np.zeros(self.capacity, dtype=bool)
         if len(c):
             ct = self.slot_tables(c)
-            act = np.clip(actions, self._action_low, self._action_high)
+            # min/max: np.clip's Python wrapper is slower (docs/envs.md, Speed)
+            act = np.minimum(np.maximum(actions, self._action_low), self._action_high)
             old = self.position.take(c, axis=0)
             pos, hdg, spd = bicycle_step(
                 old, self.heading[c], self.speed[c], act[:, 0], act[:, 1], ct.length, dt, cfg.v_max
