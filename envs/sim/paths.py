@@ -27,10 +27,8 @@ def nearest_point(s: np.ndarray, last_point: np.ndarray) -> np.ndarray:
 
 
 def segment_lengths(points: np.ndarray) -> np.ndarray:
-    """``[P - 1]`` metres between consecutive points of a ``[P, 2]`` polyline (the values of
-    ``np.linalg.norm(np.diff(points, axis=0), axis=-1)``, without its overhead)."""
-    dx, dy = points[1:, 0] - points[:-1, 0], points[1:, 1] - points[:-1, 1]
-    return np.sqrt(dx * dx + dy * dy)
+    """``[P - 1]`` metres between consecutive points of a ``[P, 2]`` polyline."""
+    return np.linalg.norm(np.diff(points, axis=0), axis=-1)
 
 
 def resample_polyline(points: np.ndarray, spacing: float = DS) -> np.ndarray:

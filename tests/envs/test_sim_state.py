@@ -10,6 +10,7 @@ import numpy as np
 
 from envs import roundabout_v0
 from envs.render import lane_keeping_policy
+from envs.sim.idm import IDMParams
 from envs.sim.traffic import TrafficConfig, procedural_map_data
 from envs.sim.world import Kind, World
 
@@ -86,3 +87,23 @@ def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
     assert t2 is not t
     assert t2.rows.tolist() == [1, 2]
     assert t2.not_self.shape == (2, 3)
+
+
+def test_idm_parameters_are_kept_per_slot_by_name() -> None:
+    data = procedural_map_data("merge")
+    world = World(data.paths, 5, conflicts=data.conflicts)
+    idm = world.add(
+        Kind.IDM,
+        np.array([0, 1]),
+        np.array([0.0, 5.0]),
+        np.full(2, 5.0),
+        np.full(2, 4.5),
+        np.full(2, 1.8),
+        idm=IDMParams(desired_speed=np.array([8.0, 12.0]), min_gap=3.0),
+    )
+    agent = world.add(Kind.CONTROLLED, [0], [30.0], [5.0], [4.5], [1.8])
+    got = world.idm.take(np.concatenate([idm, agent]))
+    assert got.desired_speed.tolist() == [8.0, 12.0, 10.0]  # the agent: the defaults
+    assert got.min_gap.tolist() == [3.0, 3.0, 2.0]
+    assert got.time_headway.tolist() == [1.5] * 3
+    assert got.max_accel.tolist() == [1.5] * 3 and got.comfort_decel.tolist() == [2.5] * 3
