@@ -7,7 +7,8 @@ Modules, each with one job: :mod:`~envs.sim.kinematics` (bicycle model and its i
 (the vectorised state and step), :mod:`~envs.sim.observation`, :mod:`~envs.sim.reward`,
 :mod:`~envs.sim.history` (ring buffer and Scene), :mod:`~envs.sim.traffic` (route traffic on
 procedural maps), :mod:`~envs.sim.replay` (logged traffic of INTERACTION recordings),
-:mod:`~envs.sim.env` (the PettingZoo ParallelEnv) and :mod:`~envs.sim.procedural_env`.
+:mod:`~envs.sim.env` (the PettingZoo ParallelEnv), :mod:`~envs.sim.procedural_env`, and
+:mod:`~envs.sim.reference` (plain reference computations the fast paths are tested against).
 """
 
 from envs.sim.env import DrivingEnv, EnvConfig

@@ -461,7 +461,7 @@ class World:
         ).reshape(len(i), len(pop.window), -1)
         k = d2.argmin(axis=1)  # [B, O] nearest sample
         # [B, O] path point index: idx[b, k[b, o]], gathered by flat index (a quarter of the
-        # cost of 2-d fancy indexing)
+        # cost of np.take_along_axis or 2-d fancy indexing)
         rows = np.arange(len(i))
         kidx = idx.take(len(pop.window) * rows[:, None] + k)
         # the sample's position and the cosine and sine of the path heading there, [4, B, O]
@@ -544,6 +544,7 @@ class World:
             )
             self.position[i] = pos
             self.heading[i] = hdg
+            # column by column: np.stack would cost about 10 us more (docs/envs.md, Speed)
             self.velocity[i, 0] = spd * np.cos(hdg)
             self.velocity[i, 1] = spd * np.sin(hdg)
             gone = (s_i >= pop.idm_length) | (waited > cfg.stuck_timeout)
