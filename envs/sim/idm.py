@@ -26,23 +26,30 @@ class IDMParams:
     max_accel: np.ndarray | float = 1.5
     comfort_decel: np.ndarray | float = 2.5
 
-    @classmethod
-    def per_slot(cls, count: int) -> IDMParams:
-        """``[count]`` float64 arrays holding the defaults, one entry per vehicle slot."""
-        return cls(**{f.name: np.full(count, f.default, dtype=np.float64) for f in _FIELDS})
-
-    def take(self, slots: np.ndarray) -> IDMParams:
-        """The parameters of ``slots`` (``[N]`` int) of per-slot arrays, as ``[N]`` arrays."""
-        return IDMParams(**{f.name: getattr(self, f.name)[slots] for f in _FIELDS})
-
-    def put(self, slots: np.ndarray, values: IDMParams) -> None:
-        """Write ``values`` (scalars or ``[N]`` arrays) into ``slots`` (``[N]`` int) of these
-        per-slot arrays."""
+    @staticmethod
+    def table(count: int) -> np.ndarray:
+        """A ``[count]`` structured array of :data:`IDM_DTYPE`, one record per vehicle slot,
+        holding the defaults (a plain array, so copies of a world copy it)."""
+        out = np.empty(count, dtype=IDM_DTYPE)
         for f in _FIELDS:
-            getattr(self, f.name)[slots] = getattr(values, f.name)
+            out[f.name] = f.default
+        return out
+
+    @classmethod
+    def from_table(cls, table: np.ndarray, slots: np.ndarray) -> IDMParams:
+        """The parameters of ``slots`` (``[N]`` int) of a :meth:`table`, as ``[N]`` arrays."""
+        return cls(**{f.name: table[f.name][slots] for f in _FIELDS})
+
+    def write(self, table: np.ndarray, slots: np.ndarray) -> None:
+        """Write these parameters (scalars or ``[N]`` arrays) into ``slots`` (``[N]`` int) of a
+        :meth:`table`."""
+        for f in _FIELDS:
+            table[f.name][slots] = getattr(self, f.name)
 
 
 _FIELDS = dataclasses.fields(IDMParams)
+IDM_DTYPE = np.dtype([(f.name, np.float64) for f in _FIELDS])
+"""One record of IDM parameters, fields named as :class:`IDMParams`'s, float64."""
 
 
 def idm_acceleration(

@@ -131,7 +131,7 @@ class _Population:
             world.conflicts,
             path_o,
             np.ones(len(others), dtype=bool),
-            world.idm.max_accel[others],
+            world.idm["max_accel"][others],
             zone=zone,
         )
         return cls(
@@ -153,7 +153,7 @@ class _Population:
                 -np.inf,
             ),
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
-            idm_params=world.idm.take(i),
+            idm_params=IDMParams.from_table(world.idm, i),
             half_o=half_o,
             reach2=np.where(
                 order[None, :] > order[:, None],  # above the diagonal
@@ -253,7 +253,7 @@ class World:
         self._pop: _Population | None = None  # cached tables of the active vehicles
         self._slot_tables: SlotTables | None = None  # cached slot_tables()
         self._pairs: tuple[np.ndarray, np.ndarray] | None = None  # pair_offsets()
-        self.idm = IDMParams.per_slot(v)  # [V] arrays
+        self.idm = IDMParams.table(v)  # [V] records, fields named as IDMParams's
         self.next_track_id = 1
         self.generation = 0  # counts add() and remove() calls that changed the population
         self._action_high = np.array([self.config.max_accel, self.config.max_steer])
@@ -324,7 +324,7 @@ class World:
         self._active = self._rows = self._pop = self._pairs = self._slot_tables = None
         self.generation += 1
         # defaults also for agents: their max_accel enters the giving-way priorities
-        self.idm.put(slots, idm or IDMParams())
+        (idm or IDMParams()).write(self.idm, slots)
         if kind == Kind.CONTROLLED and position is not None:
             self.s[slots], self.lateral[slots] = self.paths.project(path, pos, s)
         return slots

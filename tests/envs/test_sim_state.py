@@ -102,8 +102,14 @@ def test_idm_parameters_are_kept_per_slot_by_name() -> None:
         idm=IDMParams(desired_speed=np.array([8.0, 12.0]), min_gap=3.0),
     )
     agent = world.add(Kind.CONTROLLED, [0], [30.0], [5.0], [4.5], [1.8])
-    got = world.idm.take(np.concatenate([idm, agent]))
+    got = IDMParams.from_table(world.idm, np.concatenate([idm, agent]))
     assert got.desired_speed.tolist() == [8.0, 12.0, 10.0]  # the agent: the defaults
     assert got.min_gap.tolist() == [3.0, 3.0, 2.0]
     assert got.time_headway.tolist() == [1.5] * 3
     assert got.max_accel.tolist() == [1.5] * 3 and got.comfort_decel.tolist() == [2.5] * 3
+    assert world.idm["desired_speed"][idm].tolist() == [8.0, 12.0]  # read by name
+    # a copy of the world's arrays is a copy of its IDM parameters (what hpnet_marl's oracle
+    # relies on to roll a copy forward)
+    twin = world.idm.copy()
+    IDMParams(min_gap=9.0).write(twin, idm)
+    assert world.idm["min_gap"][idm].tolist() == [3.0, 3.0]
