@@ -2,10 +2,10 @@
 
 Rules: ``envs`` never imports torch (nor tensordict, torchrl), ``prediction``, ``hpnet_marl`` or
 ``training``; ``prediction`` never imports ``hpnet_marl`` or ``training``; ``hpnet_marl`` never
-imports ``training``; ``envs/sim`` imports, above itself, only the contract modules
-(:data:`SIM_MAY_IMPORT`). :data:`KNOWN_SIM_VIOLATIONS` lists the lazy imports that still break
-the last rule (issue 13 removes them); the test fails on a new violation and on a listed one
-that is gone, so the list stays true.
+imports ``training``; ``envs/sim`` imports, above itself, only the contract modules and
+``envs.angles`` (:data:`SIM_MAY_IMPORT`). :data:`KNOWN_SIM_VIOLATIONS` lists the lazy imports
+that still break the last rule (issue 13 removes them); the test fails on a new violation and on
+a listed one that is gone, so the list stays true.
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
 }
 """Package -> the top-level modules it must never import."""
 
-SIM_MAY_IMPORT = ("envs.sim", "envs.lanegraph", "envs.scene", "envs.errors")
-"""What ``envs/sim`` may import from ``envs``: itself and the contracts below the I/O layer."""
+SIM_MAY_IMPORT = ("envs.sim", "envs.lanegraph", "envs.scene", "envs.errors", "envs.angles")
+"""What ``envs/sim`` may import from ``envs``: itself, the contracts and the angle wrap below the
+I/O layer."""
 
 KNOWN_SIM_VIOLATIONS = {
     ("envs/sim/env.py", "envs.render"),
