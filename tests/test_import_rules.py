@@ -3,10 +3,10 @@ imports too).
 
 Rules: ``envs`` never imports torch (nor tensordict, torchrl), ``prediction``, ``hpnet_marl`` or
 ``training``; ``prediction`` never imports ``hpnet_marl`` or ``training``; ``hpnet_marl`` never
-imports ``training``; ``envs/sim`` imports, above itself, only the contract modules
-(:data:`SIM_MAY_IMPORT`); the contracts and the file I/O modules beside the simulator import
-only each other (:data:`IO_MODULES`), never ``envs.sim`` nor the modules that join it to them.
-The checks run on the repository and, to show that they can fail, on a
+imports ``training``; ``envs/sim`` imports, above itself, only the contract modules and
+``envs.angles`` (:data:`SIM_MAY_IMPORT`); the contracts and the file I/O modules beside the
+simulator import only each other (:data:`IO_MODULES`), never ``envs.sim`` nor the modules that
+join it to them. The checks run on the repository and, to show that they can fail, on a
 small tree that breaks each rule once.
 """
 
@@ -26,13 +26,15 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
 }
 """Package -> the top-level modules it must never import."""
 
-SIM_MAY_IMPORT = ("envs.sim", "envs.lanegraph", "envs.scene", "envs.errors")
-"""What ``envs/sim`` may import from ``envs``: itself and the contracts below the I/O layer."""
+SIM_MAY_IMPORT = ("envs.sim", "envs.lanegraph", "envs.scene", "envs.errors", "envs.angles")
+"""What ``envs/sim`` may import from ``envs``: itself, the contracts and the angle wrap below the
+I/O layer."""
 
 IO_MODULES = (
     "envs.scene",
     "envs.lanegraph",
     "envs.errors",
+    "envs.angles",
     "envs.maps",
     "envs.tracks",
     "envs.cases",
@@ -40,7 +42,8 @@ IO_MODULES = (
     "envs.datasets",
     "envs.procedural",
 )
-"""The contracts and the file I/O modules: they import, of ``envs``, only one another."""
+"""The contracts, the angle wrap and the file I/O modules: they import, of ``envs``, only one
+another."""
 
 
 def _module_name(path: Path, root: Path) -> str:

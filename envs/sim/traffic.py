@@ -70,8 +70,11 @@ def map_data(lane_graph: LaneGraph) -> MapData:
 
 
 class _ScalarPaths:
-    """A :class:`PathSet` as Python lists, for placement tries one at a time (scalar
-    arithmetic on Python floats: a try costs a few microseconds)."""
+    """A :class:`PathSet` as Python lists, for placement tries one at a time.
+
+    Kept for speed: a try costs about 1 us here against about 20 us through
+    :meth:`PathSet.sample`, which made a reset twice as slow (see docs/envs.md, Speed).
+    """
 
     def __init__(self, paths: PathSet) -> None:
         self.num_paths = paths.num_paths
@@ -80,12 +83,12 @@ class _ScalarPaths:
         self.points = paths.points.tolist()
 
     def point(self, r: int, s: float) -> tuple[float, float]:
-        """The point at ``s`` metres along path ``r``, as :meth:`PathSet.interpolate` computes
-        it."""
+        """The point at ``s`` metres along path ``r``: :meth:`PathSet.sample`'s arithmetic on
+        Python floats (the same values, bit for bit)."""
         s = min(max(s, 0.0), self.length[r])
-        i0 = min(max(int(s * (1.0 / DS)), 0), self.last_segment[r])
-        frac = (s - i0 * DS) * (1.0 / DS)
-        (x0, y0), (x1, y1) = self.points[r][i0], self.points[r][i0 + 1]
+        k = min(int(s / DS), self.last_segment[r])
+        frac = (s - k * DS) / DS
+        (x0, y0), (x1, y1) = self.points[r][k], self.points[r][k + 1]
         return x0 + (x1 - x0) * frac, y0 + (y1 - y0) * frac
 
 

@@ -21,13 +21,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from envs.sim.collision import box_axes, stacked_overlaps
+from envs.sim.collision import box_axes, pair_overlaps
 from envs.sim.conflicts import PairTables, conflict_table, pair_tables, yield_gaps
 from envs.sim.drivable import DrivableArea
-from envs.sim.idm import idm_acceleration
+from envs.sim.idm import IDMParams, idm_acceleration
 from envs.sim.kinematics import bicycle_step
-from envs.sim.paths import DS, DS_0D, PathSet, nearest_point
-from envs.sim.scalars import HALF, INF, ONE, ZERO
+from envs.sim.paths import DS, PathSet, nearest_point
 
 
 class Kind(enum.IntEnum):
@@ -39,13 +38,6 @@ class Kind(enum.IntEnum):
 
 
 _IDM = int(Kind.IDM)  # plain int: comparing arrays with an IntEnum member is slow
-_XY = np.arange(2)  # the two components of a row of a [V, 2] array
-
-
-def _flat_rows(slots: np.ndarray) -> np.ndarray:
-    """``[N, 2]`` flat indices of rows ``slots`` (``[N]``) of a ``[V, 2]`` array: indexing its
-    flat view with them costs a fraction of indexing its rows."""
-    return 2 * slots[:, None] + _XY
 
 
 @dataclass(frozen=True)
@@ -74,22 +66,6 @@ class WorldConfig:
     stuck_timeout: float = 20.0
 
 
-@dataclass(frozen=True)
-class IDMParams:
-    """IDM parameters of one or more vehicles (scalars or ``[N]`` arrays).
-
-    Attributes:
-        desired_speed: m/s.  time_headway: s.  min_gap: m.  max_accel: m/s².
-        comfort_decel: m/s² (positive).
-    """
-
-    desired_speed: np.ndarray | float = 10.0
-    time_headway: np.ndarray | float = 1.5
-    min_gap: np.ndarray | float = 2.0
-    max_accel: np.ndarray | float = 1.5
-    comfort_decel: np.ndarray | float = 2.5
-
-
 class StepEvents(NamedTuple):
     """What happened in one step, per slot (``[V]`` arrays).
 
@@ -115,29 +91,20 @@ class _Population:
     and the ``B`` IDM slots among them, their static attributes and pairwise tables."""
 
     others: np.ndarray  # [O] active slots
-    others_xy: np.ndarray  # [O, 2] flat indices of their rows of [V, 2] arrays
     idm: np.ndarray  # [B] IDM slots
-    idm_xy: np.ndarray  # [B, 2] flat indices of their rows of [V, 2] arrays
-    idm_x: np.ndarray  # [B] the first column of idm_xy
     at: np.ndarray  # [B] position of each IDM slot in ``others``
     path_o: np.ndarray  # [O]
     length_o: np.ndarray  # [O]
-    all_o: np.ndarray  # [O] True
     is_idm_o: np.ndarray  # [O] bool
     tables: PairTables  # giving way between the O vehicles
-    idm_base_b: np.ndarray  # [B] flat index of each IDM path's first point (PathSet.stride)
-    idm_base: np.ndarray  # [B, 1] view of idm_base_b
-    window: np.ndarray  # [1, W] point offsets of the obstacle search
-    last_point_b: np.ndarray  # [B] last point index of each IDM path
-    last_point: np.ndarray  # [B, 1] view of last_point_b
+    idm_base: np.ndarray  # [B] flat index of each IDM path's first point (PathSet.stride)
+    window: np.ndarray  # [W] point offsets of the obstacle search
+    idm_last_point: np.ndarray  # [B] last point index of each IDM path
     idm_length: np.ndarray  # [B] metres, length of each IDM path
     idm_last_segment: np.ndarray  # [B] index of each IDM path's last segment
-    row_start: np.ndarray  # [B] O * arange: flat index of each row of a [B, O] array
-    window_rows: np.ndarray  # [B, 1] W * arange: the same for a [B, W] array
     lane: np.ndarray  # [B, O] metres, half the two widths + 0.3 (-inf: the vehicle itself)
     half_lengths: np.ndarray  # [B, O] metres, half the two lengths
-    idm_params: np.ndarray  # [5, B] desired speed, headway, min gap, max accel, comfort decel
-    idm_root: np.ndarray  # [B] 2 sqrt(max accel * comfort decel), m/s²
+    idm_params: IDMParams  # [B] arrays
     half_o: np.ndarray  # [O, 2] metres, half length and half width
     reach2: np.ndarray  # [O, O] m², squared sum of half diagonals above the diagonal, else -inf
 
@@ -154,11 +121,8 @@ class _Population:
         stride = 8
         win = int(world.config.lookahead / (stride * DS)) + 1
         idm_path = path_o[at]
-        idm_base_b = idm_path * world.paths.stride
-        last_point_b = world.paths.last_point[idm_path]
         r = world.conflicts.shape[0]
         zone = world.conflicts.reshape(-1, 3).take(path_o[:, None] * r + path_o[None, :], axis=0)
-        idm_params = np.ascontiguousarray(world.idm[i].T)
         order = np.arange(len(others))
         half_o = np.empty((len(others), 2))
         half_o[:, 0], half_o[:, 1] = length_o, width_o
@@ -167,38 +131,29 @@ class _Population:
             world.conflicts,
             path_o,
             np.ones(len(others), dtype=bool),
-            world.idm[others, 3],
+            world.idm["max_accel"][others],
             zone=zone,
         )
         return cls(
             others=others,
-            others_xy=_flat_rows(others),
             idm=i,
-            idm_xy=_flat_rows(i),
-            idm_x=2 * i,
             at=at,
             path_o=path_o,
             length_o=length_o,
-            all_o=np.ones(len(others), dtype=bool),
             is_idm_o=is_idm_o,
             tables=tables,
-            idm_base_b=idm_base_b,
-            idm_base=idm_base_b[:, None],
-            window=stride * np.arange(win)[None, :],
-            window_rows=win * np.arange(len(i))[:, None],
-            last_point_b=last_point_b,
-            last_point=last_point_b[:, None],
+            idm_base=idm_path * world.paths.stride,
+            window=stride * np.arange(win),
+            idm_last_point=world.paths.last_point[idm_path],
             idm_length=world.paths.length[idm_path],
             idm_last_segment=world.paths.last_segment[idm_path],
-            row_start=len(others) * np.arange(len(i)),
             lane=np.where(
                 others[None, :] != i[:, None],
                 0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
                 -np.inf,
             ),
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
-            idm_params=idm_params,
-            idm_root=2.0 * np.sqrt(idm_params[3] * idm_params[4]),
+            idm_params=IDMParams.from_table(world.idm, i),
             half_o=half_o,
             reach2=np.where(
                 order[None, :] > order[:, None],  # above the diagonal
@@ -215,7 +170,6 @@ class SlotTables:
     their places among the ``O`` active slots (see :meth:`World.slot_tables`)."""
 
     key: bytes  # the slots as int64 bytes
-    xy: np.ndarray  # [C, 2] flat indices of their rows of [V, 2] arrays
     path: np.ndarray  # [C] path index
     base: np.ndarray  # [C] flat index of each path's first point (PathSet.stride)
     last_segment: np.ndarray  # [C] index of each path's last segment
@@ -238,7 +192,6 @@ class SlotTables:
         o = len(world.active_slots())
         return cls(
             key=key,
-            xy=_flat_rows(slots),
             path=path,
             base=path * paths.stride,
             last_segment=paths.last_segment[path],
@@ -300,7 +253,7 @@ class World:
         self._pop: _Population | None = None  # cached tables of the active vehicles
         self._slot_tables: SlotTables | None = None  # cached slot_tables()
         self._pairs: tuple[np.ndarray, np.ndarray] | None = None  # pair_offsets()
-        self.idm = np.tile(np.array([10.0, 1.5, 2.0, 1.5, 2.5]), (v, 1))  # IDMParams per slot
+        self.idm = IDMParams.table(v)  # [V] records, fields named as IDMParams's
         self.next_track_id = 1
         self.generation = 0  # counts add() and remove() calls that changed the population
         self._action_high = np.array([self.config.max_accel, self.config.max_steer])
@@ -370,11 +323,8 @@ class World:
         self.blocked_at[slots] = np.inf
         self._active = self._rows = self._pop = self._pairs = self._slot_tables = None
         self.generation += 1
-        idm = idm or IDMParams()  # defaults also for agents: their max_accel enters priorities
-        prm = np.empty((n, 5))
-        prm[:, 0], prm[:, 1], prm[:, 2] = idm.desired_speed, idm.time_headway, idm.min_gap
-        prm[:, 3], prm[:, 4] = idm.max_accel, idm.comfort_decel
-        self.idm[slots] = prm
+        # defaults also for agents: their max_accel enters the giving-way priorities
+        (idm or IDMParams()).write(self.idm, slots)
         if kind == Kind.CONTROLLED and position is not None:
             self.s[slots], self.lateral[slots] = self.paths.project(path, pos, s)
         return slots
@@ -438,22 +388,25 @@ class World:
 
     def _collisions(self) -> np.ndarray:
         """``[V]`` bool, active vehicles whose box overlaps another's (separating axes,
-        :func:`~envs.sim.collision.stacked_overlaps`, on the pairs closer than the sum of their
+        :func:`~envs.sim.collision.pair_overlaps`, on the pairs closer than the sum of their
         half diagonals)."""
         collided = np.zeros(self.capacity, dtype=bool)
         pop = self._population()
         dxy, d2 = self.pair_offsets()
         f = (d2 < pop.reach2).ravel().nonzero()[0]  # the near pairs, flat over [O, O]
         if len(f):
-            o = len(pop.others)
-            ab = np.concatenate(np.divmod(f, o))  # [2P] the a vehicles, then the b vehicles
-            offset = dxy.reshape(2, -1).take(f, axis=1)  # [2, P]
-            offset = np.concatenate([offset, offset], axis=1).T  # [2P, 2]
-            hit = stacked_overlaps(
-                offset, box_axes(self.heading[pop.others[ab]]), pop.half_o.take(ab, axis=0)
+            a, b = np.divmod(f, len(pop.others))  # [P] each, rows of ``others``
+            offset = dxy.reshape(2, -1).take(f, axis=1).T  # [P, 2] from a to b
+            slot_a, slot_b = pop.others[a], pop.others[b]
+            hit = pair_overlaps(
+                offset,
+                box_axes(self.heading[slot_a]),
+                box_axes(self.heading[slot_b]),
+                pop.half_o[a],
+                pop.half_o[b],
             )
-            if np.count_nonzero(hit):
-                collided[pop.others[ab[np.concatenate([hit, hit])]]] = True
+            collided[slot_a[hit]] = True
+            collided[slot_b[hit]] = True
         return collided
 
     def _population(self) -> _Population:
@@ -482,38 +435,41 @@ class World:
         # giving way, over the active slots only (compact arrays, ``O`` of them)
         waited_o = self.waited[others]
         s_o, speed_o = self.s[others], self.speed[others]
-        yields = pop.is_idm_o & (waited_o < np.asarray(cfg.patience))
+        yields = pop.is_idm_o & (waited_o < cfg.patience)
         ygap, fgap, fspeed, gives_way = yield_gaps(
             self.conflicts,
             pop.path_o,
             s_o,
             speed_o,
             pop.length_o,
-            pop.all_o,
+            np.ones(len(others), dtype=bool),  # (not read: the tables are given)
             yields,
             waited_o,
             blocked_at=self.blocked_at[others],
             tables=pop.tables,
         )
         s_i = s_o[at]
-        k0 = nearest_point(s_i, pop.last_point_b)  # IDM arc lengths are never negative
-        idx = np.minimum(k0[:, None] + pop.window, pop.last_point)  # [B, W]
-        flat = pop.idm_base + idx  # [B, W] into the flat path tables
-        opos = self.position.reshape(-1)[pop.others_xy]  # [O, 2]
+        k0 = nearest_point(s_i, pop.idm_last_point)  # IDM arc lengths are never negative
+        idx = np.minimum(k0[:, None] + pop.window, pop.idm_last_point[:, None])  # [B, W]
+        flat = pop.idm_base[:, None] + idx  # [B, W] into the flat path tables
+        opos = self.position.take(others, axis=0)  # [O, 2]
         # nearest sample of each path to each vehicle: argmin over W of |a|^2 - 2 a.o (|o|^2 is
         # the same for every sample); one matrix product (of -2 a: scaling by 2 is exact)
         d2 = (
             paths.flat_square_norm.take(flat).reshape(-1, 1)
             + paths.flat_minus_two_points.take(flat.reshape(-1), axis=0) @ opos.T
-        ).reshape(len(i), pop.window.shape[1], -1)
+        ).reshape(len(i), len(pop.window), -1)
         k = d2.argmin(axis=1)  # [B, O] nearest sample
-        kidx = idx.take(pop.window_rows + k)  # [B, O] path point index
+        # [B, O] path point index: idx[b, k[b, o]], gathered by flat index (a quarter of the
+        # cost of np.take_along_axis or 2-d fancy indexing)
+        rows = np.arange(len(i))
+        kidx = idx.take(len(pop.window) * rows[:, None] + k)
         # the sample's position and the cosine and sine of the path heading there, [4, B, O]
-        g = paths.flat_direction.take(pop.idm_base + kidx, axis=1)
+        g = paths.flat_direction.take(pop.idm_base[:, None] + kidx, axis=1)
         dk = opos.T[:, None, :] - g[:2]  # [2, B, O] from that sample to the vehicle
         on = dk * g[2:]  # cos dx, sin dy
         across = dk[::-1] * g[2:]  # cos dy, sin dx
-        along = (kidx - k0[:, None]) * DS_0D + on[0] + on[1]
+        along = (kidx - k0[:, None]) * DS + on[0] + on[1]
         lateral = np.abs(across[0] - across[1])
         hdg_i = self.heading[i]
         if pairs is None:
@@ -521,22 +477,16 @@ class World:
             rel_x, rel_y = ox - ox[at][:, None], oy - oy[at][:, None]
         else:  # the same offsets, kept from the last step (positions change only in a step)
             rel_x, rel_y = pairs[0].take(at, axis=1)  # [B, O] each
-        in_front = (rel_x * np.cos(hdg_i)[:, None] + rel_y * np.sin(hdg_i)[:, None]) > ZERO
+        in_front = (rel_x * np.cos(hdg_i)[:, None] + rel_y * np.sin(hdg_i)[:, None]) > 0.0
         hit = (lateral < pop.lane) & in_front  # (never oneself: lane is -inf there)
         hit = hit > gives_way.take(at, axis=1).T  # and not waiting for me: not in my way
-        gap = np.where(hit, along - pop.half_lengths, INF)
-        j = gap.argmin(axis=1)
-        flat_j = pop.row_start + j
-        lead_gap = gap.take(flat_j)
+        gap = np.where(hit, along - pop.half_lengths, np.inf)
+        j = gap.argmin(axis=1)  # [B] the vehicle ahead (among ``others``)
+        lead_gap = gap.min(axis=1)
         self.blocked_at[i] = lead_gap
-        lead_speed = np.maximum(
-            speed_o[j]
-            * np.cos(
-                self.heading[others[j]]
-                - paths.flat_heading.take(pop.idm_base_b + kidx.take(flat_j))
-            ),
-            ZERO,
-        )
+        # its speed along my path where it is
+        path_hdg = paths.flat_heading.take(pop.idm_base + kidx[rows, j])
+        lead_speed = np.maximum(speed_o[j] * np.cos(self.heading[others[j]] - path_hdg), 0.0)
         ygap, fgap, fspeed = ygap[at], fgap[at], fspeed[at]
         use_follow = fgap < lead_gap
         gap = np.where(use_follow, fgap, lead_gap)
@@ -545,20 +495,10 @@ class World:
         gap = np.where(use_yield, ygap, gap)
         lead_speed[use_yield] = 0.0
         prm = pop.idm_params
-        desired = np.maximum(
-            np.minimum(prm[0], paths.flat_curvature_speed.take(pop.idm_base_b + k0)), ONE
-        )
-        return idm_acceleration(
-            speed_o[at],
-            desired,
-            gap,
-            lead_speed,
-            max_accel=prm[3],
-            comfort_decel=prm[4],
-            time_headway=prm[1],
-            min_gap=prm[2],
-            root=pop.idm_root,
-        )
+        # the desired speed, lowered to what the curves ahead allow (at least 1 m/s)
+        curve = paths.flat_curvature_speed.take(pop.idm_base + k0)
+        desired = np.maximum(np.minimum(prm.desired_speed, curve), 1.0)
+        return idm_acceleration(speed_o[at], desired, gap, lead_speed, prm)
 
     def step(
         self,
@@ -579,13 +519,10 @@ class World:
             The step's events; IDM vehicles that reached their path's end have been removed.
         """
         cfg, paths = self.config, self.paths
-        dt = np.asarray(cfg.dt)  # 0-d, as the constants below: see envs.sim.scalars
+        dt = cfg.dt
         pairs, self._pairs = self._pairs, None  # offsets before the step, if known; all move
         pop = self._population()
         idm_slots = pop.idm
-        # flat views of the [V, 2] arrays, indexed by _flat_rows
-        position, velocity = self.position.reshape(-1), self.velocity.reshape(-1)
-        action = self.action.reshape(-1)
         progress = np.zeros(self.capacity)
         left = np.zeros(self.capacity, dtype=bool)
 
@@ -593,25 +530,24 @@ class World:
         if len(idm_slots):
             i = idm_slots
             accel = self._idm_accel(pop, pairs)
-            spd = np.maximum(self.speed[i] + accel * dt, ZERO)
-            action[pop.idm_x] = accel
+            spd = np.maximum(self.speed[i] + accel * dt, 0.0)
+            self.action[i, 0] = accel
             ds = spd * dt
             progress[i] = ds
             s_i = self.s[i] + ds
             self.s[i] = s_i
             self.speed[i] = spd
-            waited = np.where(spd < HALF, self.waited[i] + dt, ZERO)
+            waited = np.where(spd < 0.5, self.waited[i] + dt, 0.0)
             self.waited[i] = waited
             pos, hdg = paths.interpolate_flat(
-                pop.idm_base_b, pop.idm_length, pop.idm_last_segment, s_i
+                pop.idm_base, pop.idm_length, pop.idm_last_segment, s_i
             )
-            position[pop.idm_xy] = pos
+            self.position[i] = pos
             self.heading[i] = hdg
-            vel = np.empty((len(i), 2))
-            vel[:, 0] = spd * np.cos(hdg)
-            vel[:, 1] = spd * np.sin(hdg)
-            velocity[pop.idm_xy] = vel
-            gone = (s_i >= pop.idm_length) | (waited > np.asarray(cfg.stuck_timeout))
+            # column by column: np.stack would cost about 10 us more (docs/envs.md, Speed)
+            self.velocity[i, 0] = spd * np.cos(hdg)
+            self.velocity[i, 1] = spd * np.sin(hdg)
+            gone = (s_i >= pop.idm_length) | (waited > cfg.stuck_timeout)
             if np.count_nonzero(gone):
                 left[i] = gone
 
@@ -621,20 +557,19 @@ class World:
         offroad = np.zeros(self.capacity, dtype=bool)
         if len(c):
             ct = self.slot_tables(c)
+            # min/max: np.clip's Python wrapper is slower (docs/envs.md, Speed)
             act = np.minimum(np.maximum(actions, self._action_low), self._action_high)
-            old = position[ct.xy]
+            old = self.position.take(c, axis=0)
             pos, hdg, spd = bicycle_step(
                 old, self.heading[c], self.speed[c], act[:, 0], act[:, 1], ct.length, dt, cfg.v_max
             )
             move = pos - old
-            motion = np.arctan2(move[:, 1], move[:, 0])
-            vel = np.empty((len(c), 2))
-            vel[:, 0] = spd * np.cos(motion)
-            vel[:, 1] = spd * np.sin(motion)
-            velocity[ct.xy] = vel
-            position[ct.xy] = pos
+            motion = np.arctan2(move[:, 1], move[:, 0])  # the direction of travel
+            self.velocity[c, 0] = spd * np.cos(motion)
+            self.velocity[c, 1] = spd * np.sin(motion)
+            self.position[c] = pos
             self.heading[c], self.speed[c] = hdg, spd
-            action[ct.xy] = act
+            self.action[c] = act
             s_c = self.s[c]
             s_new, self.lateral[c] = paths.project_flat(ct.base, ct.last_segment, pos, s_c)
             progress[c] = s_new - s_c
@@ -645,9 +580,8 @@ class World:
 
         if replay is not None:
             q, qpos, qhdg, qvel = replay
-            xy = _flat_rows(q)
-            position[xy], velocity[xy], self.heading[q] = qpos, qvel, qhdg
-            self.speed[q] = np.sqrt(qvel[:, 0] * qvel[:, 0] + qvel[:, 1] * qvel[:, 1])
+            self.position[q], self.velocity[q], self.heading[q] = qpos, qvel, qhdg
+            self.speed[q] = np.linalg.norm(qvel, axis=-1)
 
         if len(idm_slots) and np.count_nonzero(left):
             self.remove(left.nonzero()[0])

@@ -8,11 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from envs.lanegraph import LaneGraph, Lanelet
-from envs.sim.collision import box_corners, box_overlaps
+from envs.sim.collision import box_corners
 from envs.sim.conflicts import conflict_table
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
 from envs.sim.paths import PathSet, lane_routes, resample_polyline, route_polyline
+from envs.sim.reference import box_overlaps
 from envs.sim.world import IDMParams, Kind, World
 
 
@@ -149,10 +150,7 @@ def test_idm_free_road_and_standstill() -> None:
         np.array([10.0, 10.0]),
         np.array([np.inf] * 2),
         np.zeros(2),
-        max_accel=2.0,
-        comfort_decel=3.0,
-        time_headway=1.5,
-        min_gap=2.0,
+        IDMParams(max_accel=2.0, comfort_decel=3.0, time_headway=1.5, min_gap=2.0),
     )
     np.testing.assert_allclose(a, [2.0 * (1 - 0.5**4), 0.0])
     # at standstill exactly at the minimum gap: a * (1 - 0 - 1) = 0
@@ -161,10 +159,7 @@ def test_idm_free_road_and_standstill() -> None:
         np.array([10.0]),
         np.array([2.0]),
         np.array([0.0]),
-        max_accel=2.0,
-        comfort_decel=3.0,
-        time_headway=1.5,
-        min_gap=2.0,
+        IDMParams(max_accel=2.0, comfort_decel=3.0, time_headway=1.5, min_gap=2.0),
     )
     assert b[0] == pytest.approx(0.0)
 

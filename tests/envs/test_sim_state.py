@@ -7,11 +7,11 @@ from __future__ import annotations
 import copy
 
 import numpy as np
-import pytest
 
 from envs import roundabout_v0
 from envs.builders import procedural_map_data
 from envs.lane_keeping import lane_keeping_policy
+from envs.sim.idm import IDMParams
 from envs.sim.traffic import TrafficConfig
 from envs.sim.world import Kind, World
 
@@ -82,7 +82,6 @@ def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
     assert t.length.tolist() == [4.0, 5.0] and t.width.tolist() == [1.7, 1.9]
     assert t.rows.tolist() == [2, 3]  # after the two IDM vehicles
     assert t.not_self.tolist() == [[True, True, False, True], [True, True, True, False]]
-    assert t.xy.tolist() == [[2 * agents[0], 2 * agents[0] + 1], [2 * agents[1], 2 * agents[1] + 1]]
     assert world.slot_tables(agents[::-1]).path.tolist() == [0, 1]  # other slots: rebuilt
     world.remove(idm[:1])  # the population changes: rows are recomputed
     t2 = world.slot_tables(agents)
@@ -91,18 +90,27 @@ def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
     assert t2.not_self.shape == (2, 3)
 
 
-def test_scalar_constants_are_read_only_and_compute_as_floats() -> None:
-    from envs.sim.scalars import HALF, INF, ONE, ZERO, const
-
-    assert (ZERO.shape, float(ZERO), float(HALF), float(ONE), float(INF)) == (
-        (),
-        0.0,
-        0.5,
-        1.0,
-        np.inf,
+def test_idm_parameters_are_kept_per_slot_by_name() -> None:
+    data = procedural_map_data("merge")
+    world = World(data.paths, 5, conflicts=data.conflicts)
+    idm = world.add(
+        Kind.IDM,
+        np.array([0, 1]),
+        np.array([0.0, 5.0]),
+        np.full(2, 5.0),
+        np.full(2, 4.5),
+        np.full(2, 1.8),
+        idm=IDMParams(desired_speed=np.array([8.0, 12.0]), min_gap=3.0),
     )
-    with pytest.raises(ValueError):
-        ZERO[...] = 1.0
-    x = np.array([-0.3, 0.1, 7.25])
-    assert (x * const(0.1)).tobytes() == (x * 0.1).tobytes()  # the same float64 products
-    assert (x ** const(4.0)).tobytes() == (x**4.0).tobytes()
+    agent = world.add(Kind.CONTROLLED, [0], [30.0], [5.0], [4.5], [1.8])
+    got = IDMParams.from_table(world.idm, np.concatenate([idm, agent]))
+    assert got.desired_speed.tolist() == [8.0, 12.0, 10.0]  # the agent: the defaults
+    assert got.min_gap.tolist() == [3.0, 3.0, 2.0]
+    assert got.time_headway.tolist() == [1.5] * 3
+    assert got.max_accel.tolist() == [1.5] * 3 and got.comfort_decel.tolist() == [2.5] * 3
+    assert world.idm["desired_speed"][idm].tolist() == [8.0, 12.0]  # read by name
+    # a copy of the world's arrays is a copy of its IDM parameters (what hpnet_marl's oracle
+    # relies on to roll a copy forward)
+    twin = world.idm.copy()
+    IDMParams(min_gap=9.0).write(twin, idm)
+    assert world.idm["min_gap"][idm].tolist() == [3.0, 3.0]
