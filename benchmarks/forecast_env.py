@@ -97,8 +97,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     hpnet, source = hpnet_forecaster(args.checkpoint)
-    print(f"intersection_v0, {args.agents} agents, {args.steps} steps, {args.threads} thread(s); "
-          f"HPNet: {source}")  # fmt: skip
+    print(
+        f"intersection_v0, {args.agents} agents, {args.steps} steps, {args.threads} thread(s); "
+        f"HPNet: {source}"
+    )
     settings = [
         ("no forecasts", None, True),
         ("constant velocity", ConstantVelocityForecaster(), True),
@@ -107,11 +109,14 @@ def main() -> None:
     ]
     times = {name: measure(name, f, streaming, args) for name, f, streaming in settings}
     base = times["no forecasts"]
-    print("speed relative to no forecasts: " + ", ".join(
-        f"{name} {base / t:.3f}" for name, t in times.items()
-    ))  # fmt: skip
-    print(f"HPNet streaming is {times['HPNet window (10)'] / times['HPNet streaming']:.2f}x "
-          "the speed of recomputing the window")  # fmt: skip
+    print(
+        "speed relative to no forecasts: "
+        + ", ".join(f"{name} {base / t:.3f}" for name, t in times.items())
+    )
+    print(
+        f"HPNet streaming is {times['HPNet window (10)'] / times['HPNet streaming']:.2f}x "
+        "the speed of recomputing the window"
+    )
 
 
 if __name__ == "__main__":

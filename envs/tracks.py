@@ -28,9 +28,18 @@ from envs.errors import InteractionDataError
 from envs.scene import AgentType
 
 TRACK_COLUMNS = (
-    "track_id", "frame_id", "timestamp_ms", "agent_type", "x", "y", "vx", "vy",
-    "psi_rad", "length", "width",
-)  # fmt: skip
+    "track_id",
+    "frame_id",
+    "timestamp_ms",
+    "agent_type",
+    "x",
+    "y",
+    "vx",
+    "vy",
+    "psi_rad",
+    "length",
+    "width",
+)
 """Columns of ``vehicle_tracks_*.csv``, in the files' order."""
 
 PEDESTRIAN_COLUMNS = TRACK_COLUMNS[:8]
@@ -545,9 +554,18 @@ def build_track_table(
     )
     size = {name: np.where(cars, shape[name], PEDESTRIAN_SIZE) for name in ("length", "width")}
     return TrackTable(
-        track_id=track_id, frame_id=frame_id, timestamp_ms=timestamp, agent_type=agent_type,
-        x=x, y=y, vx=vx, vy=vy, psi_rad=heading, length=size["length"], width=size["width"],
-    )  # fmt: skip
+        track_id=track_id,
+        frame_id=frame_id,
+        timestamp_ms=timestamp,
+        agent_type=agent_type,
+        x=x,
+        y=y,
+        vx=vx,
+        vy=vy,
+        psi_rad=heading,
+        length=size["length"],
+        width=size["width"],
+    )
 
 
 def _check_frames(

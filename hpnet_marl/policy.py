@@ -62,8 +62,9 @@ class NetworkConfig:
         if self.policy not in POLICIES:
             raise ValueError(f"--policy must be one of {', '.join(POLICIES)}, got {self.policy!r}")
         if self.pooling not in POOLINGS:
-            raise ValueError(f"--set-pooling must be one of {', '.join(POOLINGS)}, "
-                             f"got {self.pooling!r}")  # fmt: skip
+            raise ValueError(
+                f"--set-pooling must be one of {', '.join(POOLINGS)}, got {self.pooling!r}"
+            )
         if self.hidden % self.heads:
             raise ValueError(f"hidden width {self.hidden} is not a multiple of {self.heads} heads")
 
@@ -76,8 +77,14 @@ def observation_scale(layout: ObservationLayout) -> torch.Tensor:
     are. Raw, the distance left (up to ~140 m) and the offsets (up to 60 m) saturate the tanh
     layers and the policy does not learn."""
     ego = {"speed": 10.0, "lateral": 2.0, "length": 5.0, "width": 2.0, "remaining": 100.0}
-    neighbour = {"x": layout.radius / 2, "y": layout.radius / 2, "vx": 10.0, "vy": 10.0,
-                 "length": 5.0, "width": 2.0}  # fmt: skip
+    neighbour = {
+        "x": layout.radius / 2,
+        "y": layout.radius / 2,
+        "vx": 10.0,
+        "vy": 10.0,
+        "length": 5.0,
+        "width": 2.0,
+    }
     lanes = [layout.num_lane_points * layout.lane_spacing] * (2 * layout.num_lane_points)
     neighbours = [neighbour.get(f, 1.0) for f in NEIGHBOUR_FIELDS] * layout.num_neighbours
     scale = [ego.get(f, 1.0) for f in EGO_FIELDS] + lanes + neighbours
@@ -105,8 +112,9 @@ class PolicyInput(nn.Module):
         trajectory, mask, probs = forecast
         if self.modes:
             if self.modes > probs.shape[-1]:
-                raise ValueError(f"PolicyInput: modes={self.modes} but the forecast has "
-                                 f"{probs.shape[-1]} modes")  # fmt: skip
+                raise ValueError(
+                    f"PolicyInput: modes={self.modes} but the forecast has {probs.shape[-1]} modes"
+                )
             trajectory, probs = trajectory[..., : self.modes, :, :, :], probs[..., : self.modes]
         kept = trajectory[..., self.stride - 1 :: self.stride, :] / self.scale
         lead = observation.shape[:-1]
@@ -262,7 +270,8 @@ def _set_networks(
     )
     sample = features(env.fake_tensordict())
     ego_size, token_size = sample[SET_KEYS[0]].shape[-1], sample[SET_KEYS[1]].shape[-1]
-    policy_net = SetPolicyNet(ego_size, token_size, action_dim, config.hidden, config.heads,
-                              config.pooling)  # fmt: skip
+    policy_net = SetPolicyNet(
+        ego_size, token_size, action_dim, config.hidden, config.heads, config.pooling
+    )
     critic_net = SetCriticNet(ego_size, token_size, config.hidden, config.heads, config.pooling)
     return features, (policy_net, critic_net, SET_KEYS)

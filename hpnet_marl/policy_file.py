@@ -21,12 +21,25 @@ from hpnet_marl.policy import NetworkConfig, build_networks
 from hpnet_marl.tasks import env_from_settings
 from prediction.checkpoint_file import CheckpointError, read_checkpoint
 
-OLD_DEFAULTS = {"policy": "mlp", "env": "intersection_v0", "task": "default", "heads": 4,
-                "set_pooling": "attention"}  # fmt: skip
+OLD_DEFAULTS = {
+    "policy": "mlp",
+    "env": "intersection_v0",
+    "task": "default",
+    "heads": 4,
+    "set_pooling": "attention",
+}
 """Settings a policy file from before they existed implies."""
 
-LAYOUT_FIELDS = ("policy", "forecasts", "num_neighbors", "forecast_stride", "forecast_modes",
-                 "hidden", "heads", "set_pooling")  # fmt: skip
+LAYOUT_FIELDS = (
+    "policy",
+    "forecasts",
+    "num_neighbors",
+    "forecast_stride",
+    "forecast_modes",
+    "hidden",
+    "heads",
+    "set_pooling",
+)
 """The settings that fix a policy's input layout and weights' shapes."""
 
 
@@ -69,8 +82,9 @@ def policy_state(state: dict[str, Any], path: str | Path) -> dict[str, Any]:
     return state
 
 
-def check_policy_settings(saved: Mapping[str, Any], wanted: Mapping[str, Any],
-                          path: str | Path) -> None:  # fmt: skip
+def check_policy_settings(
+    saved: Mapping[str, Any], wanted: Mapping[str, Any], path: str | Path
+) -> None:
     """Raises :class:`PolicyFileError` when the file's environment or input layout differs
     from what is asked for (only the keys in ``wanted`` are compared).
 
@@ -94,12 +108,17 @@ def check_policy_settings(saved: Mapping[str, Any], wanted: Mapping[str, Any],
 def network_config(settings: Mapping[str, Any]) -> NetworkConfig:
     """The :class:`~hpnet_marl.policy.NetworkConfig` of a run's settings."""
     s = with_old_defaults(settings)
-    return NetworkConfig(policy=s["policy"], forecasts=s.get("forecasts", "off") != "off",
-                         forecast_stride=s.get("forecast_stride", 5),
-                         forecast_scale=s.get("forecast_scale", 10.0),
-                         forecast_modes=s.get("forecast_modes", 0), hidden=s.get("hidden", 128),
-                         init_scale=s.get("init_scale", 0.3), heads=s["heads"],
-                         pooling=s["set_pooling"])  # fmt: skip
+    return NetworkConfig(
+        policy=s["policy"],
+        forecasts=s.get("forecasts", "off") != "off",
+        forecast_stride=s.get("forecast_stride", 5),
+        forecast_scale=s.get("forecast_scale", 10.0),
+        forecast_modes=s.get("forecast_modes", 0),
+        hidden=s.get("hidden", 128),
+        init_scale=s.get("init_scale", 0.3),
+        heads=s["heads"],
+        pooling=s["set_pooling"],
+    )
 
 
 def load_policy(
@@ -136,6 +155,8 @@ def trained_policy(env: EnvBase, state: Mapping[str, Any], path: str | Path) -> 
     try:
         policy.load_state_dict(state["policy"])
     except RuntimeError as error:
-        raise PolicyFileError(f"{path}: its weights do not fit the policy its settings "
-                              f"describe ({str(error).splitlines()[0]})") from error  # fmt: skip
+        raise PolicyFileError(
+            f"{path}: its weights do not fit the policy its settings "
+            f"describe ({str(error).splitlines()[0]})"
+        ) from error
     return policy

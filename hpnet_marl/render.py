@@ -85,29 +85,48 @@ class ForecastOverlay:
                 alpha = 0.1 + 0.8 * float(probs[k]) / top
                 lines = forecast.trajectory[k][forecast.valid]  # [N, F, 2]
                 colour = colours(int(k) % 10)
-                ax.add_collection(LineCollection(list(lines), colors=[colour], alpha=alpha,
-                                                 linewidths=1.2, zorder=3))  # fmt: skip
-                ax.scatter(lines[:, -1, 0], lines[:, -1, 1], s=6, color=colour, alpha=alpha,
-                           zorder=3)  # fmt: skip
+                ax.add_collection(
+                    LineCollection(
+                        list(lines), colors=[colour], alpha=alpha, linewidths=1.2, zorder=3
+                    )
+                )
+                ax.scatter(
+                    lines[:, -1, 0], lines[:, -1, 1], s=6, color=colour, alpha=alpha, zorder=3
+                )
             for row, k in enumerate(np.argsort(-probs, kind="stable")):  # the legend
-                ax.text(0.01, 0.99 - 0.03 * row, f"mode {k}: p = {probs[k]:.2f}",
-                        transform=ax.transAxes, fontsize=8, va="top",
-                        color=colours(int(k) % 10))  # fmt: skip
+                ax.text(
+                    0.01,
+                    0.99 - 0.03 * row,
+                    f"mode {k}: p = {probs[k]:.2f}",
+                    transform=ax.transAxes,
+                    fontsize=8,
+                    va="top",
+                    color=colours(int(k) % 10),
+                )
         world = env.world
         for agent in env.agents:
             x, y = world.position[env._slot[agent]]
-            ax.scatter([x], [y], s=160, facecolors="none", edgecolors="gold", linewidths=2,
-                       zorder=4)  # fmt: skip
-            ax.annotate(agent.removeprefix("agent_"), (x, y), xytext=(6, 6),
-                        textcoords="offset points", fontsize=7, zorder=5)  # fmt: skip
+            ax.scatter(
+                [x], [y], s=160, facecolors="none", edgecolors="gold", linewidths=2, zorder=4
+            )
+            ax.annotate(
+                agent.removeprefix("agent_"),
+                (x, y),
+                xytext=(6, 6),
+                textcoords="offset points",
+                fontsize=7,
+                zorder=5,
+            )
         for position, _ in self.collisions:
-            ax.scatter([position[0]], [position[1]], s=220, marker="x", color="red",
-                       linewidths=3, zorder=6)  # fmt: skip
+            ax.scatter(
+                [position[0]], [position[1]], s=220, marker="x", color="red", linewidths=3, zorder=6
+            )
         self.collisions = [(p, n - 1) for p, n in self.collisions if n > 1]
 
 
-def record(env: Any, steps: int, out: str | Path, policy: Callable | None = None,
-           seed: int = 0) -> int:  # fmt: skip
+def record(
+    env: Any, steps: int, out: str | Path, policy: Callable | None = None, seed: int = 0
+) -> int:
     """Drive ``env`` (a :func:`hpnet_marl.make_env` env with ``render_mode="rgb_array"``) for
     ``steps`` steps and write the frames, with the :class:`ForecastOverlay`, as a GIF. Returns
     the number of frames (``steps + 1``)."""
@@ -161,15 +180,22 @@ def build(args: argparse.Namespace) -> tuple[Any, Callable | None]:
             wanted["forecasts"] = args.forecasts
         policy, env, _ = load_policy(args.policy, wanted, render_mode="rgb_array")
         return env, policy
-    settings = {"env": args.env, "task": args.task, "forecasts": args.forecasts or "off",
-                "checkpoint": args.checkpoint, "num_agents": args.num_agents,
-                "num_neighbors": args.num_neighbors, "max_cycles": args.max_cycles}  # fmt: skip
+    settings = {
+        "env": args.env,
+        "task": args.task,
+        "forecasts": args.forecasts or "off",
+        "checkpoint": args.checkpoint,
+        "num_agents": args.num_agents,
+        "num_neighbors": args.num_neighbors,
+        "max_cycles": args.max_cycles,
+    }
     return env_from_settings(settings, render_mode="rgb_array"), None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hpnet_marl.render",
-                                     description=__doc__.split("\n\n")[0])  # fmt: skip
+    parser = argparse.ArgumentParser(
+        prog="python -m hpnet_marl.render", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--env", default="intersection_v0", choices=ENVIRONMENTS)
     parser.add_argument(
         "--forecasts",

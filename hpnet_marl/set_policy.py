@@ -55,8 +55,15 @@ class NeighbourTokens(nn.Module):
             (:meth:`match`).
     """
 
-    def __init__(self, layout: ObservationLayout, obs_scale: Tensor, stride: int = 5,
-                 scale: float = 10.0, modes: int = 0, tolerance: float = 2.5) -> None:  # fmt: skip
+    def __init__(
+        self,
+        layout: ObservationLayout,
+        obs_scale: Tensor,
+        stride: int = 5,
+        scale: float = 10.0,
+        modes: int = 0,
+        tolerance: float = 2.5,
+    ) -> None:
         super().__init__()
         self.ego_size = len(EGO_FIELDS) + 2 * layout.num_lane_points
         self.num_slots = layout.num_neighbours
@@ -74,8 +81,9 @@ class NeighbourTokens(nn.Module):
         observation is made before the step's removals and spawns and the forecast after them,
         so the two nearest-first lists differ at the steps where vehicles come or go.
         """
-        raw = observation[..., self.ego_size :].reshape(*observation.shape[:-1], self.num_slots,
-                                                        len(NEIGHBOUR_FIELDS))  # fmt: skip
+        raw = observation[..., self.ego_size :].reshape(
+            *observation.shape[:-1], self.num_slots, len(NEIGHBOUR_FIELDS)
+        )
         ahead = raw[..., 1:3] + DT * raw[..., 3:5]  # [*, Mo, 2] metres
         gap = torch.linalg.vector_norm(ahead[..., :, None, :] - first[..., None, :, :], dim=-1)
         gap = gap.masked_fill(~mask[..., None, :], torch.inf)  # [*, Mo, M]
@@ -93,8 +101,10 @@ class NeighbourTokens(nn.Module):
             trajectory, mask, probs = forecast
             if self.modes:
                 if self.modes > probs.shape[-1]:
-                    raise ValueError(f"NeighbourTokens: modes={self.modes} but the forecast has "
-                                     f"{probs.shape[-1]} modes")  # fmt: skip
+                    raise ValueError(
+                        f"NeighbourTokens: modes={self.modes} but the forecast has "
+                        f"{probs.shape[-1]} modes"
+                    )
                 trajectory, probs = trajectory[..., : self.modes, :, :, :], probs[..., : self.modes]
             k, m = trajectory.shape[-4], trajectory.shape[-3]
             kept = trajectory[..., self.stride - 1 :: self.stride, :] / self.scale  # [*,K,M,F',2]
@@ -134,8 +144,14 @@ class SetEncoder(nn.Module):
         pooling: ``"attention"`` or ``"mean"``.
     """
 
-    def __init__(self, ego_size: int, token_size: int, hidden: int = 128, heads: int = 4,
-                 pooling: str = "attention") -> None:  # fmt: skip
+    def __init__(
+        self,
+        ego_size: int,
+        token_size: int,
+        hidden: int = 128,
+        heads: int = 4,
+        pooling: str = "attention",
+    ) -> None:
         super().__init__()
         if pooling not in POOLINGS:
             raise ValueError(f"pooling must be one of {', '.join(POOLINGS)}, got {pooling!r}")
@@ -156,8 +172,9 @@ class SetEncoder(nn.Module):
             pooled = (t * here).sum(1, keepdim=True) / here.sum(1, keepdim=True).clamp(min=1.0)
             return torch.cat([e, pooled], dim=-1).reshape(*lead, 2 * self.hidden)
         t = torch.cat([self.nobody.expand(e.shape[0], 1, -1), t], dim=1)
-        absent = torch.cat([present.new_zeros(e.shape[0], 1),
-                            ~present.reshape(e.shape[0], -1)], dim=1)  # fmt: skip
+        absent = torch.cat(
+            [present.new_zeros(e.shape[0], 1), ~present.reshape(e.shape[0], -1)], dim=1
+        )
         pooled, _ = self.attention(e, t, t, key_padding_mask=absent, need_weights=False)
         return torch.cat([e, pooled], dim=-1).reshape(*lead, 2 * self.hidden)
 
@@ -167,8 +184,15 @@ class SetPolicyNet(nn.Module):
     (a :class:`SetEncoder`, then an MLP; the output layer starts near zero, as the MLP policy's).
     """
 
-    def __init__(self, ego_size: int, token_size: int, action_dim: int, hidden: int = 128,
-                 heads: int = 4, pooling: str = "attention") -> None:  # fmt: skip
+    def __init__(
+        self,
+        ego_size: int,
+        token_size: int,
+        action_dim: int,
+        hidden: int = 128,
+        heads: int = 4,
+        pooling: str = "attention",
+    ) -> None:
         super().__init__()
         self.encoder = SetEncoder(ego_size, token_size, hidden, heads, pooling)
         self.head = _mlp(2 * hidden, hidden, 2 * action_dim, last_activation=False)
@@ -184,8 +208,14 @@ class SetCriticNet(nn.Module):
     """``[*, A, 1]`` values: every agent encoded by a :class:`SetEncoder`, then attending over
     all ``A`` agents' encodings (its own included); an MLP of its own encoding and that."""
 
-    def __init__(self, ego_size: int, token_size: int, hidden: int = 128, heads: int = 4,
-                 pooling: str = "attention") -> None:  # fmt: skip
+    def __init__(
+        self,
+        ego_size: int,
+        token_size: int,
+        hidden: int = 128,
+        heads: int = 4,
+        pooling: str = "attention",
+    ) -> None:
         super().__init__()
         self.encoder = SetEncoder(ego_size, token_size, hidden, heads, pooling)
         self.project = nn.Linear(2 * hidden, hidden)

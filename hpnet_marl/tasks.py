@@ -43,14 +43,17 @@ FORECASTS = ("off", "cv", "hpnet", "oracle")
 
 
 def _crossing_traffic(**change: Any) -> TrafficConfig:
-    values = {"background_vehicles": 16, "desired_speed": (8.0, 13.0),
-              "agent_speed": (5.0, 9.0), "agent_start": (35.0, 50.0)}  # fmt: skip
+    values = {
+        "background_vehicles": 16,
+        "desired_speed": (8.0, 13.0),
+        "agent_speed": (5.0, 9.0),
+        "agent_start": (35.0, 50.0),
+    }
     values.update(change)
     return TrafficConfig(**values)
 
 
-CROSSING_REWARD = RewardWeights(progress=0.2, goal=20.0, collision=20.0, offroad=10.0,
-                                comfort=0.05)  # fmt: skip
+CROSSING_REWARD = RewardWeights(progress=0.2, goal=20.0, collision=20.0, offroad=10.0, comfort=0.05)
 """The reward of the gap-choice tasks (module docstring)."""
 
 TASKS: dict[str, dict[str, Any]] = {
@@ -98,12 +101,15 @@ def check_checkpoint(forecasts: str, checkpoint: str | None) -> None:
     if checkpoint in SHIPPED_CHECKPOINTS:
         return
     if not Path(checkpoint).is_file():
-        raise FileNotFoundError(f"--checkpoint {checkpoint}: no such file (nor one of the "
-                                f"shipped checkpoints {sorted(SHIPPED_CHECKPOINTS)})")  # fmt: skip
+        raise FileNotFoundError(
+            f"--checkpoint {checkpoint}: no such file (nor one of the "
+            f"shipped checkpoints {sorted(SHIPPED_CHECKPOINTS)})"
+        )
 
 
-def make_forecaster(forecasts: str, checkpoint: str | None = None,
-                    env_name: str | None = None) -> Any | None:  # fmt: skip
+def make_forecaster(
+    forecasts: str, checkpoint: str | None = None, env_name: str | None = None
+) -> Any | None:
     """The forecaster of a forecast setting (module docstring); None for ``off``.
 
     Raises:
@@ -139,8 +145,7 @@ def settings_env(settings: Mapping[str, Any]) -> str:
     return settings.get("env", "intersection_v0")
 
 
-DEFAULT_REWARD = RewardWeights(progress=0.3, goal=10.0, collision=10.0, offroad=5.0,
-                               comfort=0.05)  # fmt: skip
+DEFAULT_REWARD = RewardWeights(progress=0.3, goal=10.0, collision=10.0, offroad=5.0, comfort=0.05)
 """The reward of the ``default`` task in ``training/marl.py`` (the environment's, with progress
 raised to 0.3 per metre)."""
 DEFAULT_MAX_CYCLES = 200
@@ -162,8 +167,9 @@ def task_steps(task: str, max_cycles: int | None = None) -> int:
     return TASKS[task].get("max_cycles", DEFAULT_MAX_CYCLES)
 
 
-def env_from_settings(settings: Mapping[str, Any], forecaster: Any | None = None,
-                      **make_env_kwargs: Any) -> TransformedEnv:  # fmt: skip
+def env_from_settings(
+    settings: Mapping[str, Any], forecaster: Any | None = None, **make_env_kwargs: Any
+) -> TransformedEnv:
     """The torchrl env of a ``training/marl.py`` run's settings (its ``Args`` as a dict, as a
     policy file stores them): ``env``, ``task``, ``forecasts``, ``checkpoint``, ``streaming``,
     ``num_agents``, ``max_cycles``, ``num_neighbors`` and ``reward_*``; missing keys take the
@@ -172,11 +178,22 @@ def env_from_settings(settings: Mapping[str, Any], forecaster: Any | None = None
     config (e.g. ``render_mode``)."""
     name, task = settings_env(settings), settings.get("task", "default")
     if forecaster is None:
-        forecaster = make_forecaster(settings.get("forecasts", "off"),
-                                     settings.get("checkpoint"), name)  # fmt: skip
+        forecaster = make_forecaster(
+            settings.get("forecasts", "off"), settings.get("checkpoint"), name
+        )
     reward = task_reward(task, **{k: settings.get(f"reward_{k}") for k in REWARD_TERMS})
-    config = task_config(task, name, num_agents=settings.get("num_agents", 4),
-                         max_cycles=task_steps(task, settings.get("max_cycles")),
-                         reward=reward, **make_env_kwargs)  # fmt: skip
-    return make_env(name, forecaster, num_neighbors=settings.get("num_neighbors", 4),
-                    streaming=settings.get("streaming", True), **config)  # fmt: skip
+    config = task_config(
+        task,
+        name,
+        num_agents=settings.get("num_agents", 4),
+        max_cycles=task_steps(task, settings.get("max_cycles")),
+        reward=reward,
+        **make_env_kwargs,
+    )
+    return make_env(
+        name,
+        forecaster,
+        num_neighbors=settings.get("num_neighbors", 4),
+        streaming=settings.get("streaming", True),
+        **config,
+    )

@@ -97,9 +97,17 @@ class HPNetConfig:
 
     def __post_init__(self) -> None:
         positive = (
-            "hidden_dim", "num_heads", "num_tfa_layers", "ff_multiplier", "num_modes",
-            "future_steps", "history_steps", "num_agent_types", "num_lane_types", "lane_hops",
-        )  # fmt: skip
+            "hidden_dim",
+            "num_heads",
+            "num_tfa_layers",
+            "ff_multiplier",
+            "num_modes",
+            "future_steps",
+            "history_steps",
+            "num_agent_types",
+            "num_lane_types",
+            "lane_hops",
+        )
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"HPNetConfig.{name} must be >= 1, got {getattr(self, name)}")

@@ -201,9 +201,11 @@ class AttentionBlock(nn.Module):
         """Self-attention: :meth:`query` and :meth:`source` of the same ``x`` ``[..., D]`` with one
         normalisation and one matmul (the weights of ``to_q`` and ``to_kv`` stacked)."""
         weight, bias = folded(
-            self, "query_source", (self.to_q.weight, self.to_q.bias, self.to_kv.weight),
+            self,
+            "query_source",
+            (self.to_q.weight, self.to_q.bias, self.to_kv.weight),
             self._stacked_qkv,
-        )  # fmt: skip
+        )
         projected = functional.linear(layer_norm(self.norm_query, x), weight, bias)
         q, key, value = self._heads(projected).chunk(3, dim=-2)
         return q, (key, value)

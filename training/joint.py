@@ -329,11 +329,23 @@ def setup(
     use_scaler = dist.device.type == "cuda" and config.amp == "fp16"
     scaler = torch.amp.GradScaler("cuda") if use_scaler else None
     run = TrainingRun(
-        config=config, model_config=model_config, dist=dist, output=output,
-        last_path=last_path, train_set=train_set, val_set=val_set, model=model, net=model,
-        optimizer=optimizer, scheduler=scheduler, scaler=scaler, augmented=augmented,
-        sampler=sampler, steps_per_epoch=steps_per_epoch, total_steps=total_steps,
-    )  # fmt: skip
+        config=config,
+        model_config=model_config,
+        dist=dist,
+        output=output,
+        last_path=last_path,
+        train_set=train_set,
+        val_set=val_set,
+        model=model,
+        net=model,
+        optimizer=optimizer,
+        scheduler=scheduler,
+        scaler=scaler,
+        augmented=augmented,
+        sampler=sampler,
+        steps_per_epoch=steps_per_epoch,
+        total_steps=total_steps,
+    )
     return run, resume_state
 
 

@@ -21,9 +21,18 @@ from training.distributed import all_reduce_sum
 from training.optim import build_optimizer, build_scheduler
 
 RESUME_MAY_CHANGE = frozenset(
-    {"output", "data_root", "cache_dir", "num_workers", "device", "time_budget_min",
-     "num_plots", "eval_batch_size", "checkpoint_every"}
-)  # fmt: skip
+    {
+        "output",
+        "data_root",
+        "cache_dir",
+        "num_workers",
+        "device",
+        "time_budget_min",
+        "num_plots",
+        "eval_batch_size",
+        "checkpoint_every",
+    }
+)
 """Config fields a resumed run may set differently from the checkpoint's (none of them changes
 the optimisation)."""
 

@@ -36,9 +36,18 @@ from training.marl_settings import GROUP, Args, build_env, build_networks
 LOSS_FIELDS = ("loss_objective", "loss_critic", "loss_entropy")
 HEALTH_FIELDS = ("approx_kl", "clip_fraction", "explained_variance")
 CSV_FIELDS = (
-    "iteration", "frames", "seconds", "episodes", "episode_return", "collision_rate",
-    "goal_rate", "offroad_rate", "speed", *LOSS_FIELDS, *HEALTH_FIELDS,
-)  # fmt: skip
+    "iteration",
+    "frames",
+    "seconds",
+    "episodes",
+    "episode_return",
+    "collision_rate",
+    "goal_rate",
+    "offroad_rate",
+    "speed",
+    *LOSS_FIELDS,
+    *HEALTH_FIELDS,
+)
 """The columns of a run's CSV, one row per collected batch (the health figures came last, so
 CSVs written before them lack only those)."""
 
@@ -60,8 +69,13 @@ def batch_stats(data: TensorDictBase) -> dict[str, float]:
         "speed": float(speed.mean()) if speed.numel() else float("nan"),
     }
     if count == 0:
-        return {**stats, "episode_return": float("nan"), "collision_rate": float("nan"),
-                "goal_rate": float("nan"), "offroad_rate": float("nan")}  # fmt: skip
+        return {
+            **stats,
+            "episode_return": float("nan"),
+            "collision_rate": float("nan"),
+            "goal_rate": float("nan"),
+            "offroad_rate": float("nan"),
+        }
     returns = data["next", GROUP, "episode_reward"].squeeze(-1)[ended]
     stats["episode_return"] = float(returns.mean())
     for flag in ("collision", "goal", "offroad"):
@@ -228,8 +242,9 @@ def train(args: Args) -> Path:
             writer.writerow(row)
             handle.flush()
             progress.update(data.numel())
-            progress.set_postfix(ret=row["episode_return"], col=row["collision_rate"],
-                                 goal=row["goal_rate"])  # fmt: skip
+            progress.set_postfix(
+                ret=row["episode_return"], col=row["collision_rate"], goal=row["goal_rate"]
+            )
         progress.close()
     collector.shutdown()
     env.close()

@@ -94,12 +94,35 @@ from training.marl_reports import SUMMARY_KEYS, plot_runs, read_runs, summarise,
 from training.marl_settings import GROUP, Args, build_env, build_networks, network_config
 
 __all__ = [
-    "CSV_FIELDS", "GROUP", "POLICIES", "SUMMARY_KEYS", "AgentSpecificState", "Args",
-    "NetworkConfig", "PolicyInput", "batch_stats", "build_env", "build_networks",
-    "check_init_from", "check_paths", "input_keys", "load_policy", "main", "network_config",
-    "normalize_advantage", "observation_scale", "parse_args", "plot_runs", "read_runs",
-    "save_policy", "shared_mlp", "summarise", "summary_table", "train", "warm_start",
-]  # fmt: skip
+    "CSV_FIELDS",
+    "GROUP",
+    "POLICIES",
+    "SUMMARY_KEYS",
+    "AgentSpecificState",
+    "Args",
+    "NetworkConfig",
+    "PolicyInput",
+    "batch_stats",
+    "build_env",
+    "build_networks",
+    "check_init_from",
+    "check_paths",
+    "input_keys",
+    "load_policy",
+    "main",
+    "network_config",
+    "normalize_advantage",
+    "observation_scale",
+    "parse_args",
+    "plot_runs",
+    "read_runs",
+    "save_policy",
+    "shared_mlp",
+    "summarise",
+    "summary_table",
+    "train",
+    "warm_start",
+]
 """What ``from training.marl import ...`` offers: this command line and the names of the modules
 behind it."""
 
@@ -126,8 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
         "each setting against off, and exit",
     )
     reports.add_argument("--last", type=int, default=5, help="batches --summary averages")
-    reports.add_argument("--first", type=int, metavar="N",
-                         help="--summary of the first N batches instead of the last")  # fmt: skip
+    reports.add_argument(
+        "--first",
+        type=int,
+        metavar="N",
+        help="--summary of the first N batches instead of the last",
+    )
     return parser
 
 

@@ -50,8 +50,14 @@ def save_policy(
 ) -> None:
     """Write the policy and critic weights and the run's :class:`Args` to ``path``
     atomically (:func:`training.checkpoint.save_checkpoint`)."""
-    save_checkpoint(path, {"policy": policy.state_dict(), "critic": critic.state_dict(),
-                           "args": dataclasses.asdict(args)})  # fmt: skip
+    save_checkpoint(
+        path,
+        {
+            "policy": policy.state_dict(),
+            "critic": critic.state_dict(),
+            "args": dataclasses.asdict(args),
+        },
+    )
 
 
 def read_policy_file(path: str | Path) -> dict[str, Any]:

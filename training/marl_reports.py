@@ -66,8 +66,10 @@ def summary_table(csv_paths: Sequence[str | Path], batches: int, from_start: boo
     against ``off``'s (:func:`training.significance.welch_t_test`): ``t``, the Welch-Satterthwaite
     degrees of freedom and ``p``."""
     means = per_seed_means(csv_paths, batches, from_start)
-    lines = ["| forecasts | seeds | " + " | ".join(k.replace("_", " ") for k in SUMMARY_KEYS)
-             + " |", "|---|---|" + "---|" * len(SUMMARY_KEYS)]  # fmt: skip
+    lines = [
+        "| forecasts | seeds | " + " | ".join(k.replace("_", " ") for k in SUMMARY_KEYS) + " |",
+        "|---|---|" + "---|" * len(SUMMARY_KEYS),
+    ]
     for setting, stats in summarise(csv_paths, batches, from_start).items():
         seeds = next(iter(stats.values()))[2]
         cells = [f"{m:.2f} ± {sd:.2f}" for m, sd, _ in stats.values()]
@@ -80,8 +82,9 @@ def summary_table(csv_paths: Sequence[str | Path], batches: int, from_start: boo
             tests = [welch_t_test(values[key], base[key]) for key in SUMMARY_KEYS]
             cells = [f"t {w.t:.2f}, df {w.df:.1f}, p {w.p:.3f}" for w in tests]
             seeds = f"{len(values[SUMMARY_KEYS[0]])} vs {len(base[SUMMARY_KEYS[0]])}"
-            lines.append(f"| {setting} vs {BASELINE} (Welch) | {seeds} | " + " | ".join(cells)
-                         + " |")  # fmt: skip
+            lines.append(
+                f"| {setting} vs {BASELINE} (Welch) | {seeds} | " + " | ".join(cells) + " |"
+            )
     return "\n".join(lines)
 
 

@@ -48,10 +48,17 @@ QUICKSTART_SCENARIOS = ("intersection", "roundabout", "merge")
 """The procedural maps the quickstart can record (:data:`envs.procedural.BUILDERS`)."""
 
 _INTEGER_MINIMUM = {
-    "stride": 1, "max_train_scenes": 0, "max_val_scenes": 0, "epochs": 1, "batch_size": 1,
-    "eval_batch_size": 1, "num_workers": 0, "checkpoint_every": 0, "num_plots": 0,
+    "stride": 1,
+    "max_train_scenes": 0,
+    "max_val_scenes": 0,
+    "epochs": 1,
+    "batch_size": 1,
+    "eval_batch_size": 1,
+    "num_workers": 0,
+    "checkpoint_every": 0,
+    "num_plots": 0,
     "quickstart_episodes": 1,
-}  # fmt: skip
+}
 """Integer fields and their least value."""
 
 _NUMBER_RANGE: dict[str, tuple[float, float, bool]] = {

@@ -152,15 +152,30 @@ BAD_CASES = [
     # (description, file text, line, field, words in the message)
     ("fractional case id", _case_text(["1.5,7,5,500,car,1,0,10,0,0,4,2"]), 2, "case_id", "integer"),
     ("duplicate", _case_text([CASE_ROW, CASE_ROW]), 3, "frame_id", "duplicated"),
-    ("one flag column", _case_text([CASE_ROW + ",1"], FLAGS[:17]), 1, "interesting_agent",
-     "not this"),
+    (
+        "one flag column",
+        _case_text([CASE_ROW + ",1"], FLAGS[:17]),
+        1,
+        "interesting_agent",
+        "not this",
+    ),
     ("flag not 0/1", _case_text([CASE_ROW + ",2,0"], FLAGS), 2, "track_to_predict", "0 or 1"),
-    ("flag changes", _case_text([CASE_ROW + ",1,0", NEXT_ROW + ",0,0"], FLAGS), 3,
-     "track_to_predict", "same"),
+    (
+        "flag changes",
+        _case_text([CASE_ROW + ",1,0", NEXT_ROW + ",0,0"], FLAGS),
+        3,
+        "track_to_predict",
+        "same",
+    ),
     ("missing case_id", HEADER[8:] + "\n", 1, "case_id", "missing"),
-    ("case too long", _case_text([CASE_ROW, CASE_ROW.replace(",5,500", ",99999,9999900")]), 3,
-     "frame_id", "at most 10000 frames"),
-]  # fmt: skip
+    (
+        "case too long",
+        _case_text([CASE_ROW, CASE_ROW.replace(",5,500", ",99999,9999900")]),
+        3,
+        "frame_id",
+        "at most 10000 frames",
+    ),
+]
 
 
 @pytest.mark.parametrize(

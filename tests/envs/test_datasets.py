@@ -40,9 +40,12 @@ def _tracks(scenes: list) -> set[str]:
 
 @pytest.mark.parametrize(
     ("split", "folder", "count"),
-    [("train", "train/SYN_Straight_train.csv", 2), ("val", "val/SYN_Straight_val.csv", 1),
-     ("test", "test_multi-agent/SYN_Straight_obs.csv", 1)],
-)  # fmt: skip
+    [
+        ("train", "train/SYN_Straight_train.csv", 2),
+        ("val", "val/SYN_Straight_val.csv", 1),
+        ("test", "test_multi-agent/SYN_Straight_obs.csv", 1),
+    ],
+)
 def test_case_splits(split: str, folder: str, count: int) -> None:
     loader = CountingLoader()
     data = InteractionDataset(ROOT, split, map_loader=loader)

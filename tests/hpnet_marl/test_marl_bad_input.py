@@ -11,8 +11,22 @@ import torch
 from training import marl
 from training.checkpoint import save_checkpoint
 
-TINY = ["--num-agents", "2", "--max-cycles", "12", "--total-frames", "20", "--hidden", "32",
-        "--frames-per-batch", "20", "--minibatch-size", "10", "--epochs", "1"]  # fmt: skip
+TINY = [
+    "--num-agents",
+    "2",
+    "--max-cycles",
+    "12",
+    "--total-frames",
+    "20",
+    "--hidden",
+    "32",
+    "--frames-per-batch",
+    "20",
+    "--minibatch-size",
+    "10",
+    "--epochs",
+    "1",
+]
 
 
 def _fails(argv: list[str], capsys: pytest.CaptureFixture, match: str, tmp_path: Path) -> None:
@@ -36,38 +50,70 @@ def _fails(argv: list[str], capsys: pytest.CaptureFixture, match: str, tmp_path:
         (["--forecasts", "cv", "--checkpoint", "x.pt"], "--checkpoint is for --forecasts hpnet"),
         (["--init-from", "nowhere.pt"], "--init-from nowhere.pt: no such file"),
     ],
-)  # fmt: skip
+)
 def test_bad_settings_and_paths(argv, match, capsys, tmp_path: Path) -> None:
     _fails([*TINY, *argv], capsys, match, tmp_path)
 
 
 def test_bad_policy_files(capsys, tmp_path: Path) -> None:
-    assert marl.main(["--forecasts", "off", "--policy", "set", *TINY,
-                      "--output", str(tmp_path / "run")]) == 0  # fmt: skip
+    assert (
+        marl.main(
+            ["--forecasts", "off", "--policy", "set", *TINY, "--output", str(tmp_path / "run")]
+        )
+        == 0
+    )
     capsys.readouterr()
     saved = str(tmp_path / "run" / "marl_off_seed0.pt")
     # a policy of another environment
-    _fails(["--policy", "set", "--env", "roundabout_v0", "--init-from", saved, *TINY], capsys,
-           "a policy of intersection_v0, not of roundabout_v0", tmp_path)  # fmt: skip
+    _fails(
+        ["--policy", "set", "--env", "roundabout_v0", "--init-from", saved, *TINY],
+        capsys,
+        "a policy of intersection_v0, not of roundabout_v0",
+        tmp_path,
+    )
     # another architecture, another layout
-    _fails(["--policy", "mlp", "--init-from", saved, *TINY], capsys,
-           "a set policy of hidden width 32", tmp_path)  # fmt: skip
-    assert marl.main(["--forecasts", "cv", "--policy", "set", *TINY,
-                      "--output", str(tmp_path / "cv")]) == 0  # fmt: skip
+    _fails(
+        ["--policy", "mlp", "--init-from", saved, *TINY],
+        capsys,
+        "a set policy of hidden width 32",
+        tmp_path,
+    )
+    assert (
+        marl.main(["--forecasts", "cv", "--policy", "set", *TINY, "--output", str(tmp_path / "cv")])
+        == 0
+    )
     capsys.readouterr()
-    _fails(["--forecasts", "oracle", "--policy", "set", "--forecast-modes", "1", "--init-from",
-            str(tmp_path / "cv" / "marl_cv_seed0.pt"), *TINY], capsys,
-           "its forecast input (cv) differs", tmp_path)  # fmt: skip
+    _fails(
+        [
+            "--forecasts",
+            "oracle",
+            "--policy",
+            "set",
+            "--forecast-modes",
+            "1",
+            "--init-from",
+            str(tmp_path / "cv" / "marl_cv_seed0.pt"),
+            *TINY,
+        ],
+        capsys,
+        "its forecast input (cv) differs",
+        tmp_path,
+    )
     # not a policy file at all
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     _fails(["--init-from", str(junk), *TINY], capsys, "junk.pt", tmp_path)
     torch.save({"model": {}}, tmp_path / "raw.pt")
-    _fails(["--init-from", str(tmp_path / "raw.pt"), *TINY], capsys, "expected a checkpoint",
-           tmp_path)  # fmt: skip
+    _fails(
+        ["--init-from", str(tmp_path / "raw.pt"), *TINY], capsys, "expected a checkpoint", tmp_path
+    )
     save_checkpoint(tmp_path / "model.pt", {"model": {}})
-    _fails(["--init-from", str(tmp_path / "model.pt"), *TINY], capsys,
-           "not a MAPPO policy checkpoint", tmp_path)  # fmt: skip
+    _fails(
+        ["--init-from", str(tmp_path / "model.pt"), *TINY],
+        capsys,
+        "not a MAPPO policy checkpoint",
+        tmp_path,
+    )
 
 
 def test_a_shipped_checkpoint_is_taken_by_name() -> None:

@@ -120,8 +120,9 @@ def test_fast_wrapper_takes_torchrl_step_for_dict_observations() -> None:
             intersection_v0.parallel_env(num_agents=3, max_cycles=30), ConstantVelocityForecaster()
         )
 
-    fast = FastPettingZooWrapper(env=base(), group_map=MarlGroupMapType.ALL_IN_ONE_GROUP,
-                                 use_mask=True, done_on_any=False)  # fmt: skip
+    fast = FastPettingZooWrapper(
+        env=base(), group_map=MarlGroupMapType.ALL_IN_ONE_GROUP, use_mask=True, done_on_any=False
+    )
     assert not fast.takes_group_step
     check_env_specs(fast, seed=0)
 

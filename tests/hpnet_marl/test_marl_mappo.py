@@ -64,8 +64,9 @@ def test_policy_input_keeps_the_most_probable_modes_only() -> None:
     out = layer(obs, forecast, mask, probs)
     assert out.shape == (3, 2, 5 + 2 * 4 * 3 * 2 + 4 + 2)
     # [mode 0: 4 neighbours x 3 times x 2] then mode 1's, the mask, the two probabilities
-    expected = torch.cat([torch.full((24,), 1.0), torch.full((24,), 2.0),
-                          torch.tensor([1.0, 1, 0, 0, 0.4, 0.3])])  # fmt: skip
+    expected = torch.cat(
+        [torch.full((24,), 1.0), torch.full((24,), 2.0), torch.tensor([1.0, 1, 0, 0, 0.4, 0.3])]
+    )
     torch.testing.assert_close(out[2, 1, 5:], expected)
     one = marl.PolicyInput(stride=10, scale=1.0, obs_scale=torch.ones(5), modes=1)
     assert one(obs, forecast, mask, probs).shape[-1] == 5 + 4 * 3 * 2 + 4 + 1  # the 29 inputs
@@ -81,8 +82,18 @@ def test_policy_input_keeps_the_most_probable_modes_only() -> None:
 
 
 def test_one_mode_policy_input_of_the_env_is_its_most_probable_mode() -> None:
-    args, _ = marl.parse_args(["--forecasts", "cv", "--num-agents", "2", "--forecast-modes", "1",
-                               "--forecast-stride", "10"])  # fmt: skip
+    args, _ = marl.parse_args(
+        [
+            "--forecasts",
+            "cv",
+            "--num-agents",
+            "2",
+            "--forecast-modes",
+            "1",
+            "--forecast-stride",
+            "10",
+        ]
+    )
     env = marl.build_env(args)
     policy, _ = marl.build_networks(env, args)
     data = policy(env.reset(seed=0))
@@ -147,9 +158,23 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 def test_a_tiny_run_is_seeded_and_logs_every_batch(tmp_path: Path) -> None:
     common = [
-        "--forecasts", "cv", "--num-agents", "2", "--max-cycles", "12", "--total-frames", "40",
-        "--frames-per-batch", "20", "--minibatch-size", "10", "--epochs", "1", "--seed", "3",
-    ]  # fmt: skip
+        "--forecasts",
+        "cv",
+        "--num-agents",
+        "2",
+        "--max-cycles",
+        "12",
+        "--total-frames",
+        "40",
+        "--frames-per-batch",
+        "20",
+        "--minibatch-size",
+        "10",
+        "--epochs",
+        "1",
+        "--seed",
+        "3",
+    ]
     assert marl.main([*common, "--output", str(tmp_path / "a")]) == 0
     assert marl.main([*common, "--output", str(tmp_path / "b")]) == 0
     first = _rows(tmp_path / "a" / "marl_cv_seed3.csv")
@@ -218,12 +243,25 @@ def test_summary_averages_the_last_batches_then_the_seeds(tmp_path: Path) -> Non
 def test_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path) -> None:
     """A policy without forecasts seeds one with forecasts: same actions and values at the
     start (the forecast columns start at zero), and the forecast columns are zero."""
-    tiny = ["--num-agents", "2", "--max-cycles", "12", "--total-frames", "20",
-            "--frames-per-batch", "20", "--minibatch-size", "10", "--epochs", "1"]  # fmt: skip
+    tiny = [
+        "--num-agents",
+        "2",
+        "--max-cycles",
+        "12",
+        "--total-frames",
+        "20",
+        "--frames-per-batch",
+        "20",
+        "--minibatch-size",
+        "10",
+        "--epochs",
+        "1",
+    ]
     assert marl.main(["--forecasts", "off", *tiny, "--output", str(tmp_path)]) == 0
     saved = tmp_path / "marl_off_seed0.pt"
-    args = marl.Args(forecasts="cv", num_agents=2, max_cycles=12, forecast_modes=1,
-                     forecast_stride=10)  # fmt: skip
+    args = marl.Args(
+        forecasts="cv", num_agents=2, max_cycles=12, forecast_modes=1, forecast_stride=10
+    )
     policy, _, env = warm_started_like_its_source(saved, args)
     env.close()
     first = next(v for k, v in policy.state_dict().items() if k.endswith("params.0.weight"))

@@ -53,15 +53,18 @@ def test_oracle_future_of_background_vehicles_is_their_logged_future() -> None:
 
 
 def test_oracle_observation_layout_and_its_modes() -> None:
-    env = ForecastWrapper(intersection_v0.parallel_env(num_agents=3), OracleForecaster(),
-                          num_neighbors=4)  # fmt: skip
+    env = ForecastWrapper(
+        intersection_v0.parallel_env(num_agents=3), OracleForecaster(), num_neighbors=4
+    )
     env.reset(seed=1)
     for _ in range(3):
         _drive(env)
     raw = env.unwrapped
     agents = list(raw.agents)
-    pose = {a: (raw.world.position[raw._slot[a]].copy(), raw.world.heading[raw._slot[a]])
-            for a in agents}  # fmt: skip
+    pose = {
+        a: (raw.world.position[raw._slot[a]].copy(), raw.world.heading[raw._slot[a]])
+        for a in agents
+    }
     features = env._extend({a: None for a in agents}, reset=False)
     futures: list[dict[int, np.ndarray]] = []
     for _ in range(HORIZON):
@@ -77,15 +80,21 @@ def test_oracle_observation_layout_and_its_modes() -> None:
         origin, heading = pose[a]
         for m in np.flatnonzero(features[a]["forecast_mask"]):
             # each neighbour's mode 0 is some vehicle's future as the episode then went
-            errors = [np.abs(to_agent_frame(np.stack([f[t] for f in futures]), origin, heading)
-                             - forecast[0, m]).max() for t in whole]  # fmt: skip
+            errors = [
+                np.abs(
+                    to_agent_frame(np.stack([f[t] for f in futures]), origin, heading)
+                    - forecast[0, m]
+                ).max()
+                for t in whole
+            ]
             matched += bool(errors) and min(errors) < 1e-3  # else: it left within the horizon
     assert matched >= 3
 
 
 def test_oracle_make_env_has_the_hpnet_spec() -> None:
-    env = make_env("intersection_v0", OracleForecaster(), num_neighbors=4, num_agents=2,
-                   max_cycles=20)  # fmt: skip
+    env = make_env(
+        "intersection_v0", OracleForecaster(), num_neighbors=4, num_agents=2, max_cycles=20
+    )
     check_env_specs(env)
     spec = env.observation_spec["agents"]
     assert spec["forecast"].shape == (2, 6, 4, HORIZON, 2)

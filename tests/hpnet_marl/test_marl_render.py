@@ -20,16 +20,35 @@ def _frames(path: Path) -> list[np.ndarray]:
 @pytest.mark.parametrize("forecasts", ["hpnet", "oracle"])
 def test_a_short_gif_with_forecasts(forecasts: str, tmp_path: Path, capsys) -> None:
     out = tmp_path / "episode.gif"
-    assert render.main(["--env", "intersection_v0", "--forecasts", forecasts, "--steps", "4",
-                        "--num-agents", "2", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        render.main(
+            [
+                "--env",
+                "intersection_v0",
+                "--forecasts",
+                forecasts,
+                "--steps",
+                "4",
+                "--num-agents",
+                "2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert "wrote 5 frames" in capsys.readouterr().out
     frames = _frames(out)
     assert len(frames) == 5 and frames[0].shape[2] == 3
     assert any(not np.array_equal(frames[0], f) for f in frames[1:])
     # the forecast lines are drawn: more non-grey pixels than without forecasts
     plain = tmp_path / "plain.gif"
-    assert render.main(["--forecasts", "off", "--steps", "1", "--num-agents", "2",
-                        "--out", str(plain)]) == 0  # fmt: skip
+    assert (
+        render.main(
+            ["--forecasts", "off", "--steps", "1", "--num-agents", "2", "--out", str(plain)]
+        )
+        == 0
+    )
     coloured = [
         int((np.ptp(f.astype(int), axis=2) > 60).sum()) for f in (frames[0], _frames(plain)[0])
     ]
@@ -69,17 +88,34 @@ def test_bad_forecasts_and_policy_files(tmp_path: Path, capsys) -> None:
 
 
 def test_a_gif_of_a_trained_policy(tmp_path: Path, capsys) -> None:
-    tiny = ["--num-agents", "2", "--max-cycles", "12", "--total-frames", "20", "--hidden", "32",
-            "--frames-per-batch", "20", "--minibatch-size", "10", "--epochs", "1"]  # fmt: skip
-    assert marl.main(["--policy", "set", "--forecasts", "cv", *tiny,
-                      "--output", str(tmp_path)]) == 0  # fmt: skip
+    tiny = [
+        "--num-agents",
+        "2",
+        "--max-cycles",
+        "12",
+        "--total-frames",
+        "20",
+        "--hidden",
+        "32",
+        "--frames-per-batch",
+        "20",
+        "--minibatch-size",
+        "10",
+        "--epochs",
+        "1",
+    ]
+    assert (
+        marl.main(["--policy", "set", "--forecasts", "cv", *tiny, "--output", str(tmp_path)]) == 0
+    )
     saved = str(tmp_path / "marl_cv_seed0.pt")
     out = tmp_path / "trained.gif"
     assert render.main(["--policy", saved, "--steps", "3", "--out", str(out)]) == 0
     assert len(_frames(out)) == 4
     capsys.readouterr()
-    for argv, match in ((["--env", "merge_v0"], "a policy of intersection_v0, not of merge_v0"),
-                        (["--forecasts", "oracle"], "another observation layout")):  # fmt: skip
+    for argv, match in (
+        (["--env", "merge_v0"], "a policy of intersection_v0, not of merge_v0"),
+        (["--forecasts", "oracle"], "another observation layout"),
+    ):
         with pytest.raises(SystemExit):
             render.main(["--policy", saved, "--steps", "1", *argv])
         assert match in capsys.readouterr().err

@@ -92,8 +92,9 @@ def test_forecasts_are_attached_to_the_right_vehicles_on_intersection() -> None:
     found = valid_near = 0
     for _ in range(40):
         obs = td[GROUP, "observation"]
-        _, tokens, present = layer(obs, td[GROUP, "forecast"], td[GROUP, "forecast_mask"],
-                                   td[GROUP, "forecast_probs"])  # fmt: skip
+        _, tokens, present = layer(
+            obs, td[GROUP, "forecast"], td[GROUP, "forecast_mask"], td[GROUP, "forecast_probs"]
+        )
         nb = obs[:, -layout.num_neighbours * 9 :].view(-1, layout.num_neighbours, 9)
         attached = tokens[..., -1] > 0
         first = tokens[..., 8:10]  # mode 0, frame 0, metres
@@ -106,12 +107,19 @@ def test_forecasts_are_attached_to_the_right_vehicles_on_intersection() -> None:
     assert valid_near > 100 and found >= 0.9 * valid_near
 
 
-@pytest.mark.parametrize(("forecasts", "pooling"),
-                         [("off", "attention"), ("cv", "attention"), ("oracle", "attention"),
-                          ("cv", "mean")])  # fmt: skip
+@pytest.mark.parametrize(
+    ("forecasts", "pooling"),
+    [("off", "attention"), ("cv", "attention"), ("oracle", "attention"), ("cv", "mean")],
+)
 def test_set_networks_on_the_env(forecasts: str, pooling: str) -> None:
-    args = marl.Args(forecasts=forecasts, num_agents=3, policy="set", hidden=32, max_cycles=10,
-                     set_pooling=pooling)  # fmt: skip
+    args = marl.Args(
+        forecasts=forecasts,
+        num_agents=3,
+        policy="set",
+        hidden=32,
+        max_cycles=10,
+        set_pooling=pooling,
+    )
     env = marl.build_env(args)
     policy, critic = marl.build_networks(env, args)
     td = policy(env.reset(seed=0))
@@ -135,8 +143,22 @@ def test_network_config_refuses_bad_values() -> None:
         marl.parse_args(["--policy", "set", "--set-pooling", "max"])
 
 
-TINY = ["--num-agents", "2", "--max-cycles", "12", "--total-frames", "40", "--hidden", "32",
-        "--frames-per-batch", "20", "--minibatch-size", "10", "--epochs", "1"]  # fmt: skip
+TINY = [
+    "--num-agents",
+    "2",
+    "--max-cycles",
+    "12",
+    "--total-frames",
+    "40",
+    "--hidden",
+    "32",
+    "--frames-per-batch",
+    "20",
+    "--minibatch-size",
+    "10",
+    "--epochs",
+    "1",
+]
 
 
 def test_a_tiny_set_policy_run_on_the_crossing_task_saves_and_loads(tmp_path: Path) -> None:
@@ -158,8 +180,9 @@ def test_a_tiny_set_policy_run_on_the_crossing_task_saves_and_loads(tmp_path: Pa
 
 
 def test_set_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path) -> None:
-    assert marl.main(["--policy", "set", "--forecasts", "off", *TINY,
-                      "--output", str(tmp_path)]) == 0  # fmt: skip
+    assert (
+        marl.main(["--policy", "set", "--forecasts", "off", *TINY, "--output", str(tmp_path)]) == 0
+    )
     saved = tmp_path / "marl_off_seed0.pt"
     args = marl.Args(forecasts="cv", policy="set", num_agents=2, max_cycles=12, hidden=32)
     policy, critic, env = warm_started_like_its_source(saved, args)

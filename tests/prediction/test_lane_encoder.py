@@ -164,8 +164,10 @@ def test_bounds_are_read_in_the_lanes_frame_and_only_when_switched_on() -> None:
         # without the switch the bounds are not read
         assert torch.equal(off.encode(wider), off.encode(lane))
     with pytest.raises(ValueError, match="left_bound"):
-        on(*(lane[k] for k in ("position", "heading", "length", "type", "points", "mask")),
-           lane["relation"])  # fmt: skip
+        on(
+            *(lane[k] for k in ("position", "heading", "length", "type", "points", "mask")),
+            lane["relation"],
+        )
 
 
 def test_hops_reach_further_lanes() -> None:
