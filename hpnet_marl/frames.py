@@ -11,18 +11,12 @@ pose ``s``. ``S`` may be empty (one pose for all points).
 
 from __future__ import annotations
 
-import math
 from typing import TypeVar
 
 import numpy as np
 import torch
 
 Array = TypeVar("Array", np.ndarray, torch.Tensor)
-
-
-def wrap_angle(angle: Array) -> Array:
-    """Angles in radians wrapped to ``[-pi, pi)``; same shape as ``angle``."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _pose_views(points: Array, origin: Array, heading: Array) -> tuple[Array, Array, Array]:

@@ -9,7 +9,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hpnet_marl.frames import to_agent_frame, to_map_frame, wrap_angle
+from hpnet_marl.frames import to_agent_frame, to_map_frame
 
 
 def test_point_ahead_and_left_of_a_north_facing_agent() -> None:
@@ -53,10 +53,3 @@ def test_shape_errors_name_the_shapes() -> None:
         to_agent_frame(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros(2))
     with pytest.raises(ValueError, match="end in a dimension of 2"):
         to_agent_frame(np.zeros((3, 2)), np.zeros(3), np.zeros(()))
-
-
-def test_wrap_angle() -> None:
-    np.testing.assert_allclose(
-        wrap_angle(np.array([3 * math.pi / 2, -3 * math.pi / 2, 0.5])),
-        [-math.pi / 2, math.pi / 2, 0.5],
-    )
