@@ -23,6 +23,9 @@ from torch.nn import functional
 _MASKED = -1e9
 """Score given to masked keys; its softmax weight is exactly 0 in float32."""
 
+_SHORT_SOFTMAX = 16
+"""Softmax lengths below which :func:`_masked_softmax_` spells the softmax out."""
+
 _Folded = TypeVar("_Folded")
 
 
@@ -125,6 +128,116 @@ def _scores_pattern(query_pattern: str, key_pattern: str) -> str:
     shared = "".join(letter for letter in query_pattern if letter in key_pattern)
     rest = "".join(letter for letter in query_pattern if letter not in key_pattern)
     return shared + "h" + rest + "s"
+
+
+def _attend(
+    q: torch.Tensor,
+    terms: Sequence[tuple[str, tuple[torch.Tensor, torch.Tensor]]],
+    mask: torch.Tensor | None,
+    query_pattern: str,
+    mask_pattern: str,
+) -> torch.Tensor:
+    """Masked multi-head attention ``[*query, H, d]`` of queries ``q`` ``[*query, H, d]`` over
+    the summed key / value ``terms`` (``(pattern, (key, value))``, each ``[*pattern, H, d]``),
+    with autograd: one contraction per term, the mask additive (its backward is free,
+    ``masked_fill``'s is a pass over the scores), and a query without sources gets its zero
+    attention term by zeroing the (smaller) output, as the softmax's backward needs its output.
+    """
+    qp = query_pattern
+    scores_pattern = _scores_pattern(qp, terms[0][0])
+    keys = [(pattern, key) for pattern, (key, _) in terms]
+    scores = _summed_einsum(f"{qp}hd,{{}}hd->{scores_pattern}", q, keys)
+    if mask is not None:
+        mask = align(mask, mask_pattern, scores_pattern)
+        scores = scores.add_(torch.where(mask, 0.0, _MASKED))  # a fresh tensor
+    weights = torch.softmax(scores, dim=-1)
+    values = [(pattern, value) for pattern, (_, value) in terms]
+    out = _summed_einsum(f"{scores_pattern},{{}}hd->{qp}hd", weights, values)
+    if mask is not None:
+        out = out * align(mask.any(-1), scores_pattern[:-1], qp + "hd")
+    return out
+
+
+def _attend_without_grad(
+    q: torch.Tensor,
+    terms: Sequence[tuple[str, tuple[torch.Tensor, torch.Tensor]]],
+    mask: torch.Tensor | None,
+    query_pattern: str,
+    mask_pattern: str,
+) -> torch.Tensor:
+    """:func:`_attend` without autograd (inference, streaming), in fewer and larger operations.
+
+    Where summing the terms makes no tensor larger than the largest term (one term; own
+    predictions, whose node keys are per mode and the edge terms shared by the modes), they are
+    summed into one key and one value ``[*shared, H, S, d]`` (``shared``: the query letters the
+    terms have), and the scores and the output are one batched matmul each. Otherwise (agent
+    attention: edges per agent pair, node keys per source agent and mode) each term is
+    contracted on its own, as :func:`_attend` does. The mask and the softmax work in place, the
+    softmax spelled out (:func:`_masked_softmax_`).
+    """
+    qp = query_pattern
+    letters = "".join(pattern for pattern, _ in terms)
+    shared = "".join(letter for letter in qp if letter in letters)
+    sizes: dict[str, int] = {}  # letter -> size of the summed terms
+    for pattern, (key, _) in terms:
+        for letter, size in zip(pattern, key.shape, strict=False):
+            sizes[letter] = max(size, sizes.get(letter, 1))
+    largest = max(math.prod(key.shape[: len(pattern)]) for pattern, (key, _) in terms)
+    if math.prod(sizes.values()) > largest:
+        scores_pattern = _scores_pattern(qp, terms[0][0])
+        keys_by_pattern = [(pattern, key) for pattern, (key, _) in terms]
+        scores = _summed_einsum(f"{qp}hd,{{}}hd->{scores_pattern}", q, keys_by_pattern)
+        weights = _masked_softmax_(
+            scores, None if mask is None else align(mask, mask_pattern, scores_pattern)
+        )
+        values = [(pattern, value) for pattern, (_, value) in terms]
+        return _summed_einsum(f"{scores_pattern},{{}}hd->{qp}hd", weights, values)
+    node = shared + "hsd"
+    key = _summed_terms([(pattern, k) for pattern, (k, _) in terms], node)
+    value = _summed_terms([(pattern, v) for pattern, (_, v) in terms], node)
+    # queries [*shared, H, R, d]: the query letters the terms lack (R) are the matmul's rows
+    rest = "".join(letter for letter in qp if letter not in letters)
+    rest_sizes = [q.shape[qp.index(letter)] for letter in rest]
+    rows = align(q, qp + "hd", shared + "h" + rest + "d")
+    rows = rows.reshape(*rows.shape[: len(shared) + 1], -1, rows.shape[-1])
+    scores = torch.matmul(rows, key.transpose(-1, -2))  # [*shared, H, R, S]
+    scores_pattern = shared + "h" + rest + "s"
+    full = scores.view(*scores.shape[:-2], *rest_sizes, scores.shape[-1])
+    full = _masked_softmax_(
+        full, None if mask is None else align(mask, mask_pattern, scores_pattern)
+    )
+    out = torch.matmul(full.view(scores.shape), value)  # [*shared, H, R, d]
+    out = out.view(*out.shape[:-2], *rest_sizes, out.shape[-1])
+    return align(out, scores_pattern[:-1] + "d", qp + "hd")
+
+
+def _summed_terms(terms: Sequence[tuple[str, torch.Tensor]], target: str) -> torch.Tensor:
+    """The sum of ``[*pattern, H, d]`` terms viewed in the dim order of ``target`` (broadcast;
+    a single term is returned as a view)."""
+    (pattern, first), *rest = terms
+    total = align(first, pattern + "hd", target)
+    for pattern, term in rest:
+        total = total + align(term, pattern + "hd", target)
+    return total
+
+
+def _masked_softmax_(scores: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Softmax over the last dim of ``scores``, in place where it can be; where ``mask`` (bool,
+    broadcasts) is False the weight is exactly 0 (a row without a True entry is all zeros).
+
+    Under :data:`_SHORT_SOFTMAX` entries it is spelled out (max, exp, sum, divide): there
+    ``torch.softmax`` on CPU takes a scalar path several times slower than these vectorised
+    passes (the streamed frame's 6 modes, 11 steps, a dozen lanes); the two differ by float
+    rounding only.
+    """
+    if mask is not None:
+        scores = scores.masked_fill_(~mask, _MASKED)
+    if scores.shape[-1] < _SHORT_SOFTMAX:
+        scores.sub_(scores.amax(-1, keepdim=True)).exp_()
+        weights = scores.div_(scores.sum(-1, keepdim=True))
+    else:
+        weights = torch.softmax(scores, dim=-1)
+    return weights if mask is None else weights.mul_(mask)
 
 
 class AttentionBlock(nn.Module):
@@ -246,27 +359,10 @@ class AttentionBlock(nn.Module):
         terms = [(p, kv) for p, kv in ((ep, edge), (sp, source)) if kv is not None]
         if not terms:
             raise ValueError("AttentionBlock: needs source keys/values, edge terms, or both")
-        scores_pattern = _scores_pattern(qp, terms[0][0])
-        keys = [(pattern, key) for pattern, (key, _) in terms]
-        scores = _summed_einsum(f"{qp}hd,{{}}hd->{scores_pattern}", q, keys)
-        # A masked key's weight is exactly 0. With autograd the mask is additive (its backward is
-        # free, masked_fill's is a pass over the scores) and a query without sources gets its
-        # zero attention term by zeroing the (smaller) output, as the softmax's backward needs
-        # its output; without autograd (streaming) both work in place, in fewer operations.
-        grad = torch.is_grad_enabled()
-        if mask is not None:
-            mask = align(mask, mask_pattern, scores_pattern)
-            if grad:
-                scores = scores.add_(torch.where(mask, 0.0, _MASKED))  # a fresh tensor
-            else:
-                scores = scores.masked_fill_(~mask, _MASKED)
-        weights = torch.softmax(scores, dim=-1)
-        if mask is not None and not grad:
-            weights = weights.mul_(mask)
-        values = [(pattern, value) for pattern, (_, value) in terms]
-        out = _summed_einsum(f"{scores_pattern},{{}}hd->{qp}hd", weights, values)
-        if mask is not None and grad:
-            out = out * align(mask.any(-1), scores_pattern[:-1], qp + "hd")
+        if not torch.is_grad_enabled():  # inference, streaming
+            out = _attend_without_grad(q, terms, mask, qp, mask_pattern)
+        else:
+            out = _attend(q, terms, mask, qp, mask_pattern)
         x = x + self._drop(linear(self.to_out, out.flatten(-2)))
         ff_in, _, ff_out = self.ff
         hidden = functional.relu_(linear(ff_in, layer_norm(self.norm_ff, x)))
