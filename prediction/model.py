@@ -40,7 +40,7 @@ from prediction.geometry import (
     path_pose,
     rotate,
 )
-from prediction.layers import MLP, AttentionBlock, SparseEdges, edge_terms, node_layout
+from prediction.layers import MLP, AttentionBlock, SparseEdges, edge_terms, folded, node_layout
 
 
 class SourceMemory(Protocol):
@@ -236,6 +236,15 @@ class TFALayer(nn.Module):
         return x
 
 
+def _context_query(block: AttentionBlock, query: torch.Tensor) -> torch.Tensor:
+    """:meth:`AttentionBlock.query` of a stage's queries; stage 1's are the mode queries
+    ``[K, D]``, a parameter, so theirs is cached while autograd is off (a stream's frames)."""
+    if query.dim() > 2:
+        return block.query(query)
+    params = (query, *block.norm_query.parameters(), *block.to_q.parameters())
+    return folded(block, "mode_query", params, lambda: block.query(query))
+
+
 class Stage(nn.Module):
     """Spatio-temporal context attention + Triple Factorized Attention + an MLP decoder.
 
@@ -295,7 +304,7 @@ class Stage(nn.Module):
                     source,
                     edge,
                     mask.mask,
-                    q=block.query(query).expand(shape),
+                    q=_context_query(block, query).expand(shape),
                     source_pattern=node_pattern,
                     **layout,
                 )
