@@ -1,12 +1,14 @@
-"""The attention layers' inference shortcuts: cached folded weights and the edge scatter."""
+"""The attention layers' inference shortcuts: cached folded weights, the edge scatter, and the
+attention without autograd."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 from tensordict import TensorDict
 
 from prediction import HPNet, HPNetConfig
-from prediction.layers import SparseEdges, node_layout
+from prediction.layers import AttentionBlock, SparseEdges, node_layout
 
 
 def test_dense_edges_put_every_row_at_its_mask_entry() -> None:
@@ -82,3 +84,44 @@ def test_edges_with_other_values_share_index_and_scatter_positions() -> None:
     assert other.values is second and edges.values is first
     assert other.index is edges.index and other.mask is edges.mask
     assert other.cells(2) is edges.cells(2)  # computed once for both
+
+
+@pytest.mark.parametrize(
+    ("query_pattern", "terms", "mask_pattern"),
+    [
+        # spatial / temporal: edge terms only, one row per mode (short and long softmax)
+        ("btnk", {"btns": (2, 1, 5, 7)}, "btns"),
+        ("btnk", {"btns": (2, 1, 5, 20)}, "btns"),
+        # own predictions: node keys per mode, edges shared by the modes (summed)
+        ("btnk", {"btns": (2, 1, 5, 11), "bsnk": (2, 11, 5, 6)}, "btns"),
+        # agents: edges per pair, node keys per source and mode (contracted apart)
+        ("btnk", {"btns": (2, 1, 5, 5), "btsk": (2, 1, 5, 6)}, "btns"),
+        # modes: no mask; with mode edges (midpoint frame) and their mask
+        ("btnk", {"btns": (2, 1, 5, 6)}, ""),
+        ("btnk", {"btnks": (2, 1, 5, 6, 6), "btns": (2, 1, 5, 6)}, "btnks"),
+        # lane segments: one query row per lane
+        ("bm", {"bms": (2, 4, 9)}, ""),
+    ],
+)
+def test_attention_without_autograd_matches_the_autograd_path(
+    query_pattern: str, terms: dict[str, tuple[int, ...]], mask_pattern: str
+) -> None:
+    torch.manual_seed(0)
+    block = AttentionBlock(16, 2, 0.0, 2, edges=True, self_attention=True).eval()
+    sizes = {"b": 2, "t": 1, "n": 5, "k": 6, "m": 4}
+    x = torch.randn(*(sizes[letter] for letter in query_pattern), 16)
+    kv = {p: (torch.randn(*shape, 2, 8), torch.randn(*shape, 2, 8)) for p, shape in terms.items()}
+    (edge_pattern, edge), *rest = kv.items()
+    source_pattern, source = rest[0] if rest else ("", None)
+    mask = None
+    if mask_pattern:
+        mask = torch.rand(terms[mask_pattern]) < 0.6
+        mask[0, 0, 1] = False  # a query without sources
+    args = (x, source, edge, mask)
+    patterns = dict(query_pattern=query_pattern, source_pattern=source_pattern)
+    patterns.update(edge_pattern=edge_pattern, mask_pattern=mask_pattern)
+    with torch.enable_grad():
+        expected = block(*args, **patterns)
+    with torch.no_grad():
+        got = block(*args, **patterns)
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=0)
