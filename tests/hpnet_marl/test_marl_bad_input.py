@@ -8,25 +8,11 @@ from pathlib import Path
 import pytest
 import torch
 
+from tests.hpnet_marl.tiny_runs import tiny_marl_args
 from training import marl
 from training.checkpoint import save_checkpoint
 
-TINY = [
-    "--num-agents",
-    "2",
-    "--max-cycles",
-    "12",
-    "--total-frames",
-    "20",
-    "--hidden",
-    "32",
-    "--frames-per-batch",
-    "20",
-    "--minibatch-size",
-    "10",
-    "--epochs",
-    "1",
-]
+TINY = tiny_marl_args()
 
 
 def _fails(argv: list[str], capsys: pytest.CaptureFixture, match: str, tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
 from envs.sim.observation import ObservationLayout
+from tests.hpnet_marl.tiny_runs import tiny_marl_args
 from tests.hpnet_marl.warm_start_check import warm_started_like_its_source
 from training import mappo, marl
 from training.checkpoint import CheckpointError, save_checkpoint
@@ -157,24 +158,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_a_tiny_run_is_seeded_and_logs_every_batch(tmp_path: Path) -> None:
-    common = [
-        "--forecasts",
-        "cv",
-        "--num-agents",
-        "2",
-        "--max-cycles",
-        "12",
-        "--total-frames",
-        "40",
-        "--frames-per-batch",
-        "20",
-        "--minibatch-size",
-        "10",
-        "--epochs",
-        "1",
-        "--seed",
-        "3",
-    ]
+    common = ["--forecasts", "cv", *tiny_marl_args(total_frames=40, hidden=None), "--seed", "3"]
     assert marl.main([*common, "--output", str(tmp_path / "a")]) == 0
     assert marl.main([*common, "--output", str(tmp_path / "b")]) == 0
     first = _rows(tmp_path / "a" / "marl_cv_seed3.csv")
@@ -243,20 +227,7 @@ def test_summary_averages_the_last_batches_then_the_seeds(tmp_path: Path) -> Non
 def test_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path) -> None:
     """A policy without forecasts seeds one with forecasts: same actions and values at the
     start (the forecast columns start at zero), and the forecast columns are zero."""
-    tiny = [
-        "--num-agents",
-        "2",
-        "--max-cycles",
-        "12",
-        "--total-frames",
-        "20",
-        "--frames-per-batch",
-        "20",
-        "--minibatch-size",
-        "10",
-        "--epochs",
-        "1",
-    ]
+    tiny = tiny_marl_args(hidden=None)
     assert marl.main(["--forecasts", "off", *tiny, "--output", str(tmp_path)]) == 0
     saved = tmp_path / "marl_off_seed0.pt"
     args = marl.Args(

@@ -9,6 +9,7 @@ import pytest
 from PIL import Image, ImageSequence
 
 from hpnet_marl import render
+from tests.hpnet_marl.tiny_runs import tiny_marl_args
 from training import marl
 
 
@@ -88,22 +89,7 @@ def test_bad_forecasts_and_policy_files(tmp_path: Path, capsys) -> None:
 
 
 def test_a_gif_of_a_trained_policy(tmp_path: Path, capsys) -> None:
-    tiny = [
-        "--num-agents",
-        "2",
-        "--max-cycles",
-        "12",
-        "--total-frames",
-        "20",
-        "--hidden",
-        "32",
-        "--frames-per-batch",
-        "20",
-        "--minibatch-size",
-        "10",
-        "--epochs",
-        "1",
-    ]
+    tiny = tiny_marl_args()
     assert (
         marl.main(["--policy", "set", "--forecasts", "cv", *tiny, "--output", str(tmp_path)]) == 0
     )

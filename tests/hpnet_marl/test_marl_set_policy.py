@@ -13,6 +13,7 @@ from hpnet_marl.policy_file import PolicyFileError
 from hpnet_marl.policy_file import load_policy as load_policy_file
 from hpnet_marl.set_policy import NeighbourTokens, SetCriticNet, SetPolicyNet
 from hpnet_marl.unwrap import pettingzoo_env
+from tests.hpnet_marl.tiny_runs import tiny_marl_args
 from tests.hpnet_marl.warm_start_check import warm_started_like_its_source
 from training import marl
 
@@ -143,22 +144,7 @@ def test_network_config_refuses_bad_values() -> None:
         marl.parse_args(["--policy", "set", "--set-pooling", "max"])
 
 
-TINY = [
-    "--num-agents",
-    "2",
-    "--max-cycles",
-    "12",
-    "--total-frames",
-    "40",
-    "--hidden",
-    "32",
-    "--frames-per-batch",
-    "20",
-    "--minibatch-size",
-    "10",
-    "--epochs",
-    "1",
-]
+TINY = tiny_marl_args(total_frames=40)
 
 
 def test_a_tiny_set_policy_run_on_the_crossing_task_saves_and_loads(tmp_path: Path) -> None:
