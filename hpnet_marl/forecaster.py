@@ -274,7 +274,7 @@ class HPNetForecaster(SceneForecaster):
             )
         model.eval()
         super().__init__(
-            model,
+            model.__call__,  # a bound method: the model is registered once, as ``model``
             in_keys=hpnet_in_keys(model),
             num_modes=model.config.num_modes,
             model=model,

@@ -124,6 +124,9 @@ def test_the_packaged_default_checkpoint_loads_and_forecasts() -> None:
     small = HPNetConfig.from_yaml(Path(__file__).resolve().parents[2] / "configs/model/small.yaml")
     assert forecaster.model.config == dataclasses.replace(small, dropout=0.0)
     assert not forecaster.model.training
+    assert forecaster.state_dict().keys() == {
+        f"model.{name}" for name in forecaster.model.state_dict()
+    }  # the weights once, not also under the predictor
     scene = random_scene(np.random.default_rng(4), num_agents=5, num_frames=10)
     got = forecaster.forecast_scene(scene)
     assert got.trajectory.shape == (6, 5, 30, 2) and np.isfinite(got.trajectory).all()
