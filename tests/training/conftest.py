@@ -21,12 +21,12 @@ TINY_MODEL = {
 """A model small enough for a training step in a fraction of a second."""
 
 
-def evaluate_checkpoint(config: Path, checkpoint: Path | str, *arguments: str) -> int:
-    """``training/joint.py --config CONFIG --eval-only --checkpoint CHECKPOINT ARGUMENTS``: its
-    exit status."""
-    return joint.main(
-        ["--config", str(config), "--eval-only", "--checkpoint", str(checkpoint), *arguments]
-    )
+def evaluate_checkpoint(
+    config: Path, checkpoint: Path | str, *arguments: str, mode: str = "--eval-only"
+) -> int:
+    """``training/joint.py --config CONFIG MODE --checkpoint CHECKPOINT ARGUMENTS``: its exit
+    status (``mode``: ``--eval-only``, or ``--test`` for a submission)."""
+    return joint.main(["--config", str(config), mode, "--checkpoint", str(checkpoint), *arguments])
 
 
 def write_tiny_config(path: Path, root: Path, output: Path) -> Path:

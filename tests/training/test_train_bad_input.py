@@ -410,18 +410,14 @@ def test_probe5_test_frame_ids_continue_the_cases_frames(
     write_cases(obs, scenes, with_flags=True)
     out = tmp_path / "sub"
     assert (
-        joint.main(
-            [
-                "--config",
-                str(config),
-                f"data_root={root}",
-                "cache_dir=null",
-                "--output",
-                str(out),
-                "--test",
-                "--checkpoint",
-                str(run / "best.pt"),
-            ]
+        evaluate_checkpoint(
+            config,
+            run / "best.pt",
+            f"data_root={root}",
+            "cache_dir=null",
+            "--output",
+            str(out),
+            mode="--test",
         )
         == 0
     )

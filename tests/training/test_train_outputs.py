@@ -14,6 +14,7 @@ from envs.cases import read_cases
 from envs.datasets import InteractionDataset
 from envs.maps import load_lane_graph
 from prediction.synthetic import random_batch
+from tests.training.conftest import evaluate_checkpoint
 from training import joint, quickstart_data
 from training.config import TrainConfig
 from training.plots import scene_figure
@@ -104,20 +105,7 @@ def test_official_example_header(interaction_root: Path) -> None:
 def test_test_split_submission_reads_back(trained_run, tiny_root: Path, tmp_path: Path) -> None:
     config, run = trained_run
     out = tmp_path / "sub"
-    assert (
-        joint.main(
-            [
-                "--config",
-                str(config),
-                "--output",
-                str(out),
-                "--test",
-                "--checkpoint",
-                str(run / "best.pt"),
-            ]
-        )
-        == 0
-    )
+    assert evaluate_checkpoint(config, run / "best.pt", "--output", str(out), mode="--test") == 0
     back = read_submission(out / "submission.zip")
     obs = tiny_root / "test_multi-agent" / "quickstart_intersection_obs.csv"
     graph = load_lane_graph(tiny_root / "maps" / "quickstart_intersection.osm")
