@@ -12,7 +12,7 @@ from envs import roundabout_v0
 from envs.builders import procedural_map_data
 from envs.lane_keeping import lane_keeping_policy
 from envs.sim.idm import IDMParams
-from envs.sim.traffic import TrafficConfig
+from envs.sim.traffic import MapData, TrafficConfig
 from envs.sim.world import Kind, World
 
 
@@ -54,17 +54,27 @@ def test_a_deep_copy_runs_on_like_the_original() -> None:
     assert moved > 10.0  # the vehicles did move, in both
 
 
-def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
+def _merge_world_with_two_idm(
+    capacity: int, idm: IDMParams | None = None
+) -> tuple[MapData, World, np.ndarray]:
+    """A merge_v0 world of ``capacity`` slots holding two IDM vehicles (paths 0 and 1, at 0 and
+    5 m, 5 m/s, 4.5 x 1.8 m); returns the map data, the world and the vehicles' slots."""
     data = procedural_map_data("merge")
-    world = World(data.paths, 8, conflicts=data.conflicts)
-    idm = world.add(
+    world = World(data.paths, capacity, conflicts=data.conflicts)
+    slots = world.add(
         Kind.IDM,
         np.array([0, 1]),
         np.array([0.0, 5.0]),
         np.full(2, 5.0),
         np.full(2, 4.5),
         np.full(2, 1.8),
+        idm=idm,
     )
+    return data, world, slots
+
+
+def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
+    data, world, idm = _merge_world_with_two_idm(8)
     agents = world.add(
         Kind.CONTROLLED,
         np.array([1, 0]),
@@ -91,16 +101,8 @@ def test_slot_tables_summarise_the_slots_and_follow_the_population() -> None:
 
 
 def test_idm_parameters_are_kept_per_slot_by_name() -> None:
-    data = procedural_map_data("merge")
-    world = World(data.paths, 5, conflicts=data.conflicts)
-    idm = world.add(
-        Kind.IDM,
-        np.array([0, 1]),
-        np.array([0.0, 5.0]),
-        np.full(2, 5.0),
-        np.full(2, 4.5),
-        np.full(2, 1.8),
-        idm=IDMParams(desired_speed=np.array([8.0, 12.0]), min_gap=3.0),
+    _, world, idm = _merge_world_with_two_idm(
+        5, IDMParams(desired_speed=np.array([8.0, 12.0]), min_gap=3.0)
     )
     agent = world.add(Kind.CONTROLLED, [0], [30.0], [5.0], [4.5], [1.8])
     got = IDMParams.from_table(world.idm, np.concatenate([idm, agent]))
