@@ -6,12 +6,17 @@ after reset and after every environment step returns the current :class:`JointFo
 whole scene. ``scene`` is ``env.unwrapped.current_scene(num_frames=stream.num_frames)``: the last
 ``num_frames`` frames of every vehicle (map included). Forecasters make their streams
 (:meth:`hpnet_marl.ConstantVelocityForecaster.stream`, :meth:`hpnet_marl.HPNetForecaster.stream`).
+
+A :class:`StreamGroup` is the streams of ``B`` environments stepped together, so that a
+forecaster that can batch scenes makes one call per frame for all of them
+(:func:`make_stream_group`); :class:`LoopedStreamGroup` steps ordinary streams one after another.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -161,3 +166,92 @@ class HPNetStream:
     def cache_shapes(self) -> dict[str, tuple[int, ...]]:
         """Shapes ``[W, C, ...]`` of every cached tensor (``C`` track slots)."""
         return self.streaming.cache_sizes()
+
+
+@runtime_checkable
+class StreamGroup(Protocol):
+    """The streams of ``B`` environments (indices ``0 .. B-1``), stepped together.
+
+    ``step`` takes the newest scene of some of the environments (those reset or stepped at this
+    call) and returns their forecasts in the same order, each as its own stream's ``step`` would:
+    a group that batches (one forecaster call for all the scenes) must give the same forecasts
+    as its environments' separate streams, to float rounding. A group may also offer
+    ``bind(index, env)``, called with the unwrapped environment ``index`` before each of its
+    resets (as a stream's ``bind``).
+
+    Attributes:
+        num_frames: frames of each scene ``step`` needs (``current_scene(num_frames=...)``).
+        num_modes: ``K`` of every forecast.
+        horizon: ``F`` of every forecast.
+    """
+
+    num_frames: int
+    num_modes: int
+    horizon: int
+
+    def __len__(self) -> int:
+        """``B``, the environments of the group."""
+
+    def reset(self, index: int) -> None:
+        """Forget everything cached of environment ``index`` (its next scene starts an episode)."""
+
+    def step(self, scenes: Sequence[Scene], indices: Sequence[int]) -> list[JointForecast]:
+        """Take in the newest frame of environments ``indices`` (``scenes[i]`` is environment
+        ``indices[i]``'s; indices distinct) and return their forecasts, in that order."""
+
+
+class LoopedStreamGroup:
+    """A :class:`StreamGroup` of ordinary streams, each stepped on its own (no batching).
+
+    Args:
+        streams: one :class:`ForecastStream` per environment, all with the same
+            ``num_frames``, ``num_modes`` and ``horizon``.
+
+    Raises:
+        ValueError: no stream, or streams that disagree on those three.
+    """
+
+    def __init__(self, streams: Sequence[ForecastStream]) -> None:
+        if not streams:
+            raise ValueError("LoopedStreamGroup: expected at least one stream, got none")
+        shapes = {(s.num_frames, s.num_modes, s.horizon) for s in streams}
+        if len(shapes) != 1:
+            raise ValueError(
+                "LoopedStreamGroup: streams disagree on (num_frames, num_modes, horizon): "
+                f"{sorted(shapes)}"
+            )
+        self.streams = list(streams)
+        self.num_frames, self.num_modes, self.horizon = shapes.pop()
+
+    def __len__(self) -> int:
+        return len(self.streams)
+
+    def bind(self, index: int, env: Any) -> None:
+        """Hand environment ``index`` to its stream, if the stream reads the simulator itself."""
+        bind = getattr(self.streams[index], "bind", None)
+        if bind is not None:
+            bind(env)
+
+    def reset(self, index: int) -> None:
+        self.streams[index].reset()
+
+    def step(self, scenes: Sequence[Scene], indices: Sequence[int]) -> list[JointForecast]:
+        if len(scenes) != len(indices):
+            raise ValueError(f"StreamGroup.step: {len(scenes)} scenes for {len(indices)} indices")
+        return [self.streams[i].step(scene) for scene, i in zip(scenes, indices, strict=True)]
+
+
+def make_stream_group(forecaster: Any, count: int, streaming: bool = True) -> StreamGroup:
+    """The :class:`StreamGroup` of ``count`` environments for ``forecaster``: its own
+    ``stream_group(count, streaming)`` where it has one (a forecaster that batches scenes),
+    else a :class:`LoopedStreamGroup` of ``count`` of its ``stream(streaming)``.
+
+    Raises:
+        ValueError: ``count`` < 1.
+    """
+    if count < 1:
+        raise ValueError(f"make_stream_group: count must be >= 1, got {count}")
+    own = getattr(forecaster, "stream_group", None)
+    if own is not None:
+        return own(count, streaming)
+    return LoopedStreamGroup([forecaster.stream(streaming) for _ in range(count)])
