@@ -10,6 +10,9 @@ track seen in the last ``W`` steps, so memory stays bounded on arbitrarily long 
 
 Frames are in map metres; internally the stream works in a frame translated by ``origin`` (the
 mean lane midpoint unless given), as the scene batch does.
+
+:func:`step_streams` advances several streams of one model (each its own map, tracks and time)
+by a frame each in one model call; :meth:`StreamingHPNet.step` is that call for one stream.
 """
 
 from __future__ import annotations
@@ -114,33 +117,69 @@ def lane_graph_tensors(graph: LaneGraph) -> TensorDict:
     )
 
 
-class _RingMemory:
-    """The stream's :class:`prediction.model.SourceMemory` for one step: prepends the cached
-    past ``W`` steps of the current agents' slots, and records what the step computed."""
+@dataclass(frozen=True)
+class _StepInput:
+    """One stream's part of a step, internal frame.
 
-    def __init__(self, stream: StreamingHPNet, rows: torch.Tensor, slots: torch.Tensor) -> None:
-        self.stream = stream
-        # rows of the flattened [W * C, ...] buffers: steps t-W .. t-1 of each current slot
-        self.index = (rows[:, None] * stream.capacity + slots[None, :]).flatten()
-        self.recorded: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+    Attributes:
+        track_ids: the frame's ``N`` track ids.
+        current: ``position`` ``[N, 2]`` metres, ``velocity`` ``[N, 2]`` m/s, ``heading``
+            ``[N]`` radians, ``valid`` ``[N]`` bool at the current frame (what is stored).
+        static: ``length``, ``width`` ``[N]`` metres, ``type`` ``[N]`` int64.
+        track: the ``current`` keys over the cached steps and now, ``[W + 1, N, ...]``
+            (``valid`` False where a slot's row is not of this track's past).
+        slots: ``[N]`` int64, each track's slot.
+        rows: ``[W]`` int64, the ring rows of steps ``t - W .. t - 1``.
+    """
+
+    track_ids: tuple[Hashable, ...]
+    current: dict[str, torch.Tensor]
+    static: dict[str, torch.Tensor]
+    track: dict[str, torch.Tensor]
+    slots: torch.Tensor
+    rows: torch.Tensor
+
+
+class _RingMemory:
+    """The :class:`prediction.model.SourceMemory` of one step of ``B`` streams: prepends each
+    stream's cached past ``W`` steps of its current agents' slots (zeros for the padded agents
+    of the batch's agent axis), and records per stream what the step computed."""
+
+    def __init__(self, streams: Sequence[StreamingHPNet], inputs: Sequence[_StepInput]) -> None:
+        self.streams = streams
+        self.counts = [len(step.slots) for step in inputs]
+        # rows of each stream's flattened [W * C, ...] buffers: steps t-W .. t-1 of its slots
+        self.index = [
+            (step.rows[:, None] * stream.capacity + step.slots[None, :]).flatten()
+            for stream, step in zip(streams, inputs, strict=True)
+        ]
+        self.recorded: list[dict[str, tuple[torch.Tensor, torch.Tensor]]] = [{} for _ in streams]
 
     def extend(
         self, name: str, key: torch.Tensor, value: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``key``/``value`` ``[1, 1, N, ..., H, d]`` -> ``[1, W + 1, N, ..., H, d]``."""
-        self.recorded[name] = (key[0, 0], value[0, 0])
-        buffers = self.stream._buffer(name, key.shape[3:])
-        if buffers is None:
+        """``key``/``value`` ``[B, 1, N, ..., H, d]`` -> ``[B, W + 1, N, ..., H, d]``."""
+        for recorded, count, k, v in zip(self.recorded, self.counts, key, value, strict=True):
+            recorded[name] = (k[0, :count], v[0, :count])
+        window = self.streams[0].window
+        if window == 0:
             return key, value
-        window = self.stream.window
+        buffers = [stream._buffer(name, key.shape[3:]) for stream in self.streams]
         out = []
-        for buffer, now in zip(buffers, (key, value), strict=True):
-            full = now.new_empty((1, window + 1, *now.shape[2:]))
-            # gather the past straight into place (no concatenation copy)
-            torch.index_select(
-                buffer.flatten(0, 1), 0, self.index, out=full[0, :window].flatten(0, 1)
-            )
-            full[0, window] = now[0, 0]
+        for which, now in enumerate((key, value)):
+            full = now.new_empty((now.shape[0], window + 1, *now.shape[2:]))
+            for b, (pair, index, count) in enumerate(
+                zip(buffers, self.index, self.counts, strict=True)
+            ):
+                past, source = full[b, :window], pair[which].flatten(0, 1)
+                if count == now.shape[2]:  # gather the past straight into place (no copy)
+                    torch.index_select(source, 0, index, out=past.flatten(0, 1))
+                else:
+                    past[:, :count] = torch.index_select(source, 0, index).unflatten(
+                        0, (window, count)
+                    )
+                    past[:, count:] = 0.0
+            full[:, window] = now[:, 0]
             out.append(full)
         return out[0], out[1]
 
@@ -281,18 +320,23 @@ class StreamingHPNet:
         return torch.tensor(slots, dtype=torch.long)
 
     # ------------------------------------------------------------------------------ step
-    @torch.inference_mode()
     def step(self, frame: StreamFrame) -> StreamOutput:
-        """Advance one frame and return the current joint forecast.
+        """Advance one frame and return the current joint forecast (:func:`step_streams` of
+        this stream alone).
 
         Raises:
-            ValueError: no map set, inconsistent array shapes, or duplicate track ids.
+            ValueError: no map set, a frame without agents, inconsistent array shapes, or
+                duplicate track ids.
         """
+        return step_streams([self], [frame])[0]
+
+    def _step_input(self, frame: StreamFrame) -> _StepInput:
+        """Check ``frame``, give its tracks slots and read their past rows from the buffers."""
         if self._lane is None or self.origin is None:
             raise ValueError("StreamingHPNet.step: call set_map(...) first")
-        if self.model.training:  # eval() walks every module: only when needed
-            self.model.eval()
         count = len(frame.track_ids)
+        if count == 0:
+            raise ValueError("StreamingHPNet.step: the frame has no agent (track_ids is empty)")
         position = _as_tensor(frame.position, torch.float64).reshape(-1, 2)
         current = {
             "position": (position - torch.from_numpy(self.origin)).float(),
@@ -314,7 +358,7 @@ class StreamingHPNet:
         window = self.window
         steps = torch.arange(self.time - window, self.time)  # [W]
         rows = torch.remainder(steps, max(window, 1))
-        track: dict[str, torch.Tensor] = dict(static)
+        track: dict[str, torch.Tensor] = {}
         for name, value in current.items():
             value = value.unsqueeze(0)  # [1, N, ...]
             if window and name in self._tracks:
@@ -325,25 +369,21 @@ class StreamingHPNet:
             elif window:
                 past = value.new_zeros((window, *value.shape[1:]))
                 value = torch.cat([past, value], dim=0)
-            track[name] = value.unsqueeze(0)  # [1, W + 1, N, ...]
-        track = {
-            name: value.unsqueeze(0) if name in static else value for name, value in track.items()
-        }
-        times = torch.arange(self.time - window, self.time + 1)
-        memory = _RingMemory(self, rows, slots)
-        context = self.model.context(
-            track, times, 1, self._lane, self._lane_embedding, self._lane_sources
-        )
-        out = self.model.decode(context, memory)
-        self._store(current, memory.recorded, slots)
-        self.time += 1
+            track[name] = value  # [W + 1, N, ...]
+        return _StepInput(tuple(frame.track_ids), current, static, track, slots, rows)
 
+    def _output(self, step: _StepInput, out: TensorDict, b: int) -> StreamOutput:
+        """Scene ``b`` of the model's output as this stream's forecast (padded agents dropped),
+        map metres."""
+        count = len(step.track_ids)
         origin = torch.from_numpy(self.origin)
-        logits = out["logits"][0, 0]
+        logits = out["logits"][b, 0]
+        if logits.dim() == 2:  # marginal: [N, K]
+            logits = logits[:count]
         return StreamOutput(
-            track_ids=tuple(frame.track_ids),
-            trajectory=out["trajectory"][0, 0].double() + origin,
-            proposal=out["proposal"][0, 0].double() + origin,
+            track_ids=step.track_ids,
+            trajectory=out["trajectory"][b, 0, :, :count].double() + origin,
+            proposal=out["proposal"][b, 0, :, :count].double() + origin,
             logits=logits,
             probs=torch.softmax(logits, dim=-1),
         )
@@ -369,3 +409,101 @@ class StreamingHPNet:
             buffers = self._buffer(name, key.shape[1:])
             buffers[0][row, slots] = key
             buffers[1][row, slots] = value
+
+
+def _padded(tensors: Sequence[torch.Tensor], dim: int, size: int, fill: float = 0) -> torch.Tensor:
+    """``tensors`` padded with ``fill`` to ``size`` along ``dim``, stacked on a new axis 0
+    (a lone tensor of that size is only given the new axis)."""
+    if len(tensors) == 1 and tensors[0].shape[dim] == size:
+        return tensors[0].unsqueeze(0)
+    out = []
+    for tensor in tensors:
+        shape = list(tensor.shape)
+        shape[dim] = size - shape[dim]
+        out.append(torch.cat([tensor, tensor.new_full(shape, fill)], dim=dim))
+    return torch.stack(out)
+
+
+def _batched_lanes(
+    streams: Sequence[StreamingHPNet],
+) -> tuple[dict[str, torch.Tensor], torch.Tensor, tuple]:
+    """The streams' maps as one lane batch ``[B, M]`` (``M`` the most lanes, padded lanes
+    masked out; only the keys :meth:`prediction.HPNet.context` reads), their lane embeddings
+    ``[B, M, D]`` and lane sources (per stage, keys and values ``[B, M, H, d]``)."""
+    if len(streams) == 1:
+        (stream,) = streams
+        return stream._lane, stream._lane_embedding, stream._lane_sources
+    lanes = max(stream._lane["mask"].shape[1] for stream in streams)
+
+    def stack(tensors: Sequence[torch.Tensor], fill: float = 0) -> torch.Tensor:
+        return _padded([t[0] for t in tensors], 0, lanes, fill)
+
+    lane = {key: stack([s._lane[key] for s in streams]) for key in ("position", "heading")}
+    lane["mask"] = stack([s._lane["mask"] for s in streams], fill=False)
+    embedding = stack([s._lane_embedding for s in streams])
+    sources = tuple(
+        tuple(stack([s._lane_sources[stage][i] for s in streams]) for i in range(2))
+        for stage in range(2)
+    )
+    return lane, embedding, sources
+
+
+@torch.inference_mode()
+def step_streams(
+    streams: Sequence[StreamingHPNet], frames: Sequence[StreamFrame]
+) -> list[StreamOutput]:
+    """Advance each of several streams of one model by its own frame, in one model call.
+
+    The streams keep their own maps, slots, times and origins: their frames are padded to the
+    most agents and their maps to the most lanes (padded agents invalid, padded lanes masked
+    out), source steps counted relative to now (``-W .. 0``), and each stream's past is read
+    from its own buffers. Each stream's forecast equals its :meth:`StreamingHPNet.step` alone
+    to float rounding (batched matmuls may round differently); one stream gives exactly that.
+
+    Args:
+        streams: ``B`` distinct streams of the same model, each with a map set.
+        frames: ``B`` frames, ``frames[b]`` for ``streams[b]``, each with at least one agent.
+
+    Returns:
+        ``B`` forecasts, in the order of ``streams``.
+
+    Raises:
+        ValueError: no stream, counts that differ, a stream given twice, streams of different
+            models, or a frame :meth:`StreamingHPNet.step` refuses.
+    """
+    if not streams or len(streams) != len(frames):
+        raise ValueError(
+            f"step_streams: expected one frame per stream and at least one stream, got "
+            f"{len(streams)} streams and {len(frames)} frames"
+        )
+    if len({id(stream) for stream in streams}) != len(streams):
+        raise ValueError("step_streams: a stream is given twice")
+    model = streams[0].model
+    if any(stream.model is not model for stream in streams):
+        raise ValueError("step_streams: the streams must share one model")
+    if model.training:  # eval() walks every module: only when needed
+        model.eval()
+    inputs = [stream._step_input(frame) for stream, frame in zip(streams, frames, strict=True)]
+    agents = max(len(step.slots) for step in inputs)
+    track = {
+        name: _padded([step.track[name] for step in inputs], 1, agents) for name in inputs[0].track
+    }  # [B, W + 1, N, ...]
+    track.update(
+        {
+            name: _padded([step.static[name] for step in inputs], 0, agents)
+            for name in inputs[0].static
+        }
+    )  # [B, N]
+    window = streams[0].window
+    times = torch.arange(-window, 1)  # each stream's own steps t - W .. t: only lags are read
+    memory = _RingMemory(streams, inputs)
+    lane, lane_embedding, lane_sources = _batched_lanes(streams)
+    context = model.context(track, times, 1, lane, lane_embedding, lane_sources)
+    out = model.decode(context, memory)
+    for stream, step, recorded in zip(streams, inputs, memory.recorded, strict=True):
+        stream._store(step.current, recorded, step.slots)
+        stream.time += 1
+    return [
+        stream._output(step, out, b)
+        for b, (stream, step) in enumerate(zip(streams, inputs, strict=True))
+    ]
