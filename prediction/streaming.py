@@ -301,8 +301,6 @@ class StreamingHPNet:
 
     def _assign_slots(self, track_ids: Sequence[Hashable]) -> torch.Tensor:
         """Slot index ``[N]`` of each track; new tracks take free slots (stale ones freed)."""
-        if len(set(track_ids)) != len(track_ids):
-            raise ValueError(f"StreamingHPNet.step: duplicate track ids in {list(track_ids)}")
         for track, slot in list(self._slots.items()):
             if self.time - self._last_seen[slot] > self.window and track not in track_ids:
                 del self._slots[track]
@@ -330,8 +328,10 @@ class StreamingHPNet:
         """
         return step_streams([self], [frame])[0]
 
-    def _step_input(self, frame: StreamFrame) -> _StepInput:
-        """Check ``frame``, give its tracks slots and read their past rows from the buffers."""
+    def _frame_tensors(
+        self, frame: StreamFrame
+    ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """``frame`` checked, as the current and static tensors of :class:`_StepInput`."""
         if self._lane is None or self.origin is None:
             raise ValueError("StreamingHPNet.step: call set_map(...) first")
         count = len(frame.track_ids)
@@ -354,6 +354,17 @@ class StreamingHPNet:
                 raise ValueError(
                     f"StreamingHPNet.step: {name} has {value.shape[0]} rows, track_ids has {count}"
                 )
+        if len(set(frame.track_ids)) != count:
+            raise ValueError(f"StreamingHPNet.step: duplicate track ids in {list(frame.track_ids)}")
+        return current, static
+
+    def _step_input(
+        self,
+        frame: StreamFrame,
+        current: dict[str, torch.Tensor],
+        static: dict[str, torch.Tensor],
+    ) -> _StepInput:
+        """Give the frame's tracks slots and read their past rows from the buffers."""
         slots = self._assign_slots(list(frame.track_ids))
         window = self.window
         steps = torch.arange(self.time - window, self.time)  # [W]
@@ -483,7 +494,11 @@ def step_streams(
         raise ValueError("step_streams: the streams must share one model")
     if model.training:  # eval() walks every module: only when needed
         model.eval()
-    inputs = [stream._step_input(frame) for stream, frame in zip(streams, frames, strict=True)]
+    checked = [stream._frame_tensors(frame) for stream, frame in zip(streams, frames, strict=True)]
+    inputs = [  # only once every frame is checked: a refused batch changes no stream
+        stream._step_input(frame, *tensors)
+        for stream, frame, tensors in zip(streams, frames, checked, strict=True)
+    ]
     agents = max(len(step.slots) for step in inputs)
     track = {
         name: _padded([step.track[name] for step in inputs], 1, agents) for name in inputs[0].track

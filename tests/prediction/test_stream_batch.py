@@ -1,0 +1,142 @@
+"""Several streams in one model call (prediction.streaming.step_streams): each stream's forecast
+and cache as if it were stepped alone, with streams on different maps, at different times, with
+different and changing track sets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from envs.scene import Scene
+from prediction import HPNet, HPNetConfig
+from prediction.streaming import StreamFrame, StreamingHPNet, step_streams
+from prediction.synthetic import random_lane_graph, random_scene
+
+FRAMES = 15
+TOLERANCE = 1e-5
+"""Largest allowed difference (metres, logits, probabilities, cached keys) between a stream in
+a batch and alone: the batched matmuls may round the last bits differently."""
+
+
+def _churning(scene: Scene, rng: np.random.Generator) -> Scene:
+    """``scene`` with each agent present over one random span of frames (some the whole
+    scene), so tracks appear and leave; at least one agent present at every frame."""
+    count, frames = scene.agents.valid.shape
+    start = rng.integers(0, frames // 2, count)
+    stop = rng.integers(frames // 2 + 1, frames + 1, count)
+    start[0], stop[0] = 0, frames
+    valid = (np.arange(frames) >= start[:, None]) & (np.arange(frames) < stop[:, None])
+    return dataclasses.replace(scene, agents=dataclasses.replace(scene.agents, valid=valid))
+
+
+def _scenes() -> list[Scene]:
+    """Three streams' scenes: 8 and 5 agents on one 12-lane road, 11 on another 6-lane road."""
+    rng = np.random.default_rng(11)
+    road = random_lane_graph(rng)
+    other = random_lane_graph(rng, num_lanes=2, num_segments=3, curvature=0.01)
+    return [
+        _churning(random_scene(rng, agents, FRAMES, lane_graph=graph), rng)
+        for agents, graph in ((8, road), (5, road), (11, other))
+    ]
+
+
+def _schedule(frame: int) -> tuple[list[int], list[int]]:
+    """Which streams are reset before ``frame`` and which are stepped at it: stream 2 starts
+    at frame 3, stream 1 is reset at frame 7, stream 0 skips frame 10."""
+    reset = [1] if frame == 7 else []
+    stepped = [b for b in range(3) if not (b == 2 and frame < 3) and not (b == 0 and frame == 10)]
+    return reset, stepped
+
+
+def _streams(model: HPNet, scenes: list[Scene]) -> list[StreamingHPNet]:
+    streams = []
+    for scene in scenes:
+        stream = StreamingHPNet(model)
+        stream.set_map(scene.lane_graph)
+        streams.append(stream)
+    return streams
+
+
+def _caches(stream: StreamingHPNet) -> dict[str, torch.Tensor]:
+    tensors = {f"track.{name}": t for name, t in stream._tracks.items()}
+    for name, (key, value) in stream._buffers.items():
+        tensors[f"{name}.key"], tensors[f"{name}.value"] = key, value
+    return tensors
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [{}, {"refine_frame": "midpoint"}, {"temporal_span": 3, "hp_span": 6}, {"temporal_span": 0}],
+)
+def test_batched_streams_equal_each_stream_alone(
+    tiny_config: HPNetConfig, changes: dict[str, object]
+) -> None:
+    torch.manual_seed(3)
+    model = HPNet(dataclasses.replace(tiny_config, **changes)).eval()
+    scenes = _scenes()
+    batched, alone = _streams(model, scenes), _streams(model, scenes)
+    worst = 0.0
+    for t in range(FRAMES):
+        reset, stepped = _schedule(t)
+        for b in reset:
+            batched[b].reset()
+            alone[b].reset()
+        frames = [StreamFrame.at(scenes[b], t) for b in stepped]
+        together = step_streams([batched[b] for b in stepped], frames)
+        for b, frame, out in zip(stepped, frames, together, strict=True):
+            expected = alone[b].step(frame)
+            assert out.track_ids == expected.track_ids == tuple(frame.track_ids)
+            assert out.trajectory.shape == expected.trajectory.shape
+            for name in ("trajectory", "proposal", "logits", "probs"):
+                difference = (getattr(out, name) - getattr(expected, name)).abs().max().item()
+                worst = max(worst, difference)
+    assert worst <= TOLERANCE
+    for together, single in zip(batched, alone, strict=True):
+        assert together.time == single.time and together._slots == single._slots
+        assert torch.equal(together._row_step, single._row_step)
+        caches, expected = _caches(together), _caches(single)
+        assert caches.keys() == expected.keys()
+        for name, tensor in caches.items():
+            assert tensor.shape == expected[name].shape, name
+            if name.startswith("track."):  # the frames' own values, copied
+                assert torch.equal(tensor, expected[name]), name
+            else:
+                assert (tensor - expected[name]).abs().max() <= TOLERANCE, name
+
+
+def test_streams_at_different_frames_differ(tiny_model: HPNet) -> None:
+    # the same scene in two streams, one a frame behind: its forecast is the alone one of its
+    # own frame, not its neighbour's
+    scene = _scenes()[0]
+    first, second = _streams(tiny_model, [scene, scene])
+    first.step(StreamFrame.at(scene, 0))
+    late, early = step_streams([first, second], [StreamFrame.at(scene, 1)] * 2)
+    (alone,) = _streams(tiny_model, [scene])
+    reference = alone.step(StreamFrame.at(scene, 1))
+    assert (early.trajectory - reference.trajectory).abs().max() <= TOLERANCE
+    assert (late.trajectory - reference.trajectory).abs().max() > 1e-3
+
+
+def test_step_streams_refuses_bad_batches(tiny_model: HPNet, tiny_config: HPNetConfig) -> None:
+    scene = _scenes()[0]
+    first, second = _streams(tiny_model, [scene, scene])
+    frame = StreamFrame.at(scene, 0)
+    with pytest.raises(ValueError, match="2 streams and 1 frames"):
+        step_streams([first, second], [frame])
+    with pytest.raises(ValueError, match="given twice"):
+        step_streams([first, first], [frame, frame])
+    (other,) = _streams(HPNet(tiny_config).eval(), [scene])
+    with pytest.raises(ValueError, match="share one model"):
+        step_streams([first, other], [frame, frame])
+    empty = dataclasses.replace(
+        frame,
+        track_ids=[],
+        **{name: getattr(frame, name)[:0] for name in ("position", "velocity", "heading")},
+        **{name: getattr(frame, name)[:0] for name in ("length", "width", "agent_type")},
+    )
+    with pytest.raises(ValueError, match="no agent"):
+        step_streams([first, second], [frame, empty])
+    assert first.time == second.time == 0 and not first._slots  # a refused batch changes none
