@@ -40,7 +40,10 @@ from hpnet_marl.streams import (
     ConstantVelocityStream,
     ForecastStream,
     HPNetStream,
+    HPNetStreamGroup,
     JointForecast,
+    LoopedStreamGroup,
+    StreamGroup,
 )
 from prediction import HPNet
 from prediction.baselines import CV_MODES, constant_velocity
@@ -309,3 +312,17 @@ class HPNetForecaster(SceneForecaster):
         if streaming:
             return HPNetStream(StreamingHPNet(self.model))
         return super().stream(streaming=False)
+
+    def stream_group(self, count: int, streaming: bool = True) -> StreamGroup:
+        """The streams of ``count`` environments (:func:`hpnet_marl.streams.make_stream_group`):
+        with ``streaming``, an :class:`HPNetStreamGroup` (one model call per frame for all the
+        environments' scenes), else the window streams of :meth:`stream` one after another.
+
+        Raises:
+            ValueError: ``count`` < 1.
+        """
+        if streaming:
+            return HPNetStreamGroup(self.model, count)
+        if count < 1:
+            raise ValueError(f"HPNetForecaster.stream_group: count must be >= 1, got {count}")
+        return LoopedStreamGroup([self.stream(streaming=False) for _ in range(count)])

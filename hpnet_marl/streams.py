@@ -9,7 +9,8 @@ whole scene. ``scene`` is ``env.unwrapped.current_scene(num_frames=stream.num_fr
 
 A :class:`StreamGroup` is the streams of ``B`` environments stepped together, so that a
 forecaster that can batch scenes makes one call per frame for all of them
-(:func:`make_stream_group`); :class:`LoopedStreamGroup` steps ordinary streams one after another.
+(:func:`make_stream_group`); :class:`LoopedStreamGroup` steps ordinary streams one after another,
+:class:`HPNetStreamGroup` the HPNet streams of all of them in one model call per frame.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ import torch
 
 from envs.scene import Scene
 from prediction.baselines import CV_MODES, constant_velocity_paths
-from prediction.streaming import StreamFrame, StreamingHPNet
+from prediction.model import HPNet
+from prediction.streaming import StreamFrame, StreamingHPNet, StreamOutput, step_streams
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,21 +144,34 @@ class HPNetStream:
         self.streaming.reset()
 
     def step(self, scene: Scene) -> JointForecast:
+        frame = self.frame(scene)
+        if not frame.track_ids:
+            return self.empty_forecast()
+        return self.forecast(self.streaming.step(frame))
+
+    def frame(self, scene: Scene) -> StreamFrame:
+        """The scene's newest frame, the stream's map set to the scene's first if it is new
+        (by identity; setting it resets the stream)."""
         if self._map_id != id(scene.lane_graph):
             self.streaming.set_map(scene.lane_graph)  # also resets: only at a new map
             self._map_id = id(scene.lane_graph)
-        frame = StreamFrame.at(scene)
-        if not frame.track_ids:
-            empty = np.zeros((self.num_modes, 0, self.horizon, 2), dtype=np.float32)
-            probs = np.full(self.num_modes, 1.0 / self.num_modes, dtype=np.float32)
-            return JointForecast((), empty, probs, np.zeros(0, dtype=bool))
-        out = self.streaming.step(frame)
-        track_ids = tuple(frame.track_ids)
+        return StreamFrame.at(scene)
+
+    def empty_forecast(self) -> JointForecast:
+        """The forecast of a frame without agents (the stream is not stepped): no agent,
+        uniform mode probabilities."""
+        empty = np.zeros((self.num_modes, 0, self.horizon, 2), dtype=np.float32)
+        probs = np.full(self.num_modes, 1.0 / self.num_modes, dtype=np.float32)
+        return JointForecast((), empty, probs, np.zeros(0, dtype=bool))
+
+    @staticmethod
+    def forecast(out: StreamOutput) -> JointForecast:
+        """A step's output as the stream's forecast (float32, every agent observed)."""
         return JointForecast(
-            track_ids=track_ids,
+            track_ids=out.track_ids,
             trajectory=out.trajectory.numpy().astype(np.float32),
             probs=out.probs.numpy().astype(np.float32),
-            valid=np.ones(len(track_ids), dtype=bool),
+            valid=np.ones(len(out.track_ids), dtype=bool),
         )
 
     def cache_len(self) -> int:
@@ -255,3 +270,62 @@ def make_stream_group(forecaster: Any, count: int, streaming: bool = True) -> St
     if own is not None:
         return own(count, streaming)
     return LoopedStreamGroup([forecaster.stream(streaming) for _ in range(count)])
+
+
+class HPNetStreamGroup:
+    """A :class:`StreamGroup` of ``count`` :class:`HPNetStream` s of one model, the scenes of
+    a step forecast in one model call (:func:`prediction.streaming.step_streams`): each
+    environment's forecast is its own stream's to float rounding.
+
+    Each environment keeps its own map (its lane embeddings kept across resets, set anew when
+    its scene's lane graph is another object), tracks and time; a scene without agents gets the
+    empty forecast and does not step its stream, as :meth:`HPNetStream.step`.
+
+    Args:
+        model: the joint-mode HPNet every stream runs.
+        count: ``B``, the environments.
+
+    Raises:
+        ValueError: ``count`` < 1.
+    """
+
+    num_frames = 1
+
+    def __init__(self, model: HPNet, count: int) -> None:
+        if count < 1:
+            raise ValueError(f"HPNetStreamGroup: count must be >= 1, got {count}")
+        self.streams = [HPNetStream(StreamingHPNet(model)) for _ in range(count)]
+        self.num_modes = model.config.num_modes
+        self.horizon = model.config.future_steps
+
+    def __len__(self) -> int:
+        return len(self.streams)
+
+    def _checked(self, index: int) -> HPNetStream:
+        if not 0 <= index < len(self.streams):
+            raise ValueError(
+                f"StreamGroup: environment index {index} is not in 0 .. {len(self.streams) - 1}"
+            )
+        return self.streams[index]
+
+    def reset(self, index: int) -> None:
+        self._checked(index).reset()
+
+    def step(self, scenes: Sequence[Scene], indices: Sequence[int]) -> list[JointForecast]:
+        if len(scenes) != len(indices):
+            raise ValueError(f"StreamGroup.step: {len(scenes)} scenes for {len(indices)} indices")
+        if len(set(indices)) != len(indices):
+            raise ValueError(f"StreamGroup.step: indices must be distinct, got {list(indices)}")
+        streams = [self._checked(index) for index in indices]
+        frames = [stream.frame(scene) for stream, scene in zip(streams, scenes, strict=True)]
+        busy = [i for i, frame in enumerate(frames) if frame.track_ids]
+        outputs = (
+            step_streams([streams[i].streaming for i in busy], [frames[i] for i in busy])
+            if busy
+            else []
+        )
+        stepped = dict(zip(busy, outputs, strict=True))
+        return [
+            HPNetStream.forecast(stepped[i]) if i in stepped else stream.empty_forecast()
+            for i, stream in enumerate(streams)
+        ]
