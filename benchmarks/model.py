@@ -8,7 +8,11 @@ For each configuration (default: ``configs/model/interaction.yaml`` and ``small.
 - streaming: median milliseconds per frame of :class:`prediction.streaming.StreamingHPNet` on
   a scene of ``--stream-agents`` agents, against the batched forward over the last
   ``history_steps`` frames (what a non-streaming forecaster recomputes every frame), and the
-  ratio.
+  ratio;
+- batched streaming: median milliseconds of one :func:`prediction.streaming.step_streams` call
+  advancing ``B`` streams (``--stream-batch``, default 1 4 8; scenes of ``--batch-agents``
+  agents on two maps) against the same ``B`` streams stepped one after another, per call and
+  per scene, and the batched call against one stream's step.
 
 Wall-clock and process CPU time are both printed: on a machine shared with other work, CPU
 time (with one thread) is the closer figure for an idle machine. Scenes are real INTERACTION
@@ -44,7 +48,7 @@ from envs.scene import Scene
 from prediction import HPNet, HPNetConfig
 from prediction.data import collate_scenes, scene_to_sample
 from prediction.losses import joint_loss
-from prediction.streaming import StreamFrame, StreamingHPNet
+from prediction.streaming import StreamFrame, StreamingHPNet, step_streams
 from prediction.synthetic import random_lane_graph, random_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -192,6 +196,47 @@ def streaming(config: HPNetConfig, scene: Scene, label: str, threads: int) -> No
     )
 
 
+@torch.no_grad()
+def batched_streaming(config: HPNetConfig, batch: int, agents: int, frames: int) -> None:
+    """Print the median time of one :func:`step_streams` call over ``batch`` streams against
+    the same streams' steps one after another (the same frames, interleaved frame by frame)."""
+    torch.manual_seed(0)
+    model = HPNet(config).eval().requires_grad_(False)
+    rng = np.random.default_rng(2)
+    graphs = [random_lane_graph(rng), random_lane_graph(rng, num_lanes=2, num_segments=5)]
+    scenes = [
+        random_scene(rng, agents, frames, lane_graph=graphs[b % 2], partial_fraction=0.0)
+        for b in range(batch)
+    ]
+    together, alone = [], []
+    for scene in scenes:
+        for streams in (together, alone):
+            streams.append(StreamingHPNet(model))
+            streams[-1].set_map(scene.lane_graph)
+    timings: dict[str, list[list[float]]] = {"separate": [[], []], "batched": [[], []]}
+    for t in range(frames):
+        step = [StreamFrame.at(scene, t) for scene in scenes]
+        for name, run in (
+            ("separate", lambda step=step: [s.step(f) for s, f in zip(alone, step, strict=True)]),
+            ("batched", lambda step=step: step_streams(together, step)),
+        ):
+            start, cpu_start = time.perf_counter(), time.process_time()
+            run()
+            if t >= config.history_steps:  # warm-up: the caches fill
+                timings[name][0].append(1e3 * (time.perf_counter() - start))
+                timings[name][1].append(1e3 * (time.process_time() - cpu_start))
+    for which, label in ((0, "wall"), (1, "CPU time")):
+        separate = statistics.median(timings["separate"][which])
+        batched = statistics.median(timings["batched"][which])
+        one = separate / batch
+        print(
+            f"    {label:8s} B={batch}: one call {batched:6.1f} ms "
+            f"({batched / batch:5.1f} ms/scene), {batch} separate steps {separate:6.1f} ms "
+            f"({one:5.1f} ms/scene): "
+            f"call / one scene's step {batched / one:4.2f}x, speed-up {separate / batched:4.2f}x"
+        )
+
+
 def matmul_rate(rows: int, dim: int, threads: int, repeats: int = 200) -> float:
     """GFLOP/s (process CPU time) of one ``[rows, dim] x [dim, 4 dim]`` linear layer, the
     feed-forward shape of a streamed frame: the arithmetic ceiling of the model's matmuls."""
@@ -218,6 +263,14 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--stream-agents", type=int, default=30)
     parser.add_argument("--stream-frames", type=int, default=40)
+    parser.add_argument(
+        "--stream-batch",
+        type=int,
+        nargs="*",
+        default=[1, 4, 8],
+        help="streams per batched step call (none: skip the batched-streaming figures)",
+    )
+    parser.add_argument("--batch-agents", type=int, default=20)
     parser.add_argument("--skip-training", action="store_true")
     parser.add_argument(
         "--refine-frame",
@@ -254,6 +307,10 @@ def measure(
     )
     for label, scene in scenes.items():
         streaming(config, scene, label, args.threads)
+    if args.stream_batch:
+        print(f"  batched streaming, {args.batch_agents} agents a scene, two synthetic maps:")
+    for batch in args.stream_batch:
+        batched_streaming(config, batch, args.batch_agents, args.stream_frames)
 
 
 if __name__ == "__main__":
