@@ -69,7 +69,13 @@ def _caches(stream: StreamingHPNet) -> dict[str, torch.Tensor]:
 
 @pytest.mark.parametrize(
     "changes",
-    [{}, {"refine_frame": "midpoint"}, {"temporal_span": 3, "hp_span": 6}, {"temporal_span": 0}],
+    [
+        {},
+        {"refine_frame": "midpoint"},
+        {"temporal_span": 3, "hp_span": 6},
+        {"temporal_span": 0},
+        {"use_hp_attention": False, "output_mode": "marginal"},
+    ],
 )
 def test_batched_streams_equal_each_stream_alone(
     tiny_config: HPNetConfig, changes: dict[str, object]
