@@ -26,7 +26,7 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 
 from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
 from hpnet_marl.set_policy import POOLINGS, NeighbourTokens, SetCriticNet, SetPolicyNet
-from hpnet_marl.unwrap import pettingzoo_env
+from hpnet_marl.unwrap import pettingzoo_envs
 
 GROUP = "agents"
 POLICIES = ("mlp", "set")
@@ -162,8 +162,9 @@ def input_keys(forecasts: bool) -> list[tuple[str, str]]:
 
 
 def observation_layout(env: EnvBase) -> ObservationLayout:
-    """The observation layout of a :func:`hpnet_marl.make_env` environment."""
-    return pettingzoo_env(env).unwrapped.config.observation
+    """The observation layout of a :func:`hpnet_marl.make_env` environment (of its first
+    sub-environment for a batched one: they share their config)."""
+    return pettingzoo_envs(env)[0].unwrapped.config.observation
 
 
 def build_networks(

@@ -174,8 +174,8 @@ def env_from_settings(
     policy file stores them): ``env``, ``task``, ``forecasts``, ``checkpoint``, ``streaming``,
     ``num_agents``, ``max_cycles``, ``num_neighbors`` and ``reward_*``; missing keys take the
     defaults of runs from before they existed. ``forecaster``: use this one instead of making
-    the settings' one; ``make_env_kwargs`` go to :func:`hpnet_marl.make_env`'s environment
-    config (e.g. ``render_mode``)."""
+    the settings' one; ``make_env_kwargs`` go to :func:`hpnet_marl.make_env`: its ``num_envs``,
+    or the environment's config (e.g. ``render_mode``)."""
     name, task = settings_env(settings), settings.get("task", "default")
     if forecaster is None:
         forecaster = make_forecaster(

@@ -10,6 +10,11 @@ are fractions of them (the rest ran out of time); ``episode_return`` is their me
 batch; the losses are means over the batch's minibatch steps; ``approx_kl``, ``clip_fraction``
 and ``explained_variance`` are the PPO health figures (:func:`policy_shift`,
 :func:`explained_variance`).
+
+A batch is ``[T]`` steps of one environment, or ``[N, T]`` with ``--num-envs N``
+(``T = frames_per_batch / N`` steps of each of the ``N`` environments, side by side): every
+figure below is over all of its entries, whatever the leading dimensions (written ``[*]``), and
+GAE runs along the last, time, dimension: over each environment's steps on their own.
 """
 
 from __future__ import annotations
@@ -54,12 +59,12 @@ CSVs written before them lack only those)."""
 
 # ----------------------------------------------------------------------------- batch figures
 def batch_stats(data: TensorDictBase) -> dict[str, float]:
-    """Agent-episodes that ended in a collected batch ``[T]``: count, mean return and rates.
+    """Agent-episodes that ended in a collected batch ``[*]``: count, mean return and rates.
 
     An agent-episode ends at step ``t`` when the agent was live at ``t`` (``mask``) and is done
     at ``t + 1``; its outcome is the ``info`` flag of that step.
     """
-    live = data[GROUP, "mask"]  # [T, A]
+    live = data[GROUP, "mask"]  # [*, A]
     ended = live & data["next", GROUP, "done"].squeeze(-1)
     count = int(ended.sum())
     info = data["next", GROUP, "info"]
@@ -95,12 +100,12 @@ def policy_shift(
 
     With ``r = pi_new(a | o) / pi_old(a | o)`` the probability ratio of each collected action
     under the updated ``policy`` against the policy that collected it (``data[log_prob_key]``
-    ``[T, A]``): ``approx_kl``, the k3 estimator of KL(old || new), the mean of
+    ``[*, A]``): ``approx_kl``, the k3 estimator of KL(old || new), the mean of
     ``(r - 1) - log r`` (non-negative, 0 when the policy is unchanged); ``clip_fraction``, the
     fraction of agent-steps with ``|r - 1| > clip_epsilon`` (outside PPO's clip range). NaN for a
     batch without live agent-steps.
     """
-    live = data[GROUP, "mask"]  # [T, A]
+    live = data[GROUP, "mask"]  # [*, A]
     if not live.any():
         return {"approx_kl": float("nan"), "clip_fraction": float("nan")}
     dist = policy.get_dist(data.clone(False))  # writes loc and scale into the copy only
@@ -118,9 +123,9 @@ def explained_variance(value: torch.Tensor, target: torch.Tensor, live: torch.Te
     negative: worse). NaN without live entries or when the targets do not vary.
 
     Args:
-        value: the critic's values ``[T, A, 1]`` of a collected batch (before its update).
-        target: the value targets ``[T, A, 1]`` (GAE's ``value + advantage``).
-        live: the live agent-steps ``[T, A]``.
+        value: the critic's values ``[*, A, 1]`` of a collected batch (before its update).
+        target: the value targets ``[*, A, 1]`` (GAE's ``value + advantage``).
+        live: the live agent-steps ``[*, A]``.
     """
     target, value = target.squeeze(-1)[live], value.squeeze(-1)[live]
     spread = target.var(correction=0) if target.numel() else torch.tensor(0.0)
@@ -131,8 +136,8 @@ def explained_variance(value: torch.Tensor, target: torch.Tensor, live: torch.Te
 
 # ----------------------------------------------------------------------------- training
 def normalize_advantage(data: TensorDictBase, key: str | tuple[str, ...]) -> None:
-    """Standardise the advantage ``[T, A, 1]`` of a batch in place over the live agent-steps
-    (``(GROUP, "mask")`` ``[T, A]``); the others are set to 0."""
+    """Standardise the advantage ``[*, A, 1]`` of a batch in place over the live agent-steps
+    (``(GROUP, "mask")`` ``[*, A]``); the others are set to 0."""
     advantage = data[key]
     live = data[GROUP, "mask"].unsqueeze(-1).expand_as(advantage)
     values = advantage[live]
@@ -247,5 +252,5 @@ def train(args: Args) -> Path:
             )
         progress.close()
     collector.shutdown()
-    env.close()
+    env.close(raise_if_closed=False)  # the collector closes a batched env itself
     return csv_path

@@ -73,8 +73,8 @@ def read_policy_file(path: str | Path) -> dict[str, Any]:
 
 def load_policy(path: str | Path) -> tuple[ProbabilisticActor, TransformedEnv, Args]:
     """The trained policy of a :func:`save_policy` file, with a new environment built from the
-    run's :class:`Args` (its forecasts included, :func:`~training.marl_settings.build_env`) and
-    those args.
+    run's :class:`Args` (its forecasts included, :func:`~training.marl_settings.build_env`; one
+    environment, whatever the run's ``--num-envs``) and those args.
 
     Raises:
         training.checkpoint.CheckpointError: ``path`` is missing, unreadable or not a policy
@@ -82,7 +82,7 @@ def load_policy(path: str | Path) -> tuple[ProbabilisticActor, TransformedEnv, A
     """
     state = read_policy_file(path)
     args = Args(**state["args"])
-    env = build_env(args)
+    env = build_env(dataclasses.replace(args, num_envs=1))
     return trained_policy(env, state, path), env, args
 
 

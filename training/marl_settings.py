@@ -54,7 +54,8 @@ class Args:
         forecast_modes: keep the N most probable modes (0: all).
         seed: seed of the environment, the networks and the sampling.
         total_frames: environment steps of the run.
-        frames_per_batch: environment steps per collected batch (a CSV row each).
+        frames_per_batch: environment steps per collected batch (a CSV row each), over all
+            --num-envs environments.
         epochs: passes over each batch.
         minibatch_size: environment steps per optimiser step (divides --frames-per-batch).
         lr: Adam learning rate.
@@ -71,6 +72,8 @@ class Args:
         reward_collision: penalty of a collision; none: the task's (default task: 10).
         reward_offroad: penalty of leaving the road; none: the task's (default task: 5).
         reward_comfort: weight of the comfort penalty; none: the task's (default task: 0.05).
+        num_envs: environments stepped side by side in one process (torchrl SerialEnv), the
+            forecaster run on all of them in one call a step; divides --frames-per-batch.
         output: the folder of the CSV and the policy file.
         init_from: a saved policy (.pt) to start from (training.marl_policy_file.warm_start).
     """
@@ -108,6 +111,7 @@ class Args:
     reward_collision: float | None = None
     reward_offroad: float | None = None
     reward_comfort: float | None = None
+    num_envs: int = 1
     output: str = "runs/marl"
     init_from: str | None = None
 
@@ -131,12 +135,20 @@ class Args:
             raise ValueError(f"--forecast-modes must be >= 0 (0: all), got {self.forecast_modes}")
         if self.frames_per_batch % self.minibatch_size:
             raise ValueError("--frames-per-batch must be a multiple of --minibatch-size")
+        if self.num_envs < 1:
+            raise ValueError(f"--num-envs must be >= 1, got {self.num_envs}")
+        if self.frames_per_batch % self.num_envs:
+            raise ValueError(
+                f"--frames-per-batch ({self.frames_per_batch}) must be a multiple of --num-envs "
+                f"({self.num_envs}): every environment steps the same number of frames a batch"
+            )
 
 
 def build_env(args: Args) -> TransformedEnv:
     """``args.env`` with the task's config, the chosen forecasts and a per-agent episode reward
-    sum ``(GROUP, "episode_reward")``."""
-    env = env_from_settings(dataclasses.asdict(args))
+    sum ``(GROUP, "episode_reward")``; with ``--num-envs N`` > 1 ``N`` of them side by side
+    (:func:`hpnet_marl.torchrl_env.make_batched_env`, batch size ``[N]``)."""
+    env = env_from_settings(dataclasses.asdict(args), num_envs=args.num_envs)
     env.append_transform(
         RewardSum(in_keys=[(GROUP, "reward")], out_keys=[(GROUP, "episode_reward")])
     )

@@ -312,3 +312,45 @@ def test_csvs_from_before_the_health_columns_are_still_read(tmp_path: Path) -> N
     assert marl.summarise(paths, batches=1)["off"]["episode_return"] == pytest.approx((1.5, 0.5, 2))
     png = tmp_path / "curves.png"
     assert marl.main(["--plot", *map(str, paths), "--png", str(png)]) == 0 and png.exists()
+
+
+def test_frames_per_batch_must_be_a_multiple_of_num_envs(capsys) -> None:
+    with pytest.raises(ValueError, match=r"--frames-per-batch \(20\) must be a multiple of --num"):
+        marl.Args(num_envs=3, frames_per_batch=20, minibatch_size=10)
+    with pytest.raises(ValueError, match="--num-envs must be >= 1, got 0"):
+        marl.Args(num_envs=0)
+    assert marl.main([*tiny_marl_args(), "--num-envs", "3"]) == 2
+    assert "--num-envs (3)" in capsys.readouterr().err
+
+
+def test_gae_runs_over_each_envs_time_dim(tmp_path: Path) -> None:
+    """The advantages of a batch ``[N, T]`` of a batched env are those of each env's ``[T]``
+    alone: GAE does not run from one env's last step into the next env's first."""
+    args = marl.Args(forecasts="off", num_agents=2, max_cycles=12, hidden=16, num_envs=2)
+    env = marl.build_env(args)
+    policy, critic = marl.build_networks(env, args)
+    loss = mappo.ppo_loss(policy, critic, args)
+    env.set_seed(0)
+    data = env.rollout(15, policy, break_when_any_done=False)  # each env resets once
+    keys = loss.tensor_keys
+    with torch.no_grad():
+        together = loss.value_estimator(data.clone())
+        for b in range(2):
+            alone = loss.value_estimator(data[b].clone())
+            torch.testing.assert_close(together[keys.advantage][b], alone[keys.advantage])
+    assert not torch.equal(together[keys.advantage][0], together[keys.advantage][1])
+    env.close()
+
+
+@pytest.mark.parametrize("forecasts", ["off", "cv", "oracle"])
+def test_a_tiny_run_with_two_envs_logs_and_saves_its_policy(tmp_path: Path, forecasts) -> None:
+    flags = [*tiny_marl_args(total_frames=40), "--forecasts", forecasts, "--num-envs", "2"]
+    assert marl.main([*flags, "--output", str(tmp_path)]) == 0
+    rows = _rows(tmp_path / f"marl_{forecasts}_seed0.csv")
+    assert [r["frames"] for r in rows] == ["20", "40"]
+    assert all(math.isfinite(float(r["loss_critic"])) for r in rows)
+    assert sum(float(r["episodes"]) for r in rows) == 4  # 2 envs x 2 agents, 12-step episodes
+    policy, env, args = marl.load_policy(tmp_path / f"marl_{forecasts}_seed0.pt")
+    assert args.num_envs == 2 and env.batch_size == ()  # loads into one env, as before
+    assert policy(env.reset())[GROUP, "action"].shape == (2, 2)
+    env.close()

@@ -224,3 +224,33 @@ def test_policy_files_from_before_the_new_settings_load_as_mlp(tmp_path: Path) -
     assert (args.policy, args.env, args.task) == ("mlp", "intersection_v0", "default")
     assert policy(env.reset())[GROUP, "action"].shape == (2, 2)
     env.close()
+
+
+@pytest.mark.parametrize("policy_name", ["set", "mlp"])
+def test_networks_take_a_batch_of_envs_as_each_env_alone(policy_name: str) -> None:
+    """On data ``[N, T]`` of a batched env, the tokens (the forecast matching included), the
+    policy's parameters and the critic's values of env ``b`` are those of its data ``[T]``."""
+    args = marl.Args(
+        forecasts="cv", num_agents=3, policy=policy_name, hidden=32, max_cycles=10, num_envs=2
+    )
+    env = marl.build_env(args)
+    assert env.batch_size == (2,)
+    policy, critic = marl.build_networks(env, args)
+    torch.manual_seed(0)
+    for p in policy.parameters():  # away from the near-zero output layer
+        torch.nn.init.normal_(p, std=0.3)
+    env.set_seed(0)
+    data = env.rollout(6, policy, break_when_any_done=False)
+    assert data.batch_size == (2, 6)
+    keys = [(GROUP, "loc"), (GROUP, "scale")]
+    if policy_name == "set":
+        keys += SET_KEYS
+    batched = critic(policy.get_dist_params(data.clone(False)))
+    assert batched[GROUP, "state_value"].shape == (2, 6, 3, 1)
+    for b in range(2):
+        alone = critic(policy.get_dist_params(data[b].clone(False)))
+        for key in [*keys, (GROUP, "state_value")]:
+            torch.testing.assert_close(batched[key][b], alone[key], rtol=1e-5, atol=1e-6)
+    if policy_name == "set":
+        assert batched[GROUP, "tokens"][..., -1].sum() > 0  # forecasts were matched
+    env.close()
