@@ -1,6 +1,7 @@
 """Environment steps per second of ``intersection_v0`` with forecast observations.
 
     python benchmarks/forecast_env.py --agents 8 --steps 200 --threads 1
+    python benchmarks/forecast_env.py --agents 4 --steps 100 --num-envs 8
 
 Four settings of the torchrl env of :func:`hpnet_marl.torchrl_env.make_env`, run one after the
 other with the same seed and random actions (episodes restart when every agent is done):
@@ -13,6 +14,13 @@ randomly initialised model of ``configs/model/small.yaml``
 a policy) is timed apart and printed beside it, with the steps/s it would leave. Prints steps/s,
 ms/step, the mean number of vehicles in the scene (counted outside the timing), and each
 setting's speed as a ratio of the no-forecast baseline.
+
+With ``--num-envs N`` a second table follows: ``N`` environments side by side
+(:func:`hpnet_marl.torchrl_env.make_batched_env`, one forecaster call a step for all of them)
+with no forecasts, constant velocity, HPNet streaming and the oracle, ``--steps`` batched steps
+each (``N`` frames a step), the same seeded random actions in every setting: frames per second
+(actions drawn outside the timing, as above) and each setting's wall time as a ratio of the
+no-forecast one.
 """
 
 from __future__ import annotations
@@ -30,7 +38,8 @@ from tqdm import tqdm
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT, SHIPPED_CHECKPOINTS
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
-from hpnet_marl.torchrl_env import make_env
+from hpnet_marl.oracle import OracleForecaster
+from hpnet_marl.torchrl_env import make_batched_env, make_env
 from hpnet_marl.unwrap import pettingzoo_env
 from prediction import HPNet, HPNetConfig
 
@@ -81,6 +90,33 @@ def measure(name: str, forecaster, streaming: bool, args: argparse.Namespace) ->
     return seconds
 
 
+def measure_batched(name: str, forecaster, args: argparse.Namespace) -> float:
+    """Seconds per batched step (``step_and_maybe_reset`` of ``args.num_envs`` environments,
+    forecasts included, actions drawn outside the timing) over ``args.steps`` steps after
+    ``args.warmup``; prints frames/s."""
+    env = make_batched_env(
+        "intersection_v0", forecaster, num_envs=args.num_envs, num_agents=args.agents
+    )
+    env.set_seed(args.seed)
+    torch.manual_seed(args.seed)
+    td = env.reset()
+    for _ in range(args.warmup):
+        _, td = env.step_and_maybe_reset(env.rand_action(td))
+    stepping = 0.0
+    for _ in tqdm(range(args.steps), desc=name, leave=False):
+        td = env.rand_action(td)
+        start = time.perf_counter()
+        _, td = env.step_and_maybe_reset(td)
+        stepping += time.perf_counter() - start
+    seconds = stepping / args.steps
+    env.close()
+    print(
+        f"{name:<22} {args.num_envs / seconds:8.1f} frames/s  {1000 * seconds:8.1f} ms per step "
+        f"of {args.num_envs} envs"
+    )
+    return seconds
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--agents", type=int, default=8)
@@ -88,6 +124,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--num-envs",
+        type=int,
+        default=None,
+        help="also time this many environments side by side (off, cv, hpnet, oracle)",
+    )
     parser.add_argument(
         "--checkpoint",
         default=None,
@@ -116,6 +158,23 @@ def main() -> None:
     print(
         f"HPNet streaming is {times['HPNet window (10)'] / times['HPNet streaming']:.2f}x "
         "the speed of recomputing the window"
+    )
+    if args.num_envs is None:
+        return
+    print(
+        f"{args.num_envs} environments side by side (make_batched_env), {args.steps} steps "
+        f"({args.num_envs * args.steps} frames) each"
+    )
+    batched = [
+        ("off", None),
+        ("cv", ConstantVelocityForecaster()),
+        ("hpnet", hpnet),
+        ("oracle", OracleForecaster()),
+    ]
+    times = {name: measure_batched(name, f, args) for name, f in batched}
+    print(
+        "wall time relative to off: "
+        + ", ".join(f"{name} {t / times['off']:.2f}" for name, t in times.items())
     )
 
 
