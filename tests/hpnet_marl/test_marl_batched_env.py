@@ -15,7 +15,7 @@ from torchrl.envs.utils import check_env_specs
 
 from envs.scene import Scene
 from hpnet_marl.batched_transform import BatchedForecastObservation
-from hpnet_marl.forecaster import ConstantVelocityForecaster
+from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.oracle import OracleForecaster
 from hpnet_marl.streams import JointForecast, LoopedStreamGroup
 from hpnet_marl.torchrl_env import make_batched_env, make_env, wrapped_env
@@ -71,22 +71,27 @@ def _seed(envs: Sequence[EnvBase], seed: int) -> None:
         seed = env.set_seed(seed)
 
 
-def _assert_rows_equal(batched: TensorDictBase, singles: Sequence[TensorDictBase]) -> None:
+def _assert_rows_equal(
+    batched: TensorDictBase, singles: Sequence[TensorDictBase], atol: float = 0.0
+) -> None:
     for b, single in enumerate(singles):
         for key in KEYS:
-            torch.testing.assert_close(batched[key][b], single[key], rtol=0, atol=0)
+            torch.testing.assert_close(batched[key][b], single[key], rtol=0, atol=atol)
 
 
-def _run_side_by_side(forecaster_batched, forecaster_single, max_cycles, steps: int) -> list:
+def _run_side_by_side(
+    forecaster_batched, forecaster_single, max_cycles, steps: int, atol: float = 0.0
+) -> list:
     """Steps a batched env and separate envs with the same seeded random actions, comparing
-    every observation; returns the steps at which each sub-env was reset."""
+    every observation (to ``atol`` metres / probability); returns the steps at which each
+    sub-env was reset."""
     batched = _batched(forecaster_batched, max_cycles)
     singles = _singles(forecaster_single, max_cycles)
     batched.set_seed(3)
     _seed(singles, 3)
     td = batched.reset()
     tds = [env.reset() for env in singles]
-    _assert_rows_equal(td, tds)
+    _assert_rows_equal(td, tds, atol)
     generator = torch.Generator().manual_seed(0)
     resets = []
     for t in range(steps):
@@ -98,9 +103,9 @@ def _run_side_by_side(forecaster_batched, forecaster_single, max_cycles, steps: 
         stepped = [
             env.step_and_maybe_reset(single_td) for env, single_td in zip(singles, tds, strict=True)
         ]
-        _assert_rows_equal(out["next"], [s[0]["next"] for s in stepped])
+        _assert_rows_equal(out["next"], [s[0]["next"] for s in stepped], atol)
         tds = [s[1] for s in stepped]
-        _assert_rows_equal(td, tds)  # after the partial reset of the finished sub-envs
+        _assert_rows_equal(td, tds, atol)  # after the partial reset of the finished sub-envs
         resets += [(t, b) for b in range(len(singles)) if bool(out["next", "done"][b])]
     return resets
 
@@ -115,6 +120,14 @@ def test_cv_sub_envs_equal_separate_envs_across_a_partial_reset() -> None:
 
 def test_oracle_sub_envs_equal_separate_envs_across_a_partial_reset() -> None:
     resets = _run_side_by_side(OracleForecaster(), OracleForecaster(), [4, 6], steps=7)
+    assert (3, 0) in resets and (3, 1) not in resets
+
+
+def test_hpnet_sub_envs_equal_separate_envs_across_a_partial_reset() -> None:
+    """HPNet's stream group (batched or looped) against separate streams: equal to float
+    rounding (a batched forward sums in another order)."""
+    forecaster = HPNetForecaster.default("intersection_v0")
+    resets = _run_side_by_side(forecaster, forecaster, [4, 6], steps=7, atol=1e-4)
     assert (3, 0) in resets and (3, 1) not in resets
 
 
