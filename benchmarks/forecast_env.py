@@ -19,8 +19,9 @@ With ``--num-envs N`` a second table follows: ``N`` environments side by side
 (:func:`hpnet_marl.torchrl_env.make_batched_env`, one forecaster call a step for all of them)
 with no forecasts, constant velocity, HPNet streaming and the oracle, ``--steps`` batched steps
 each (``N`` frames a step), the same seeded random actions in every setting: frames per second
-(actions drawn outside the timing, as above) and each setting's wall time as a ratio of the
-no-forecast one.
+(actions drawn outside the timing, as above), the process's CPU milliseconds per frame (steadier
+than wall time on a machine shared with other jobs), and each setting's wall and CPU time as a
+ratio of the no-forecast one's.
 """
 
 from __future__ import annotations
@@ -90,10 +91,10 @@ def measure(name: str, forecaster, streaming: bool, args: argparse.Namespace) ->
     return seconds
 
 
-def measure_batched(name: str, forecaster, args: argparse.Namespace) -> float:
-    """Seconds per batched step (``step_and_maybe_reset`` of ``args.num_envs`` environments,
-    forecasts included, actions drawn outside the timing) over ``args.steps`` steps after
-    ``args.warmup``; prints frames/s."""
+def measure_batched(name: str, forecaster, args: argparse.Namespace) -> tuple[float, float]:
+    """Wall and CPU (this process) seconds per batched step (``step_and_maybe_reset`` of
+    ``args.num_envs`` environments, forecasts included, actions drawn outside the timing) over
+    ``args.steps`` steps after ``args.warmup``; prints frames/s and CPU ms per frame."""
     env = make_batched_env(
         "intersection_v0", forecaster, num_envs=args.num_envs, num_agents=args.agents
     )
@@ -102,19 +103,20 @@ def measure_batched(name: str, forecaster, args: argparse.Namespace) -> float:
     td = env.reset()
     for _ in range(args.warmup):
         _, td = env.step_and_maybe_reset(env.rand_action(td))
-    stepping = 0.0
+    stepping = cpu = 0.0
     for _ in tqdm(range(args.steps), desc=name, leave=False):
         td = env.rand_action(td)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         _, td = env.step_and_maybe_reset(td)
         stepping += time.perf_counter() - start
-    seconds = stepping / args.steps
+        cpu += time.process_time() - start_cpu
+    seconds, cpu_seconds = stepping / args.steps, cpu / args.steps
     env.close()
     print(
         f"{name:<22} {args.num_envs / seconds:8.1f} frames/s  {1000 * seconds:8.1f} ms per step "
-        f"of {args.num_envs} envs"
+        f"of {args.num_envs} envs  {1000 * cpu_seconds / args.num_envs:6.2f} CPU ms/frame"
     )
-    return seconds
+    return seconds, cpu_seconds
 
 
 def main() -> None:
@@ -172,9 +174,14 @@ def main() -> None:
         ("oracle", OracleForecaster()),
     ]
     times = {name: measure_batched(name, f, args) for name, f in batched}
+    (wall_off, cpu_off) = times["off"]
     print(
         "wall time relative to off: "
-        + ", ".join(f"{name} {t / times['off']:.2f}" for name, t in times.items())
+        + ", ".join(f"{name} {wall / wall_off:.2f}" for name, (wall, _) in times.items())
+    )
+    print(
+        "CPU time relative to off: "
+        + ", ".join(f"{name} {cpu / cpu_off:.2f}" for name, (_, cpu) in times.items())
     )
 
 

@@ -4,6 +4,7 @@ with one stream-group step per env step."""
 
 from __future__ import annotations
 
+import doctest
 import functools
 from collections.abc import Sequence
 
@@ -14,6 +15,7 @@ from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from envs.scene import Scene
+from hpnet_marl import batched_transform
 from hpnet_marl.batched_transform import BatchedForecastObservation
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.oracle import OracleForecaster
@@ -203,3 +205,8 @@ def test_the_transform_refuses_what_it_cannot_serve() -> None:
     )
     with pytest.raises(TypeError, match=r"around a SerialEnv.*ParallelEnv"):
         in_processes.transform._batched_env()
+
+
+def test_the_docstring_example_runs() -> None:
+    results = doctest.testmod(batched_transform)
+    assert results.attempted > 0 and results.failed == 0
