@@ -9,7 +9,8 @@ drive on, and the episode ends when every agent is done. A module-level function
 
 ``make_batched_env("intersection_v0", forecaster, num_envs=8, num_agents=4)`` (or
 ``make_env(..., num_envs=8)``) steps 8 such environments in one process (torchrl's
-``SerialEnv``, batch size ``[8]``, seeded ``seed, seed + 1, ...`` by ``set_seed(seed)``) with a
+``SerialEnv``, batch size ``[8]``; ``set_seed(seed)`` seeds the first with ``seed`` and each
+next one with the seed the one before returned, torchrl's chain) with a
 :class:`~hpnet_marl.batched_transform.BatchedForecastObservation` on top: one forecaster call per
 step for all 8.
 """
