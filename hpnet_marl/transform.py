@@ -14,7 +14,9 @@ How it reaches the simulator: ``self.parent.base_env`` is the ``PettingZooWrappe
 transform must sit on the wrapper itself, not on a batched env: for batched environments put it
 inside each worker's env factory,
 ``ParallelEnv(2, lambda: TransformedEnv(PettingZooWrapper(...), ForecastObservation(...)))``;
-every worker then holds its own stream (one cache per sub-environment).
+every worker then holds its own stream (one cache per sub-environment). For environments side by
+side in one process with one forecaster call a step for all of them, see
+:class:`hpnet_marl.batched_transform.BatchedForecastObservation`.
 
 Keys written after reset and every step, for group ``g`` of ``A`` agents (``M`` neighbours,
 ``K`` modes, ``F`` frames); these are the defaults, ``out_keys=`` names others (in this order):
