@@ -33,13 +33,13 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import NestedKey, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Composite
 from torchrl.envs import EnvBase, SerialEnv, Transform
 
 from hpnet_marl.observation import ForecastFeatures
 from hpnet_marl.provider import GroupForecastProvider
 from hpnet_marl.streams import make_stream_group
-from hpnet_marl.transform import default_out_keys
+from hpnet_marl.transform import add_forecast_specs, checked_out_keys
 from hpnet_marl.unwrap import pettingzoo_env, pettingzoo_wrapper, sub_envs
 
 STEP_KEY = "_step"
@@ -79,13 +79,7 @@ class BatchedForecastObservation(Transform):
         streaming: bool = True,
         out_keys: Sequence[NestedKey] | None = None,
     ) -> None:
-        out_keys = default_out_keys(group) if out_keys is None else list(out_keys)
-        if len(out_keys) != 3:
-            raise ValueError(
-                "BatchedForecastObservation out_keys: expected three keys (forecast, mask, "
-                f"probs), got {out_keys}"
-            )
-        super().__init__(in_keys=[], out_keys=out_keys)
+        super().__init__(in_keys=[], out_keys=checked_out_keys(type(self), group, out_keys))
         self.group = group
         self.provider = GroupForecastProvider(
             make_stream_group(forecaster, num_envs, streaming), num_neighbors
@@ -168,18 +162,12 @@ class BatchedForecastObservation(Transform):
         return self._write(next_tensordict, self._which(tensordict, [STEP_KEY]), reset=False)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        group_spec = observation_spec[self.group]
-        lead = tuple(group_spec.shape)  # [B, A]
-        k, m, f = self.provider.num_modes, self.num_neighbors, self.provider.horizon
-        device = group_spec.device
-        forecast_key, mask_key, probs_key = self.out_keys
-        observation_spec[forecast_key] = Unbounded(
-            shape=(*lead, k, m, f, 2), dtype=torch.float32, device=device
+        provider = self.provider
+        return add_forecast_specs(
+            observation_spec,
+            self.group,
+            self.out_keys,
+            provider.num_modes,
+            self.num_neighbors,
+            provider.horizon,
         )
-        observation_spec[mask_key] = Categorical(
-            n=2, shape=(*lead, m), dtype=torch.bool, device=device
-        )
-        observation_spec[probs_key] = Bounded(
-            low=0.0, high=1.0, shape=(*lead, k), dtype=torch.float32, device=device
-        )
-        return observation_spec

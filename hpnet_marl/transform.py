@@ -57,6 +57,52 @@ def default_out_keys(group: str) -> list[tuple[str, str]]:
     return [(group, FORECAST_KEY), (group, MASK_KEY), (group, PROBS_KEY)]
 
 
+def checked_out_keys(
+    owner: type, group: str, out_keys: Sequence[NestedKey] | None
+) -> list[NestedKey]:
+    """The three keys a forecast transform writes: ``out_keys``, or :func:`default_out_keys` of
+    ``group`` when None.
+
+    Raises:
+        ValueError: not three keys (the message names ``owner``, the transform's class).
+    """
+    out_keys = default_out_keys(group) if out_keys is None else list(out_keys)
+    if len(out_keys) != 3:
+        raise ValueError(
+            f"{owner.__name__} out_keys: expected three keys (forecast, mask, probs), "
+            f"got {out_keys}"
+        )
+    return out_keys
+
+
+def add_forecast_specs(
+    observation_spec: Composite,
+    group: str,
+    out_keys: Sequence[NestedKey],
+    num_modes: int,
+    num_neighbors: int,
+    horizon: int,
+) -> Composite:
+    """``observation_spec`` with the forecast keys added, each with the group's leading
+    dimensions (``[A]``, or ``[B, A]`` for batched environments): forecast
+    ``[..., K, M, F, 2]`` float32, mask ``[..., M]`` bool, probabilities ``[..., K]`` in [0, 1].
+    """
+    group_spec = observation_spec[group]
+    lead = tuple(group_spec.shape)
+    device = group_spec.device
+    forecast_key, mask_key, probs_key = out_keys
+    observation_spec[forecast_key] = Unbounded(
+        shape=(*lead, num_modes, num_neighbors, horizon, 2), dtype=torch.float32, device=device
+    )
+    observation_spec[mask_key] = Categorical(
+        n=2, shape=(*lead, num_neighbors), dtype=torch.bool, device=device
+    )
+    observation_spec[probs_key] = Bounded(
+        low=0.0, high=1.0, shape=(*lead, num_modes), dtype=torch.float32, device=device
+    )
+    return observation_spec
+
+
 class ForecastObservation(Transform):
     """Writes each controlled agent's neighbour forecasts (module docstring) after reset and
     every step, one frame of forecaster work per step, the stream's cache cleared on reset.
@@ -82,13 +128,7 @@ class ForecastObservation(Transform):
         streaming: bool = True,
         out_keys: Sequence[NestedKey] | None = None,
     ) -> None:
-        out_keys = default_out_keys(group) if out_keys is None else list(out_keys)
-        if len(out_keys) != 3:
-            raise ValueError(
-                "ForecastObservation out_keys: expected three keys (forecast, mask, probs), "
-                f"got {out_keys}"
-            )
-        super().__init__(in_keys=[], out_keys=out_keys)
+        super().__init__(in_keys=[], out_keys=checked_out_keys(type(self), group, out_keys))
         self.group = group
         self.provider = ForecastProvider(forecaster.stream(streaming), num_neighbors)
 
@@ -134,18 +174,12 @@ class ForecastObservation(Transform):
         return self._write(next_tensordict, reset=False)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        group_spec = observation_spec[self.group]
-        agents = group_spec.shape[0]
-        k, m, f = self.provider.num_modes, self.num_neighbors, self.provider.horizon
-        device = group_spec.device
-        forecast_key, mask_key, probs_key = self.out_keys
-        observation_spec[forecast_key] = Unbounded(
-            shape=(agents, k, m, f, 2), dtype=torch.float32, device=device
+        provider = self.provider
+        return add_forecast_specs(
+            observation_spec,
+            self.group,
+            self.out_keys,
+            provider.num_modes,
+            self.num_neighbors,
+            provider.horizon,
         )
-        observation_spec[mask_key] = Categorical(
-            n=2, shape=(agents, m), dtype=torch.bool, device=device
-        )
-        observation_spec[probs_key] = Bounded(
-            low=0.0, high=1.0, shape=(agents, k), dtype=torch.float32, device=device
-        )
-        return observation_spec
