@@ -10,6 +10,10 @@ against the oracle's: minFDE (best mode's error at the last of the ``F`` frames,
 (mean distance of the mode endpoints from their mean, metres). Run::
 
     OMP_NUM_THREADS=1 python benchmarks/forecast_accuracy.py [--episodes 3] [--steps 120]
+        [--checkpoint PATH]
+
+``--checkpoint`` scores another HPNet checkpoint (a file from ``training/joint.py`` or
+``training/export.py``, or a shipped name) in place of the shipped one.
 """
 
 from __future__ import annotations
@@ -25,10 +29,10 @@ import torch
 # stand in for the envs package: drop the folder from the path.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 from envs import intersection_v0
-from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
+from hpnet_marl.forecaster import ConstantVelocityForecaster
 from hpnet_marl.oracle import OracleForecaster, route_following_actions
 from hpnet_marl.streams import JointForecast
-from hpnet_marl.tasks import DEFAULT_REWARD, TASKS, task_config, task_steps
+from hpnet_marl.tasks import DEFAULT_REWARD, TASKS, make_forecaster, task_config, task_steps
 
 WARMUP_FRAMES = 10
 """Frames before scoring starts (HPNet's history window fills up)."""
@@ -53,10 +57,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=120, help="frames per episode at most")
     parser.add_argument("--num-agents", type=int, default=4)
     parser.add_argument("--seed", type=int, default=200, help="episode e is seeded seed + e")
+    parser.add_argument(
+        "--checkpoint",
+        default=None,
+        help="HPNet checkpoint file or shipped name (default: shipped)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     forecasters = {
-        "hpnet": HPNetForecaster.default("intersection_v0"),
+        "hpnet": make_forecaster("hpnet", args.checkpoint, "intersection_v0"),
         "cv": ConstantVelocityForecaster(),
     }
     scores: dict[str, list[list[float]]] = {name: [] for name in forecasters}
