@@ -215,6 +215,32 @@ class StreamGroup(Protocol):
         ``indices[i]``'s; indices distinct) and return their forecasts, in that order."""
 
 
+def checked_index(count: int, index: int) -> int:
+    """``index``, checked to be one of a group's ``count`` environments.
+
+    Raises:
+        ValueError: ``index`` is not in ``0 .. count - 1`` (a negative index would silently
+            pick an environment from the end).
+    """
+    if not 0 <= index < count:
+        raise ValueError(f"StreamGroup: environment index {index} is not in 0 .. {count - 1}")
+    return index
+
+
+def check_step(count: int, scenes: Sequence[Scene], indices: Sequence[int]) -> None:
+    """Check a :meth:`StreamGroup.step` call of a group of ``count`` environments.
+
+    Raises:
+        ValueError: not one scene per index, repeated indices, or an index out of range.
+    """
+    if len(scenes) != len(indices):
+        raise ValueError(f"StreamGroup.step: {len(scenes)} scenes for {len(indices)} indices")
+    if len(set(indices)) != len(indices):
+        raise ValueError(f"StreamGroup.step: indices must be distinct, got {list(indices)}")
+    for index in indices:
+        checked_index(count, index)
+
+
 class LoopedStreamGroup:
     """A :class:`StreamGroup` of ordinary streams, each stepped on its own (no batching).
 
@@ -243,16 +269,15 @@ class LoopedStreamGroup:
 
     def bind(self, index: int, env: Any) -> None:
         """Hand environment ``index`` to its stream, if the stream reads the simulator itself."""
-        bind = getattr(self.streams[index], "bind", None)
+        bind = getattr(self.streams[checked_index(len(self.streams), index)], "bind", None)
         if bind is not None:
             bind(env)
 
     def reset(self, index: int) -> None:
-        self.streams[index].reset()
+        self.streams[checked_index(len(self.streams), index)].reset()
 
     def step(self, scenes: Sequence[Scene], indices: Sequence[int]) -> list[JointForecast]:
-        if len(scenes) != len(indices):
-            raise ValueError(f"StreamGroup.step: {len(scenes)} scenes for {len(indices)} indices")
+        check_step(len(self.streams), scenes, indices)
         return [self.streams[i].step(scene) for scene, i in zip(scenes, indices, strict=True)]
 
 
@@ -301,22 +326,12 @@ class HPNetStreamGroup:
     def __len__(self) -> int:
         return len(self.streams)
 
-    def _checked(self, index: int) -> HPNetStream:
-        if not 0 <= index < len(self.streams):
-            raise ValueError(
-                f"StreamGroup: environment index {index} is not in 0 .. {len(self.streams) - 1}"
-            )
-        return self.streams[index]
-
     def reset(self, index: int) -> None:
-        self._checked(index).reset()
+        self.streams[checked_index(len(self.streams), index)].reset()
 
     def step(self, scenes: Sequence[Scene], indices: Sequence[int]) -> list[JointForecast]:
-        if len(scenes) != len(indices):
-            raise ValueError(f"StreamGroup.step: {len(scenes)} scenes for {len(indices)} indices")
-        if len(set(indices)) != len(indices):
-            raise ValueError(f"StreamGroup.step: indices must be distinct, got {list(indices)}")
-        streams = [self._checked(index) for index in indices]
+        check_step(len(self.streams), scenes, indices)
+        streams = [self.streams[index] for index in indices]
         frames = [stream.frame(scene) for stream, scene in zip(streams, scenes, strict=True)]
         busy = [i for i, frame in enumerate(frames) if frame.track_ids]
         outputs = (

@@ -160,3 +160,17 @@ def test_bad_hpnet_group_calls_are_refused(shipped: HPNetForecaster) -> None:
         group.step([scene, scene], [0, 0])
     with pytest.raises(ValueError, match="1 scenes for 2 indices"):
         group.step([scene], [0, 1])
+
+
+def test_a_looped_group_refuses_indices_out_of_range_and_repeated() -> None:
+    scene = random_scene(np.random.default_rng(2), 2, 2)
+    group = make_stream_group(ConstantVelocityForecaster(), 2)
+    for bad in (-1, 2):  # -1 would otherwise step the last environment's stream
+        with pytest.raises(ValueError, match=f"index {bad} is not in 0 .. 1"):
+            group.step([scene], [bad])
+        with pytest.raises(ValueError, match=f"index {bad} is not in 0 .. 1"):
+            group.reset(bad)
+        with pytest.raises(ValueError, match=f"index {bad} is not in 0 .. 1"):
+            group.bind(bad, None)
+    with pytest.raises(ValueError, match="indices must be distinct"):
+        group.step([scene, scene], [1, 1])
