@@ -13,7 +13,12 @@
 # the mode, decides which of the K near-identical proposals wins the winner-takes-all loss, and
 # the modes drift back together (docs/model.md, "Mode diversity").
 model_config: configs/model/small.yaml
-model: {dropout: 0.0}
+# Issue 11's two choices, without which the 5-epoch run ends with six near-identical modes
+# (minJointFDE 3.70 m against 1.44 m with them, docs/model.md, "Mode diversity"): the proposal is
+# a correction of the constant-velocity baseline's six modes, and the scores are trained on the
+# refined trajectories.
+model: {dropout: 0.0, trajectory_prior: constant_velocity_modes}
+loss_score_target: refined
 data_source: quickstart
 output: runs/quickstart
 quickstart_scenario: intersection

@@ -5,9 +5,10 @@ A checkpoint is a ``dict`` of tensors and plain data written with ``torch.save``
 under :data:`DIGEST_KEY`; :func:`read_checkpoint` recomputes it, so a file whose tensors were
 changed after writing (a flipped byte, which ``torch.load`` does not notice) is refused.
 
-Files without a digest (written before it existed, and the weights-only exports shipped in
-``hpnet_marl/assets``) still load: for them the zip archive's own CRC-32 of every member is
-checked instead, which catches the same corruption of the bytes (not a deliberate rewrite).
+Files without a digest (written before it existed, such as the weights-only export shipped
+as the procedural checkpoint until issue 14) still load: for them the zip archive's own CRC-32
+of every member is checked instead, which catches the same corruption of the bytes (not a
+deliberate rewrite).
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 from tensordict.nn import TensorDictModuleBase
 
 from hpnet_marl.checkpoint import SHIPPED_CHECKPOINTS
@@ -119,10 +120,13 @@ def test_the_packaged_default_checkpoint_loads_and_forecasts() -> None:
 
     assert DEFAULT_CHECKPOINT.stat().st_size < 5_000_000  # a few MB at most
     forecaster = HPNetForecaster.default()
-    # The quickstart's model: configs/model/small.yaml with its training-only override
-    # (dropout 0, see configs/quickstart.yaml).
-    small = HPNetConfig.from_yaml(Path(__file__).resolve().parents[2] / "configs/model/small.yaml")
-    assert forecaster.model.config == dataclasses.replace(small, dropout=0.0)
+    # The quickstart's model: configs/model/small.yaml with configs/quickstart.yaml's overrides
+    # (no dropout, the constant-velocity modes as the proposal's prior).
+    configs = Path(__file__).resolve().parents[2] / "configs"
+    small = HPNetConfig.from_yaml(configs / "model/small.yaml")
+    overrides = yaml.safe_load((configs / "quickstart.yaml").read_text())["model"]
+    assert overrides == {"dropout": 0.0, "trajectory_prior": "constant_velocity_modes"}
+    assert forecaster.model.config == dataclasses.replace(small, **overrides)
     assert not forecaster.model.training
     assert forecaster.state_dict().keys() == {
         f"model.{name}" for name in forecaster.model.state_dict()

@@ -5,6 +5,7 @@ the one every earlier checkpoint was made with."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from envs import LaneGraph, Lanelet
-from hpnet_marl.checkpoint import DEFAULT_CHECKPOINT, load_hpnet
+from hpnet_marl.checkpoint import load_hpnet
 from prediction import HPNet, HPNetConfig
 from prediction.batch import (
     LANE_POINTS,
@@ -203,11 +204,16 @@ def test_defaults_create_no_new_parameter_and_ignore_the_bounds(tiny_config: HPN
         assert torch.equal(a[key], b[key]), key
 
 
-def test_packaged_checkpoint_gives_its_former_outputs(batch: TensorDict) -> None:
-    """The packaged checkpoint (made before the switches existed) loads with their defaults and
-    gives the outputs that the code before them printed (commit 39a7185; equal bit for bit on
-    the project's machine, checked to 1e-5 m / 1e-6 here)."""
-    model = load_hpnet(DEFAULT_CHECKPOINT)
+OLD_PROCEDURAL_CHECKPOINT = Path(__file__).parent / "fixtures" / "procedural_2b373f8.pt"
+"""The procedural checkpoint shipped from 2b373f8 until issue 14 (a weights-only export without
+format or digest keys, made before the lane switches existed)."""
+
+
+def test_old_procedural_checkpoint_gives_its_former_outputs(batch: TensorDict) -> None:
+    """The procedural checkpoint shipped before issue 14 (made before the switches existed)
+    loads with their defaults and gives the outputs that the code before them printed (commit
+    39a7185; equal bit for bit on the project's machine, checked to 1e-5 m / 1e-6 here)."""
+    model = load_hpnet(OLD_PROCEDURAL_CHECKPOINT)
     assert not model.config.lane_boundaries and model.config.lane_hops == 1
     with torch.no_grad():
         out = model(batch)

@@ -203,9 +203,9 @@ def test_checkpoint_without_digest_still_loads(trained_run, tmp_path: Path) -> N
 
 
 def test_shipped_checkpoint_loads_everywhere(tiny_root: Path, tmp_path: Path, capsys) -> None:
-    state = ckpt.load_checkpoint(DEFAULT_CHECKPOINT, allow_export=True)
-    with pytest.raises(CheckpointError, match="format 1"):
-        ckpt.load_checkpoint(DEFAULT_CHECKPOINT)  # not a training checkpoint (no --resume)
+    state = ckpt.load_checkpoint(DEFAULT_CHECKPOINT)  # an export of training/export.py
+    with pytest.raises(CheckpointError, match="field 'optimizer'"):
+        ckpt.check_training_state(DEFAULT_CHECKPOINT, state)  # no --resume from weights only
     HPNetForecaster.default()
     config = tmp_path / "shipped.yaml"
     out = tmp_path / "out"
