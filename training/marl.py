@@ -90,7 +90,14 @@ from training.marl_policy_file import (
     save_policy,
     warm_start,
 )
-from training.marl_reports import SUMMARY_KEYS, plot_runs, read_runs, summarise, summary_table
+from training.marl_reports import (
+    SUMMARY_KEYS,
+    plot_runs,
+    read_runs,
+    short_run_notes,
+    summarise,
+    summary_table,
+)
 from training.marl_settings import GROUP, Args, build_env, build_networks, network_config
 
 __all__ = [
@@ -186,6 +193,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if namespace.plot:
         plot_runs(namespace.plot, namespace.png)
+        for note in short_run_notes(namespace.plot, "the curves stop where the shortest run does"):
+            print(note)
         print(f"wrote {namespace.png}")
         return 0
     if namespace.summary:

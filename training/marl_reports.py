@@ -60,11 +60,32 @@ def summarise(
     }
 
 
+def short_runs(csv_paths: Sequence[str | Path]) -> tuple[list[tuple[Path, int]], int]:
+    """The runs with fewer batches than the longest of ``csv_paths`` (a run still going, or
+    stopped early), as ``(path, batches)``, and the longest run's batch count."""
+    counts = []
+    for path in csv_paths:
+        with open(path, encoding="utf-8") as handle:
+            counts.append((Path(path), sum(1 for _ in csv.DictReader(handle))))
+    longest = max((n for _, n in counts), default=0)
+    return [(path, n) for path, n in counts if n < longest], longest
+
+
+def short_run_notes(csv_paths: Sequence[str | Path], consequence: str) -> list[str]:
+    """One ``note:`` line per run of :func:`short_runs`, ending with ``consequence``."""
+    short, longest = short_runs(csv_paths)
+    return [
+        f"note: {path} has {n} batches, the longest run {longest}: {consequence}"
+        for path, n in short
+    ]
+
+
 def summary_table(csv_paths: Sequence[str | Path], batches: int, from_start: bool = False) -> str:
     """:func:`summarise` as a markdown table, mean ± std over the seeds; then, where there are
     ``off`` runs, a row per other setting with the two-sided Welch t-test of its per-seed means
     against ``off``'s (:func:`training.significance.welch_t_test`): ``t``, the Welch-Satterthwaite
-    degrees of freedom and ``p``."""
+    degrees of freedom and ``p``; then a ``note:`` line for each run shorter than the longest
+    (:func:`short_runs`), whose last batches come from earlier in training."""
     means = per_seed_means(csv_paths, batches, from_start)
     lines = [
         "| forecasts | seeds | " + " | ".join(k.replace("_", " ") for k in SUMMARY_KEYS) + " |",
@@ -85,7 +106,8 @@ def summary_table(csv_paths: Sequence[str | Path], batches: int, from_start: boo
             lines.append(
                 f"| {setting} vs {BASELINE} (Welch) | {seeds} | " + " | ".join(cells) + " |"
             )
-    return "\n".join(lines)
+    consequence = "its batches are averaged as they are, from earlier in training"
+    return "\n".join(lines + short_run_notes(csv_paths, consequence))
 
 
 def plot_runs(csv_paths: Sequence[str | Path], png: str | Path, smooth: int = 3) -> None:

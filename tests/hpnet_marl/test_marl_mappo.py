@@ -222,6 +222,22 @@ def test_summary_averages_the_last_batches_then_the_seeds(tmp_path: Path) -> Non
     assert first["cv"]["episode_return"] == pytest.approx((0.0, 0.0, 1))
     table = marl.summary_table(paths, batches=2)
     assert "| off | 2 | 3.50 ± 1.50 |" in table
+    assert "note:" not in table  # every run has 3 batches
+
+
+def test_summary_and_plot_name_the_runs_shorter_than_the_longest(tmp_path: Path, capsys) -> None:
+    _write_run(tmp_path / "marl_off_seed0.csv", [-9.0, 1.0, 3.0], [0.0, 0.0, 0.5])
+    _write_run(tmp_path / "marl_off_seed1.csv", [-9.0, 5.0], [0.0, 0.2])  # still going
+    _write_run(tmp_path / "marl_cv_seed0.csv", [0.0], [0.0])
+    paths = [str(p) for p in sorted(tmp_path.glob("*.csv"))]
+    notes = [line for line in marl.summary_table(paths, batches=1).splitlines() if "note:" in line]
+    assert len(notes) == 2
+    assert "marl_cv_seed0.csv has 1 batches, the longest run 3" in notes[0]
+    assert "marl_off_seed1.csv has 2 batches, the longest run 3" in notes[1]
+    png = tmp_path / "curves.png"
+    assert marl.main(["--plot", *paths, "--png", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "marl_off_seed1.csv has 2 batches" in out and "curves stop" in out and png.is_file()
 
 
 def test_warm_start_from_a_run_without_forecasts_begins_as_it(tmp_path: Path) -> None:
