@@ -33,20 +33,19 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import NestedKey, TensorDictBase
-from torchrl.data import Composite
-from torchrl.envs import EnvBase, SerialEnv, Transform
+from torchrl.envs import EnvBase, SerialEnv
 
 from hpnet_marl.observation import ForecastFeatures
 from hpnet_marl.provider import GroupForecastProvider
 from hpnet_marl.streams import make_stream_group
-from hpnet_marl.transform import add_forecast_specs, checked_out_keys
+from hpnet_marl.transform import ForecastTransform
 from hpnet_marl.unwrap import pettingzoo_env, pettingzoo_wrapper, sub_envs
 
 STEP_KEY = "_step"
 """The partial-step mask of torchrl's batched envs (``[B]`` bool)."""
 
 
-class BatchedForecastObservation(Transform):
+class BatchedForecastObservation(ForecastTransform):
     """Writes every sub-environment's neighbour forecasts (module docstring) after reset and
     every step, one ``StreamGroup.step`` for all the sub-environments reset or stepped.
 
@@ -79,8 +78,7 @@ class BatchedForecastObservation(Transform):
         streaming: bool = True,
         out_keys: Sequence[NestedKey] | None = None,
     ) -> None:
-        super().__init__(in_keys=[], out_keys=checked_out_keys(type(self), group, out_keys))
-        self.group = group
+        super().__init__(group, out_keys)
         self.provider = GroupForecastProvider(
             make_stream_group(forecaster, num_envs, streaming), num_neighbors
         )
@@ -89,10 +87,6 @@ class BatchedForecastObservation(Transform):
     @property
     def num_envs(self) -> int:
         return len(self.provider)
-
-    @property
-    def num_neighbors(self) -> int:
-        return self.provider.num_neighbors
 
     def _batched_env(self) -> SerialEnv:
         parent = self.parent
@@ -160,14 +154,3 @@ class BatchedForecastObservation(Transform):
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         return self._write(next_tensordict, self._which(tensordict, [STEP_KEY]), reset=False)
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        provider = self.provider
-        return add_forecast_specs(
-            observation_spec,
-            self.group,
-            self.out_keys,
-            provider.num_modes,
-            self.num_neighbors,
-            provider.horizon,
-        )

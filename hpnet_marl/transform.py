@@ -103,7 +103,38 @@ def add_forecast_specs(
     return observation_spec
 
 
-class ForecastObservation(Transform):
+class ForecastTransform(Transform):
+    """What the forecast transforms share: the agent group they extend, their three checked out
+    keys, and the observation spec those keys add (:func:`add_forecast_specs`). A subclass sets
+    ``self.provider`` (a forecast provider with ``num_modes``, ``num_neighbors`` and
+    ``horizon``) after this ``__init__``.
+
+    Args:
+        group: the agent group to extend.
+        out_keys: the three keys to write; default :func:`default_out_keys` of ``group``.
+    """
+
+    def __init__(self, group: str, out_keys: Sequence[NestedKey] | None) -> None:
+        super().__init__(in_keys=[], out_keys=checked_out_keys(type(self), group, out_keys))
+        self.group = group
+
+    @property
+    def num_neighbors(self) -> int:
+        return self.provider.num_neighbors
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        provider = self.provider
+        return add_forecast_specs(
+            observation_spec,
+            self.group,
+            self.out_keys,
+            provider.num_modes,
+            self.num_neighbors,
+            provider.horizon,
+        )
+
+
+class ForecastObservation(ForecastTransform):
     """Writes each controlled agent's neighbour forecasts (module docstring) after reset and
     every step, one frame of forecaster work per step, the stream's cache cleared on reset.
 
@@ -128,13 +159,8 @@ class ForecastObservation(Transform):
         streaming: bool = True,
         out_keys: Sequence[NestedKey] | None = None,
     ) -> None:
-        super().__init__(in_keys=[], out_keys=checked_out_keys(type(self), group, out_keys))
-        self.group = group
+        super().__init__(group, out_keys)
         self.provider = ForecastProvider(forecaster.stream(streaming), num_neighbors)
-
-    @property
-    def num_neighbors(self) -> int:
-        return self.provider.num_neighbors
 
     def _wrapper(self) -> PettingZooWrapper:
         parent = self.parent
@@ -172,14 +198,3 @@ class ForecastObservation(Transform):
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         return self._write(next_tensordict, reset=False)
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        provider = self.provider
-        return add_forecast_specs(
-            observation_spec,
-            self.group,
-            self.out_keys,
-            provider.num_modes,
-            self.num_neighbors,
-            provider.horizon,
-        )
