@@ -30,13 +30,11 @@ from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
-from torchrl.envs import EnvBase
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm import tqdm
 
 from envs.sim.observation import EGO_FIELDS
-from training.marl_imitation import collect_demonstrations, fit_to_demonstrations
 from training.marl_policy_file import check_paths, save_policy, warm_start
 from training.marl_settings import GROUP, Args, build_env, build_networks
 
@@ -174,24 +172,8 @@ def ppo_loss(policy: ProbabilisticActor, critic: nn.Module, args: Args) -> ClipP
     return loss_module
 
 
-def imitate(
-    policy: ProbabilisticActor, critic: nn.Module, env: EnvBase, args: Args
-) -> dict[str, float]:
-    """Start ``policy`` and ``critic`` from ``args.imitate_frames`` frames of the scripted
-    driver (:mod:`training.marl_imitation`); prints and returns the driver's outcome figures
-    (:func:`batch_stats` over its frames) and the fit's."""
-    demos = collect_demonstrations(env, args.imitate_frames, args.frames_per_batch)
-    figures = batch_stats(demos) | fit_to_demonstrations(
-        policy, critic, demos, args.gamma, args.lr, args.seed
-    )
-    print("scripted driver:", ", ".join(f"{k} {v:.4g}" for k, v in figures.items()), flush=True)
-    return figures
-
-
 def train(args: Args) -> Path:
-    """One seeded MAPPO run; returns the CSV path (the policy file lies beside it). With
-    ``--imitate-frames`` the networks first fit the scripted driver (:func:`imitate`); with
-    ``--total-frames 0`` the run ends there, the policy file written and the CSV not."""
+    """One seeded MAPPO run; returns the CSV path (the policy file lies beside it)."""
     check_paths(args)  # before anything is built
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
@@ -200,16 +182,6 @@ def train(args: Args) -> Path:
     policy, critic = build_networks(env, args)
     if args.init_from is not None:
         warm_start(policy, critic, args.init_from, args)
-    output = Path(args.output)
-    output.mkdir(parents=True, exist_ok=True)
-    csv_path = output / f"marl_{args.forecasts}_seed{args.seed}.csv"
-    policy_path = csv_path.with_suffix(".pt")
-    if args.imitate_frames:
-        imitate(policy, critic, env, args)
-        save_policy(policy_path, policy, critic, args)
-    if args.total_frames == 0:
-        env.close(raise_if_closed=False)
-        return csv_path
 
     collector = Collector(
         env,
@@ -225,6 +197,11 @@ def train(args: Args) -> Path:
     loss_module = ppo_loss(policy, critic, args)
     keys = loss_module.tensor_keys
     optimizer = torch.optim.Adam(loss_module.parameters(), args.lr)
+
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
+    csv_path = output / f"marl_{args.forecasts}_seed{args.seed}.csv"
+    policy_path = csv_path.with_suffix(".pt")
     start = time.perf_counter()
     frames = 0
     with open(csv_path, "w", newline="", encoding="utf-8") as handle:

@@ -203,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(summary_table(namespace.summary, batches, from_start=from_start))
         return 0
     csv_path = train(args)
-    print(f"wrote {csv_path if args.total_frames else csv_path.with_suffix('.pt')}")
+    print(f"wrote {csv_path}")
     return 0
 
 

@@ -76,8 +76,6 @@ class Args:
             forecaster run on all of them in one call a step; divides --frames-per-batch.
         output: the folder of the CSV and the policy file.
         init_from: a saved policy (.pt) to start from (training.marl_policy_file.warm_start).
-        imitate_frames: before PPO, fit the policy to this many frames of the scripted driver
-            (envs.lane_keeping) and the critic to its returns (training.marl_imitation); 0: no.
     """
 
     forecasts: str = "cv"
@@ -116,7 +114,6 @@ class Args:
     num_envs: int = 1
     output: str = "runs/marl"
     init_from: str | None = None
-    imitate_frames: int = 0
 
     @property
     def reward(self) -> RewardWeights:
@@ -144,13 +141,6 @@ class Args:
             raise ValueError(
                 f"--frames-per-batch ({self.frames_per_batch}) must be a multiple of --num-envs "
                 f"({self.num_envs}): every environment steps the same number of frames a batch"
-            )
-        if self.total_frames < 0:
-            raise ValueError(f"--total-frames must be >= 0, got {self.total_frames}")
-        if self.imitate_frames < 0 or self.imitate_frames % self.frames_per_batch:
-            raise ValueError(
-                "--imitate-frames must be >= 0 and a multiple of --frames-per-batch "
-                f"({self.frames_per_batch}), got {self.imitate_frames}"
             )
 
 
