@@ -25,6 +25,7 @@ from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 
 from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
+from hpnet_marl.driver_base import ScriptedDriverLocation, Sum
 from hpnet_marl.set_policy import POOLINGS, NeighbourTokens, SetCriticNet, SetPolicyNet
 from hpnet_marl.unwrap import pettingzoo_envs
 
@@ -46,6 +47,8 @@ class NetworkConfig:
         init_scale: the policy's std (pre-tanh) at initialisation.
         heads: attention heads of the set networks.
         pooling: how the set networks pool the tokens: ``"attention"`` or ``"mean"``.
+        base_driver: the action location is the scripted lane keeper's plus the network's
+            (:mod:`hpnet_marl.driver_base`): the policy starts as that driver.
     """
 
     policy: str = "mlp"
@@ -57,6 +60,7 @@ class NetworkConfig:
     init_scale: float = 0.3
     heads: int = 4
     pooling: str = "attention"
+    base_driver: bool = False
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -178,17 +182,30 @@ def build_networks(
     else:
         features, heads = _mlp_networks(env, config, layout, action_spec.shape[-1])
     policy_net, critic_net, feature_keys = heads
-    policy_module = TensorDictSequential(
-        features,
-        TensorDictModule(
-            _Chain(
-                policy_net,
-                NormalParamExtractor(scale_mapping=f"biased_softplus_{config.init_scale}"),
-            ),
-            in_keys=feature_keys,
-            out_keys=[(GROUP, "loc"), (GROUP, "scale")],
+    head = TensorDictModule(
+        _Chain(
+            policy_net,
+            NormalParamExtractor(scale_mapping=f"biased_softplus_{config.init_scale}"),
         ),
+        in_keys=feature_keys,
+        out_keys=[(GROUP, "correction" if config.base_driver else "loc"), (GROUP, "scale")],
     )
+    layers = [features, head]
+    if config.base_driver:
+        space = action_spec.space
+        layers += [
+            TensorDictModule(
+                ScriptedDriverLocation(layout, space.low, space.high),
+                in_keys=[(GROUP, "observation")],
+                out_keys=[(GROUP, "driver_loc")],
+            ),
+            TensorDictModule(
+                Sum(),
+                in_keys=[(GROUP, "driver_loc"), (GROUP, "correction")],
+                out_keys=[(GROUP, "loc")],
+            ),
+        ]
+    policy_module = TensorDictSequential(*layers)
     policy = ProbabilisticActor(
         module=policy_module,
         spec=action_spec,

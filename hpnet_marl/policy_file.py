@@ -27,6 +27,7 @@ OLD_DEFAULTS = {
     "task": "default",
     "heads": 4,
     "set_pooling": "attention",
+    "base_driver": False,
 }
 """Settings a policy file from before they existed implies."""
 
@@ -39,6 +40,7 @@ LAYOUT_FIELDS = (
     "hidden",
     "heads",
     "set_pooling",
+    "base_driver",
 )
 """The settings that fix a policy's input layout and weights' shapes."""
 
@@ -118,6 +120,7 @@ def network_config(settings: Mapping[str, Any]) -> NetworkConfig:
         init_scale=s.get("init_scale", 0.3),
         heads=s["heads"],
         pooling=s["set_pooling"],
+        base_driver=s["base_driver"],
     )
 
 

@@ -96,7 +96,7 @@ def check_init_from(path: str | Path, args: Args) -> dict[str, Any]:
     state = read_policy_file(path)
     source = Args(**state["args"])
     check_policy_settings(dataclasses.asdict(source), {"env": args.env}, f"--init-from {path}")
-    shape = ("policy", "hidden", "heads", "set_pooling")
+    shape = ("policy", "hidden", "heads", "set_pooling", "base_driver")
     if any(getattr(source, f) != getattr(args, f) for f in shape):
         raise ValueError(
             f"--init-from {path}: a {source.policy} policy of hidden width {source.hidden} "

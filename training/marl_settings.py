@@ -76,6 +76,8 @@ class Args:
             forecaster run on all of them in one call a step; divides --frames-per-batch.
         output: the folder of the CSV and the policy file.
         init_from: a saved policy (.pt) to start from (training.marl_policy_file.warm_start).
+        base_driver: the policy corrects the scripted lane keeper (envs.lane_keeping) instead of
+            acting alone: it starts as that driver (hpnet_marl.driver_base).
     """
 
     forecasts: str = "cv"
@@ -114,6 +116,7 @@ class Args:
     num_envs: int = 1
     output: str = "runs/marl"
     init_from: str | None = None
+    base_driver: bool = False
 
     @property
     def reward(self) -> RewardWeights:

@@ -1,0 +1,63 @@
+"""The scripted driver as a policy's starting point (``NetworkConfig.base_driver``).
+
+With it, a policy's pre-tanh action location is the scripted lane keeper's
+(:func:`envs.lane_keeping.lane_keeping_policy`: pure pursuit, a speed controller, full braking
+when a neighbour extrapolated at constant velocity comes close) plus the network's output. The
+network's output layer starts near zero, so the untrained policy drives as the lane keeper does
+(with the policy's exploration noise) and PPO learns corrections to it: when to go although
+the lane keeper would brake, when to brake although it would go. On the ``crossing`` task PPO
+from scratch mostly learns to creep and collides in 17-61 % of episodes; the lane keeper
+collides in about 5 % (``docs/marl.md``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from envs.lane_keeping import lane_keeping_policy
+from envs.sim.observation import ObservationLayout
+
+SATURATION = 0.99
+"""The largest ``|action| / half-box`` the base location stands for: ``atanh(0.99) = 2.65``
+(full braking) instead of infinity."""
+
+
+class ScriptedDriverLocation(nn.Module):
+    """The lane keeper's action as a ``TanhNormal`` location: ``[*, A, O]`` observations (the
+    environment's, :mod:`envs.sim.observation`) to ``[*, A, 2]``, ``atanh`` of the action
+    (m/s², radians) over the half-box, clipped to ``±`` :data:`SATURATION`. No gradient flows
+    through it (the lane keeper is numpy) and it has no parameters.
+
+    Args:
+        layout: the environment's observation layout.
+        low, high: ``[2]`` or ``[A, 2]`` (every agent's the same) the action box
+            (``(-max_accel, -max_steer)``, ``(max_accel, max_steer)``).
+    """
+
+    def __init__(self, layout: ObservationLayout, low: torch.Tensor, high: torch.Tensor) -> None:
+        super().__init__()
+        self.layout = layout
+        low, high = low.reshape(-1, 2)[0], high.reshape(-1, 2)[0]
+        self.max_accel, self.max_steer = float(high[0]), float(high[1])
+        self.register_buffer("middle", ((high + low) / 2).float(), persistent=False)
+        self.register_buffer("half_box", ((high - low) / 2).float(), persistent=False)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        flat = observation.detach().reshape(-1, observation.shape[-1]).cpu().numpy()
+        action = lane_keeping_policy(
+            flat,
+            self.layout,
+            max_accel=self.max_accel,
+            max_steer=self.max_steer,
+        )
+        action = torch.from_numpy(action).to(observation.device)
+        unit = ((action - self.middle) / self.half_box).clamp(-SATURATION, SATURATION)
+        return torch.atanh(unit).reshape(*observation.shape[:-1], 2).to(observation.dtype)
+
+
+class Sum(nn.Module):
+    """``a + b``: the base location plus the network's correction."""
+
+    def forward(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        return a + b
