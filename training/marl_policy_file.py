@@ -100,8 +100,9 @@ def check_init_from(path: str | Path, args: Args) -> dict[str, Any]:
     if any(getattr(source, f) != getattr(args, f) for f in shape):
         raise ValueError(
             f"--init-from {path}: a {source.policy} policy of hidden width {source.hidden} "
-            f"({source.heads} heads, {source.set_pooling} pooling), this run's is {args.policy} "
-            f"of {args.hidden} ({args.heads} heads, {args.set_pooling} pooling)"
+            f"({source.heads} heads, {source.set_pooling} pooling, base driver "
+            f"{source.base_driver}), this run's is {args.policy} of {args.hidden} ({args.heads} "
+            f"heads, {args.set_pooling} pooling, base driver {args.base_driver})"
         )
     if args.policy == "mlp" and source.num_agents != args.num_agents:
         raise ValueError(
