@@ -11,7 +11,9 @@ Two architectures, the same for every forecast setting (``off``, ``cv``, ``hpnet
   the ego attending over the tokens; the critic attends over all agents' encodings too.
 
 :func:`build_networks` makes either from a :class:`NetworkConfig` and the environment (its
-observation layout, action spec and, with forecasts, its forecast keys).
+observation layout, action spec and, with forecasts, its forecast keys). With
+``NetworkConfig.base_driver`` the actor's location is the scripted lane keeper's plus the
+network's output (:mod:`hpnet_marl.driver_base`), so either architecture starts as that driver.
 """
 
 from __future__ import annotations

@@ -20,7 +20,10 @@ simulator's own future, :mod:`hpnet_marl.oracle`). ``--policy``: ``mlp`` (the fl
 below, the default) or ``set`` (neighbours as tokens, the ego attending over them,
 :mod:`hpnet_marl.set_policy`). ``--task``: ``default`` (the settings below) or a preset of
 :data:`hpnet_marl.tasks.TASKS` (``crossing``: gap choice at ``intersection_v0``), whose episode
-length and reward apply unless ``--max-cycles`` / ``--reward-*`` are given. A bad setting or
+length and reward apply unless ``--max-cycles`` / ``--reward-*`` are given.
+``--base-driver true``: the policy starts as the scripted lane keeper and learns corrections to
+it (:mod:`hpnet_marl.driver_base`; on the crossing task the runs from it drive, those from
+random weights mostly creep, ``docs/marl.md``). A bad setting or
 input file is one ``error:`` line (exit status 2) before anything is built.
 
 All agents share one policy (decentralised: each agent's own observation) and one centralised
