@@ -53,8 +53,8 @@ def test_an_untrained_base_driver_policy_drives_as_the_lane_keeper(policy: str) 
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         action = actor(td.clone())[GROUP, "action"].numpy()
     half = env.full_action_spec_unbatched[GROUP, "action"].space.high.reshape(-1, 2)[0].numpy()
-    expected = np.clip(_lane_keeper(env, td[GROUP, "observation"]), -SATURATION * half, None)
-    expected = np.minimum(expected, SATURATION * half)
+    bound = SATURATION * half
+    expected = np.clip(_lane_keeper(env, td[GROUP, "observation"]), -bound, bound)
     np.testing.assert_allclose(action, expected, atol=0.01 * half.max())
     # the correction is what trains: the policy's parameters get gradients through it
     out = actor(td.clone())
