@@ -54,10 +54,3 @@ class ScriptedDriverLocation(nn.Module):
         action = torch.from_numpy(action).to(observation.device)
         unit = ((action - self.middle) / self.half_box).clamp(-SATURATION, SATURATION)
         return torch.atanh(unit).reshape(*observation.shape[:-1], 2).to(observation.dtype)
-
-
-class Sum(nn.Module):
-    """``a + b``: the base location plus the network's correction."""
-
-    def forward(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return a + b

@@ -27,7 +27,7 @@ from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 
 from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
-from hpnet_marl.driver_base import ScriptedDriverLocation, Sum
+from hpnet_marl.driver_base import ScriptedDriverLocation
 from hpnet_marl.set_policy import POOLINGS, NeighbourTokens, SetCriticNet, SetPolicyNet
 from hpnet_marl.unwrap import pettingzoo_envs
 
@@ -202,7 +202,7 @@ def build_networks(
                 out_keys=[(GROUP, "driver_loc")],
             ),
             TensorDictModule(
-                Sum(),
+                torch.add,
                 in_keys=[(GROUP, "driver_loc"), (GROUP, "correction")],
                 out_keys=[(GROUP, "loc")],
             ),

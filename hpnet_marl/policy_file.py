@@ -42,7 +42,8 @@ LAYOUT_FIELDS = (
     "set_pooling",
     "base_driver",
 )
-"""The settings that fix a policy's input layout and weights' shapes."""
+"""The settings that fix a policy's input layout, its weights' shapes and its actor's
+structure (``base_driver``)."""
 
 
 class PolicyFileError(CheckpointError):
