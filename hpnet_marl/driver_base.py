@@ -8,6 +8,12 @@ network's output layer starts near zero, so the untrained policy drives as the l
 the lane keeper would brake, when to brake although it would go. On the ``crossing`` task PPO
 from scratch mostly learns to creep and collides in 17-61 % of episodes; the lane keeper
 collides in about 5 % (``docs/marl.md``).
+
+With ``NetworkConfig.driver_forecasts`` the lane keeper's braking reads the forecasts instead
+of extrapolating the observed neighbours at constant velocity: it brakes when the most probable
+mode's path of one of the ``M`` forecast neighbours comes within 5 m of where the agent will be
+in the next 2 s. The forecasts then reach the action through a planner's rule as well as through
+the network.
 """
 
 from __future__ import annotations
@@ -33,23 +39,53 @@ class ScriptedDriverLocation(nn.Module):
         layout: the environment's observation layout.
         low, high: ``[2]`` or ``[A, 2]`` (every agent's the same) the action box
             (``(-max_accel, -max_steer)``, ``(max_accel, max_steer)``).
+        forecasts: the braking rule reads the forecast keys (:meth:`forward`).
     """
 
-    def __init__(self, layout: ObservationLayout, low: torch.Tensor, high: torch.Tensor) -> None:
+    def __init__(
+        self,
+        layout: ObservationLayout,
+        low: torch.Tensor,
+        high: torch.Tensor,
+        forecasts: bool = False,
+    ) -> None:
         super().__init__()
         self.layout = layout
+        self.forecasts = forecasts
         low, high = low.reshape(-1, 2)[0], high.reshape(-1, 2)[0]
         self.max_accel, self.max_steer = float(high[0]), float(high[1])
         self.register_buffer("middle", ((high + low) / 2).float(), persistent=False)
         self.register_buffer("half_box", ((high - low) / 2).float(), persistent=False)
 
-    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        observation: torch.Tensor,
+        forecast: torch.Tensor | None = None,
+        forecast_mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """The location ``[*, A, 2]``.
+
+        Args:
+            observation: ``[*, A, O]``.
+            forecast: with ``forecasts``, ``[*, A, K, M, F, 2]`` metres in each agent's frame,
+                modes most probable first (:mod:`hpnet_marl.transform`); mode 0 is braked for.
+            forecast_mask: with ``forecasts``, ``[*, A, M]`` bool, the real neighbours.
+        """
+        paths = valid = None
+        if self.forecasts:
+            if forecast is None or forecast_mask is None:
+                raise ValueError("ScriptedDriverLocation(forecasts=True) needs the forecast keys")
+            first = forecast.detach()[..., 0, :, :, :]  # [*, A, M, F, 2]
+            paths = first.reshape(-1, *first.shape[-3:]).cpu().numpy()
+            valid = forecast_mask.reshape(-1, forecast_mask.shape[-1]).cpu().numpy()
         flat = observation.detach().reshape(-1, observation.shape[-1]).cpu().numpy()
         action = lane_keeping_policy(
             flat,
             self.layout,
             max_accel=self.max_accel,
             max_steer=self.max_steer,
+            paths=paths,
+            paths_valid=valid,
         )
         action = torch.from_numpy(action).to(observation.device)
         unit = ((action - self.middle) / self.half_box).clamp(-SATURATION, SATURATION)

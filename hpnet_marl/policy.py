@@ -51,6 +51,9 @@ class NetworkConfig:
         pooling: how the set networks pool the tokens: ``"attention"`` or ``"mean"``.
         base_driver: the action location is the scripted lane keeper's plus the network's
             (:mod:`hpnet_marl.driver_base`): the policy starts as that driver.
+        driver_forecasts: that driver brakes for the forecasts' most probable paths instead of
+            neighbours extrapolated at constant velocity (needs ``base_driver`` and
+            ``forecasts``).
     """
 
     policy: str = "mlp"
@@ -63,6 +66,7 @@ class NetworkConfig:
     heads: int = 4
     pooling: str = "attention"
     base_driver: bool = False
+    driver_forecasts: bool = False
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -73,6 +77,11 @@ class NetworkConfig:
             )
         if self.hidden % self.heads:
             raise ValueError(f"hidden width {self.hidden} is not a multiple of {self.heads} heads")
+        if self.driver_forecasts and not (self.base_driver and self.forecasts):
+            raise ValueError(
+                "--driver-forecasts true needs --base-driver true and forecasts (not --forecasts "
+                "off): it makes the base driver brake for the forecast paths"
+            )
 
 
 def observation_scale(layout: ObservationLayout) -> torch.Tensor:
@@ -195,10 +204,15 @@ def build_networks(
     layers = [features, head]
     if config.base_driver:
         space = action_spec.space
+        driver_keys = [(GROUP, "observation")]
+        if config.driver_forecasts:
+            driver_keys += [(GROUP, "forecast"), (GROUP, "forecast_mask")]
         layers += [
             TensorDictModule(
-                ScriptedDriverLocation(layout, space.low, space.high),
-                in_keys=[(GROUP, "observation")],
+                ScriptedDriverLocation(
+                    layout, space.low, space.high, forecasts=config.driver_forecasts
+                ),
+                in_keys=driver_keys,
                 out_keys=[(GROUP, "driver_loc")],
             ),
             TensorDictModule(

@@ -28,6 +28,7 @@ OLD_DEFAULTS = {
     "heads": 4,
     "set_pooling": "attention",
     "base_driver": False,
+    "driver_forecasts": False,
 }
 """Settings a policy file from before they existed implies."""
 
@@ -41,9 +42,10 @@ LAYOUT_FIELDS = (
     "heads",
     "set_pooling",
     "base_driver",
+    "driver_forecasts",
 )
 """The settings that fix a policy's input layout, its weights' shapes and its actor's
-structure (``base_driver``)."""
+structure (``base_driver``, ``driver_forecasts``)."""
 
 
 class PolicyFileError(CheckpointError):
@@ -122,6 +124,7 @@ def network_config(settings: Mapping[str, Any]) -> NetworkConfig:
         heads=s["heads"],
         pooling=s["set_pooling"],
         base_driver=s["base_driver"],
+        driver_forecasts=s["driver_forecasts"],
     )
 
 

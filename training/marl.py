@@ -23,7 +23,9 @@ below, the default) or ``set`` (neighbours as tokens, the ego attending over the
 length and reward apply unless ``--max-cycles`` / ``--reward-*`` are given.
 ``--base-driver true``: the policy starts as the scripted lane keeper and learns corrections to
 it (:mod:`hpnet_marl.driver_base`; on the crossing task the runs from it drive, those from
-random weights mostly creep, ``docs/marl.md``). A bad setting or
+random weights mostly creep, ``docs/marl.md``); with ``--driver-forecasts true`` as well, that
+driver brakes for the forecasts' most probable paths instead of neighbours extrapolated at
+constant velocity. A bad setting or
 input file is one ``error:`` line (exit status 2) before anything is built.
 
 All agents share one policy (decentralised: each agent's own observation) and one centralised

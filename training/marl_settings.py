@@ -78,6 +78,8 @@ class Args:
         init_from: a saved policy (.pt) to start from (training.marl_policy_file.warm_start).
         base_driver: the policy corrects the scripted lane keeper (envs.lane_keeping) instead of
             acting alone: it starts as that driver (hpnet_marl.driver_base).
+        driver_forecasts: that driver brakes for the forecasts' most probable paths instead of
+            neighbours extrapolated at constant velocity (needs base_driver and forecasts).
     """
 
     forecasts: str = "cv"
@@ -117,6 +119,7 @@ class Args:
     output: str = "runs/marl"
     init_from: str | None = None
     base_driver: bool = False
+    driver_forecasts: bool = False
 
     @property
     def reward(self) -> RewardWeights:
@@ -132,7 +135,13 @@ class Args:
         check_forecasts(self.forecasts)
         task_config(self.task, self.env)  # checks the task and the environment
         NetworkConfig(
-            policy=self.policy, hidden=self.hidden, heads=self.heads, pooling=self.set_pooling
+            policy=self.policy,
+            forecasts=self.forecasts != "off",
+            hidden=self.hidden,
+            heads=self.heads,
+            pooling=self.set_pooling,
+            base_driver=self.base_driver,
+            driver_forecasts=self.driver_forecasts,
         )  # checks them
         if self.forecast_modes < 0:
             raise ValueError(f"--forecast-modes must be >= 0 (0: all), got {self.forecast_modes}")

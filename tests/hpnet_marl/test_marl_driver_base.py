@@ -73,4 +73,6 @@ def test_a_base_driver_policy_file_keeps_its_base(tmp_path: Path, capsys) -> Non
     env.close()
     without = ["--forecasts", "off", "--policy", "set", *tiny_marl_args()]
     assert marl.main([*without, "--init-from", str(saved), "--output", str(tmp_path / "b")]) == 2
-    assert "base driver True), this run's is set of 32" in capsys.readouterr().err
+    assert "base driver True, driver forecasts False), this run's is set of 32" in (
+        capsys.readouterr().err
+    )
