@@ -76,3 +76,89 @@ def test_a_base_driver_policy_file_keeps_its_base(tmp_path: Path, capsys) -> Non
     assert "base driver True, driver forecasts False), this run's is set of 32" in (
         capsys.readouterr().err
     )
+
+
+def _paths_ahead(observation: np.ndarray, layout, offset: float) -> np.ndarray:
+    """``[C, 1, 30, 2]`` one neighbour path per agent: where the agent will be at its current
+    speed, ``offset`` metres to its left (0: on the agent's own future)."""
+    speed = layout.split(observation)["speed"]
+    t = np.arange(1, 31) * 0.1
+    path = np.zeros((len(speed), 1, 30, 2), dtype=np.float32)
+    path[..., 0] = speed[:, None, None] * t
+    path[..., 1] = offset
+    return path
+
+
+def test_the_lane_keeper_brakes_for_a_path_and_not_for_one_away() -> None:
+    env = marl.build_env(marl.Args(forecasts="off", num_agents=3, max_cycles=12))
+    layout = observation_layout(env)
+    observation = env.reset()[GROUP, "observation"].numpy()
+    valid = np.ones((3, 1), dtype=bool)
+    crossing = lane_keeping_policy(
+        observation, layout, paths=_paths_ahead(observation, layout, 0.0), paths_valid=valid
+    )
+    away = lane_keeping_policy(
+        observation, layout, paths=_paths_ahead(observation, layout, 30.0), paths_valid=valid
+    )
+    nobody = lane_keeping_policy(
+        observation, layout, paths=_paths_ahead(observation, layout, 0.0), paths_valid=~valid
+    )
+    np.testing.assert_array_equal(crossing[:, 0], -4.0)  # full braking
+    assert (away[:, 0] > -4.0).all()
+    np.testing.assert_array_equal(away, nobody)  # a far path and no path are the same
+    np.testing.assert_array_equal(crossing[:, 1], away[:, 1])  # the steering is unchanged
+    with pytest.raises(ValueError, match="paths of 5 steps, the horizon needs 20"):
+        lane_keeping_policy(
+            observation,
+            layout,
+            paths=_paths_ahead(observation, layout, 0.0)[:, :, :5],
+            paths_valid=valid,
+        )
+    env.close()
+
+
+def test_a_forecast_driver_brakes_for_the_most_probable_mode() -> None:
+    args = marl.Args(
+        forecasts="cv",
+        policy="set",
+        num_agents=3,
+        max_cycles=12,
+        base_driver=True,
+        driver_forecasts=True,
+    )
+    env = marl.build_env(args)
+    layout = observation_layout(env)
+    space = env.full_action_spec_unbatched[GROUP, "action"].space
+    module = ScriptedDriverLocation(layout, space.low, space.high, forecasts=True)
+    td = env.reset()
+    observation = td[GROUP, "observation"]
+    forecast, mask = td[GROUP, "forecast"].clone(), td[GROUP, "forecast_mask"].clone()
+    modes = forecast.shape[1]
+    # mode 0 on every agent's own future, the other modes far away: the driver brakes
+    forecast[:, 1:] = 1000.0
+    forecast[:, 0, :1] = torch.from_numpy(_paths_ahead(observation.numpy(), layout, 0.0))
+    mask[:, 0] = True
+    braking = torch.tanh(module(observation, forecast, mask))[..., 0]
+    torch.testing.assert_close(braking, torch.full((3,), -SATURATION))
+    # the same path in a less probable mode only: no braking
+    shifted = torch.cat([forecast[:, 1:2], forecast[:, :1], forecast[:, 2:]], dim=1)
+    assert shifted.shape[1] == modes
+    assert (torch.tanh(module(observation, shifted, mask))[..., 0] > -SATURATION).all()
+    with pytest.raises(ValueError, match="needs the forecast keys"):
+        module(observation)
+    env.close()
+
+
+def test_a_policy_with_driver_forecasts_reads_the_forecasts_keys(tmp_path: Path, capsys) -> None:
+    flags = ["--forecasts", "cv", "--policy", "set", "--base-driver", "true", *tiny_marl_args()]
+    assert marl.main([*flags, "--driver-forecasts", "true", "--output", str(tmp_path)]) == 0
+    actor, env, args = marl.load_policy(tmp_path / "marl_cv_seed0.pt")
+    assert args.driver_forecasts
+    driver = next(m for m in actor.modules() if isinstance(m, ScriptedDriverLocation))
+    assert driver.forecasts
+    env.close()
+    off = ["--forecasts", "off", "--policy", "set", "--base-driver", "true", *tiny_marl_args()]
+    assert marl.main([*off, "--driver-forecasts", "true", "--output", str(tmp_path / "b")]) == 2
+    assert "--driver-forecasts true needs --base-driver true and forecasts" in (
+        capsys.readouterr().err
+    )
