@@ -21,6 +21,7 @@ def lane_keeping_policy(
     clearance: float = 5.0,
     paths: np.ndarray | None = None,
     paths_valid: np.ndarray | None = None,
+    neighbours: int = 0,
 ) -> np.ndarray:
     """Pure pursuit on the observed lane point 8 m ahead, a proportional speed controller, and
     full braking when a neighbour comes within ``clearance`` metres of where the agent will be
@@ -38,6 +39,8 @@ def lane_keeping_policy(
             positions at ``0.1, 0.2, ..., F / 10`` seconds ahead (``F`` at least
             ``horizon / 0.1``); None: the observed neighbours at constant velocity.
         paths_valid: ``[C, P]`` bool, which paths are real neighbours (needed with ``paths``).
+        neighbours: without ``paths``, brake for the nearest this many observed neighbours
+            only (the observation lists them nearest first); 0: all of them.
 
     Returns:
         ``[C, 2]`` float32 actions.
@@ -53,6 +56,8 @@ def lane_keeping_policy(
         nx = f["neighbours_x"][..., None] + f["neighbours_vx"][..., None] * t
         ny = f["neighbours_y"][..., None] + f["neighbours_vy"][..., None] * t
         valid = f["neighbours_valid"] > 0
+        if neighbours:
+            nx, ny, valid = nx[:, :neighbours], ny[:, :neighbours], valid[:, :neighbours]
     else:
         if paths_valid is None:
             raise ValueError("lane_keeping_policy: paths need paths_valid")

@@ -40,6 +40,8 @@ class ScriptedDriverLocation(nn.Module):
         low, high: ``[2]`` or ``[A, 2]`` (every agent's the same) the action box
             (``(-max_accel, -max_steer)``, ``(max_accel, max_steer)``).
         forecasts: the braking rule reads the forecast keys (:meth:`forward`).
+        neighbours: without ``forecasts``, the braking rule reads the nearest this many observed
+            neighbours only (0: all), e.g. as many as the forecasts cover.
     """
 
     def __init__(
@@ -48,10 +50,12 @@ class ScriptedDriverLocation(nn.Module):
         low: torch.Tensor,
         high: torch.Tensor,
         forecasts: bool = False,
+        neighbours: int = 0,
     ) -> None:
         super().__init__()
         self.layout = layout
         self.forecasts = forecasts
+        self.neighbours = neighbours
         low, high = low.reshape(-1, 2)[0], high.reshape(-1, 2)[0]
         self.max_accel, self.max_steer = float(high[0]), float(high[1])
         self.register_buffer("middle", ((high + low) / 2).float(), persistent=False)
@@ -86,6 +90,7 @@ class ScriptedDriverLocation(nn.Module):
             max_steer=self.max_steer,
             paths=paths,
             paths_valid=valid,
+            neighbours=self.neighbours,
         )
         action = torch.from_numpy(action).to(observation.device)
         unit = ((action - self.middle) / self.half_box).clamp(-SATURATION, SATURATION)

@@ -54,6 +54,8 @@ class NetworkConfig:
         driver_forecasts: that driver brakes for the forecasts' most probable paths instead of
             neighbours extrapolated at constant velocity (needs ``base_driver`` and
             ``forecasts``).
+        driver_neighbours: without ``driver_forecasts``, that driver brakes for the nearest
+            this many observed vehicles only (0: all the observation lists).
     """
 
     policy: str = "mlp"
@@ -67,6 +69,7 @@ class NetworkConfig:
     pooling: str = "attention"
     base_driver: bool = False
     driver_forecasts: bool = False
+    driver_neighbours: int = 0
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -81,6 +84,16 @@ class NetworkConfig:
             raise ValueError(
                 "--driver-forecasts true needs --base-driver true and forecasts (not --forecasts "
                 "off): it makes the base driver brake for the forecast paths"
+            )
+        if self.driver_neighbours < 0 or (self.driver_neighbours and not self.base_driver):
+            raise ValueError(
+                f"--driver-neighbours must be >= 0 and needs --base-driver true, got "
+                f"{self.driver_neighbours}"
+            )
+        if self.driver_neighbours and self.driver_forecasts:
+            raise ValueError(
+                "--driver-neighbours is for the observed neighbours; with --driver-forecasts the "
+                "driver brakes for the --num-neighbors forecast ones"
             )
 
 
@@ -210,7 +223,11 @@ def build_networks(
         layers += [
             TensorDictModule(
                 ScriptedDriverLocation(
-                    layout, space.low, space.high, forecasts=config.driver_forecasts
+                    layout,
+                    space.low,
+                    space.high,
+                    forecasts=config.driver_forecasts,
+                    neighbours=config.driver_neighbours,
                 ),
                 in_keys=driver_keys,
                 out_keys=[(GROUP, "driver_loc")],

@@ -29,6 +29,7 @@ OLD_DEFAULTS = {
     "set_pooling": "attention",
     "base_driver": False,
     "driver_forecasts": False,
+    "driver_neighbours": 0,
 }
 """Settings a policy file from before they existed implies."""
 
@@ -43,9 +44,10 @@ LAYOUT_FIELDS = (
     "set_pooling",
     "base_driver",
     "driver_forecasts",
+    "driver_neighbours",
 )
 """The settings that fix a policy's input layout, its weights' shapes and its actor's
-structure (``base_driver``, ``driver_forecasts``)."""
+structure (``base_driver``, ``driver_forecasts``, ``driver_neighbours``)."""
 
 
 class PolicyFileError(CheckpointError):
@@ -125,6 +127,7 @@ def network_config(settings: Mapping[str, Any]) -> NetworkConfig:
         pooling=s["set_pooling"],
         base_driver=s["base_driver"],
         driver_forecasts=s["driver_forecasts"],
+        driver_neighbours=s["driver_neighbours"],
     )
 
 

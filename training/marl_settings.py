@@ -80,6 +80,9 @@ class Args:
             acting alone: it starts as that driver (hpnet_marl.driver_base).
         driver_forecasts: that driver brakes for the forecasts' most probable paths instead of
             neighbours extrapolated at constant velocity (needs base_driver and forecasts).
+        driver_neighbours: without driver_forecasts, that driver brakes for the nearest this
+            many observed vehicles only (0: all 8 the observation lists; 4 matches the default
+            --num-neighbors, the vehicles the forecasts cover).
     """
 
     forecasts: str = "cv"
@@ -120,6 +123,7 @@ class Args:
     init_from: str | None = None
     base_driver: bool = False
     driver_forecasts: bool = False
+    driver_neighbours: int = 0
 
     @property
     def reward(self) -> RewardWeights:
@@ -142,6 +146,7 @@ class Args:
             pooling=self.set_pooling,
             base_driver=self.base_driver,
             driver_forecasts=self.driver_forecasts,
+            driver_neighbours=self.driver_neighbours,
         )  # checks them
         if self.forecast_modes < 0:
             raise ValueError(f"--forecast-modes must be >= 0 (0: all), got {self.forecast_modes}")

@@ -10,6 +10,7 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from envs.lane_keeping import lane_keeping_policy
+from envs.sim.observation import ObservationLayout
 from hpnet_marl.driver_base import SATURATION, ScriptedDriverLocation
 from hpnet_marl.policy import observation_layout
 from tests.hpnet_marl.tiny_runs import tiny_marl_args
@@ -65,10 +66,12 @@ def test_an_untrained_base_driver_policy_drives_as_the_lane_keeper(policy: str) 
 
 def test_a_base_driver_policy_file_keeps_its_base(tmp_path: Path, capsys) -> None:
     flags = ["--forecasts", "off", "--policy", "set", "--base-driver", "true", *tiny_marl_args()]
-    assert marl.main([*flags, "--output", str(tmp_path)]) == 0
+    assert marl.main([*flags, "--driver-neighbours", "4", "--output", str(tmp_path)]) == 0
     saved = tmp_path / "marl_off_seed0.pt"
     actor, env, args = marl.load_policy(saved)
     assert args.base_driver
+    driver = next(m for m in actor.modules() if isinstance(m, ScriptedDriverLocation))
+    assert (driver.neighbours, driver.forecasts) == (4, False)
     assert (GROUP, "driver_loc") in actor(env.reset()).keys(include_nested=True)
     env.close()
     without = ["--forecasts", "off", "--policy", "set", *tiny_marl_args()]
@@ -115,6 +118,22 @@ def test_the_lane_keeper_brakes_for_a_path_and_not_for_one_away() -> None:
             paths_valid=valid,
         )
     env.close()
+
+
+def test_the_lane_keeper_can_brake_for_its_nearest_neighbours_only() -> None:
+    layout = ObservationLayout()
+    observation = np.zeros((2, layout.size), dtype=np.float32)
+    fields = layout.split(observation)  # views: writing them writes the observation
+    fields["neighbours_valid"][:] = 0.0
+    # agent 0: its 3rd nearest neighbour 2 m ahead, standing; agent 1: its 7th
+    for agent, slot in ((0, 2), (1, 6)):
+        fields["neighbours_valid"][agent, slot] = 1.0
+        fields["neighbours_x"][agent, slot] = 2.0
+    every = lane_keeping_policy(observation, layout)
+    nearest = lane_keeping_policy(observation, layout, neighbours=4)
+    np.testing.assert_array_equal(every[:, 0], [-4.0, -4.0])
+    # agent 1's 7th neighbour is not among the 4 nearest: it speeds up from standing
+    np.testing.assert_array_equal(nearest[:, 0], [-4.0, 4.0])
 
 
 def test_a_forecast_driver_brakes_for_the_most_probable_mode() -> None:
