@@ -25,7 +25,9 @@ length and reward apply unless ``--max-cycles`` / ``--reward-*`` are given.
 it (:mod:`hpnet_marl.driver_base`; on the crossing task the runs from it drive, those from
 random weights mostly creep, ``docs/marl.md``); with ``--driver-forecasts true`` as well, that
 driver brakes for the forecasts' most probable paths instead of neighbours extrapolated at
-constant velocity. A bad setting or
+constant velocity; ``--driver-neighbours N`` makes the plain one brake for its ``N`` nearest
+observed vehicles only (a control for the forecast drivers, which brake for the
+``--num-neighbors`` forecast ones). A bad setting or
 input file is one ``error:`` line (exit status 2) before anything is built.
 
 All agents share one policy (decentralised: each agent's own observation) and one centralised
