@@ -27,7 +27,8 @@ random weights mostly creep, ``docs/marl.md``); with ``--driver-forecasts true``
 driver brakes for the forecasts' most probable paths instead of neighbours extrapolated at
 constant velocity; ``--driver-neighbours N`` makes the plain one brake for its ``N`` nearest
 observed vehicles only (a control for the forecast drivers, which brake for the
-``--num-neighbors`` forecast ones). A bad setting or
+``--num-neighbors`` forecast ones). ``--evaluate PT ...`` drives saved policies on fresh
+episodes instead of training (:mod:`training.marl_evaluate`). A bad setting or
 input file is one ``error:`` line (exit status 2) before anything is built.
 
 All agents share one policy (decentralised: each agent's own observation) and one centralised
@@ -90,10 +91,12 @@ from hpnet_marl.policy import (
 from training.checkpoint import CheckpointError
 from training.cli import add_field_options, given_fields, parse_overrides
 from training.mappo import CSV_FIELDS, batch_stats, normalize_advantage, train
+from training.marl_evaluate import evaluate_policy, evaluation_table
 from training.marl_policy_file import (
     check_init_from,
     check_paths,
     load_policy,
+    read_policy_file,
     save_policy,
     warm_start,
 )
@@ -169,6 +172,20 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="--summary of the first N batches instead of the last",
     )
+    reports.add_argument(
+        "--evaluate",
+        nargs="+",
+        metavar="PT",
+        help="drive each saved policy on fresh episodes of its task (sampled actions) and print "
+        "its outcomes (training/marl_evaluate.py), and exit",
+    )
+    reports.add_argument(
+        "--eval-steps", type=int, default=3000, help="steps of each --evaluate environment"
+    )
+    reports.add_argument("--eval-envs", type=int, default=8, help="environments --evaluate drives")
+    reports.add_argument(
+        "--eval-seed", type=int, default=123, help="environment seed of every --evaluate policy"
+    )
     return parser
 
 
@@ -181,7 +198,12 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Args, argparse.Namesp
         ValueError: a bad override, or settings :class:`Args` refuses.
     """
     namespace = build_parser().parse_intermixed_args(argv)
-    if namespace.plot or namespace.summary:
+    if namespace.evaluate and (namespace.eval_steps < 1 or namespace.eval_envs < 1):
+        raise ValueError(
+            f"--eval-steps and --eval-envs must be >= 1, got {namespace.eval_steps} and "
+            f"{namespace.eval_envs}"
+        )
+    if namespace.plot or namespace.summary or namespace.evaluate:
         return Args(), namespace
     values, _ = parse_overrides(namespace.overrides, Args)
     return Args(**{**values, **given_fields(namespace, Args)}), namespace
@@ -192,7 +214,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     before anything is built or trained."""
     try:
         args, namespace = parse_args(argv)
-        if not (namespace.plot or namespace.summary):
+        if namespace.evaluate:
+            for path in namespace.evaluate:
+                read_policy_file(path)  # every file is read before the first is driven
+        elif not (namespace.plot or namespace.summary):
             check_paths(args)
     except (ValueError, FileNotFoundError, CheckpointError) as error:
         first = str(error).splitlines()[0] if str(error) else type(error).__name__
@@ -208,6 +233,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         from_start = namespace.first is not None
         batches = namespace.first if from_start else namespace.last
         print(summary_table(namespace.summary, batches, from_start=from_start))
+        return 0
+    if namespace.evaluate:
+        rows = [
+            (
+                path,
+                evaluate_policy(
+                    path, namespace.eval_steps, namespace.eval_envs, namespace.eval_seed
+                ),
+            )
+            for path in namespace.evaluate
+        ]
+        print(evaluation_table(rows))
         return 0
     csv_path = train(args)
     print(f"wrote {csv_path}")

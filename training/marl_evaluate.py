@@ -1,0 +1,67 @@
+"""``training/marl.py --evaluate``: a saved policy's outcomes on fresh episodes of its own task.
+
+A training run's CSV measures each batch on the few agent-episodes that ended in it (about 10
+on the crossing task), so its last batches are a noisy figure of the final policy. Evaluating
+drives the saved policy for ``steps`` steps on ``num_envs`` environments built from the file's
+settings (its forecasts included), with sampled actions as in training and one environment seed
+for every policy, and reports :func:`training.mappo.batch_stats` over all of it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm import tqdm
+
+from training.mappo import batch_stats
+from training.marl_policy_file import load_policy
+from training.marl_settings import GROUP, build_env
+
+KEPT = (
+    (GROUP, "mask"),
+    (GROUP, "observation"),
+    ("next", GROUP, "done"),
+    ("next", GROUP, "info"),
+    ("next", GROUP, "episode_reward"),
+)
+"""The keys :func:`~training.mappo.batch_stats` reads; only these are kept from each step."""
+
+COLUMNS = ("episodes", "episode_return", "collision_rate", "goal_rate", "offroad_rate", "speed")
+
+
+def evaluate_policy(path: str | Path, steps: int, num_envs: int, seed: int) -> dict[str, float]:
+    """:func:`~training.mappo.batch_stats` of the policy file at ``path`` driven ``steps`` steps on
+    ``num_envs`` environments of its settings seeded with ``seed`` (sampled actions).
+
+    Raises:
+        training.checkpoint.CheckpointError: ``path`` is not a policy file that fits its
+            settings (:func:`~training.marl_policy_file.load_policy`).
+    """
+    policy, single, args = load_policy(path)
+    single.close()
+    env = build_env(dataclasses.replace(args, num_envs=num_envs))
+    env.set_seed(seed)
+    torch.manual_seed(seed)  # the action samples
+    kept = []
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        td = env.reset()
+        for _ in tqdm(range(steps), desc=f"evaluate {Path(path).name}", leave=False):
+            out, td = env.step_and_maybe_reset(policy(td))
+            kept.append(out.select(*KEPT))
+    env.close()
+    return batch_stats(torch.stack(kept))
+
+
+def evaluation_table(rows: list[tuple[str, dict[str, float]]]) -> str:
+    """A markdown table of ``(policy file, figures)`` rows, :data:`COLUMNS` as columns."""
+    lines = [
+        "| policy | " + " | ".join(COLUMNS) + " |",
+        "|---" * (len(COLUMNS) + 1) + "|",
+    ]
+    for name, stats in rows:
+        cells = [f"{int(stats['episodes'])}"] + [f"{stats[c]:.3f}" for c in COLUMNS[1:]]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
