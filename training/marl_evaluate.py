@@ -9,7 +9,6 @@ for every policy, and reports :func:`training.mappo.batch_stats` over all of it.
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import torch
@@ -18,7 +17,7 @@ from tqdm import tqdm
 
 from training.mappo import batch_stats
 from training.marl_policy_file import load_policy
-from training.marl_settings import GROUP, build_env
+from training.marl_settings import GROUP
 
 KEPT = (
     (GROUP, "mask"),
@@ -40,9 +39,7 @@ def evaluate_policy(path: str | Path, steps: int, num_envs: int, seed: int) -> d
         training.checkpoint.CheckpointError: ``path`` is not a policy file that fits its
             settings (:func:`~training.marl_policy_file.load_policy`).
     """
-    policy, single, args = load_policy(path)
-    single.close()
-    env = build_env(dataclasses.replace(args, num_envs=num_envs))
+    policy, env, _ = load_policy(path, num_envs)
     env.set_seed(seed)
     torch.manual_seed(seed)  # the action samples
     kept = []

@@ -71,10 +71,12 @@ def read_policy_file(path: str | Path) -> dict[str, Any]:
     return policy_state(load_checkpoint(path), path)
 
 
-def load_policy(path: str | Path) -> tuple[ProbabilisticActor, TransformedEnv, Args]:
+def load_policy(
+    path: str | Path, num_envs: int = 1
+) -> tuple[ProbabilisticActor, TransformedEnv, Args]:
     """The trained policy of a :func:`save_policy` file, with a new environment built from the
-    run's :class:`Args` (its forecasts included, :func:`~training.marl_settings.build_env`; one
-    environment, whatever the run's ``--num-envs``) and those args.
+    run's :class:`Args` (its forecasts included, :func:`~training.marl_settings.build_env`;
+    ``num_envs`` environments side by side, whatever the run's ``--num-envs``) and those args.
 
     Raises:
         training.checkpoint.CheckpointError: ``path`` is missing, unreadable or not a policy
@@ -82,7 +84,7 @@ def load_policy(path: str | Path) -> tuple[ProbabilisticActor, TransformedEnv, A
     """
     state = read_policy_file(path)
     args = Args(**state["args"])
-    env = build_env(dataclasses.replace(args, num_envs=1))
+    env = build_env(dataclasses.replace(args, num_envs=num_envs))
     return trained_policy(env, state, path), env, args
 
 

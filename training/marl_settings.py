@@ -138,16 +138,7 @@ class Args:
     def __post_init__(self) -> None:
         check_forecasts(self.forecasts)
         task_config(self.task, self.env)  # checks the task and the environment
-        NetworkConfig(
-            policy=self.policy,
-            forecasts=self.forecasts != "off",
-            hidden=self.hidden,
-            heads=self.heads,
-            pooling=self.set_pooling,
-            base_driver=self.base_driver,
-            driver_forecasts=self.driver_forecasts,
-            driver_neighbours=self.driver_neighbours,
-        )  # checks them
+        network_config(self)  # checks the policy's settings
         if self.forecast_modes < 0:
             raise ValueError(f"--forecast-modes must be >= 0 (0: all), got {self.forecast_modes}")
         if self.frames_per_batch % self.minibatch_size:
