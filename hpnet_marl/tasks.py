@@ -34,6 +34,7 @@ from torchrl.envs import TransformedEnv
 
 from envs.sim.reward import RewardWeights
 from envs.sim.traffic import TrafficConfig
+from envs.sim.world import WorldConfig
 from hpnet_marl.checkpoint import SHIPPED_CHECKPOINTS
 from hpnet_marl.forecaster import ConstantVelocityForecaster, HPNetForecaster
 from hpnet_marl.oracle import OracleForecaster
@@ -63,6 +64,13 @@ TASKS: dict[str, dict[str, Any]] = {
         "max_cycles": 250,
         "traffic": _crossing_traffic(),
         "reward": CROSSING_REWARD,
+    },
+    "priority_crossing": {
+        "env": "intersection_v0",
+        "max_cycles": 250,
+        "traffic": _crossing_traffic(),
+        "reward": CROSSING_REWARD,
+        "world": WorldConfig(yield_to_agents=False),
     },
     "roundabout_entry": {
         "env": "roundabout_v0",

@@ -230,6 +230,7 @@ def yield_gaps(
     yields: np.ndarray,
     waited: np.ndarray | None = None,
     max_accel: np.ndarray | float = 1.5,
+    yielded_to: np.ndarray | None = None,
     blocked_at: np.ndarray | None = None,
     horizon: float = 40.0,
     time_horizon: float = 8.0,
@@ -257,6 +258,8 @@ def yield_gaps(
         waited: ``[V]`` seconds each vehicle has stood; it is subtracted from the arrival
             time, so a waiting vehicle is not starved by a stream of faster ones.
         max_accel: m/s², scalar or ``[V]``, used for the arrival time of slow vehicles.
+        yielded_to: ``[V]`` bool, vehicles that others give way to (None: every vehicle; the
+            priority tasks leave learning agents out, so traffic does not stop for them).
         blocked_at: ``[V]`` metres from each vehicle's front to the obstacle ahead of it (inf
             when none); a vehicle held up before a zone by another vehicle makes no one wait
             there (only the first of a queue claims the zone).
@@ -292,6 +295,8 @@ def yield_gaps(
     near = d < horizon
     not_left = rear.take(row) <= t.ce_margin  # the row's rear has not left that zone
     gives = ahead_of & near & yields.take(row) & not_left.take(tr)
+    if yielded_to is not None:
+        gives &= yielded_to.take(col)
     if t.any_cross and np.count_nonzero(must := t.cross & gives):
         reached = d <= 0.0
         inside = t.cross & reached & not_left  # row is in that zone

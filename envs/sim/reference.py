@@ -109,6 +109,7 @@ def dense_yield_gaps(
     horizon: float = 40.0,
     time_horizon: float = 8.0,
     margin: float = 1.0,
+    yielded_to: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The giving-way rules of :func:`~envs.sim.conflicts.yield_gaps` on dense ``[V, V]``
     tables (row vehicle, column vehicle), for ``V`` active vehicles; arguments and results as
@@ -139,6 +140,8 @@ def dense_yield_gaps(
         other_first &= entered_other | (blocked_at[None, :] > d.T)
         near = d < horizon
         gives = yields[:, None] & ahead_of & near & (rear[None, :] <= ce_margin.T)
+        if yielded_to is not None:
+            gives &= yielded_to[None, :]
         eta_other, d_other = eta.T, d.T
         must = cross & gives & other_first & (eta_other < time_horizon) & ~committed[:, None]
         before = d - margin

@@ -38,6 +38,7 @@ class Kind(enum.IntEnum):
 
 
 _IDM = int(Kind.IDM)  # plain int: comparing arrays with an IntEnum member is slow
+_CONTROLLED = int(Kind.CONTROLLED)
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,9 @@ class WorldConfig:
         lookahead: metres of path an IDM vehicle scans for obstacles.
         goal_tolerance: metres before the route's end that count as the goal.
         patience: seconds an IDM vehicle stands (below 0.5 m/s) before it stops giving way.
+        yield_to_agents: whether IDM vehicles give way to controlled vehicles at conflict
+            points (False: only to other background vehicles; they still brake for a
+            controlled vehicle in their path, as for any obstacle).
         stuck_timeout: seconds an IDM vehicle may stand before it is taken off the map (the
             last resort against gridlock in dense traffic).
     """
@@ -64,6 +68,7 @@ class WorldConfig:
     goal_tolerance: float = 2.0
     patience: float = 10.0
     stuck_timeout: float = 20.0
+    yield_to_agents: bool = True
 
 
 class StepEvents(NamedTuple):
@@ -96,6 +101,7 @@ class _Population:
     path_o: np.ndarray  # [O]
     length_o: np.ndarray  # [O]
     is_idm_o: np.ndarray  # [O] bool
+    kind_o: np.ndarray  # [O] Kind values
     tables: PairTables  # giving way between the O vehicles
     idm_base: np.ndarray  # [B] flat index of each IDM path's first point (PathSet.stride)
     window: np.ndarray  # [W] point offsets of the obstacle search
@@ -141,6 +147,7 @@ class _Population:
             path_o=path_o,
             length_o=length_o,
             is_idm_o=is_idm_o,
+            kind_o=kind_o,
             tables=tables,
             idm_base=idm_path * world.paths.stride,
             window=stride * np.arange(win),
@@ -445,6 +452,7 @@ class World:
             np.ones(len(others), dtype=bool),  # (not read: the tables are given)
             yields,
             waited_o,
+            yielded_to=None if cfg.yield_to_agents else pop.kind_o != _CONTROLLED,
             blocked_at=self.blocked_at[others],
             tables=pop.tables,
         )

@@ -14,7 +14,7 @@ from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
 from envs.sim.paths import PathSet, lane_routes, resample_polyline, route_polyline
 from envs.sim.reference import box_overlaps
-from envs.sim.world import IDMParams, Kind, World
+from envs.sim.world import IDMParams, Kind, World, WorldConfig
 
 
 def straight(a: tuple[float, float], b: tuple[float, float]) -> np.ndarray:
@@ -240,6 +240,37 @@ def test_two_idm_vehicles_at_a_crossing_one_gives_way() -> None:
     assert min_speed[0] > 6.0
     assert min_speed[1] < 3.0
     assert not world.active.any()
+
+
+@pytest.mark.parametrize("yield_to_agents", [True, False])
+def test_idm_vehicle_gives_way_to_a_controlled_one_only_if_configured(
+    yield_to_agents: bool,
+) -> None:
+    # a controlled vehicle arrives at the crossing first, at constant speed: traffic that gives
+    # way to agents stops before the crossing; traffic that does not drives on and hits it
+    ps = PathSet.from_polylines([straight((0, 50), (100, 50)), straight((50, 0), (50, 100))])
+    world = World(ps, 2, config=WorldConfig(yield_to_agents=yield_to_agents))
+    agent = world.add(
+        Kind.CONTROLLED, np.array([0]), np.array([27.0]), np.array([8.0]), [4.5], [1.8]
+    )
+    idm = world.add(
+        Kind.IDM,
+        np.array([1]),
+        np.array([25.0]),
+        np.array([8.0]),
+        [4.5],
+        [1.8],
+        idm=IDMParams(desired_speed=8.0),
+    )
+    min_speed, collided = np.inf, False
+    for _ in range(80):
+        ev = world.step(agent, np.zeros((1, 2)))
+        collided |= bool(ev.collided.any())
+        if world.active[idm[0]]:
+            min_speed = min(min_speed, float(world.speed[idm[0]]))
+    assert collided != yield_to_agents
+    if yield_to_agents:
+        assert min_speed < 3.0
 
 
 def test_idm_vehicles_zip_at_a_merge_without_colliding() -> None:

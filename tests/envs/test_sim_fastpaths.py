@@ -34,6 +34,8 @@ def test_sparse_giving_way_matches_the_dense_rules(kind: str) -> None:
         waited = np.where(rng.random(v) < 0.3, rng.uniform(0.0, 8.0, v), 0.0)
         accel = rng.uniform(1.0, 2.0, v)
         blocked = np.where(rng.random(v) < 0.5, rng.uniform(0.0, 30.0, v), np.inf)
+        # half the cases: some vehicles (learning agents, say) are given way to by no one
+        yielded_to = rng.random(v) < 0.7 if rng.random() < 0.5 else None
         got = yield_gaps(
             data.conflicts,
             path,
@@ -44,14 +46,26 @@ def test_sparse_giving_way_matches_the_dense_rules(kind: str) -> None:
             yields,
             waited,
             accel,
+            yielded_to=yielded_to,
             blocked_at=blocked,
         )
         want = dense_yield_gaps(
-            data.conflicts, path, s, speed, length, yields, waited, accel, blocked
+            data.conflicts,
+            path,
+            s,
+            speed,
+            length,
+            yields,
+            waited,
+            accel,
+            blocked,
+            yielded_to=yielded_to,
         )
         for g, w in zip(got, want, strict=True):
             assert g.shape == w.shape
             assert np.array_equal(g, w)
+        if yielded_to is not None:
+            assert not got[3][:, ~yielded_to].any()  # no one gives way to those left out
         stops += int(np.isfinite(want[0]).sum())
         follows += int(np.isfinite(want[1]).sum())
     # the cases were exercised (the merge map has no crossing)
