@@ -18,6 +18,14 @@ traffic (why each value, ``docs/marl.md``):
   road. Crossing pays 40 in all; a collision costs what arrival would have paid and more, so
   rushing into a gap that is not there loses, and waiting only costs time (the discount).
 
+``priority_crossing`` is ``crossing`` with background traffic that has the right of way: it does
+not give way to the agents at the conflict points (``WorldConfig(yield_to_agents=False)``; it
+still brakes for an agent in its path, too late to stop if the agent cut in). On ``crossing`` an
+agent that reaches a conflict point first is given way to, so the gap it must read is mostly
+the one the traffic leaves it anyway; here it must find the gap in the traffic's own future,
+which the oracle knows exactly (that future does not depend on the agents' actions until they
+are in its path).
+
 ``roundabout_entry`` is the same idea on ``roundabout_v0``: the entry's conflict point is 62 m
 along every route, so agents start 12-27 m before it; 12 background vehicles; 300 steps, as the
 routes are longer (148-233 m); the same reward.
