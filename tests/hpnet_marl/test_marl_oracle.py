@@ -7,9 +7,10 @@ import pytest
 from torchrl.envs.utils import check_env_specs
 
 from envs import intersection_v0
-from envs.sim.world import Kind
+from envs.sim.world import Kind, WorldConfig
 from hpnet_marl import ForecastWrapper, make_env, to_agent_frame
 from hpnet_marl.oracle import OracleForecaster, route_following_actions, simulate_future
+from hpnet_marl.tasks import TASKS
 
 HORIZON = 30
 
@@ -28,8 +29,19 @@ def _log(raw) -> dict[int, np.ndarray]:
     return {t: world.position[s].copy() for s, t in zip(slots, tracks, strict=True)}
 
 
-def test_oracle_future_of_background_vehicles_is_their_logged_future() -> None:
-    env = intersection_v0.parallel_env(num_agents=4, max_cycles=200)
+@pytest.mark.parametrize("yield_to_agents", [True, False])
+def test_oracle_future_of_background_vehicles_is_their_logged_future(
+    yield_to_agents: bool,
+) -> None:
+    # the rollout keeps the world's giving-way rule: traffic that gives way to the agents, and
+    # traffic with the right of way (the priority_crossing task: with the crossing task's agents
+    # starting near the conflict points, a rollout that gave way to them would miss)
+    env = intersection_v0.parallel_env(
+        num_agents=4,
+        max_cycles=200,
+        world=WorldConfig(yield_to_agents=yield_to_agents),
+        traffic=TASKS["priority_crossing"]["traffic"],
+    )
     env.reset(seed=3)
     for _ in range(5):
         _drive(env)
