@@ -10,6 +10,11 @@ import numpy as np
 
 from envs.sim.observation import ObservationLayout
 
+PLAN_HORIZONS = {"straight": 2.0, "route": 3.0}
+"""The agent's own futures the braking rule can check (:func:`lane_keeping_policy`) -> the
+look-ahead, seconds, each uses by default (the best of 2 and 3 s for each with the scripted
+drivers of ``docs/marl.md``)."""
+
 
 def lane_keeping_policy(
     obs: np.ndarray,
@@ -17,30 +22,36 @@ def lane_keeping_policy(
     speed: float = 8.0,
     max_accel: float = 4.0,
     max_steer: float = 0.6,
-    horizon: float = 2.0,
+    horizon: float | None = None,
     clearance: float = 5.0,
     paths: np.ndarray | None = None,
     paths_valid: np.ndarray | None = None,
     neighbours: int = 0,
+    plan: str = "straight",
 ) -> np.ndarray:
     """Pure pursuit on the observed lane point 8 m ahead, a proportional speed controller, and
     full braking when a neighbour comes within ``clearance`` metres of where the agent will be
     (if it is not behind the agent) within ``horizon`` seconds: each observed neighbour
     extrapolated at constant velocity, or, with ``paths``, each given neighbour path (a
-    forecast) instead. The agent's own future is straight ahead at its current speed.
+    forecast) instead. The agent's own future (``plan``) is straight ahead at its current speed
+    (``"straight"``), or along its route at the speed it would reach by not braking
+    (``"route"``: the speed controller's, from the current speed towards ``speed``), so that a
+    waiting agent looks for a gap it could drive through, not one where it stands.
 
     Args:
         obs: ``[C, size]`` observations.
         layout: their layout.
         speed: target speed, m/s.
         max_accel, max_steer: action bounds.
-        horizon: seconds of look-ahead.  clearance: metres.
+        horizon: seconds of look-ahead; None: the plan's (:data:`PLAN_HORIZONS`).
+        clearance: metres.
         paths: ``[C, P, F, 2]`` metres in each agent's frame (x forward), ``P`` neighbours'
             positions at ``0.1, 0.2, ..., F / 10`` seconds ahead (``F`` at least
             ``horizon / 0.1``); None: the observed neighbours at constant velocity.
         paths_valid: ``[C, P]`` bool, which paths are real neighbours (needed with ``paths``).
         neighbours: without ``paths``, brake for the nearest this many observed neighbours
             only (the observation lists them nearest first); 0: all of them.
+        plan: one of :data:`PLAN_HORIZONS`.
 
     Returns:
         ``[C, 2]`` float32 actions.
@@ -49,9 +60,19 @@ def lane_keeping_policy(
     target = f["lane_points"][:, min(3, layout.num_lane_points - 1)]  # about 8 m ahead
     dist2 = np.maximum((target**2).sum(-1), 1e-6)
     steer = np.arctan(2.0 * target[:, 1] / dist2 * f["length"])
-    steps = round(horizon / 0.1)
-    t = np.arange(1, steps + 1)[None, None, :] * 0.1  # [1, 1, H] seconds
-    ego_x = f["speed"][:, None, None] * t  # straight ahead in the ego frame
+    if plan not in PLAN_HORIZONS:
+        raise ValueError(
+            f"lane_keeping_policy: plan must be one of {', '.join(PLAN_HORIZONS)}, got {plan!r}"
+        )
+    steps = round((PLAN_HORIZONS[plan] if horizon is None else horizon) / 0.1)
+    t = np.arange(1, steps + 1) * 0.1  # [H] seconds
+    if plan == "straight":
+        ego = np.zeros((len(obs), steps, 2))
+        ego[..., 0] = f["speed"][:, None] * t  # straight ahead in the ego frame
+        heading = np.broadcast_to(np.array([1.0, 0.0]), ego.shape)
+    else:
+        distance = _distance_driven(f["speed"], speed, max_accel, steps)
+        ego, heading = _along_route(f["lane_points"], layout.lane_spacing, distance)
     if paths is None:
         nx = f["neighbours_x"][..., None] + f["neighbours_vx"][..., None] * t
         ny = f["neighbours_y"][..., None] + f["neighbours_vy"][..., None] * t
@@ -67,9 +88,41 @@ def lane_keeping_policy(
             )
         nx, ny = paths[:, :, :steps, 0], paths[:, :, :steps, 1]
         valid = np.asarray(paths_valid, dtype=bool)
-    close = ((nx - ego_x) ** 2 + ny**2 < clearance**2) & (nx > ego_x - 1.0)
+    dx, dy = nx - ego[:, None, :, 0], ny - ego[:, None, :, 1]  # [C, P, H] metres
+    ahead = dx * heading[:, None, :, 0] + dy * heading[:, None, :, 1]
+    close = (dx**2 + dy**2 < clearance**2) & (ahead > -1.0)
     danger = (close & valid[..., None]).any(axis=(1, 2))
     accel = np.where(danger, -max_accel, speed - f["speed"])
     return np.stack(
         [np.clip(accel, -max_accel, max_accel), np.clip(steer, -max_steer, max_steer)], -1
     ).astype(np.float32)
+
+
+def _distance_driven(speed: np.ndarray, target: float, max_accel: float, steps: int) -> np.ndarray:
+    """``[C, H]`` metres an agent covers in ``0.1, ..., H / 10`` s from ``speed`` ``[C]`` (m/s)
+    under the speed controller (acceleration ``target - speed`` clipped to ``max_accel``)."""
+    v = np.asarray(speed, dtype=np.float64).copy()
+    travelled = np.zeros_like(v)
+    out = np.empty((len(v), steps))
+    for k in range(steps):
+        v = np.maximum(v + 0.1 * np.clip(target - v, -max_accel, max_accel), 0.0)
+        travelled = travelled + 0.1 * v
+        out[:, k] = travelled
+    return out
+
+
+def _along_route(
+    lane_points: np.ndarray, spacing: float, distance: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points ``distance`` ``[C, H]`` metres along the route and the route's unit direction
+    there, both ``[C, H, 2]`` in the ego frame: linear between the agent (at the origin) and its
+    lane points ``[C, K, 2]`` (``spacing, 2 spacing, ...`` m along), straight on along the last
+    segment beyond them."""
+    c, k = lane_points.shape[:2]
+    points = np.concatenate([np.zeros((c, 1, 2)), lane_points.astype(np.float64)], axis=1)
+    index = np.clip(np.floor(distance / spacing).astype(int), 0, k - 1)  # [C, H]
+    start = np.take_along_axis(points, index[..., None], axis=1)
+    segment = np.take_along_axis(points, index[..., None] + 1, axis=1) - start
+    fraction = (distance / spacing - index)[..., None]  # beyond 1 past the last point
+    length = np.maximum(np.linalg.norm(segment, axis=-1, keepdims=True), 1e-6)
+    return start + fraction * segment, segment / length

@@ -13,7 +13,9 @@ With ``NetworkConfig.driver_forecasts`` the lane keeper's braking reads the fore
 of extrapolating the observed neighbours at constant velocity: it brakes when the most probable
 mode's path of one of the ``M`` forecast neighbours comes within 5 m of where the agent will be
 in the next 2 s. The forecasts then reach the action through a planner's rule as well as through
-the network.
+the network. ``NetworkConfig.driver_plan`` chooses where the agent "will be": straight ahead at
+its current speed (``"straight"``, 2 s), or along its route at the speed it would reach by not
+braking (``"route"``, 3 s), which makes a waiting agent wait for a gap it could drive through.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from envs.lane_keeping import lane_keeping_policy
+from envs.lane_keeping import PLAN_HORIZONS, lane_keeping_policy
 from envs.sim.observation import ObservationLayout
 
 SATURATION = 0.99
@@ -42,6 +44,9 @@ class ScriptedDriverLocation(nn.Module):
         forecasts: the braking rule reads the forecast keys (:meth:`forward`).
         neighbours: without ``forecasts``, the braking rule reads the nearest this many observed
             neighbours only (0: all), e.g. as many as the forecasts cover.
+        plan: the agent's own future the braking rule checks, a key of
+            :data:`envs.lane_keeping.PLAN_HORIZONS` (``"route"``: along its route at the speed it
+            would reach by not braking, 3 s).
     """
 
     def __init__(
@@ -51,8 +56,14 @@ class ScriptedDriverLocation(nn.Module):
         high: torch.Tensor,
         forecasts: bool = False,
         neighbours: int = 0,
+        plan: str = "straight",
     ) -> None:
         super().__init__()
+        if plan not in PLAN_HORIZONS:
+            raise ValueError(
+                f"--driver-plan must be one of {', '.join(PLAN_HORIZONS)}, got {plan!r}"
+            )
+        self.plan = plan
         self.layout = layout
         self.forecasts = forecasts
         self.neighbours = neighbours
@@ -91,6 +102,7 @@ class ScriptedDriverLocation(nn.Module):
             paths=paths,
             paths_valid=valid,
             neighbours=self.neighbours,
+            plan=self.plan,
         )
         action = torch.from_numpy(action).to(observation.device)
         unit = ((action - self.middle) / self.half_box).clamp(-SATURATION, SATURATION)

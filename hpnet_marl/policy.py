@@ -26,6 +26,7 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 
+from envs.lane_keeping import PLAN_HORIZONS
 from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
 from hpnet_marl.driver_base import ScriptedDriverLocation
 from hpnet_marl.set_policy import POOLINGS, NeighbourTokens, SetCriticNet, SetPolicyNet
@@ -56,6 +57,8 @@ class NetworkConfig:
             ``forecasts``).
         driver_neighbours: without ``driver_forecasts``, that driver brakes for the nearest
             this many observed vehicles only (0: all the observation lists).
+        driver_plan: the agent's own future that driver's braking checks, a key of
+            :data:`envs.lane_keeping.PLAN_HORIZONS` (:mod:`hpnet_marl.driver_base`).
     """
 
     policy: str = "mlp"
@@ -70,6 +73,7 @@ class NetworkConfig:
     base_driver: bool = False
     driver_forecasts: bool = False
     driver_neighbours: int = 0
+    driver_plan: str = "straight"
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -90,6 +94,12 @@ class NetworkConfig:
                 f"--driver-neighbours must be >= 0 and needs --base-driver true, got "
                 f"{self.driver_neighbours}"
             )
+        if self.driver_plan not in PLAN_HORIZONS:
+            raise ValueError(
+                f"--driver-plan must be one of {', '.join(PLAN_HORIZONS)}, got {self.driver_plan!r}"
+            )
+        if self.driver_plan != "straight" and not self.base_driver:
+            raise ValueError(f"--driver-plan {self.driver_plan} needs --base-driver true")
         if self.driver_neighbours and self.driver_forecasts:
             raise ValueError(
                 "--driver-neighbours is for the observed neighbours; with --driver-forecasts the "
@@ -228,6 +238,7 @@ def build_networks(
                     space.high,
                     forecasts=config.driver_forecasts,
                     neighbours=config.driver_neighbours,
+                    plan=config.driver_plan,
                 ),
                 in_keys=driver_keys,
                 out_keys=[(GROUP, "driver_loc")],

@@ -30,6 +30,7 @@ OLD_DEFAULTS = {
     "base_driver": False,
     "driver_forecasts": False,
     "driver_neighbours": 0,
+    "driver_plan": "straight",
 }
 """Settings a policy file from before they existed implies."""
 
@@ -45,9 +46,10 @@ LAYOUT_FIELDS = (
     "base_driver",
     "driver_forecasts",
     "driver_neighbours",
+    "driver_plan",
 )
 """The settings that fix a policy's input layout, its weights' shapes and its actor's
-structure (``base_driver``, ``driver_forecasts``, ``driver_neighbours``)."""
+structure (``base_driver``, ``driver_forecasts``, ``driver_neighbours``, ``driver_plan``)."""
 
 
 class PolicyFileError(CheckpointError):
@@ -128,6 +130,7 @@ def network_config(settings: Mapping[str, Any]) -> NetworkConfig:
         base_driver=s["base_driver"],
         driver_forecasts=s["driver_forecasts"],
         driver_neighbours=s["driver_neighbours"],
+        driver_plan=s["driver_plan"],
     )
 
 

@@ -98,14 +98,23 @@ def check_init_from(path: str | Path, args: Args) -> dict[str, Any]:
     state = read_policy_file(path)
     source = Args(**state["args"])
     check_policy_settings(dataclasses.asdict(source), {"env": args.env}, f"--init-from {path}")
-    shape = ("policy", "hidden", "heads", "set_pooling", "base_driver", "driver_forecasts")
+    shape = (
+        "policy",
+        "hidden",
+        "heads",
+        "set_pooling",
+        "base_driver",
+        "driver_forecasts",
+        "driver_plan",
+    )
     if any(getattr(source, f) != getattr(args, f) for f in shape):
         raise ValueError(
             f"--init-from {path}: a {source.policy} policy of hidden width {source.hidden} "
             f"({source.heads} heads, {source.set_pooling} pooling, base driver "
-            f"{source.base_driver}, driver forecasts {source.driver_forecasts}), this run's is "
-            f"{args.policy} of {args.hidden} ({args.heads} heads, {args.set_pooling} pooling, "
-            f"base driver {args.base_driver}, driver forecasts {args.driver_forecasts})"
+            f"{source.base_driver}, driver forecasts {source.driver_forecasts}, driver plan "
+            f"{source.driver_plan}), this run's is {args.policy} of {args.hidden} ({args.heads} "
+            f"heads, {args.set_pooling} pooling, base driver {args.base_driver}, driver "
+            f"forecasts {args.driver_forecasts}, driver plan {args.driver_plan})"
         )
     if args.policy == "mlp" and source.num_agents != args.num_agents:
         raise ValueError(

@@ -83,6 +83,9 @@ class Args:
         driver_neighbours: without driver_forecasts, that driver brakes for the nearest this
             many observed vehicles only (0: all 8 the observation lists; 4 matches the default
             --num-neighbors, the vehicles the forecasts cover).
+        driver_plan: the agent's own future that driver's braking checks: straight (straight
+            ahead at its current speed, 2 s) | route (along its route at the speed it would
+            reach by not braking, 3 s; envs.lane_keeping).
     """
 
     forecasts: str = "cv"
@@ -124,6 +127,7 @@ class Args:
     base_driver: bool = False
     driver_forecasts: bool = False
     driver_neighbours: int = 0
+    driver_plan: str = "straight"
 
     @property
     def reward(self) -> RewardWeights:

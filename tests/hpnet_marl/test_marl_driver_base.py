@@ -66,19 +66,34 @@ def test_an_untrained_base_driver_policy_drives_as_the_lane_keeper(policy: str) 
 
 def test_a_base_driver_policy_file_keeps_its_base(tmp_path: Path, capsys) -> None:
     flags = ["--forecasts", "off", "--policy", "set", "--base-driver", "true", *tiny_marl_args()]
-    assert marl.main([*flags, "--driver-neighbours", "4", "--output", str(tmp_path)]) == 0
+    more = ["--driver-neighbours", "4", "--driver-plan", "route"]
+    assert marl.main([*flags, *more, "--output", str(tmp_path)]) == 0
     saved = tmp_path / "marl_off_seed0.pt"
     actor, env, args = marl.load_policy(saved)
     assert args.base_driver
     driver = next(m for m in actor.modules() if isinstance(m, ScriptedDriverLocation))
-    assert (driver.neighbours, driver.forecasts) == (4, False)
+    assert (driver.neighbours, driver.forecasts, driver.plan) == (4, False, "route")
     assert (GROUP, "driver_loc") in actor(env.reset()).keys(include_nested=True)
     env.close()
     without = ["--forecasts", "off", "--policy", "set", *tiny_marl_args()]
     assert marl.main([*without, "--init-from", str(saved), "--output", str(tmp_path / "b")]) == 2
-    assert "base driver True, driver forecasts False), this run's is set of 32" in (
+    assert "driver forecasts False, driver plan route), this run's is set of 32" in (
         capsys.readouterr().err
     )
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--driver-plan", "route"], "--driver-plan route needs --base-driver true"),
+        (["--base-driver", "true", "--driver-plan", "curvy"], "--driver-plan must be one of"),
+    ],
+)
+def test_a_bad_driver_plan_stops_before_training(tmp_path: Path, capsys, flags, message) -> None:
+    argv = ["--forecasts", "off", "--policy", "set", *flags, *tiny_marl_args()]
+    assert marl.main([*argv, "--output", str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # nothing was written
 
 
 def _paths_ahead(observation: np.ndarray, layout, offset: float) -> np.ndarray:
@@ -181,3 +196,60 @@ def test_a_policy_with_driver_forecasts_reads_the_forecasts_keys(tmp_path: Path,
     assert "--driver-forecasts true needs --base-driver true and forecasts" in (
         capsys.readouterr().err
     )
+
+
+def _on_a_route(layout: ObservationLayout, speed: float, lane_points: np.ndarray) -> np.ndarray:
+    """``[1, O]`` the observation of an agent at ``speed`` m/s whose route passes through
+    ``lane_points`` ``[K, 2]`` (ego frame), nobody observed around it."""
+    observation = np.zeros((1, layout.size), dtype=np.float32)
+    fields = layout.split(observation)
+    fields["speed"][:] = speed
+    fields["length"][:] = 4.5
+    fields["lane_points"][0] = lane_points
+    return observation
+
+
+def _straight_lane(layout: ObservationLayout) -> np.ndarray:
+    s = layout.lane_spacing * np.arange(1, layout.num_lane_points + 1)
+    return np.stack([s, np.zeros_like(s)], -1)
+
+
+def test_a_waiting_agent_on_the_route_plan_waits_for_a_gap() -> None:
+    layout = ObservationLayout()
+    waiting = _on_a_route(layout, 0.0, _straight_lane(layout))
+    t = np.arange(1, 31) * 0.1
+    crossing = np.zeros((1, 1, 30, 2))  # a vehicle crossing 8 m ahead, at y = 0 after 1.5 s
+    crossing[..., 0] = 8.0
+    crossing[..., 1] = -15.0 + 10.0 * t
+    valid = np.ones((1, 1), dtype=bool)
+    straight = lane_keeping_policy(waiting, layout, paths=crossing, paths_valid=valid)
+    route = lane_keeping_policy(waiting, layout, paths=crossing, paths_valid=valid, plan="route")
+    assert straight[0, 0] > 0.0  # standing still, nothing ever comes within 5 m of it: it goes
+    assert route[0, 0] == -4.0  # driving off, it would meet the crossing vehicle: it waits
+    later = crossing.copy()
+    later[..., 1] = -45.0 + 10.0 * t  # the same vehicle 3 s later: out of the 3 s look-ahead
+    assert (
+        lane_keeping_policy(waiting, layout, paths=later, paths_valid=valid, plan="route")[0, 0]
+        > 0.0
+    )
+
+
+def test_the_route_plan_follows_a_curved_route_and_ignores_a_follower() -> None:
+    layout = ObservationLayout()
+    arc = layout.lane_spacing * np.arange(1, layout.num_lane_points + 1)
+    left_turn = np.stack([10.0 * np.sin(arc / 10.0), 10.0 - 10.0 * np.cos(arc / 10.0)], -1)
+    agent = _on_a_route(layout, 8.0, left_turn)
+    valid = np.ones((1, 1), dtype=bool)
+    standing = np.zeros((1, 1, 30, 2))
+    standing[..., :] = [10.0 * np.sin(1.2), 10.0 - 10.0 * np.cos(1.2)]  # on the turn, 12 m on
+    straight = lane_keeping_policy(agent, layout, paths=standing, paths_valid=valid)
+    route = lane_keeping_policy(agent, layout, paths=standing, paths_valid=valid, plan="route")
+    assert straight[0, 0] > -4.0 and route[0, 0] == -4.0
+    follower = np.zeros((1, 1, 30, 2))  # 3 m behind on the route, as fast: never ahead of it
+    s = np.clip(8.0 * np.arange(1, 31) * 0.1 - 3.0, 0.0, None)
+    follower[0, 0] = np.stack([10.0 * np.sin(s / 10.0), 10.0 - 10.0 * np.cos(s / 10.0)], -1)
+    follower[0, 0, :4] = [[-3.0 + 8.0 * 0.1 * k, 0.0] for k in range(1, 5)]
+    chased = lane_keeping_policy(agent, layout, paths=follower, paths_valid=valid, plan="route")
+    assert chased[0, 0] > -4.0
+    with pytest.raises(ValueError, match="plan must be one of straight, route"):
+        lane_keeping_policy(agent, layout, plan="zigzag")
