@@ -66,13 +66,6 @@ def lane_keeping_policy(
         )
     steps = round((PLAN_HORIZONS[plan] if horizon is None else horizon) / 0.1)
     t = np.arange(1, steps + 1) * 0.1  # [H] seconds
-    if plan == "straight":
-        ego = np.zeros((len(obs), steps, 2))
-        ego[..., 0] = f["speed"][:, None] * t  # straight ahead in the ego frame
-        heading = np.broadcast_to(np.array([1.0, 0.0]), ego.shape)
-    else:
-        distance = _distance_driven(f["speed"], speed, max_accel, steps)
-        ego, heading = _along_route(f["lane_points"], layout.lane_spacing, distance)
     if paths is None:
         nx = f["neighbours_x"][..., None] + f["neighbours_vx"][..., None] * t
         ny = f["neighbours_y"][..., None] + f["neighbours_vy"][..., None] * t
@@ -88,10 +81,20 @@ def lane_keeping_policy(
             )
         nx, ny = paths[:, :, :steps, 0], paths[:, :, :steps, 1]
         valid = np.asarray(paths_valid, dtype=bool)
-    dx, dy = nx - ego[:, None, :, 0], ny - ego[:, None, :, 1]  # [C, P, H] metres
-    ahead = dx * heading[:, None, :, 0] + dy * heading[:, None, :, 1]
-    close = (dx**2 + dy**2 < clearance**2) & (ahead > -1.0)
-    danger = (close & valid[..., None]).any(axis=(1, 2))
+    neighbours_xy = np.stack([nx, ny], -1)  # [C, P, H, 2] metres
+
+    def first_conflict(ego: np.ndarray, heading: np.ndarray) -> np.ndarray:
+        return _first_conflict(ego, heading, neighbours_xy, valid, clearance)
+
+    if plan == "straight":
+        ego = np.zeros((len(obs), steps, 2))
+        ego[..., 0] = f["speed"][:, None] * t  # straight ahead in the ego frame
+        danger = first_conflict(ego, np.broadcast_to(np.array([1.0, 0.0]), ego.shape)) < steps
+    else:
+        distance = _distance_driven(f["speed"], speed, max_accel, steps)
+        danger = (
+            first_conflict(*_along_route(f["lane_points"], layout.lane_spacing, distance)) < steps
+        )
     accel = np.where(danger, -max_accel, speed - f["speed"])
     return np.stack(
         [np.clip(accel, -max_accel, max_accel), np.clip(steer, -max_steer, max_steer)], -1
@@ -126,3 +129,20 @@ def _along_route(
     fraction = (distance / spacing - index)[..., None]  # beyond 1 past the last point
     length = np.maximum(np.linalg.norm(segment, axis=-1, keepdims=True), 1e-6)
     return start + fraction * segment, segment / length
+
+
+def _first_conflict(
+    ego: np.ndarray,
+    heading: np.ndarray,
+    neighbours: np.ndarray,
+    valid: np.ndarray,
+    clearance: float,
+) -> np.ndarray:
+    """``[C]`` the first step ``h`` at which a valid neighbour ``[C, P, H, 2]`` is within
+    ``clearance`` metres of the agent's future ``ego`` ``[C, H, 2]`` and not behind it (more than
+    1 m back along its direction ``heading`` ``[C, H, 2]``); ``H`` where none is."""
+    d = neighbours - ego[:, None]  # [C, P, H, 2]
+    ahead = (d * heading[:, None]).sum(-1)
+    close = ((d**2).sum(-1) < clearance**2) & (ahead > -1.0) & valid[..., None]
+    any_close = close.any(axis=1)  # [C, H]
+    return np.where(any_close.any(axis=1), any_close.argmax(axis=1), ego.shape[1])
