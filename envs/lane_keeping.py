@@ -81,20 +81,15 @@ def lane_keeping_policy(
             )
         nx, ny = paths[:, :, :steps, 0], paths[:, :, :steps, 1]
         valid = np.asarray(paths_valid, dtype=bool)
-    neighbours_xy = np.stack([nx, ny], -1)  # [C, P, H, 2] metres
-
-    def first_conflict(ego: np.ndarray, heading: np.ndarray) -> np.ndarray:
-        return _first_conflict(ego, heading, neighbours_xy, valid, clearance)
-
     if plan == "straight":
         ego = np.zeros((len(obs), steps, 2))
         ego[..., 0] = f["speed"][:, None] * t  # straight ahead in the ego frame
-        danger = first_conflict(ego, np.broadcast_to(np.array([1.0, 0.0]), ego.shape)) < steps
+        heading = np.broadcast_to(np.array([1.0, 0.0]), ego.shape)
     else:
         distance = _distance_driven(f["speed"], speed, max_accel, steps)
-        danger = (
-            first_conflict(*_along_route(f["lane_points"], layout.lane_spacing, distance)) < steps
-        )
+        ego, heading = _along_route(f["lane_points"], layout.lane_spacing, distance)
+    neighbours_xy = np.stack([nx, ny], -1)  # [C, P, H, 2] metres
+    danger = _first_conflict(ego, heading, neighbours_xy, valid, clearance) < steps
     accel = np.where(danger, -max_accel, speed - f["speed"])
     return np.stack(
         [np.clip(accel, -max_accel, max_accel), np.clip(steer, -max_steer, max_steer)], -1
