@@ -18,7 +18,14 @@ from prediction.synthetic import random_lane_graph, random_scene
 FRAMES = 15
 TOLERANCE = 1e-5
 """Largest allowed difference (metres, logits, probabilities, cached keys) between a stream in
-a batch and alone: the batched matmuls may round the last bits differently."""
+a batch and alone, relative to the tensor's largest value where that is above 1
+(:func:`_difference`): the batched matmuls may round the last bits differently (seen: 1e-4 m on
+trajectories of up to 116 m, on an AMD EPYC)."""
+
+
+def _difference(value: torch.Tensor, expected: torch.Tensor) -> float:
+    """``max |value - expected| / max(1, max |expected|)``."""
+    return ((value - expected).abs().max() / expected.abs().max().clamp(min=1.0)).item()
 
 
 def _churning(scene: Scene, rng: np.random.Generator) -> Scene:
@@ -97,8 +104,7 @@ def test_batched_streams_equal_each_stream_alone(
             assert out.track_ids == expected.track_ids == tuple(frame.track_ids)
             assert out.trajectory.shape == expected.trajectory.shape
             for name in ("trajectory", "proposal", "logits", "probs"):
-                difference = (getattr(out, name) - getattr(expected, name)).abs().max().item()
-                worst = max(worst, difference)
+                worst = max(worst, _difference(getattr(out, name), getattr(expected, name)))
     assert worst <= TOLERANCE
     for together, single in zip(batched, alone, strict=True):
         assert together.time == single.time and together._slots == single._slots
@@ -110,7 +116,7 @@ def test_batched_streams_equal_each_stream_alone(
             if name.startswith("track."):  # the frames' own values, copied
                 assert torch.equal(tensor, expected[name]), name
             else:
-                assert (tensor - expected[name]).abs().max() <= TOLERANCE, name
+                assert _difference(tensor, expected[name]) <= TOLERANCE, name
 
 
 def test_streams_at_different_frames_differ(tiny_model: HPNet) -> None:
@@ -122,7 +128,7 @@ def test_streams_at_different_frames_differ(tiny_model: HPNet) -> None:
     late, early = step_streams([first, second], [StreamFrame.at(scene, 1)] * 2)
     (alone,) = _streams(tiny_model, [scene])
     reference = alone.step(StreamFrame.at(scene, 1))
-    assert (early.trajectory - reference.trajectory).abs().max() <= TOLERANCE
+    assert _difference(early.trajectory, reference.trajectory) <= TOLERANCE
     assert (late.trajectory - reference.trajectory).abs().max() > 1e-3
 
 
