@@ -28,7 +28,9 @@ random weights mostly creep, ``docs/marl.md``); with ``--driver-forecasts true``
 driver brakes for the forecasts' most probable paths instead of neighbours extrapolated at
 constant velocity; ``--driver-neighbours N`` makes the plain one brake for its ``N`` nearest
 observed vehicles only (a control for the forecast drivers, which brake for the
-``--num-neighbors`` forecast ones). ``--evaluate PT ...`` drives saved policies on fresh
+``--num-neighbors`` forecast ones); ``--driver-plan route`` makes that driver check its route
+ahead at the speed it would reach instead of a line straight ahead at its current speed
+(:mod:`envs.lane_keeping`). ``--evaluate PT ...`` drives saved policies on fresh
 episodes instead of training (:mod:`training.marl_evaluate`). A bad setting or
 input file is one ``error:`` line (exit status 2) before anything is built.
 
