@@ -58,6 +58,10 @@ class WorldConfig:
             controlled vehicle in their path, as for any obstacle).
         stuck_timeout: seconds an IDM vehicle may stand before it is taken off the map (the
             last resort against gridlock in dense traffic).
+        footprint_in_path: whether an IDM vehicle's test of what is in its path reads the other
+            vehicle's footprint across the path (half its length times ``|sin|`` of the angle
+            between them plus half its width times ``|cos|``) instead of half its width: a car
+            standing across the lane with only its front in it is then braked for.
     """
 
     dt: float = 0.1
@@ -69,6 +73,7 @@ class WorldConfig:
     patience: float = 10.0
     stuck_timeout: float = 20.0
     yield_to_agents: bool = True
+    footprint_in_path: bool = True
 
 
 class StepEvents(NamedTuple):
@@ -100,6 +105,7 @@ class _Population:
     at: np.ndarray  # [B] position of each IDM slot in ``others``
     path_o: np.ndarray  # [O]
     length_o: np.ndarray  # [O]
+    width_o: np.ndarray  # [O]
     is_idm_o: np.ndarray  # [O] bool
     kind_o: np.ndarray  # [O] Kind values
     tables: PairTables  # giving way between the O vehicles
@@ -109,6 +115,7 @@ class _Population:
     idm_length: np.ndarray  # [B] metres, length of each IDM path
     idm_last_segment: np.ndarray  # [B] index of each IDM path's last segment
     lane: np.ndarray  # [B, O] metres, half the two widths + 0.3 (-inf: the vehicle itself)
+    own_lane: np.ndarray  # [B, O] metres, half the IDM vehicle's width + 0.3 (-inf: itself)
     half_lengths: np.ndarray  # [B, O] metres, half the two lengths
     idm_params: IDMParams  # [B] arrays
     half_o: np.ndarray  # [O, 2] metres, half length and half width
@@ -146,6 +153,7 @@ class _Population:
             at=at,
             path_o=path_o,
             length_o=length_o,
+            width_o=width_o,
             is_idm_o=is_idm_o,
             kind_o=kind_o,
             tables=tables,
@@ -158,6 +166,9 @@ class _Population:
                 others[None, :] != i[:, None],
                 0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
                 -np.inf,
+            ),
+            own_lane=np.where(
+                others[None, :] != i[:, None], 0.5 * width_o[at][:, None] + 0.3, -np.inf
             ),
             half_lengths=0.5 * (length_o[at][:, None] + length_o[None]),
             idm_params=IDMParams.from_table(world.idm, i),
@@ -428,10 +439,11 @@ class World:
         """IDM accelerations of the IDM slots ``pop.idm`` from the current state, ``[B]`` m/s².
 
         The obstacle ahead is the nearest active vehicle whose centre lies within half the two
-        widths (+0.3 m) of the path ahead (sampled every ``8 * DS`` metres, then refined by
-        projection on the path's tangent) and that is not giving way to this one, the vehicle
-        it follows into a merge, or the stopping point before a crossing where it must give
-        way (:func:`yield_gaps`), whichever is nearest. A vehicle that has stood for
+        widths (+0.3 m; with ``footprint_in_path``, half this vehicle's width plus the other's
+        footprint across the path) of the path ahead (sampled every ``8 * DS`` metres, then
+        refined by projection on the path's tangent) and that is not giving way to this one,
+        the vehicle it follows into a merge, or the stopping point before a crossing where it
+        must give way (:func:`yield_gaps`), whichever is nearest. A vehicle that has stood for
         ``patience`` seconds stops giving way (this breaks the rare circular waits); it still
         stops for whatever is in its path.
 
@@ -486,7 +498,16 @@ class World:
         else:  # the same offsets, kept from the last step (positions change only in a step)
             rel_x, rel_y = pairs[0].take(at, axis=1)  # [B, O] each
         in_front = (rel_x * np.cos(hdg_i)[:, None] + rel_y * np.sin(hdg_i)[:, None]) > 0.0
-        hit = (lateral < pop.lane) & in_front  # (never oneself: lane is -inf there)
+        if cfg.footprint_in_path:
+            # the other's half extent across the path: |sin| and |cos| of its heading against
+            # the path's (g[2:] is the path's cosine and sine at the nearest sample)
+            cos_o, sin_o = np.cos(self.heading[others]), np.sin(self.heading[others])
+            sin_d = np.abs(sin_o * g[2] - cos_o * g[3])
+            cos_d = np.abs(cos_o * g[2] + sin_o * g[3])
+            across_o = 0.5 * (pop.length_o * sin_d + pop.width_o * cos_d)
+            hit = (lateral < pop.own_lane + across_o) & in_front
+        else:
+            hit = (lateral < pop.lane) & in_front  # (never oneself: lane is -inf there)
         hit = hit > gives_way.take(at, axis=1).T  # and not waiting for me: not in my way
         gap = np.where(hit, along - pop.half_lengths, np.inf)
         j = gap.argmin(axis=1)  # [B] the vehicle ahead (among ``others``)

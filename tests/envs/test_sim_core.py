@@ -273,6 +273,35 @@ def test_idm_vehicle_gives_way_to_a_controlled_one_only_if_configured(
         assert min_speed < 3.0
 
 
+@pytest.mark.parametrize("footprint_in_path", [False, True])
+def test_idm_vehicle_sees_a_car_standing_across_its_lane_only_by_its_footprint(
+    footprint_in_path: bool,
+) -> None:
+    # a controlled car stands across the IDM car's lane, its centre 2.5 m off the lane's line
+    # (beyond half the two widths + 0.3 m) and its front 0.65 m into the IDM car's width
+    ps = PathSet.from_polylines([straight((0, 50), (100, 50)), straight((50, 0), (50, 100))])
+    config = WorldConfig(yield_to_agents=False, footprint_in_path=footprint_in_path)
+    world = World(ps, 2, config=config)
+    agent = world.add(
+        Kind.CONTROLLED, np.array([1]), np.array([47.5]), np.array([0.0]), [4.5], [1.8]
+    )
+    idm = world.add(
+        Kind.IDM,
+        np.array([0]),
+        np.array([20.0]),
+        np.array([8.0]),
+        [4.5],
+        [1.8],
+        idm=IDMParams(desired_speed=8.0),
+    )
+    collided = False
+    for _ in range(80):
+        collided |= bool(world.step(agent, np.zeros((1, 2))).collided.any())
+    assert collided != footprint_in_path
+    if footprint_in_path:
+        assert world.active[idm[0]] and world.speed[idm[0]] < 0.5  # it stopped before the car
+
+
 def test_idm_vehicles_zip_at_a_merge_without_colliding() -> None:
     main = straight((0, 0), (200, 0))
     bend = np.linspace(0.0, 1.0, 30)
