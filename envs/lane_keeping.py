@@ -16,6 +16,12 @@ look-ahead, seconds, each uses by default (the best of 2 and 3 s for each with t
 drivers of ``docs/marl.md``)."""
 
 
+def check_plan(plan: str, name: str = "plan") -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``plan`` is a key of :data:`PLAN_HORIZONS`."""
+    if plan not in PLAN_HORIZONS:
+        raise ValueError(f"{name} must be one of {', '.join(PLAN_HORIZONS)}, got {plan!r}")
+
+
 def lane_keeping_policy(
     obs: np.ndarray,
     layout: ObservationLayout,
@@ -60,10 +66,7 @@ def lane_keeping_policy(
     target = f["lane_points"][:, min(3, layout.num_lane_points - 1)]  # about 8 m ahead
     dist2 = np.maximum((target**2).sum(-1), 1e-6)
     steer = np.arctan(2.0 * target[:, 1] / dist2 * f["length"])
-    if plan not in PLAN_HORIZONS:
-        raise ValueError(
-            f"lane_keeping_policy: plan must be one of {', '.join(PLAN_HORIZONS)}, got {plan!r}"
-        )
+    check_plan(plan, "lane_keeping_policy: plan")
     steps = round((PLAN_HORIZONS[plan] if horizon is None else horizon) / 0.1)
     t = np.arange(1, steps + 1) * 0.1  # [H] seconds
     if paths is None:
@@ -89,7 +92,7 @@ def lane_keeping_policy(
         distance = _distance_driven(f["speed"], speed, max_accel, steps)
         ego, heading = _along_route(f["lane_points"], layout.lane_spacing, distance)
     neighbours_xy = np.stack([nx, ny], -1)  # [C, P, H, 2] metres
-    danger = _first_conflict(ego, heading, neighbours_xy, valid, clearance) < steps
+    danger = _meets_a_neighbour(ego, heading, neighbours_xy, valid, clearance)
     accel = np.where(danger, -max_accel, speed - f["speed"])
     return np.stack(
         [np.clip(accel, -max_accel, max_accel), np.clip(steer, -max_steer, max_steer)], -1
@@ -126,18 +129,17 @@ def _along_route(
     return start + fraction * segment, segment / length
 
 
-def _first_conflict(
+def _meets_a_neighbour(
     ego: np.ndarray,
     heading: np.ndarray,
     neighbours: np.ndarray,
     valid: np.ndarray,
     clearance: float,
 ) -> np.ndarray:
-    """``[C]`` the first step ``h`` at which a valid neighbour ``[C, P, H, 2]`` is within
-    ``clearance`` metres of the agent's future ``ego`` ``[C, H, 2]`` and not behind it (more than
-    1 m back along its direction ``heading`` ``[C, H, 2]``); ``H`` where none is."""
+    """``[C]`` bool: at some step a valid neighbour ``[C, P, H, 2]`` is within ``clearance``
+    metres of the agent's future ``ego`` ``[C, H, 2]`` and not behind it (more than 1 m back
+    along its direction ``heading`` ``[C, H, 2]``)."""
     d = neighbours - ego[:, None]  # [C, P, H, 2]
     ahead = (d * heading[:, None]).sum(-1)
     close = ((d**2).sum(-1) < clearance**2) & (ahead > -1.0) & valid[..., None]
-    any_close = close.any(axis=1)  # [C, H]
-    return np.where(any_close.any(axis=1), any_close.argmax(axis=1), ego.shape[1])
+    return close.any(axis=(1, 2))

@@ -23,7 +23,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from envs.lane_keeping import PLAN_HORIZONS, lane_keeping_policy
+from envs.lane_keeping import check_plan, lane_keeping_policy
 from envs.sim.observation import ObservationLayout
 
 SATURATION = 0.99
@@ -59,10 +59,7 @@ class ScriptedDriverLocation(nn.Module):
         plan: str = "straight",
     ) -> None:
         super().__init__()
-        if plan not in PLAN_HORIZONS:
-            raise ValueError(
-                f"--driver-plan must be one of {', '.join(PLAN_HORIZONS)}, got {plan!r}"
-            )
+        check_plan(plan, "ScriptedDriverLocation: plan")
         self.plan = plan
         self.layout = layout
         self.forecasts = forecasts

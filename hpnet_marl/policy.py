@@ -26,7 +26,7 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 
-from envs.lane_keeping import PLAN_HORIZONS
+from envs.lane_keeping import check_plan
 from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
 from hpnet_marl.driver_base import ScriptedDriverLocation
 from hpnet_marl.set_policy import POOLINGS, NeighbourTokens, SetCriticNet, SetPolicyNet
@@ -94,10 +94,7 @@ class NetworkConfig:
                 f"--driver-neighbours must be >= 0 and needs --base-driver true, got "
                 f"{self.driver_neighbours}"
             )
-        if self.driver_plan not in PLAN_HORIZONS:
-            raise ValueError(
-                f"--driver-plan must be one of {', '.join(PLAN_HORIZONS)}, got {self.driver_plan!r}"
-            )
+        check_plan(self.driver_plan, "--driver-plan")
         if self.driver_plan != "straight" and not self.base_driver:
             raise ValueError(f"--driver-plan {self.driver_plan} needs --base-driver true")
         if self.driver_neighbours and self.driver_forecasts:

@@ -114,7 +114,6 @@ class _Population:
     idm_last_point: np.ndarray  # [B] last point index of each IDM path
     idm_length: np.ndarray  # [B] metres, length of each IDM path
     idm_last_segment: np.ndarray  # [B] index of each IDM path's last segment
-    lane: np.ndarray  # [B, O] metres, half the two widths + 0.3 (-inf: the vehicle itself)
     own_lane: np.ndarray  # [B, O] metres, half the IDM vehicle's width + 0.3 (-inf: itself)
     half_lengths: np.ndarray  # [B, O] metres, half the two lengths
     idm_params: IDMParams  # [B] arrays
@@ -162,11 +161,6 @@ class _Population:
             idm_last_point=world.paths.last_point[idm_path],
             idm_length=world.paths.length[idm_path],
             idm_last_segment=world.paths.last_segment[idm_path],
-            lane=np.where(
-                others[None, :] != i[:, None],
-                0.5 * (width_o[at][:, None] + width_o[None]) + 0.3,
-                -np.inf,
-            ),
             own_lane=np.where(
                 others[None, :] != i[:, None], 0.5 * width_o[at][:, None] + 0.3, -np.inf
             ),
@@ -504,10 +498,10 @@ class World:
             cos_o, sin_o = np.cos(self.heading[others]), np.sin(self.heading[others])
             sin_d = np.abs(sin_o * g[2] - cos_o * g[3])
             cos_d = np.abs(cos_o * g[2] + sin_o * g[3])
-            across_o = 0.5 * (pop.length_o * sin_d + pop.width_o * cos_d)
-            hit = (lateral < pop.own_lane + across_o) & in_front
+            across_o = 0.5 * (pop.length_o * sin_d + pop.width_o * cos_d)  # [B, O]
         else:
-            hit = (lateral < pop.lane) & in_front  # (never oneself: lane is -inf there)
+            across_o = 0.5 * pop.width_o  # [O]: half its width
+        hit = (lateral < pop.own_lane + across_o) & in_front  # (never oneself: -inf there)
         hit = hit > gives_way.take(at, axis=1).T  # and not waiting for me: not in my way
         gap = np.where(hit, along - pop.half_lengths, np.inf)
         j = gap.argmin(axis=1)  # [B] the vehicle ahead (among ``others``)

@@ -242,25 +242,38 @@ def test_two_idm_vehicles_at_a_crossing_one_gives_way() -> None:
     assert not world.active.any()
 
 
+def _agent_and_idm_car_at_a_crossing(
+    config: WorldConfig, agent: tuple[int, float, float], idm: tuple[int, float]
+) -> tuple[World, np.ndarray, np.ndarray]:
+    """A world of two roads crossing at (50, 50), path 0 west to east, path 1 south to north,
+    with a controlled car (``agent``: its path, metres along it, m/s) and an IDM car (``idm``:
+    its path, metres along it; 8 m/s, wanting 8 m/s), both 4.5 m by 1.8 m; and their slots."""
+    ps = PathSet.from_polylines([straight((0, 50), (100, 50)), straight((50, 0), (50, 100))])
+    world = World(ps, 2, config=config)
+    path, s, speed = agent
+    controlled = world.add(
+        Kind.CONTROLLED, np.array([path]), np.array([s]), np.array([speed]), [4.5], [1.8]
+    )
+    background = world.add(
+        Kind.IDM,
+        np.array([idm[0]]),
+        np.array([idm[1]]),
+        np.array([8.0]),
+        [4.5],
+        [1.8],
+        idm=IDMParams(desired_speed=8.0),
+    )
+    return world, controlled, background
+
+
 @pytest.mark.parametrize("yield_to_agents", [True, False])
 def test_idm_vehicle_gives_way_to_a_controlled_one_only_if_configured(
     yield_to_agents: bool,
 ) -> None:
     # a controlled vehicle arrives at the crossing first, at constant speed: traffic that gives
     # way to agents stops before the crossing; traffic that does not drives on and hits it
-    ps = PathSet.from_polylines([straight((0, 50), (100, 50)), straight((50, 0), (50, 100))])
-    world = World(ps, 2, config=WorldConfig(yield_to_agents=yield_to_agents))
-    agent = world.add(
-        Kind.CONTROLLED, np.array([0]), np.array([27.0]), np.array([8.0]), [4.5], [1.8]
-    )
-    idm = world.add(
-        Kind.IDM,
-        np.array([1]),
-        np.array([25.0]),
-        np.array([8.0]),
-        [4.5],
-        [1.8],
-        idm=IDMParams(desired_speed=8.0),
+    world, agent, idm = _agent_and_idm_car_at_a_crossing(
+        WorldConfig(yield_to_agents=yield_to_agents), agent=(0, 27.0, 8.0), idm=(1, 25.0)
     )
     min_speed, collided = np.inf, False
     for _ in range(80):
@@ -279,20 +292,9 @@ def test_idm_vehicle_sees_a_car_standing_across_its_lane_only_by_its_footprint(
 ) -> None:
     # a controlled car stands across the IDM car's lane, its centre 2.5 m off the lane's line
     # (beyond half the two widths + 0.3 m) and its front 0.65 m into the IDM car's width
-    ps = PathSet.from_polylines([straight((0, 50), (100, 50)), straight((50, 0), (50, 100))])
     config = WorldConfig(yield_to_agents=False, footprint_in_path=footprint_in_path)
-    world = World(ps, 2, config=config)
-    agent = world.add(
-        Kind.CONTROLLED, np.array([1]), np.array([47.5]), np.array([0.0]), [4.5], [1.8]
-    )
-    idm = world.add(
-        Kind.IDM,
-        np.array([0]),
-        np.array([20.0]),
-        np.array([8.0]),
-        [4.5],
-        [1.8],
-        idm=IDMParams(desired_speed=8.0),
+    world, agent, idm = _agent_and_idm_car_at_a_crossing(
+        config, agent=(1, 47.5, 0.0), idm=(0, 20.0)
     )
     collided = False
     for _ in range(80):
