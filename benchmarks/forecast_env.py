@@ -21,7 +21,9 @@ with no forecasts, constant velocity, HPNet streaming and the oracle, ``--steps`
 each (``N`` frames a step), the same seeded random actions in every setting: frames per second
 (actions drawn outside the timing, as above), the process's CPU milliseconds per frame (steadier
 than wall time on a machine shared with other jobs), and each setting's wall and CPU time as a
-ratio of the no-forecast one's.
+ratio of the no-forecast one's. The process keeps freed memory for reuse
+(:func:`prediction.allocator.keep_freed_memory`, as ``training/marl.py`` does); ``--malloc
+default`` measures with glibc's own thresholds.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from hpnet_marl.oracle import OracleForecaster
 from hpnet_marl.torchrl_env import make_batched_env, make_env
 from hpnet_marl.unwrap import pettingzoo_env
 from prediction import HPNet, HPNetConfig
+from prediction.allocator import keep_freed_memory
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -138,11 +141,20 @@ def main() -> None:
         help=f"a shipped checkpoint ({', '.join(sorted(SHIPPED_CHECKPOINTS))}) "
         "or a checkpoint file; default: the procedural one",
     )
+    parser.add_argument(
+        "--malloc",
+        choices=["keep", "default"],
+        default="keep",
+        help="keep: glibc keeps freed memory for reuse (prediction.allocator, as training/marl.py "
+        "does); default: glibc's own thresholds",
+    )
     args = parser.parse_args()
+    kept = args.malloc == "keep" and keep_freed_memory()
     torch.set_num_threads(args.threads)
     hpnet, source = hpnet_forecaster(args.checkpoint)
     print(
-        f"intersection_v0, {args.agents} agents, {args.steps} steps, {args.threads} thread(s); "
+        f"intersection_v0, {args.agents} agents, {args.steps} steps, {args.threads} thread(s), "
+        f"malloc {'keeps freed memory' if kept else 'defaults'}; "
         f"HPNet: {source}"
     )
     settings = [

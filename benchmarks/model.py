@@ -22,6 +22,9 @@ cases when ``$HPNET_INTERACTION_ROOT`` (or ``--data-root``) is set, synthetic ot
 
 ``--refine-frame current midpoint`` measures every configuration in both refinement frames
 (:attr:`prediction.HPNetConfig.refine_frame`), one after the other in the same invocation.
+The process keeps freed memory for reuse (:func:`prediction.allocator.keep_freed_memory`, as
+the training commands do); ``--malloc default`` measures with glibc's own thresholds (it is
+process-wide, so the two are compared across two invocations).
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from tqdm import tqdm
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 from envs.scene import Scene
 from prediction import HPNet, HPNetConfig
+from prediction.allocator import keep_freed_memory
 from prediction.data import collate_scenes, scene_to_sample
 from prediction.losses import joint_loss
 from prediction.streaming import StreamFrame, StreamingHPNet, step_streams
@@ -83,9 +87,17 @@ def _stream_scenes(data_root: str | None, agents: int, frames: int) -> dict[str,
 
 
 def _train_worker(
-    config: dict, data_root: str | None, batch_size: int, steps: int, threads: int, queue
+    config: dict,
+    data_root: str | None,
+    batch_size: int,
+    steps: int,
+    threads: int,
+    malloc: str,
+    queue,
 ) -> None:
     """Child process: train ``steps`` steps, put (scenes/s, peak RSS MiB, agents, lanes)."""
+    if malloc == "keep":
+        keep_freed_memory()
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = HPNet(HPNetConfig.from_dict(config)).train()
@@ -119,7 +131,15 @@ def training(config: HPNetConfig, args: argparse.Namespace) -> None:
         queue = context.Queue()
         process = context.Process(
             target=_train_worker,
-            args=(config.to_dict(), args.data_root, batch_size, args.steps, args.threads, queue),
+            args=(
+                config.to_dict(),
+                args.data_root,
+                batch_size,
+                args.steps,
+                args.threads,
+                args.malloc,
+                queue,
+            ),
         )
         process.start()
         wall, cpu, peak, agents, lanes = queue.get()
@@ -278,10 +298,19 @@ def main() -> None:
         choices=["current", "midpoint"],
         help="measure each configuration with these refine_frame values (default: its own)",
     )
+    parser.add_argument(
+        "--malloc",
+        choices=["keep", "default"],
+        default="keep",
+        help="keep: glibc keeps freed memory for reuse (prediction.allocator, as the training "
+        "commands do); default: glibc's own thresholds",
+    )
     args = parser.parse_args()
+    kept = args.malloc == "keep" and keep_freed_memory()
     torch.set_num_threads(args.threads)
     print(
         f"torch {torch.__version__}, {args.threads} threads, "
+        f"malloc {'keeps freed memory' if kept else 'defaults'}, "
         f"{'real INTERACTION data at ' + args.data_root if args.data_root else 'synthetic scenes'}"
     )
     scenes = _stream_scenes(args.data_root, args.stream_agents, args.stream_frames)

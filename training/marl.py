@@ -32,7 +32,9 @@ observed vehicles only (a control for the forecast drivers, which brake for the
 ahead at the speed it would reach instead of a line straight ahead at its current speed
 (:mod:`envs.lane_keeping`). ``--evaluate PT ...`` drives saved policies on fresh
 episodes instead of training (:mod:`training.marl_evaluate`). A bad setting or
-input file is one ``error:`` line (exit status 2) before anything is built.
+input file is one ``error:`` line (exit status 2) before anything is built. Training and
+evaluating keep freed memory for reuse (:func:`prediction.allocator.keep_freed_memory`: the same
+figures, less time in page faults).
 
 All agents share one policy (decentralised: each agent's own observation) and one centralised
 critic (each agent's own input followed by all agents', :class:`AgentSpecificState`), the MAPPO
@@ -91,6 +93,7 @@ from hpnet_marl.policy import (
     observation_scale,
     shared_mlp,
 )
+from prediction.allocator import keep_freed_memory
 from training.checkpoint import CheckpointError
 from training.cli import add_field_options, given_fields, parse_overrides
 from training.mappo import CSV_FIELDS, batch_stats, normalize_advantage, train
@@ -237,6 +240,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         batches = namespace.first if from_start else namespace.last
         print(summary_table(namespace.summary, batches, from_start=from_start))
         return 0
+    keep_freed_memory()  # driving and training allocate alike every step (prediction.allocator)
     if namespace.evaluate:
         rows = [
             (
