@@ -25,9 +25,10 @@ same way (``ValueError`` naming the unknown field); ``num_agents`` can only be 1
 ``functools.partial(ForecastWrapper, forecaster=ConstantVelocityForecaster())``.
 
 Episode: ``terminated`` when the vehicle collides, leaves the road or reaches its route's end,
-``truncated`` after ``max_cycles`` steps; ``info`` holds the ``collision``, ``offroad`` and
-``goal`` flags. A same seed gives the same episode as the multi-agent environment with
-``num_agents=1`` and that seed.
+``truncated`` after ``max_cycles`` steps; ``info`` holds the flags of
+:data:`envs.sim.env.INFO_FLAGS` (``collision``, ``offroad``, ``goal`` and whom a collision was
+with). A same seed gives the same episode as the multi-agent environment with ``num_agents=1``
+and that seed.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@ A training run's CSV measures each batch on the few agent-episodes that ended in
 on the crossing task), so its last batches are a noisy figure of the final policy. Evaluating
 drives the saved policy for ``steps`` steps on ``num_envs`` environments built from the file's
 settings (its forecasts included), with sampled actions as in training and one environment seed
-for every policy, and reports :func:`training.mappo.batch_stats` over all of it.
+for every policy, and reports :func:`training.mappo.batch_stats` over all of it, with the
+collisions split by whom they were with and how the agent stood (:func:`collision_stats`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
@@ -28,12 +30,45 @@ KEPT = (
 )
 """The keys :func:`~training.mappo.batch_stats` reads; only these are kept from each step."""
 
-COLUMNS = ("episodes", "episode_return", "collision_rate", "goal_rate", "offroad_rate", "speed")
+COLUMNS = (
+    "episodes",
+    "episode_return",
+    "collision_rate",
+    "goal_rate",
+    "offroad_rate",
+    "speed",
+    "hit_agent_rate",
+    "hit_traffic_rate",
+    "hit_standing_rate",
+)
+"""The table's columns: :func:`~training.mappo.batch_stats`, then :func:`collision_stats`."""
+
+PARTNER_FLAGS = {
+    "hit_agent_rate": "collision_agent",
+    "hit_traffic_rate": "collision_traffic",
+    "hit_standing_rate": "collision_standing",
+}
+"""Column -> the environment's info flag it is the rate of (:data:`envs.sim.env.INFO_FLAGS`)."""
+
+
+def collision_stats(data: TensorDictBase) -> dict[str, float]:
+    """Of the agent-episodes that ended in ``data`` ``[*]`` (as :func:`~training.mappo.batch_stats`
+    counts them), the fractions that ended colliding with another agent, with a background
+    vehicle (an episode can count in both), and colliding while the agent stood (slower than
+    :data:`envs.sim.env.STANDING_SPEED`); NaN where none ended."""
+    ended = data[GROUP, "mask"] & data["next", GROUP, "done"].squeeze(-1)
+    info = data["next", GROUP, "info"]
+    if not bool(ended.any()):
+        return dict.fromkeys(PARTNER_FLAGS, float("nan"))
+    return {
+        column: float(info[flag][ended].float().mean()) for column, flag in PARTNER_FLAGS.items()
+    }
 
 
 def evaluate_policy(path: str | Path, steps: int, num_envs: int, seed: int) -> dict[str, float]:
-    """:func:`~training.mappo.batch_stats` of the policy file at ``path`` driven ``steps`` steps on
-    ``num_envs`` environments of its settings seeded with ``seed`` (sampled actions).
+    """:func:`~training.mappo.batch_stats` and :func:`collision_stats` of the policy file at
+    ``path`` driven ``steps`` steps on ``num_envs`` environments of its settings seeded with
+    ``seed`` (sampled actions).
 
     Raises:
         training.checkpoint.CheckpointError: ``path`` is not a policy file that fits its
@@ -49,7 +84,8 @@ def evaluate_policy(path: str | Path, steps: int, num_envs: int, seed: int) -> d
             out, td = env.step_and_maybe_reset(policy(td))
             kept.append(out.select(*KEPT))
     env.close()
-    return batch_stats(torch.stack(kept))
+    data = torch.stack(kept)
+    return {**batch_stats(data), **collision_stats(data)}
 
 
 def evaluation_table(rows: list[tuple[str, dict[str, float]]]) -> str:

@@ -10,9 +10,11 @@ collision, on leaving the drivable area or on reaching its route's end, and is t
 the world (it is no obstacle afterwards); all agents truncate after ``max_cycles`` steps.
 Once ``agents`` is empty a step returns five empty dicts and warns the first time
 (:mod:`envs.sim.ended`); stepping before ``reset()`` is a ``RuntimeError``.
-``infos[agent]`` holds the ``collision``, ``offroad`` and ``goal`` flags (booleans only, so
-RL wrappers such as torchrl's can make specs of them); an agent's track id in the scene is
-:meth:`DrivingEnv.agent_track_id`.
+``infos[agent]`` holds the ``collision``, ``offroad`` and ``goal`` flags and, of a collision,
+whom it was with and how the agent stood (``collision_agent``: another controlled vehicle,
+``collision_traffic``: a background one, both can be set; ``collision_standing``: the agent
+moved slower than :data:`STANDING_SPEED`), booleans only, so RL wrappers such as torchrl's can
+make specs of them; an agent's track id in the scene is :meth:`DrivingEnv.agent_track_id`.
 
 Frames are drawn by the :class:`Renderer` the environment is given (the environment modules give
 an :class:`envs.drawing.FrameRenderer`, which owns its figure): the simulator imports nothing
@@ -36,6 +38,18 @@ from envs.sim.history import History
 from envs.sim.observation import ObservationLayout, build_observations
 from envs.sim.reward import RewardWeights, rewards
 from envs.sim.world import Kind, World, WorldConfig
+
+INFO_FLAGS = (
+    "collision",
+    "offroad",
+    "goal",
+    "collision_agent",
+    "collision_traffic",
+    "collision_standing",
+)
+"""The keys of ``infos[agent]``, in this order (see the module docstring)."""
+STANDING_SPEED = 0.5
+"""m/s: an agent that collides slower than this was standing (``collision_standing``)."""
 
 
 @dataclass(frozen=True)
@@ -190,7 +204,7 @@ class DrivingEnv(ParallelEnv):
         self.num_steps = 0
         self.history.record(self.world)
         obs = build_observations(self.world, slots, self.config.observation)
-        flags = {"collision": False, "offroad": False, "goal": False}
+        flags = dict.fromkeys(INFO_FLAGS, False)
         return (
             {a: obs[i] for i, a in enumerate(self.agents)},
             {a: dict(flags) for a in self.agents},
@@ -255,9 +269,18 @@ class DrivingEnv(ParallelEnv):
             truncations = {a: not t for a, t in zip(agents, term_l, strict=True)}
         else:
             truncations = dict.fromkeys(agents, False)
+        standing = col & (world.speed.take(slots) < STANDING_SPEED)
+        flag_lists = (
+            col_l,
+            off_l,
+            goal_l,
+            ev.hit_controlled[slots].tolist(),
+            ev.hit_traffic[slots].tolist(),
+            standing.tolist(),
+        )
         infos = {
-            a: {"collision": c, "offroad": o, "goal": g}
-            for a, c, o, g in zip(agents, col_l, off_l, goal_l, strict=True)
+            a: dict(zip(INFO_FLAGS, flags, strict=True))
+            for a, *flags in zip(agents, *flag_lists, strict=True)
         }
         gone = slots if trunc else slots[term]
         if np.count_nonzero(ev.collided):  # background vehicles that crashed leave too

@@ -86,6 +86,10 @@ class StepEvents(NamedTuple):
         progress: metres gained along the path in this step.
         left: bool, an IDM vehicle reached its path's end (or stood longer than
             ``stuck_timeout``) and was removed.
+        hit_controlled: bool, the vehicle's box overlaps a controlled vehicle's (``collided``
+            with whom: a collision with traffic is ``collided & ~hit_controlled`` or both).
+        hit_traffic: bool, the vehicle's box overlaps a non-controlled (IDM or replayed)
+            vehicle's; ``collided == hit_controlled | hit_traffic``.
     """
 
     collided: np.ndarray
@@ -93,6 +97,8 @@ class StepEvents(NamedTuple):
     goal: np.ndarray
     progress: np.ndarray
     left: np.ndarray
+    hit_controlled: np.ndarray
+    hit_traffic: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -398,11 +404,12 @@ class World:
             self._pairs = (dxy, sq[0] + sq[1])
         return self._pairs
 
-    def _collisions(self) -> np.ndarray:
-        """``[V]`` bool, active vehicles whose box overlaps another's (separating axes,
-        :func:`~envs.sim.collision.pair_overlaps`, on the pairs closer than the sum of their
-        half diagonals)."""
-        collided = np.zeros(self.capacity, dtype=bool)
+    def _collisions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Active vehicles whose box overlaps a controlled vehicle's and a non-controlled one's,
+        ``[V]`` bool each (separating axes, :func:`~envs.sim.collision.pair_overlaps`, on the
+        pairs closer than the sum of their half diagonals)."""
+        by_controlled = np.zeros(self.capacity, dtype=bool)
+        by_traffic = np.zeros(self.capacity, dtype=bool)
         pop = self._population()
         dxy, d2 = self.pair_offsets()
         f = (d2 < pop.reach2).ravel().nonzero()[0]  # the near pairs, flat over [O, O]
@@ -410,16 +417,20 @@ class World:
             a, b = np.divmod(f, len(pop.others))  # [P] each, rows of ``others``
             offset = dxy.reshape(2, -1).take(f, axis=1).T  # [P, 2] from a to b
             slot_a, slot_b = pop.others[a], pop.others[b]
-            hit = pair_overlaps(
+            overlap = pair_overlaps(
                 offset,
                 box_axes(self.heading[slot_a]),
                 box_axes(self.heading[slot_b]),
                 pop.half_o[a],
                 pop.half_o[b],
             )
-            collided[slot_a[hit]] = True
-            collided[slot_b[hit]] = True
-        return collided
+            slot_a, slot_b = slot_a[overlap], slot_b[overlap]
+            controlled = self.kind == int(Kind.CONTROLLED)
+            for mine, theirs in ((slot_a, slot_b), (slot_b, slot_a)):
+                other_controlled = controlled[theirs]
+                by_controlled[mine[other_controlled]] = True
+                by_traffic[mine[~other_controlled]] = True
+        return by_controlled, by_traffic
 
     def _population(self) -> _Population:
         """The per-population tables (rebuilt after :meth:`add` or :meth:`remove`)."""
@@ -609,6 +620,7 @@ class World:
         if len(idm_slots) and np.count_nonzero(left):
             self.remove(left.nonzero()[0])
 
-        collided = self._collisions()
+        hit_controlled, hit_traffic = self._collisions()
         self.frame += 1
-        return StepEvents(collided, offroad, goal, progress, left)
+        collided = hit_controlled | hit_traffic
+        return StepEvents(collided, offroad, goal, progress, left, hit_controlled, hit_traffic)

@@ -16,7 +16,7 @@ from pettingzoo.utils.wrappers import ClipOutOfBoundsWrapper, OrderEnforcingWrap
 from envs import Scene, intersection_v0, merge_v0, roundabout_v0
 from envs.drawing import FrameRenderer
 from envs.environment import DeclaredEnv
-from envs.sim.env import DrivingEnv
+from envs.sim.env import INFO_FLAGS, STANDING_SPEED, DrivingEnv
 from envs.sim.observation import ObservationLayout
 from envs.sim.traffic import TrafficConfig
 from envs.sim.world import Kind
@@ -194,6 +194,35 @@ def test_truncation_and_terminations_shrink_agents() -> None:
     assert steps <= 15
     # full throttle and full steering on a roundabout leaves the road before 1.5 s
     assert env.num_steps < 15
+
+
+def test_collision_infos_say_whom_an_agent_hit_and_whether_it_stood() -> None:
+    # half the agents brake to a stand, the others drive at full throttle into the junction
+    env = intersection_v0.parallel_env(
+        num_agents=8, traffic=TrafficConfig(background_vehicles=12), max_cycles=120
+    )
+    seen = {"collision_agent": 0, "collision_traffic": 0, "collision_standing": 0}
+    for seed in range(6):
+        env.reset(seed=seed)
+        while env.agents:
+            throttle = {
+                a: np.array([4.0 if i % 2 else -5.0, 0.0], np.float32)
+                for i, a in enumerate(env.agents)
+            }
+            slots = {a: env._slot[a] for a in env.agents}
+            _, _, _, _, info = env.step(throttle)
+            for a, flags in info.items():
+                assert set(flags) == set(INFO_FLAGS)
+                assert flags["collision"] == (
+                    flags["collision_agent"] or flags["collision_traffic"]
+                )
+                assert not flags["collision_standing"] or flags["collision"]
+                if flags["collision"]:
+                    speed = float(env.world.speed[slots[a]])
+                    assert flags["collision_standing"] == (speed < STANDING_SPEED)
+                for key in seen:
+                    seen[key] += flags[key]
+    assert all(count > 0 for count in seen.values()), seen
 
 
 def test_offroad_penalty_and_removal() -> None:

@@ -304,6 +304,40 @@ def test_idm_vehicle_sees_a_car_standing_across_its_lane_only_by_its_footprint(
         assert world.active[idm[0]] and world.speed[idm[0]] < 0.5  # it stopped before the car
 
 
+def test_collision_events_say_whom_each_vehicle_hit() -> None:
+    # the footprint case with the option off: the IDM car drives into the standing agent
+    config = WorldConfig(yield_to_agents=False, footprint_in_path=False)
+    world, agent, idm = _agent_and_idm_car_at_a_crossing(
+        config, agent=(1, 47.5, 0.0), idm=(0, 20.0)
+    )
+    for _ in range(80):
+        ev = world.step(agent, np.zeros((1, 2)))
+        if ev.collided.any():
+            break
+    assert ev.collided[agent[0]] and ev.collided[idm[0]]
+    assert ev.hit_traffic[agent[0]] and not ev.hit_controlled[agent[0]]
+    assert ev.hit_controlled[idm[0]] and not ev.hit_traffic[idm[0]]
+    np.testing.assert_array_equal(ev.collided, ev.hit_controlled | ev.hit_traffic)
+
+
+def test_two_controlled_cars_that_meet_hit_a_controlled_vehicle() -> None:
+    ps = PathSet.from_polylines([straight((0, 50), (100, 50)), straight((50, 0), (50, 100))])
+    world = World(ps, 2)
+    slots = world.add(
+        Kind.CONTROLLED,
+        np.array([0, 1]),
+        np.array([40.0, 40.0]),
+        np.array([8.0, 8.0]),
+        [4.5, 4.5],
+        [1.8, 1.8],
+    )
+    for _ in range(30):
+        ev = world.step(slots, np.zeros((2, 2)))
+        if ev.collided.any():
+            break
+    assert ev.hit_controlled[slots].all() and not ev.hit_traffic[slots].any()
+
+
 def test_idm_vehicles_zip_at_a_merge_without_colliding() -> None:
     main = straight((0, 0), (200, 0))
     bend = np.linspace(0.0, 1.0, 30)
