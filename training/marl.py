@@ -97,7 +97,7 @@ from prediction.allocator import keep_freed_memory
 from training.checkpoint import CheckpointError
 from training.cli import add_field_options, given_fields, parse_overrides
 from training.mappo import CSV_FIELDS, batch_stats, normalize_advantage, train
-from training.marl_evaluate import evaluate_policy, evaluation_table
+from training.marl_evaluate import EVAL_ACTIONS, evaluate_policy, evaluation_table
 from training.marl_policy_file import (
     check_init_from,
     check_paths,
@@ -182,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--evaluate",
         nargs="+",
         metavar="PT",
-        help="drive each saved policy on fresh episodes of its task (sampled actions) and print "
+        help="drive each saved policy on fresh episodes of its task (--eval-actions) and print "
         "its outcomes (training/marl_evaluate.py), and exit",
     )
     reports.add_argument(
@@ -191,6 +191,13 @@ def build_parser() -> argparse.ArgumentParser:
     reports.add_argument("--eval-envs", type=int, default=8, help="environments --evaluate drives")
     reports.add_argument(
         "--eval-seed", type=int, default=123, help="environment seed of every --evaluate policy"
+    )
+    reports.add_argument(
+        "--eval-actions",
+        choices=EVAL_ACTIONS,
+        default="sample",
+        help="sample: actions drawn from the policy, as in training; deterministic: the "
+        "distribution's deterministic action (e.g. a --base-driver policy's driver alone)",
     )
     return parser
 
@@ -246,7 +253,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             (
                 path,
                 evaluate_policy(
-                    path, namespace.eval_steps, namespace.eval_envs, namespace.eval_seed
+                    path,
+                    namespace.eval_steps,
+                    namespace.eval_envs,
+                    namespace.eval_seed,
+                    namespace.eval_actions,
                 ),
             )
             for path in namespace.evaluate

@@ -3,9 +3,10 @@
 A training run's CSV measures each batch on the few agent-episodes that ended in it (about 10
 on the crossing task), so its last batches are a noisy figure of the final policy. Evaluating
 drives the saved policy for ``steps`` steps on ``num_envs`` environments built from the file's
-settings (its forecasts included), with sampled actions as in training and one environment seed
-for every policy, and reports :func:`training.mappo.batch_stats` over all of it, with the
-collisions split by whom they were with and how the agent stood (:func:`collision_stats`).
+settings (its forecasts included), with sampled actions as in training (or the deterministic
+ones, :data:`EVAL_ACTIONS`) and one environment seed for every policy, and reports
+:func:`training.mappo.batch_stats` over all of it, with the collisions split by whom they were
+with and how the agent stood (:func:`collision_stats`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,11 @@ from tqdm import tqdm
 from training.mappo import batch_stats
 from training.marl_policy_file import load_policy
 from training.marl_settings import GROUP
+
+EVAL_ACTIONS = {"sample": ExplorationType.RANDOM, "deterministic": ExplorationType.DETERMINISTIC}
+"""``--eval-actions`` -> how the policy's action is taken from its distribution: sampled, as in
+training, or its deterministic action (for a ``--base-driver`` policy whose corrections are still
+near zero, the scripted driver alone)."""
 
 KEPT = (
     (GROUP, "mask"),
@@ -65,20 +71,25 @@ def collision_stats(data: TensorDictBase) -> dict[str, float]:
     }
 
 
-def evaluate_policy(path: str | Path, steps: int, num_envs: int, seed: int) -> dict[str, float]:
+def evaluate_policy(
+    path: str | Path, steps: int, num_envs: int, seed: int, actions: str = "sample"
+) -> dict[str, float]:
     """:func:`~training.mappo.batch_stats` and :func:`collision_stats` of the policy file at
     ``path`` driven ``steps`` steps on ``num_envs`` environments of its settings seeded with
-    ``seed`` (sampled actions).
+    ``seed``; ``actions`` one of :data:`EVAL_ACTIONS`.
 
     Raises:
+        ValueError: ``actions`` is not one of :data:`EVAL_ACTIONS`.
         training.checkpoint.CheckpointError: ``path`` is not a policy file that fits its
             settings (:func:`~training.marl_policy_file.load_policy`).
     """
+    if actions not in EVAL_ACTIONS:
+        raise ValueError(f"actions must be one of {', '.join(EVAL_ACTIONS)}, got {actions!r}")
     policy, env, _ = load_policy(path, num_envs)
     env.set_seed(seed)
     torch.manual_seed(seed)  # the action samples
     kept = []
-    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+    with torch.no_grad(), set_exploration_type(EVAL_ACTIONS[actions]):
         td = env.reset()
         for _ in tqdm(range(steps), desc=f"evaluate {Path(path).name}", leave=False):
             out, td = env.step_and_maybe_reset(policy(td))

@@ -37,6 +37,16 @@ def test_evaluating_a_policy_is_reproducible_and_counts_its_episodes(tmp_path: P
     assert row.startswith(f"| {saved} | ") and len(row.split("|")) == 12
 
 
+def test_deterministic_actions_are_reproducible_and_not_the_sampled_ones(tmp_path: Path):
+    saved = _policy(tmp_path)
+    first = evaluate_policy(saved, steps=30, num_envs=2, seed=5, actions="deterministic")
+    assert first == evaluate_policy(saved, steps=30, num_envs=2, seed=5, actions="deterministic")
+    sampled = evaluate_policy(saved, steps=30, num_envs=2, seed=5)
+    assert first["episode_return"] != sampled["episode_return"]
+    with pytest.raises(ValueError, match="actions must be one of sample, deterministic"):
+        evaluate_policy(saved, steps=30, num_envs=2, seed=5, actions="mean")
+
+
 def test_a_bad_policy_file_stops_the_evaluation_before_any_is_driven(tmp_path: Path, capsys):
     saved = _policy(tmp_path)
     capsys.readouterr()
