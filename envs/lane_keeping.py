@@ -16,6 +16,25 @@ look-ahead, seconds, each uses by default (the best of 2 and 3 s for each with t
 drivers of ``docs/marl.md``)."""
 
 
+LOOK_AHEAD = 6.0
+"""Metres ahead along the lane of the point the lane keeper steers to. 8 m (the value before the
+eleventh session) cut the junction's right turns at 7-8 m/s: 11 % of the route-plan driver's
+agent-episodes on ``priority_crossing`` left the road there, 1.7 m inside the turn, against none
+at 6 m (``docs/marl.md``)."""
+
+
+def check_look_ahead(
+    look_ahead: float, layout: ObservationLayout, name: str = "look_ahead"
+) -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``0 < look_ahead <=`` the observed lane
+    points' reach (``num_lane_points * lane_spacing`` metres)."""
+    reach = layout.num_lane_points * layout.lane_spacing
+    if not 0.0 < look_ahead <= reach:
+        raise ValueError(
+            f"{name} must be in (0, {reach:g}] metres (the observed lane points), got {look_ahead}"
+        )
+
+
 def check_plan(plan: str, name: str = "plan") -> None:
     """Raises ``ValueError`` naming ``name`` unless ``plan`` is a key of :data:`PLAN_HORIZONS`."""
     if plan not in PLAN_HORIZONS:
@@ -34,8 +53,10 @@ def lane_keeping_policy(
     paths_valid: np.ndarray | None = None,
     neighbours: int = 0,
     plan: str = "straight",
+    look_ahead: float = LOOK_AHEAD,
 ) -> np.ndarray:
-    """Pure pursuit on the observed lane point 8 m ahead, a proportional speed controller, and
+    """Pure pursuit on the observed lane point ``look_ahead`` metres ahead (the nearest of the
+    observation's points, every ``lane_spacing`` m), a proportional speed controller, and
     full braking when a neighbour comes within ``clearance`` metres of where the agent will be
     (if it is not behind the agent) within ``horizon`` seconds: each observed neighbour
     extrapolated at constant velocity, or, with ``paths``, each given neighbour path (a
@@ -58,12 +79,15 @@ def lane_keeping_policy(
         neighbours: without ``paths``, brake for the nearest this many observed neighbours
             only (the observation lists them nearest first); 0: all of them.
         plan: one of :data:`PLAN_HORIZONS`.
+        look_ahead: metres (:data:`LOOK_AHEAD`; 8 before the eleventh session).
 
     Returns:
         ``[C, 2]`` float32 actions.
     """
     f = layout.split(obs)
-    target = f["lane_points"][:, min(3, layout.num_lane_points - 1)]  # about 8 m ahead
+    check_look_ahead(look_ahead, layout, "lane_keeping_policy: look_ahead")
+    point = min(max(round(look_ahead / layout.lane_spacing) - 1, 0), layout.num_lane_points - 1)
+    target = f["lane_points"][:, point]
     dist2 = np.maximum((target**2).sum(-1), 1e-6)
     steer = np.arctan(2.0 * target[:, 1] / dist2 * f["length"])
     check_plan(plan, "lane_keeping_policy: plan")

@@ -16,6 +16,7 @@ in the next 2 s. The forecasts then reach the action through a planner's rule as
 the network. ``NetworkConfig.driver_plan`` chooses where the agent "will be": straight ahead at
 its current speed (``"straight"``, 2 s), or along its route at the speed it would reach by not
 braking (``"route"``, 3 s), which makes a waiting agent wait for a gap it could drive through.
+``NetworkConfig.driver_look_ahead`` is how far ahead along the lane it steers to (metres).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from envs.lane_keeping import check_plan, lane_keeping_policy
+from envs.lane_keeping import LOOK_AHEAD, check_look_ahead, check_plan, lane_keeping_policy
 from envs.sim.observation import ObservationLayout
 
 SATURATION = 0.99
@@ -47,6 +48,7 @@ class ScriptedDriverLocation(nn.Module):
         plan: the agent's own future the braking rule checks, a key of
             :data:`envs.lane_keeping.PLAN_HORIZONS` (``"route"``: along its route at the speed it
             would reach by not braking, 3 s).
+        look_ahead: metres ahead along the lane of the point the lane keeper steers to.
     """
 
     def __init__(
@@ -57,10 +59,13 @@ class ScriptedDriverLocation(nn.Module):
         forecasts: bool = False,
         neighbours: int = 0,
         plan: str = "straight",
+        look_ahead: float = LOOK_AHEAD,
     ) -> None:
         super().__init__()
         check_plan(plan, "ScriptedDriverLocation: plan")
+        check_look_ahead(look_ahead, layout, "ScriptedDriverLocation: look_ahead")
         self.plan = plan
+        self.look_ahead = look_ahead
         self.layout = layout
         self.forecasts = forecasts
         self.neighbours = neighbours
@@ -100,6 +105,7 @@ class ScriptedDriverLocation(nn.Module):
             paths_valid=valid,
             neighbours=self.neighbours,
             plan=self.plan,
+            look_ahead=self.look_ahead,
         )
         action = torch.from_numpy(action).to(observation.device)
         unit = ((action - self.middle) / self.half_box).clamp(-SATURATION, SATURATION)

@@ -26,7 +26,7 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 
-from envs.lane_keeping import check_plan
+from envs.lane_keeping import LOOK_AHEAD, check_look_ahead, check_plan
 from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
 from hpnet_marl.driver_base import ScriptedDriverLocation
 from hpnet_marl.set_policy import POOLINGS, NeighbourTokens, SetCriticNet, SetPolicyNet
@@ -59,6 +59,8 @@ class NetworkConfig:
             this many observed vehicles only (0: all the observation lists).
         driver_plan: the agent's own future that driver's braking checks, a key of
             :data:`envs.lane_keeping.PLAN_HORIZONS` (:mod:`hpnet_marl.driver_base`).
+        driver_look_ahead: metres ahead along the lane of the point that driver steers to
+            (:data:`envs.lane_keeping.LOOK_AHEAD`; policy files from before the field read as 8).
     """
 
     policy: str = "mlp"
@@ -74,6 +76,7 @@ class NetworkConfig:
     driver_forecasts: bool = False
     driver_neighbours: int = 0
     driver_plan: str = "straight"
+    driver_look_ahead: float = LOOK_AHEAD
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -95,6 +98,8 @@ class NetworkConfig:
                 f"{self.driver_neighbours}"
             )
         check_plan(self.driver_plan, "--driver-plan")
+        # the environments' observation layout is the default one (its lane points' reach)
+        check_look_ahead(self.driver_look_ahead, ObservationLayout(), "--driver-look-ahead")
         if self.driver_plan != "straight" and not self.base_driver:
             raise ValueError(f"--driver-plan {self.driver_plan} needs --base-driver true")
         if self.driver_neighbours and self.driver_forecasts:
@@ -236,6 +241,7 @@ def build_networks(
                     forecasts=config.driver_forecasts,
                     neighbours=config.driver_neighbours,
                     plan=config.driver_plan,
+                    look_ahead=config.driver_look_ahead,
                 ),
                 in_keys=driver_keys,
                 out_keys=[(GROUP, "driver_loc")],

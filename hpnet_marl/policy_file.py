@@ -31,6 +31,7 @@ OLD_DEFAULTS = {
     "driver_forecasts": False,
     "driver_neighbours": 0,
     "driver_plan": "straight",
+    "driver_look_ahead": 8.0,
 }
 """Settings a policy file from before they existed implies."""
 
@@ -47,9 +48,11 @@ LAYOUT_FIELDS = (
     "driver_forecasts",
     "driver_neighbours",
     "driver_plan",
+    "driver_look_ahead",
 )
 """The settings that fix a policy's input layout, its weights' shapes and its actor's
-structure (``base_driver``, ``driver_forecasts``, ``driver_neighbours``, ``driver_plan``)."""
+structure (``base_driver``, ``driver_forecasts``, ``driver_neighbours``, ``driver_plan``,
+``driver_look_ahead``)."""
 
 
 class PolicyFileError(CheckpointError):
@@ -131,6 +134,7 @@ def network_config(settings: Mapping[str, Any]) -> NetworkConfig:
         driver_forecasts=s["driver_forecasts"],
         driver_neighbours=s["driver_neighbours"],
         driver_plan=s["driver_plan"],
+        driver_look_ahead=s["driver_look_ahead"],
     )
 
 

@@ -106,15 +106,17 @@ def check_init_from(path: str | Path, args: Args) -> dict[str, Any]:
         "base_driver",
         "driver_forecasts",
         "driver_plan",
+        "driver_look_ahead",
     )
     if any(getattr(source, f) != getattr(args, f) for f in shape):
         raise ValueError(
             f"--init-from {path}: a {source.policy} policy of hidden width {source.hidden} "
             f"({source.heads} heads, {source.set_pooling} pooling, base driver "
             f"{source.base_driver}, driver forecasts {source.driver_forecasts}, driver plan "
-            f"{source.driver_plan}), this run's is {args.policy} of {args.hidden} ({args.heads} "
-            f"heads, {args.set_pooling} pooling, base driver {args.base_driver}, driver "
-            f"forecasts {args.driver_forecasts}, driver plan {args.driver_plan})"
+            f"{source.driver_plan}, look-ahead {source.driver_look_ahead:g} m), this run's is "
+            f"{args.policy} of {args.hidden} ({args.heads} heads, {args.set_pooling} pooling, base "
+            f"driver {args.base_driver}, driver forecasts {args.driver_forecasts}, driver plan "
+            f"{args.driver_plan}, look-ahead {args.driver_look_ahead:g} m)"
         )
     if args.policy == "mlp" and source.num_agents != args.num_agents:
         raise ValueError(

@@ -14,6 +14,7 @@ from torch import nn
 from torchrl.envs import RewardSum, TransformedEnv
 from torchrl.modules import ProbabilisticActor
 
+from envs.lane_keeping import LOOK_AHEAD
 from envs.sim.reward import RewardWeights
 from hpnet_marl.policy import NetworkConfig
 from hpnet_marl.policy import build_networks as _build_networks
@@ -86,6 +87,8 @@ class Args:
         driver_plan: the agent's own future that driver's braking checks: straight (straight
             ahead at its current speed, 2 s) | route (along its route at the speed it would
             reach by not braking, 3 s; envs.lane_keeping).
+        driver_look_ahead: metres ahead along the lane of the point that driver steers to
+            (6; 8 before the eleventh session, which cut the junction's right turns).
     """
 
     forecasts: str = "cv"
@@ -128,6 +131,7 @@ class Args:
     driver_forecasts: bool = False
     driver_neighbours: int = 0
     driver_plan: str = "straight"
+    driver_look_ahead: float = LOOK_AHEAD
 
     @property
     def reward(self) -> RewardWeights:

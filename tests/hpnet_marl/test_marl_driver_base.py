@@ -66,20 +66,38 @@ def test_an_untrained_base_driver_policy_drives_as_the_lane_keeper(policy: str) 
 
 def test_a_base_driver_policy_file_keeps_its_base(tmp_path: Path, capsys) -> None:
     flags = ["--forecasts", "off", "--policy", "set", "--base-driver", "true", *tiny_marl_args()]
-    more = ["--driver-neighbours", "4", "--driver-plan", "route"]
+    more = ["--driver-neighbours", "4", "--driver-plan", "route", "--driver-look-ahead", "7"]
     assert marl.main([*flags, *more, "--output", str(tmp_path)]) == 0
     saved = tmp_path / "marl_off_seed0.pt"
     actor, env, args = marl.load_policy(saved)
     assert args.base_driver
     driver = next(m for m in actor.modules() if isinstance(m, ScriptedDriverLocation))
-    assert (driver.neighbours, driver.forecasts, driver.plan) == (4, False, "route")
+    assert (driver.neighbours, driver.forecasts, driver.plan, driver.look_ahead) == (
+        4,
+        False,
+        "route",
+        7.0,
+    )
     assert (GROUP, "driver_loc") in actor(env.reset()).keys(include_nested=True)
     env.close()
     without = ["--forecasts", "off", "--policy", "set", *tiny_marl_args()]
     assert marl.main([*without, "--init-from", str(saved), "--output", str(tmp_path / "b")]) == 2
-    assert "driver forecasts False, driver plan route), this run's is set of 32" in (
+    assert "driver plan route, look-ahead 7 m), this run's is set of 32" in (
         capsys.readouterr().err
     )
+
+
+def test_a_base_driver_file_from_before_the_look_ahead_steers_8_m_ahead(tmp_path: Path) -> None:
+    flags = ["--forecasts", "off", "--policy", "set", "--base-driver", "true", *tiny_marl_args()]
+    assert marl.main([*flags, "--output", str(tmp_path)]) == 0
+    state = torch.load(tmp_path / "marl_off_seed0.pt", weights_only=True)
+    state.pop("digest", None)
+    del state["args"]["driver_look_ahead"]  # what a file of the tenth session lacks
+    torch.save(state, tmp_path / "old.pt")
+    actor, env, args = marl.load_policy(tmp_path / "old.pt")
+    driver = next(m for m in actor.modules() if isinstance(m, ScriptedDriverLocation))
+    assert args.driver_look_ahead == driver.look_ahead == 8.0
+    env.close()
 
 
 @pytest.mark.parametrize(
@@ -87,6 +105,8 @@ def test_a_base_driver_policy_file_keeps_its_base(tmp_path: Path, capsys) -> Non
     [
         (["--driver-plan", "route"], "--driver-plan route needs --base-driver true"),
         (["--base-driver", "true", "--driver-plan", "curvy"], "--driver-plan must be one of"),
+        (["--base-driver", "true", "--driver-look-ahead", "0"], "--driver-look-ahead must be in"),
+        (["--base-driver", "true", "--driver-look-ahead", "25"], "(0, 20] metres"),
     ],
 )
 def test_a_bad_driver_plan_stops_before_training(tmp_path: Path, capsys, flags, message) -> None:
