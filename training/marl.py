@@ -30,8 +30,10 @@ constant velocity; ``--driver-neighbours N`` makes the plain one brake for its `
 observed vehicles only (a control for the forecast drivers, which brake for the
 ``--num-neighbors`` forecast ones); ``--driver-plan route`` makes that driver check its route
 ahead at the speed it would reach instead of a line straight ahead at its current speed
-(:mod:`envs.lane_keeping`). ``--evaluate PT ...`` drives saved policies on fresh
-episodes instead of training (:mod:`training.marl_evaluate`). A bad setting or
+(:mod:`envs.lane_keeping`); ``--driver-look-ahead M`` is how far ahead along its lane it steers
+(6 m; policy files from before the flag drive 8 m ahead). ``--evaluate PT ...`` drives saved
+policies on fresh episodes instead of training (:mod:`training.marl_evaluate`;
+``--eval-actions deterministic`` without action noise). A bad setting or
 input file is one ``error:`` line (exit status 2) before anything is built. Training and
 evaluating keep freed memory for reuse (:func:`prediction.allocator.keep_freed_memory`: the same
 figures, less time in page faults).
