@@ -12,7 +12,8 @@ rollout is what "oracle" means here:
   (a test checks it against a logged episode).
 - **Controlled agents** have no fixed future: theirs is the learning policy's, which samples
   actions. In the rollout they follow one fixed rule, :func:`route_following_actions`: pure
-  pursuit on their route's centerline 8 m ahead, at their current speed (acceleration 0).
+  pursuit on their route's centerline :data:`LOOKAHEAD` (6 m) ahead, at their current speed
+  (acceleration 0).
   Their oracle forecast is therefore "where this agent goes if it keeps its speed along its
   route", and the background vehicles' forecasts are their reactions to agents driving so.
   An agent that collides, leaves the road or reaches its goal in the rollout is taken off the
@@ -41,12 +42,15 @@ from typing import Any
 
 import numpy as np
 
+from envs.lane_keeping import LOOK_AHEAD
 from envs.scene import Scene
 from envs.sim.world import Kind, World
 from hpnet_marl.streams import JointForecast
 
-LOOKAHEAD = 8.0
-"""Metres ahead on the route that :func:`route_following_actions` steers to."""
+LOOKAHEAD = LOOK_AHEAD
+"""Metres ahead on the route that :func:`route_following_actions` steers to: the lane keeper's
+(6 m; 8 m before the eleventh session, when an agent driven by this rule left the road in 5 of 24
+agent-episodes on an empty ``intersection_v0``, in the right turns, against none at 6 m)."""
 
 
 def route_following_actions(world: World, slots: np.ndarray) -> np.ndarray:

@@ -7,6 +7,7 @@ import pytest
 from torchrl.envs.utils import check_env_specs
 
 from envs import intersection_v0
+from envs.sim.traffic import TrafficConfig
 from envs.sim.world import Kind, WorldConfig
 from hpnet_marl import ForecastWrapper, make_env, to_agent_frame
 from hpnet_marl.oracle import OracleForecaster, route_following_actions, simulate_future
@@ -120,3 +121,20 @@ def test_oracle_refuses_an_env_without_a_simulator(straight_env_factory) -> None
         ForecastWrapper(straight_env_factory(), OracleForecaster()).reset(seed=0)
     with pytest.raises(ValueError, match="num_modes and horizon"):
         OracleForecaster(num_modes=0)
+
+
+def test_the_oracles_rule_for_agents_keeps_them_on_the_road_through_the_turns() -> None:
+    # on an empty intersection_v0 an agent driven by the rule ends at its goal, never off the
+    # road (steering 8 m ahead, the rule left the road in the right turns: 5 of 24)
+    env = intersection_v0.parallel_env(
+        num_agents=4, traffic=TrafficConfig(background_vehicles=0), max_cycles=250
+    )
+    endings = []
+    for seed in range(6):
+        env.reset(seed=seed)
+        while env.agents:
+            agents = list(env.agents)
+            act = route_following_actions(env.world, env._slots)
+            _, _, term, trunc, info = env.step(dict(zip(agents, act, strict=True)))
+            endings += [info[a]["offroad"] for a in agents if term[a] or trunc[a]]
+    assert len(endings) == 24 and not any(endings)
