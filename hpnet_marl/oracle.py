@@ -12,7 +12,8 @@ rollout is what "oracle" means here:
   (a test checks it against a logged episode).
 - **Controlled agents** have no fixed future: theirs is the learning policy's, which samples
   actions. In the rollout they follow one fixed rule, :func:`route_following_actions`: pure
-  pursuit on their route's centerline :data:`LOOKAHEAD` (6 m) ahead, at their current speed
+  pursuit on their route's centerline the lane keeper's look-ahead
+  (:data:`envs.lane_keeping.LOOK_AHEAD`, 6 m) ahead, at their current speed
   (acceleration 0).
   Their oracle forecast is therefore "where this agent goes if it keeps its speed along its
   route", and the background vehicles' forecasts are their reactions to agents driving so.
@@ -47,15 +48,11 @@ from envs.scene import Scene
 from envs.sim.world import Kind, World
 from hpnet_marl.streams import JointForecast
 
-LOOKAHEAD = LOOK_AHEAD
-"""Metres ahead on the route that :func:`route_following_actions` steers to: the lane keeper's
-(6 m; 8 m before the eleventh session, when an agent driven by this rule left the road in 5 of 24
-agent-episodes on an empty ``intersection_v0``, in the right turns, against none at 6 m)."""
-
 
 def route_following_actions(world: World, slots: np.ndarray) -> np.ndarray:
     """The oracle's rule for controlled vehicles: ``[C, 2]`` actions (acceleration 0,
-    pure-pursuit steering ``atan(2 L y / d^2)`` to the point :data:`LOOKAHEAD` metres ahead of
+    pure-pursuit steering ``atan(2 L y / d^2)`` to the point :data:`~envs.lane_keeping.LOOK_AHEAD`
+    metres ahead of
     the vehicle's projection on its route, ``(x, y)`` in its frame, ``d`` its distance).
 
     Args:
@@ -67,7 +64,7 @@ def route_following_actions(world: World, slots: np.ndarray) -> np.ndarray:
     if not len(slots):
         return out
     path = world.path[slots]
-    s = np.minimum(world.s[slots] + LOOKAHEAD, world.paths.length[path])
+    s = np.minimum(world.s[slots] + LOOK_AHEAD, world.paths.length[path])
     target, _ = world.paths.interpolate(path, s)
     d = target - world.position[slots]
     cos, sin = np.cos(world.heading[slots]), np.sin(world.heading[slots])

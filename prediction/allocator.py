@@ -4,14 +4,17 @@ PyTorch's CPU tensors come from ``malloc``. With its defaults glibc serves a req
 mmap threshold with fresh pages from the kernel and unmaps them on free, and gives the top of
 its heap back to the kernel once more than the trim threshold is free. A streamed HPNet step
 allocates and frees a few hundred tensors, several of them above 128 KiB (a batched step's
-per-mode history keys are about 1.4 MB), so with the defaults each step pays again for page
-faults and for zeroing the pages it had a moment before. :func:`keep_freed_memory` fixes both
-thresholds high: freed blocks stay in the heap and the next step reuses them. Outputs do not
-change (only where memory comes from); the process keeps up to ``trim_threshold`` bytes of
-freed memory it could have returned.
+per-mode history keys are about 1.4 MB), so until glibc has raised its threshold (it does so
+each time it frees a mapped block, up to 32 MiB) each step pays again for page faults and zeroed
+pages. :func:`keep_freed_memory` fixes both thresholds high from the start: freed blocks stay in
+the heap and the next step reuses them. Outputs do not change (only where memory comes from);
+the process keeps up to ``trim_threshold`` bytes of freed memory it could have returned. It
+helps a process that has not yet freed such blocks (a fresh one that only streams) and changes
+nothing once glibc's own threshold has risen.
 
-Measured in ``docs/marl.md`` ("Speed: the allocator"); ``benchmarks/model.py --malloc default``
-and ``benchmarks/forecast_env.py --malloc default`` measure without it.
+Measured in ``docs/marl.md`` ("The allocator, whom the agents hit, a lane keeper that stays on
+the road"); ``benchmarks/model.py --malloc default`` and ``benchmarks/forecast_env.py --malloc
+default`` measure without it.
 """
 
 from __future__ import annotations

@@ -40,16 +40,20 @@ from training.marl_settings import GROUP, Args, build_env, build_networks
 
 LOSS_FIELDS = ("loss_objective", "loss_critic", "loss_entropy")
 HEALTH_FIELDS = ("approx_kl", "clip_fraction", "explained_variance")
-CSV_FIELDS = (
-    "iteration",
-    "frames",
-    "seconds",
+BATCH_FIELDS = (
     "episodes",
     "episode_return",
     "collision_rate",
     "goal_rate",
     "offroad_rate",
     "speed",
+)
+"""The figures of :func:`batch_stats`."""
+CSV_FIELDS = (
+    "iteration",
+    "frames",
+    "seconds",
+    *BATCH_FIELDS,
     *LOSS_FIELDS,
     *HEALTH_FIELDS,
 )
@@ -58,14 +62,18 @@ CSVs written before them lack only those)."""
 
 
 # ----------------------------------------------------------------------------- batch figures
-def batch_stats(data: TensorDictBase) -> dict[str, float]:
-    """Agent-episodes that ended in a collected batch ``[*]``: count, mean return and rates.
-
-    An agent-episode ends at step ``t`` when the agent was live at ``t`` (``mask``) and is done
-    at ``t + 1``; its outcome is the ``info`` flag of that step.
+def ended_episodes(data: TensorDictBase) -> torch.Tensor:
+    """``[*, A]`` bool, where an agent-episode of ``data`` ``[*]`` ends: the agent was live at
+    step ``t`` (``mask``) and is done at ``t + 1``; its outcome is the ``info`` flag of that step.
     """
+    return data[GROUP, "mask"] & data["next", GROUP, "done"].squeeze(-1)
+
+
+def batch_stats(data: TensorDictBase) -> dict[str, float]:
+    """Agent-episodes that ended in a collected batch ``[*]`` (:func:`ended_episodes`): count,
+    mean return and rates (:data:`BATCH_FIELDS`)."""
     live = data[GROUP, "mask"]  # [*, A]
-    ended = live & data["next", GROUP, "done"].squeeze(-1)
+    ended = ended_episodes(data)
     count = int(ended.sum())
     info = data["next", GROUP, "info"]
     speed = data[GROUP, "observation"][..., EGO_FIELDS.index("speed")][live]  # m/s

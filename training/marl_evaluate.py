@@ -18,7 +18,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
-from training.mappo import batch_stats
+from training.mappo import BATCH_FIELDS, batch_stats, ended_episodes
 from training.marl_policy_file import load_policy
 from training.marl_settings import GROUP
 
@@ -36,33 +36,24 @@ KEPT = (
 )
 """The keys :func:`~training.mappo.batch_stats` reads; only these are kept from each step."""
 
-COLUMNS = (
-    "episodes",
-    "episode_return",
-    "collision_rate",
-    "goal_rate",
-    "offroad_rate",
-    "speed",
-    "hit_agent_rate",
-    "hit_traffic_rate",
-    "hit_standing_rate",
-)
-"""The table's columns: :func:`~training.mappo.batch_stats`, then :func:`collision_stats`."""
-
 PARTNER_FLAGS = {
     "hit_agent_rate": "collision_agent",
     "hit_traffic_rate": "collision_traffic",
     "hit_standing_rate": "collision_standing",
 }
-"""Column -> the environment's info flag it is the rate of (:data:`envs.sim.env.INFO_FLAGS`)."""
+"""Column of :func:`collision_stats` -> the environment's info flag it is the rate of
+(:data:`envs.sim.env.INFO_FLAGS`)."""
+
+COLUMNS = (*BATCH_FIELDS, *PARTNER_FLAGS)
+"""The table's columns: :func:`~training.mappo.batch_stats`, then :func:`collision_stats`."""
 
 
 def collision_stats(data: TensorDictBase) -> dict[str, float]:
-    """Of the agent-episodes that ended in ``data`` ``[*]`` (as :func:`~training.mappo.batch_stats`
-    counts them), the fractions that ended colliding with another agent, with a background
-    vehicle (an episode can count in both), and colliding while the agent stood (slower than
-    :data:`envs.sim.env.STANDING_SPEED`); NaN where none ended."""
-    ended = data[GROUP, "mask"] & data["next", GROUP, "done"].squeeze(-1)
+    """Of the agent-episodes that ended in ``data`` ``[*]``
+    (:func:`~training.mappo.ended_episodes`), the fractions that ended colliding with another
+    agent, with a background vehicle (an episode can count in both), and colliding while the
+    agent stood (slower than :data:`envs.sim.env.STANDING_SPEED`); NaN where none ended."""
+    ended = ended_episodes(data)
     info = data["next", GROUP, "info"]
     if not bool(ended.any()):
         return dict.fromkeys(PARTNER_FLAGS, float("nan"))

@@ -263,25 +263,22 @@ class DrivingEnv(ParallelEnv):
         agents = self.agents
         observations = dict(zip(agents, obs, strict=True))
         reward = dict(zip(agents, rew.tolist(), strict=True))
-        term_l, col_l, off_l, goal_l = term.tolist(), col.tolist(), off.tolist(), goal.tolist()
+        term_l = term.tolist()
         terminations = dict(zip(agents, term_l, strict=True))
         if trunc:
             truncations = {a: not t for a, t in zip(agents, term_l, strict=True)}
         else:
             truncations = dict.fromkeys(agents, False)
-        standing = col & (world.speed.take(slots) < STANDING_SPEED)
-        flag_lists = (
-            col_l,
-            off_l,
-            goal_l,
-            ev.hit_controlled[slots].tolist(),
-            ev.hit_traffic[slots].tolist(),
-            standing.tolist(),
-        )
-        infos = {
-            a: dict(zip(INFO_FLAGS, flags, strict=True))
-            for a, *flags in zip(agents, *flag_lists, strict=True)
+        flags = {
+            "collision": col,
+            "offroad": off,
+            "goal": goal,
+            "collision_agent": ev.hit_controlled[slots],
+            "collision_traffic": ev.hit_traffic[slots],
+            "collision_standing": col & (world.speed.take(slots) < STANDING_SPEED),
         }
+        rows = zip(*(value.tolist() for value in flags.values()), strict=True)  # one per agent
+        infos = {a: dict(zip(flags, row, strict=True)) for a, row in zip(agents, rows, strict=True)}
         gone = slots if trunc else slots[term]
         if np.count_nonzero(ev.collided):  # background vehicles that crashed leave too
             gone = np.concatenate(

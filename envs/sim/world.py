@@ -86,10 +86,9 @@ class StepEvents(NamedTuple):
         progress: metres gained along the path in this step.
         left: bool, an IDM vehicle reached its path's end (or stood longer than
             ``stuck_timeout``) and was removed.
-        hit_controlled: bool, the vehicle's box overlaps a controlled vehicle's (``collided``
-            with whom: a collision with traffic is ``collided & ~hit_controlled`` or both).
+        hit_controlled: bool, the vehicle's box overlaps a controlled vehicle's.
         hit_traffic: bool, the vehicle's box overlaps a non-controlled (IDM or replayed)
-            vehicle's; ``collided == hit_controlled | hit_traffic``.
+            vehicle's; both can be set, and ``collided == hit_controlled | hit_traffic``.
     """
 
     collided: np.ndarray
