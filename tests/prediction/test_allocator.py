@@ -4,7 +4,9 @@ Each case runs in a fresh interpreter (glibc's thresholds adapt to what a proces
 the setting is process-wide): it mallocs and frees 16 MiB and reads ``mallinfo2`` before and
 after (differences: importing the package has already filled the heap). With glibc's defaults
 the block is mapped on its own and unmapped on free; kept, it comes from the heap and the heap
-is not trimmed after it is freed.
+is not trimmed after it is freed. The heap grows by a little less than the block where free
+space already at its top serves the block's first pages (8 KiB less on one CI machine), so the
+heap's growth is compared with the block's size less ``TOP_SLACK``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
+TOP_SLACK = 1 << 20
+"""Bytes of the block that free space already at the heap's top may have served."""
 
 PROBE = """
 import ctypes, json, sys
@@ -74,7 +78,7 @@ def test_kept_block_comes_from_the_heap_and_stays_there() -> None:
     size = 16 << 20
     default, kept = _probe("default"), _probe("keep")
     assert default["mapped"] >= size  # its own mapping, given back on free
-    assert default["heap_kept"] < size
+    assert default["heap_kept"] < size - TOP_SLACK
     assert kept["kept"] is True
     assert kept["mapped"] < size  # from the heap
-    assert kept["heap_kept"] >= size  # freed, not trimmed: the next step reuses it
+    assert kept["heap_kept"] >= size - TOP_SLACK  # freed, not trimmed: the next step reuses it
