@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.angles import wrap_angle
 from envs.lanegraph import LaneGraph
 
 DS = 0.5
@@ -57,6 +56,37 @@ def resample_polyline(points: np.ndarray, spacing: float = DS) -> np.ndarray:
     out[:, 0] = np.interp(samples, arc, points[:, 0])
     out[:, 1] = np.interp(samples, arc, points[:, 1])
     return out
+
+
+CURVATURE_LENGTH = 4.0
+"""Metres over which :func:`path_curvature` averages the heading change: two vertices of the
+procedural maps' polylines (every 2 m), whose turn sits at the vertices."""
+
+
+def path_curvature(heading: np.ndarray, num_points: np.ndarray, length: float) -> np.ndarray:
+    """``[R, P]`` 1/m, the mean curvature over ``length`` metres centred on each point.
+
+    A polyline turns only at its vertices, so the heading change between neighbouring points
+    ``DS`` apart reads a circle drawn with vertices every 2 m as a chain of kinks: a ring of
+    radius 18 m as one of radius 4.5 m (which slowed the roundabout's traffic to 2.5 m/s).
+    Averaged over ``length`` (clipped to each path's ends) the same ring reads 18 m.
+
+    Args:
+        heading: ``[R, P]`` radians, the direction of the segment leaving each point.
+        num_points: ``[R]`` real points per path (the padding after them is not read).
+        length: metres, > 0.
+    """
+    if length <= 0.0:
+        raise ValueError(f"path_curvature: length must be > 0 metres, got {length}")
+    half = max(1, round(length / (2.0 * DS)))
+    k = np.arange(heading.shape[1])
+    last = np.maximum(np.asarray(num_points) - 2, 0)[:, None]  # the last real segment
+    ahead = np.minimum(k + half, last)
+    behind = np.minimum(np.maximum(k - half, 0), last)
+    turned = np.unwrap(heading, axis=1)
+    change = np.take_along_axis(turned, ahead, 1) - np.take_along_axis(turned, behind, 1)
+    span = np.maximum(ahead - behind, 1) * DS
+    return np.abs(change) / span
 
 
 def _window_max(x: np.ndarray, w: int) -> np.ndarray:
@@ -151,8 +181,11 @@ class PathSet:
         lanelets: list[tuple[int, ...]] | None = None,
         lateral_accel: float = 2.5,
         lookahead: float = 20.0,
+        curvature_length: float = CURVATURE_LENGTH,
     ) -> PathSet:
-        """Build from polylines (each ``[P_i, 2]`` metres); ``lateral_accel`` in m/s²."""
+        """Build from polylines (each ``[P_i, 2]`` metres); ``lateral_accel`` in m/s²; the
+        curvature is the heading change over ``curvature_length`` metres centred on each point
+        (:func:`path_curvature`)."""
         dense = [resample_polyline(p) for p in polylines]
         num = np.array([len(d) for d in dense])
         width = int(num.max())
@@ -166,8 +199,7 @@ class PathSet:
         idx = np.minimum(np.arange(width - 1)[None, :], last[:, None])
         heading = np.take_along_axis(heading, idx, axis=1)
         heading = np.concatenate([heading, heading[:, -1:]], axis=1)
-        turn = np.abs(wrap_angle(np.diff(heading, axis=1))) / DS
-        kappa = np.concatenate([turn, np.zeros((len(dense), 1))], axis=1)
+        kappa = path_curvature(heading, num, curvature_length)
         window = max(1, round(lookahead / DS))
         padded = np.concatenate([kappa, np.zeros((len(dense), window))], axis=1)
         ahead = _window_max(padded, window)[:, :width]

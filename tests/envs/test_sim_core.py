@@ -77,6 +77,20 @@ def test_curve_speed_limit_slows_for_a_turn() -> None:
     assert ps.curvature_speed[1, 0] > 100.0
 
 
+def test_curve_speed_of_a_circle_drawn_with_vertices_2_m_apart() -> None:
+    # the procedural roundabout's ring: radius 18.25 m, a vertex every 2 m; the heading turns
+    # only at the vertices, 0.11 rad each, which read per 0.5 m step looked like a 4.5 m radius
+    radius = 18.25
+    angle = np.arange(0.0, 2 * np.pi, 2.0 / radius)
+    ring = radius * np.stack([np.cos(angle), np.sin(angle)], -1)
+    ps = PathSet.from_polylines([ring], lateral_accel=2.5)
+    inner = ps.curvature_speed[0, 10 : ps.num_points[0] - 50]  # away from the path's ends
+    want = np.sqrt(2.5 * radius)  # 6.75 m/s
+    assert inner.min() > 0.9 * want and inner.max() < 1.1 * want
+    with pytest.raises(ValueError, match="length must be > 0 metres"):
+        PathSet.from_polylines([ring], curvature_length=0.0)
+
+
 def test_conflicts_crossing_merge_and_diverge() -> None:
     ps = PathSet.from_polylines(
         [
