@@ -40,7 +40,8 @@ def conflict_table(
         paths: ``R`` paths.
         threshold: metres; closer than this counts as a shared area.
         max_zone: metres, the longest zone.
-        merge_angle: radians; zones where the paths' directions differ by less are merges.
+        merge_angle: radians; zones where the paths' directions differ by less at the zone's
+            end are merges.
 
     Returns:
         ``[R, R, 3]`` float64: entry ``[a, b]`` holds the arc lengths (metres) on path ``a``
@@ -93,8 +94,11 @@ def conflict_table(
     a_end = np.maximum.reduceat(a_end, starts_at)
     b_end = np.maximum.reduceat(b_end, starts_at)
     ga, gb = pa[first], pb[first]
-    ha = paths.heading[ga, ia[first] * step]
-    hb = paths.heading[gb, ib[first] * step]
+    # merge or crossing by the directions where the zone ends: merging paths approach each
+    # other at any angle (a roundabout's entries meet the ring at 47 degrees where they come
+    # within the threshold) but end in one lane, crossing ones leave at the angle they met
+    ha = paths.heading[ga, a_end * step]
+    hb = paths.heading[gb, b_end * step]
     merge = (np.abs(wrap_angle(ha - hb)) < merge_angle).astype(np.float64)
     table[ga, gb, :2] = np.stack([ia[first], a_end], -1) * step * DS
     table[gb, ga, :2] = np.stack([ib[first], b_end], -1) * step * DS

@@ -117,6 +117,18 @@ def test_conflicts_crossing_merge_and_diverge() -> None:
     assert np.isnan(table[np.arange(4), np.arange(4)]).all()
 
 
+def test_a_path_that_joins_at_50_degrees_merges_and_one_that_crosses_does_not() -> None:
+    # a roundabout's entries meet the ring at 47 degrees where they come within 2.5 m: a merge
+    # is told by the directions where the zone ends (one lane), not where it begins
+    main = straight((0, 0), (100, 0))
+    joins = np.array([[20.0, -40.0 * np.tan(np.radians(50))], [60.0, 0.0], [100.0, 0.0]])
+    joins[0, 0] = 60.0 - 40.0  # 40 m before x = 60 at 50 degrees
+    crosses = np.array([[20.0, joins[0, 1]], [100.0, -joins[0, 1]]])  # through x = 60 at 50 deg
+    table = conflict_table(PathSet.from_polylines([main, joins, crosses]), threshold=2.5)
+    assert table[0, 1, 2] == table[1, 0, 2] == 1.0  # a merge
+    assert table[0, 2, 2] == table[2, 0, 2] == 0.0  # a crossing
+
+
 def test_lane_routes_follow_successors() -> None:
     graph = LaneGraph(
         "t",

@@ -68,8 +68,8 @@ def test_sparse_giving_way_matches_the_dense_rules(kind: str) -> None:
             assert not got[3][:, ~yielded_to].any()  # no one gives way to those left out
         stops += int(np.isfinite(want[0]).sum())
         follows += int(np.isfinite(want[1]).sum())
-    # the cases were exercised (the merge map has no crossing)
-    assert stops > 0 or kind == "merge"
+    # the cases were exercised (the merge map and the roundabout have no crossing)
+    assert stops > 0 or kind in ("merge", "roundabout")
     assert follows > 0 or kind == "intersection"
 
 
