@@ -9,6 +9,10 @@ vehicles approaching the same zone, which one goes first: at a crossing the one 
 already entered (or is inside another crossing), else the one with the smaller priority key
 (its arrival time at its nearest zone, accelerating from its current speed, less the time it
 has already waited; ties: the lower slot index); the other stops before the zone. At a merge
+where one path joins the other's lane (a roundabout's entry joining the ring, a turn or a ramp
+joining a through lane: :func:`joining_paths`) the joining vehicle gives way: it stops before
+the zone while a vehicle on the main road would reach it within ``merge_gap`` seconds, and the
+main road's vehicles follow a joining one only once it has reached the zone. At other merges
 the vehicle nearer the merge point goes first and the other follows it.
 """
 
@@ -44,13 +48,14 @@ def conflict_table(
             end are merges.
 
     Returns:
-        ``[R, R, 3]`` float64: entry ``[a, b]`` holds the arc lengths (metres) on path ``a``
-        where its zone shared with path ``b`` begins and ends, and 1.0 for a merge (0.0 for a
-        crossing); NaN where they do not conflict and on the diagonal.
+        ``[R, R, 4]`` float64: entry ``[a, b]`` holds the arc lengths (metres) on path ``a``
+        where its zone shared with path ``b`` begins and ends, 1.0 for a merge (0.0 for a
+        crossing), and 1.0 where path ``a`` joins path ``b``'s lane there (it gives way;
+        :func:`joining_paths`; else 0.0); NaN where they do not conflict and on the diagonal.
     """
     step = 2  # every second point: 1 m apart
     r = paths.num_paths
-    table = np.full((r, r, 3), np.nan)
+    table = np.full((r, r, CONFLICT_FIELDS), np.nan)
     counts = (paths.num_points - 1) // step + 1
     owner = np.repeat(np.arange(r), counts)
     local = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
@@ -103,7 +108,64 @@ def conflict_table(
     table[ga, gb, :2] = np.stack([ia[first], a_end], -1) * step * DS
     table[gb, ga, :2] = np.stack([ib[first], b_end], -1) * step * DS
     table[ga, gb, 2] = table[gb, ga, 2] = merge
+    table[ga, gb, 3] = table[gb, ga, 3] = 0.0
+    a, b = np.nonzero(table[..., 2] == 1.0)
+    table[a, b, 3] = joining_paths(
+        paths, a, b, table[a, b, 0], table[a, b, 1], table[b, a, 0], table[b, a, 1]
+    )
     return table
+
+
+CONFLICT_FIELDS = 4
+"""Values per ordered pair of paths in :func:`conflict_table`: zone start, zone end (metres),
+merge, joins."""
+
+
+def _heading_at(paths: PathSet, path: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``[N]`` radians, the heading of ``path`` (``[N]``) at arc length ``s`` (``[N]`` metres,
+    clipped to the path)."""
+    index = np.clip(np.rint(s / DS).astype(np.int64), 0, paths.last_segment[path])
+    return paths.heading[path, index]
+
+
+def joining_paths(
+    paths: PathSet,
+    path: np.ndarray,
+    other: np.ndarray,
+    zone_start: np.ndarray,
+    zone_end: np.ndarray,
+    other_start: np.ndarray,
+    other_end: np.ndarray,
+    shared: float = 4.0,
+    margin: float = np.radians(10.0),
+) -> np.ndarray:
+    """``[N]`` 1.0 where ``path`` joins ``other``'s lane at their merge (else 0.0).
+
+    The lane after a merge continues the main road: traced back from the zone's end with the
+    curvature of the zone's last ``shared`` metres (where both paths are in one lane), it
+    arrives at the zone's start in the main road's direction, while a joining path comes in at
+    an angle to it (a roundabout's entry at 47 degrees to the ring, a turn or a ramp). ``path``
+    joins where its deviation from that direction exceeds ``other``'s by more than ``margin``;
+    two paths that come in alike (two ramps, two turns) join neither, and the nearer vehicle
+    goes first there.
+
+    Args:
+        paths: the paths.  path, other: ``[N]`` path indices of merging pairs.
+        zone_start, zone_end: ``[N]`` metres, the zone on ``path``.
+        other_start, other_end: ``[N]`` metres, the zone on ``other``.
+        shared: metres.  margin: radians.
+    """
+    end = _heading_at(paths, path, zone_end)
+    turn = wrap_angle(end - _heading_at(paths, path, zone_end - shared))
+    curvature = turn / shared  # 1/m, signed, the shared lane's
+
+    def deviation(p: np.ndarray, start: np.ndarray, stop: np.ndarray) -> np.ndarray:
+        lane = end - curvature * (stop - start)  # the lane's direction traced back to start
+        return np.abs(wrap_angle(_heading_at(paths, p, start) - lane))
+
+    own = deviation(path, zone_start, zone_end)
+    theirs = deviation(other, other_start, other_end)
+    return (own > theirs + margin).astype(np.float64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,13 +185,15 @@ class PairTables:
             vehicle's path begins and ends on the row's path.
         ce_margin: ``[P]`` ``ce + stop_margin``.
         cross: ``[P]`` bool, the zone is a crossing.  merge: it is a merge.
+        joins: ``[P]`` bool, a merge where the row's path joins the column's lane (the row
+            gives way).  main: one where the column's path joins the row's.
         lower: ``[P]`` bool, the column index is below the row index.
         accel, accel2: ``[P]`` m/s², the row vehicle's ``max_accel`` and twice it.
         rows: ``[R]`` int, the rows that have pairs.  starts: ``[R]`` int, each one's first pair.
         row_start: ``[V]`` int, ``V * row``, the flat index of each row of a ``[V, V]`` array.
         order: ``[V]`` int, ``arange(V)``.
         stop_margin: metres, the margin the tables were built with.
-        any_cross, any_merge: whether ``cross`` (``merge``) holds anywhere.
+        any_cross, any_merge, any_join: whether ``cross`` (``merge``, ``joins``) holds anywhere.
     """
 
     size: int
@@ -142,6 +206,8 @@ class PairTables:
     ce_margin: np.ndarray
     cross: np.ndarray
     merge: np.ndarray
+    joins: np.ndarray
+    main: np.ndarray
     lower: np.ndarray
     accel: np.ndarray
     accel2: np.ndarray
@@ -152,6 +218,7 @@ class PairTables:
     stop_margin: float
     any_cross: bool
     any_merge: bool
+    any_join: bool
 
 
 def pair_tables(
@@ -165,15 +232,15 @@ def pair_tables(
     """The :class:`PairTables` of ``V`` vehicles.
 
     Args:
-        conflict: ``[R, R, 3]`` from :func:`conflict_table`.
+        conflict: ``[R, R, 4]`` from :func:`conflict_table`.
         path: ``[V]`` path index per vehicle.  active: ``[V]`` bool, slots holding a vehicle.
         max_accel: m/s², scalar or ``[V]``.  stop_margin: metres.
         zone: ``conflict[path[:, None], path[None, :]]`` if the caller has it already.
     """
     v = len(path)
     if zone is None:
-        zone = conflict[path[:, None], path[None, :]]  # [V, V, 3] zone on the row's path
-    zone = zone.reshape(-1, 3)
+        zone = conflict[path[:, None], path[None, :]]  # [V, V, 4] zone on the row's path
+    zone = zone.reshape(-1, CONFLICT_FIELDS)
     cs = zone[:, 0]
     order = np.arange(v)
     pair = cs == cs  # not NaN: the paths conflict
@@ -184,8 +251,10 @@ def pair_tables(
     row, col = np.divmod(index, max(v, 1))
     position = np.empty(v * v, dtype=np.int64)
     position[index] = np.arange(len(index))
-    cs_p, ce_p, kind = zone.take(index, axis=0).T.copy()  # [P] each
+    cs_p, ce_p, kind, joining = zone.take(index, axis=0).T.copy()  # [P] each
     is_merge = kind == 1.0
+    joins = joining == 1.0
+    transpose = position[col * v + row]
     accel = np.asarray(max_accel, dtype=np.float64)
     a = accel[row] if accel.ndim else np.full(len(row), float(accel))  # [P]
     first = np.ones(len(row), dtype=bool)  # the first pair of each row (rows are sorted)
@@ -197,12 +266,14 @@ def pair_tables(
         index=index,
         row=row,
         col=col,
-        transpose=position[col * v + row],
+        transpose=transpose,
         cs=cs_p,
         ce=ce_p,
         ce_margin=ce_p + stop_margin,
         cross=~is_merge,
         merge=is_merge,
+        joins=joins,
+        main=joins.take(transpose),
         lower=col < row,
         accel=a,
         accel2=2.0 * a,
@@ -213,6 +284,7 @@ def pair_tables(
         stop_margin=stop_margin,
         any_cross=bool(np.count_nonzero(~is_merge)),
         any_merge=bool(np.count_nonzero(is_merge)),
+        any_join=bool(np.count_nonzero(joins)),
     )
 
 
@@ -240,6 +312,7 @@ def yield_gaps(
     time_horizon: float = 8.0,
     stop_margin: float = 1.0,
     tables: PairTables | None = None,
+    merge_gap: float = 3.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Where each vehicle must stop or whom it must follow to give way.
 
@@ -248,10 +321,13 @@ def yield_gaps(
     other stops ``stop_margin`` before the zone, and until the first one's rear has left it.
     No vehicle stops with its body inside a crossing zone: it stops before it instead.
     Merges: the vehicle nearer the merge point goes first and the other follows it as if it
-    already drove ahead on its own path (gap: the difference of their distances to the merge).
+    already drove ahead on its own path (gap: the difference of their distances to the merge);
+    but a vehicle joining the main road (:func:`joining_paths`) stops before the zone for a
+    main-road vehicle that is not nearer and would reach the zone within ``merge_gap``, and a
+    main-road vehicle follows a joining one only once that one has reached the zone.
 
     Args:
-        conflict: ``[R, R, 3]`` from :func:`conflict_table`.
+        conflict: ``[R, R, 4]`` from :func:`conflict_table`.
         path: ``[V]`` path index per vehicle slot.
         s: ``[V]`` metres, arc length of each vehicle's centre on its path.
         speed: ``[V]`` m/s.
@@ -272,6 +348,8 @@ def yield_gaps(
         stop_margin: metres to stop before a zone.
         tables: :func:`pair_tables` of these vehicles if the caller keeps them (then
             ``conflict``, ``path``, ``active``, ``max_accel`` and ``stop_margin`` are not read).
+        merge_gap: seconds; a joining vehicle waits for a main-road vehicle that would reach
+            the zone (accelerating from its speed) sooner than this.
 
     Returns:
         ``(stop [V], follow_gap [V], follow_speed [V], gives_way [V, V])``: metres from the front
@@ -301,13 +379,25 @@ def yield_gaps(
     gives = ahead_of & near & yields.take(row) & not_left.take(tr)
     if yielded_to is not None:
         gives &= yielded_to.take(col)
-    if t.any_cross and np.count_nonzero(must := t.cross & gives):
-        reached = d <= 0.0
+    reached = d <= 0.0
+    committed = np.zeros(v, dtype=bool)  # in a crossing: finishes it, gives way no more
+    if t.any_cross:
         inside = t.cross & reached & not_left  # row is in that zone
-        committed = np.zeros(v, dtype=bool)  # in a crossing: finishes it, gives way no more
         committed[t.rows] = np.logical_or.reduceat(inside, t.starts)
+    if t.any_merge:
+        nearer = (d_other < d) | ((d_other == d) & t.lower)  # the column is nearer the merge
+    if t.any_join and np.count_nonzero(join := t.joins & gives & ~nearer):
+        # joining the main road: wait before the zone for its vehicles due within merge_gap
+        join &= ~committed.take(row)
+        vo, do = speed.take(col), np.maximum(d_other, 0.0)
+        join &= (np.sqrt(vo * vo + t.accel2.take(tr) * do) - vo) / t.accel.take(tr) < merge_gap
+        if blocked_at is not None:
+            join &= blocked_at.take(col) > d_other  # one held up before the zone claims nothing
+        stop = _row_min(t, np.where(join, d - margin, np.inf))
+        gives_way[t.index[join]] = True
+    if t.any_cross and np.count_nonzero(must := t.cross & gives):
         must &= ~committed.take(row)
-        if np.count_nonzero(must):  # else nobody stops (and no stop makes a body block)
+        if np.count_nonzero(must):
             # time to reach the zone accelerating from the current speed
             vv = speed.take(row)
             eta = (np.sqrt(vv * vv + t.accel2 * np.maximum(d, 0.0)) - vv) / t.accel
@@ -328,24 +418,22 @@ def yield_gaps(
             other_first |= committed.take(col)  # or any crossing
             must &= other_first
             must &= eta.take(tr) < time_horizon
-            before = d - margin
-            stop = _row_min(t, np.where(must, before, np.inf))
-            # never stand inside a crossing zone: stop before the first one the body would
-            # reach
-            end = stop + margin
-            blocking = (
-                t.cross
-                & ahead_of
-                & (d < end.take(row))
-                & ((t.ce - front_r) > (end - length).take(row))
-            )
-            stop = np.minimum(stop, _row_min(t, np.where(blocking, before, np.inf)))
-            gives_way[t.index] = must
+            stop = np.minimum(stop, _row_min(t, np.where(must, d - margin, np.inf)))
+            gives_way[t.index] |= must
+    if t.any_cross and np.count_nonzero(stop < np.inf):
+        # never stand inside a crossing zone: stop before the first one the body would reach
+        end = stop + margin
+        blocking = (
+            t.cross & ahead_of & (d < end.take(row)) & ((t.ce - front_r) > (end - length).take(row))
+        )
+        stop = np.minimum(stop, _row_min(t, np.where(blocking, d - margin, np.inf)))
     if t.any_merge:
-        # merges: follow whoever is nearer the merge point
-        follow = t.merge & gives
+        # merges: follow whoever is nearer the merge point; the main road follows a joining
+        # vehicle only once it has reached the zone
+        follow = t.merge & gives & nearer
+        if t.any_join:
+            follow &= ~t.main | reached.take(tr)
         if np.count_nonzero(follow):
-            follow &= (d_other < d) | ((d_other == d) & t.lower)
             follow &= near.take(tr)
             fgap = np.empty(v * v)
             fgap.fill(np.inf)

@@ -110,6 +110,7 @@ def dense_yield_gaps(
     time_horizon: float = 8.0,
     margin: float = 1.0,
     yielded_to: np.ndarray | None = None,
+    merge_gap: float = 3.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The giving-way rules of :func:`~envs.sim.conflicts.yield_gaps` on dense ``[V, V]``
     tables (row vehicle, column vehicle), for ``V`` active vehicles; arguments and results as
@@ -120,6 +121,8 @@ def dense_yield_gaps(
     pair = ~np.eye(v, dtype=bool) & np.isfinite(cs)
     is_merge = zone[..., 2] == 1.0
     cross, merge = pair & ~is_merge, pair & is_merge
+    joins = merge & (zone[..., 3] == 1.0)  # the row joins the column's lane
+    main = joins.T  # the column joins the row's
     ce_margin = ce + margin
     lower = np.arange(v)[None, :] < np.arange(v)[:, None]
     accel = np.broadcast_to(max_accel, (v,))[:, None]
@@ -145,7 +148,10 @@ def dense_yield_gaps(
         eta_other, d_other = eta.T, d.T
         must = cross & gives & other_first & (eta_other < time_horizon) & ~committed[:, None]
         before = d - margin
-        stop = np.where(must, before, np.inf).min(axis=1)
+        ahead = (d_other < d) | ((d_other == d) & lower)  # the column is nearer the merge point
+        join = joins & gives & ~ahead & ~committed[:, None] & (eta_other < merge_gap)
+        join &= blocked_at[None, :] > d_other
+        stop = np.where(must | join, before, np.inf).min(axis=1)
         end = stop + margin
         blocking = (
             cross
@@ -154,9 +160,8 @@ def dense_yield_gaps(
             & ((ce - front[:, None]) > (end - length)[:, None])
         )
         stop = np.minimum(stop, np.where(blocking, before, np.inf).min(axis=1))
-        ahead = (d_other < d) | ((d_other == d) & lower)
-        follow = merge & gives & ahead & near.T
+        follow = merge & gives & ahead & near.T & (~main | reached.T)
         fgap = np.where(follow, d - d_other - length[None, :], np.inf)
     j = np.argmin(fgap, axis=1)
     follow_gap = fgap[np.arange(v), j]
-    return stop, follow_gap, np.where(follow_gap < np.inf, speed[j], 0.0), must | follow
+    return stop, follow_gap, np.where(follow_gap < np.inf, speed[j], 0.0), must | join | follow

@@ -22,7 +22,13 @@ from typing import NamedTuple
 import numpy as np
 
 from envs.sim.collision import box_axes, pair_overlaps
-from envs.sim.conflicts import PairTables, conflict_table, pair_tables, yield_gaps
+from envs.sim.conflicts import (
+    CONFLICT_FIELDS,
+    PairTables,
+    conflict_table,
+    pair_tables,
+    yield_gaps,
+)
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import IDMParams, idm_acceleration
 from envs.sim.kinematics import bicycle_step
@@ -139,7 +145,8 @@ class _Population:
         win = int(world.config.lookahead / (stride * DS)) + 1
         idm_path = path_o[at]
         r = world.conflicts.shape[0]
-        zone = world.conflicts.reshape(-1, 3).take(path_o[:, None] * r + path_o[None, :], axis=0)
+        pair_of_paths = path_o[:, None] * r + path_o[None, :]
+        zone = world.conflicts.reshape(-1, CONFLICT_FIELDS).take(pair_of_paths, axis=0)
         order = np.arange(len(others))
         half_o = np.empty((len(others), 2))
         half_o[:, 0], half_o[:, 1] = length_o, width_o
@@ -232,7 +239,7 @@ class World:
         capacity: number of vehicle slots ``V``.
         config: physics settings.
         drivable: the drivable area for off-road tests (None: never off-road).
-        conflicts: ``[R, R, 3]`` from :func:`~envs.sim.conflicts.conflict_table` (None: computed
+        conflicts: ``[R, R, 4]`` from :func:`~envs.sim.conflicts.conflict_table` (None: computed
             from ``paths``).
     """
 

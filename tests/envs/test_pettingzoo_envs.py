@@ -209,16 +209,16 @@ def test_collision_infos_say_whom_an_agent_hit_and_whether_it_stood() -> None:
                 a: np.array([4.0 if i % 2 else -5.0, 0.0], np.float32)
                 for i, a in enumerate(env.agents)
             }
-            slots = {a: env._slot[a] for a in env.agents}
-            _, _, _, _, info = env.step(throttle)
+            obs, _, _, _, info = env.step(throttle)
             for a, flags in info.items():
                 assert set(flags) == set(INFO_FLAGS)
                 assert flags["collision"] == (
                     flags["collision_agent"] or flags["collision_traffic"]
                 )
                 assert not flags["collision_standing"] or flags["collision"]
-                if flags["collision"]:
-                    speed = float(env.world.speed[slots[a]])
+                if flags["collision"]:  # its speed as observed at the collision (the world
+                    # may have given its slot to a new vehicle since)
+                    speed = float(env.config.observation.split(obs[a][None])["speed"][0])
                     assert flags["collision_standing"] == (speed < STANDING_SPEED)
                 for key in seen:
                     seen[key] += flags[key]

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from envs.lanegraph import LaneGraph, Lanelet
 from envs.sim.collision import box_corners
-from envs.sim.conflicts import conflict_table
+from envs.sim.conflicts import conflict_table, yield_gaps
 from envs.sim.drivable import DrivableArea
 from envs.sim.idm import idm_acceleration
 from envs.sim.paths import PathSet, lane_routes, resample_polyline, route_polyline
@@ -127,6 +127,56 @@ def test_a_path_that_joins_at_50_degrees_merges_and_one_that_crosses_does_not() 
     table = conflict_table(PathSet.from_polylines([main, joins, crosses]), threshold=2.5)
     assert table[0, 1, 2] == table[1, 0, 2] == 1.0  # a merge
     assert table[0, 2, 2] == table[2, 0, 2] == 0.0  # a crossing
+
+
+def _joining_pair() -> np.ndarray:
+    """Conflict table of a straight main road (path 0, along y = 0) and a path that comes in
+    at 50 degrees and joins it at x = 60 (path 1)."""
+    rise = 40.0 * np.tan(np.radians(50))
+    joins = np.array([[20.0, -rise], [60.0, 0.0], [100.0, 0.0]])
+    return conflict_table(PathSet.from_polylines([straight((0, 0), (100, 0)), joins]))
+
+
+def test_the_joining_path_of_a_merge_is_the_one_that_bends_into_the_lane() -> None:
+    table = _joining_pair()
+    assert table[0, 1, 2] == table[1, 0, 2] == 1.0  # a merge
+    assert table[1, 0, 3] == 1.0 and table[0, 1, 3] == 0.0  # path 1 joins path 0's lane
+
+
+def test_a_joining_vehicle_gives_way_to_the_main_road() -> None:
+    table = _joining_pair()
+    zone_main, zone_join = table[0, 1, 0], table[1, 0, 0]
+    length = np.array([4.5, 4.5])
+    ones = np.ones(2, dtype=bool)
+
+    def gaps(s_main: float, v_main: float, s_join: float) -> tuple[np.ndarray, ...]:
+        # vehicle 0 on the main road, vehicle 1 joining it, the joiner nearer the zone
+        return yield_gaps(
+            table,
+            np.array([0, 1]),
+            np.array([s_main, s_join]),
+            np.array([v_main, 8.0]),
+            length,
+            ones,
+            ones,
+            max_accel=1.5,
+        )
+
+    # the main road's car is due at the zone in under 3 s: the joiner stops before the zone,
+    # and the main road's car does not follow it
+    stop, follow, _, gives = gaps(zone_main - 20.0, 10.0, zone_join - 8.0)
+    assert stop[1] == pytest.approx(8.0 - 2.25 - 1.0) and gives[1, 0]
+    assert np.isinf(stop[0]) and np.isinf(follow[0]) and not gives[0, 1]
+    # due in more than 3 s (60 m at 10 m/s): the joiner goes, and the main road's car
+    # does not follow it before it reaches the zone
+    stop, follow, _, gives = gaps(zone_main - 60.0, 10.0, zone_join - 8.0)
+    assert np.isinf(stop).all() and np.isinf(follow).all() and not gives.any()
+    # once the joiner has reached the zone the main road's car follows it
+    stop, follow, _, gives = gaps(zone_main - 30.0, 10.0, zone_join + 1.0)
+    assert np.isfinite(follow[0]) and gives[0, 1] and np.isinf(stop).all()
+    # the joiner past the main road's car: it follows that car, as at any merge
+    stop, follow, _, gives = gaps(zone_main - 3.0, 10.0, zone_join - 10.0)
+    assert np.isfinite(follow[1]) and gives[1, 0] and np.isinf(stop[1])
 
 
 def test_lane_routes_follow_successors() -> None:

@@ -68,8 +68,9 @@ def test_sparse_giving_way_matches_the_dense_rules(kind: str) -> None:
             assert not got[3][:, ~yielded_to].any()  # no one gives way to those left out
         stops += int(np.isfinite(want[0]).sum())
         follows += int(np.isfinite(want[1]).sum())
-    # the cases were exercised (the merge map and the roundabout have no crossing)
-    assert stops > 0 or kind in ("merge", "roundabout")
+    # the cases were exercised (the merge map has neither a crossing nor a joining lane; the
+    # roundabout's stops are its entries' giving way to the ring)
+    assert stops > 0 or kind == "merge"
     assert follows > 0 or kind == "intersection"
 
 
