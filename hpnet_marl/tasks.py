@@ -28,11 +28,7 @@ are in its path).
 
 ``roundabout_entry`` is the same idea on ``roundabout_v0``: the entry's conflict point is 62 m
 along every route, so agents start 12-27 m before it; 12 background vehicles; 300 steps, as the
-routes are longer (148-233 m); the same reward. There an entering car merges into the ring and
-the one nearer the merge point goes first, so the ring's traffic gives way to an agent that
-reaches the entry first. ``priority_roundabout`` is ``roundabout_entry`` with traffic that keeps
-its right of way, as ``priority_crossing`` is ``crossing``'s: the agents must merge into the
-gaps the ring's traffic leaves.
+routes are longer (148-233 m); the same reward.
 """
 
 from __future__ import annotations
@@ -89,13 +85,6 @@ TASKS: dict[str, dict[str, Any]] = {
         "max_cycles": 300,
         "traffic": _crossing_traffic(background_vehicles=12),
         "reward": CROSSING_REWARD,
-    },
-    "priority_roundabout": {
-        "env": "roundabout_v0",
-        "max_cycles": 300,
-        "traffic": _crossing_traffic(background_vehicles=12),
-        "reward": CROSSING_REWARD,
-        "world": WorldConfig(yield_to_agents=False),
     },
 }
 """Task name -> config overrides (``env`` names the environment the task needs)."""

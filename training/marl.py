@@ -20,9 +20,8 @@ simulator's own future, :mod:`hpnet_marl.oracle`). ``--policy``: ``mlp`` (the fl
 below, the default) or ``set`` (neighbours as tokens, the ego attending over them,
 :mod:`hpnet_marl.set_policy`). ``--task``: ``default`` (the settings below) or a preset of
 :data:`hpnet_marl.tasks.TASKS` (``crossing``: gap choice at ``intersection_v0``;
-``priority_crossing``: the same with traffic that does not give way to the agents;
-``roundabout_entry`` and ``priority_roundabout``: the same pair at a roundabout's entry), whose
-episode length and reward apply unless ``--max-cycles`` / ``--reward-*`` are given.
+``priority_crossing``: the same with traffic that does not give way to the agents), whose episode
+length and reward apply unless ``--max-cycles`` / ``--reward-*`` are given.
 ``--base-driver true``: the policy starts as the scripted lane keeper and learns corrections to
 it (:mod:`hpnet_marl.driver_base`; on the crossing task the runs from it drive, those from
 random weights mostly creep, ``docs/marl.md``); with ``--driver-forecasts true`` as well, that

@@ -42,9 +42,8 @@ class Args:
             environment's default.
         streaming: HPNet fed one frame per step (false: recompute its window every step).
         env: the environment: intersection_v0 | roundabout_v0 | merge_v0.
-        task: default | crossing | priority_crossing | roundabout_entry | priority_roundabout
-            (hpnet_marl.tasks.TASKS): its episode length and reward apply unless --max-cycles /
-            --reward-* are given.
+        task: default | crossing | priority_crossing | roundabout_entry (hpnet_marl.tasks.TASKS):
+            its episode length and reward apply unless --max-cycles / --reward-* are given.
         policy: the networks: mlp (flat MLP) | set (neighbours as tokens, hpnet_marl.policy).
         heads: attention heads of the set policy.
         set_pooling: how the set policy pools its tokens: attention | mean (deep sets).

@@ -193,9 +193,7 @@ def test_observation_scale_is_shared_by_both_policies() -> None:
     env.close()
 
 
-@pytest.mark.parametrize(
-    "task", ["crossing", "priority_crossing", "roundabout_entry", "priority_roundabout"]
-)
+@pytest.mark.parametrize("task", ["crossing", "priority_crossing", "roundabout_entry"])
 def test_tasks_build_their_env_and_put_agents_before_the_conflicts(task: str) -> None:
     from hpnet_marl.tasks import TASKS
 
@@ -211,8 +209,8 @@ def test_tasks_build_their_env_and_put_agents_before_the_conflicts(task: str) ->
         s = raw.world.s[raw._slots]
         assert len(s) == 4 and (s >= 35.0).all() and (s <= 50.0).all()
     assert raw.max_cycles == TASKS[task]["max_cycles"]
-    # only the priority tasks' traffic keeps its right of way over the agents
-    assert raw.world.config.yield_to_agents == (not task.startswith("priority_"))
+    # only the priority task's traffic keeps its right of way over the agents
+    assert raw.world.config.yield_to_agents == (task != "priority_crossing")
     env.close()
 
 
