@@ -28,7 +28,10 @@ are in its path).
 
 ``roundabout_entry`` is the same idea on ``roundabout_v0``: the entry's conflict point is 62 m
 along every route, so agents start 12-27 m before it; 12 background vehicles; 300 steps, as the
-routes are longer (148-233 m); the same reward.
+routes are longer (148-233 m); the same reward. The ring is the main road there
+(:func:`envs.sim.conflicts.joining_paths`): its traffic follows an agent only once the agent
+has entered the ring, so an agent must merge into a gap the ring's traffic leaves, while the
+cars entering give way to the agents already on the ring.
 """
 
 from __future__ import annotations
