@@ -27,8 +27,10 @@ which the oracle knows exactly (that future does not depend on the agents' actio
 are in its path).
 
 ``roundabout_entry`` is the same idea on ``roundabout_v0``: the entry's conflict point is 62 m
-along every route, so agents start 12-27 m before it; 12 background vehicles; 300 steps, as the
-routes are longer (148-233 m); the same reward. The ring is the main road there
+along every route, so agents start 12-27 m before it; 12 background vehicles; 500 steps (50 s),
+as the routes are longer (148-233 m) and the ring's curves hold the traffic to about 6 m/s on
+it and 4.4 m/s on average (300 steps timed out four of five scripted agent-episodes); the same
+reward. The ring is the main road there
 (:func:`envs.sim.conflicts.joining_paths`): its traffic follows an agent only once the agent
 has entered the ring, so an agent must merge into a gap the ring's traffic leaves, while the
 cars entering give way to the agents already on the ring.
@@ -85,7 +87,7 @@ TASKS: dict[str, dict[str, Any]] = {
     },
     "roundabout_entry": {
         "env": "roundabout_v0",
-        "max_cycles": 300,
+        "max_cycles": 500,
         "traffic": _crossing_traffic(background_vehicles=12),
         "reward": CROSSING_REWARD,
     },
