@@ -50,6 +50,10 @@ MARK_FRAMES = 20
 """Frames a collision mark stays (2 s)."""
 
 
+DEFAULT_ENV = "intersection_v0"
+"""The environment drawn when neither ``--env`` nor a ``--policy`` file names one."""
+
+
 def forecast_transform(env: Any) -> ForecastObservation | None:
     """The :class:`ForecastObservation` of a :func:`hpnet_marl.make_env` env (None: no
     forecasts)."""
@@ -175,13 +179,13 @@ def build(args: argparse.Namespace) -> tuple[Any, Callable | None]:
             environment or forecast setting than ``--env`` / ``--forecasts`` ask for.
     """
     if args.policy is not None:
-        wanted = {"env": args.env}
+        wanted = {} if args.env is None else {"env": args.env}
         if args.forecasts is not None:
             wanted["forecasts"] = args.forecasts
         policy, env, _ = load_policy(args.policy, wanted, render_mode="rgb_array")
         return env, policy
     settings = {
-        "env": args.env,
+        "env": args.env or DEFAULT_ENV,
         "task": args.task,
         "forecasts": args.forecasts or "off",
         "checkpoint": args.checkpoint,
@@ -196,7 +200,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m hpnet_marl.render", description=__doc__.split("\n\n")[0]
     )
-    parser.add_argument("--env", default="intersection_v0", choices=ENVIRONMENTS)
+    parser.add_argument(
+        "--env",
+        default=None,
+        choices=ENVIRONMENTS,
+        help=f"the environment (default: {DEFAULT_ENV}, or the --policy file's)",
+    )
     parser.add_argument(
         "--forecasts",
         choices=FORECASTS,

@@ -105,3 +105,18 @@ def test_a_gif_of_a_trained_policy(tmp_path: Path, capsys) -> None:
         with pytest.raises(SystemExit):
             render.main(["--policy", saved, "--steps", "1", *argv])
         assert match in capsys.readouterr().err
+
+
+def test_a_policy_file_names_its_environment(tmp_path: Path, capsys) -> None:
+    # without --env the file's environment is drawn (before, intersection_v0 was assumed and
+    # a roundabout policy was refused)
+    argv = ["--env", "roundabout_v0", *tiny_marl_args(), "--output", str(tmp_path)]
+    assert marl.main(["--policy", "set", "--forecasts", "off", *argv]) == 0
+    out = tmp_path / "roundabout.gif"
+    saved = str(tmp_path / "marl_off_seed0.pt")
+    assert render.main(["--policy", saved, "--steps", "2", "--out", str(out)]) == 0
+    assert len(_frames(out)) == 3
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        render.main(["--policy", saved, "--env", "intersection_v0", "--steps", "1"])
+    assert "a policy of roundabout_v0, not of intersection_v0" in capsys.readouterr().err
