@@ -121,13 +121,6 @@ CONFLICT_FIELDS = 4
 merge, joins."""
 
 
-def _heading_at(paths: PathSet, path: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """``[N]`` radians, the heading of ``path`` (``[N]``) at arc length ``s`` (``[N]`` metres,
-    clipped to the path)."""
-    index = np.clip(np.rint(s / DS).astype(np.int64), 0, paths.last_segment[path])
-    return paths.heading[path, index]
-
-
 def joining_paths(
     paths: PathSet,
     path: np.ndarray,
@@ -155,13 +148,17 @@ def joining_paths(
         other_start, other_end: ``[N]`` metres, the zone on ``other``.
         shared: metres.  margin: radians.
     """
-    end = _heading_at(paths, path, zone_end)
-    turn = wrap_angle(end - _heading_at(paths, path, zone_end - shared))
+
+    def heading(p: np.ndarray, at: np.ndarray) -> np.ndarray:
+        return paths.interpolate(p, at)[1]
+
+    end = heading(path, zone_end)
+    turn = wrap_angle(end - heading(path, zone_end - shared))
     curvature = turn / shared  # 1/m, signed, the shared lane's
 
     def deviation(p: np.ndarray, start: np.ndarray, stop: np.ndarray) -> np.ndarray:
         lane = end - curvature * (stop - start)  # the lane's direction traced back to start
-        return np.abs(wrap_angle(_heading_at(paths, p, start) - lane))
+        return np.abs(wrap_angle(heading(p, start) - lane))
 
     own = deviation(path, zone_start, zone_end)
     theirs = deviation(other, other_start, other_end)
@@ -296,6 +293,13 @@ def _row_min(t: PairTables, values: np.ndarray) -> np.ndarray:
     return out
 
 
+def _arrival_times(t: PairTables, speed: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``[P]`` seconds for each pair's row vehicle (``speed`` ``[V]`` m/s) to reach the zone
+    ``d`` (``[P]`` metres) ahead, accelerating at its ``max_accel``; 0 once it has reached it."""
+    vv = speed.take(t.row)
+    return (np.sqrt(vv * vv + t.accel2 * np.maximum(d, 0.0)) - vv) / t.accel
+
+
 def yield_gaps(
     conflict: np.ndarray,
     path: np.ndarray,
@@ -384,13 +388,14 @@ def yield_gaps(
     if t.any_cross:
         inside = t.cross & reached & not_left  # row is in that zone
         committed[t.rows] = np.logical_or.reduceat(inside, t.starts)
+    eta = None  # [P] the row vehicle's arrival time at the zone, computed once where needed
     if t.any_merge:
         nearer = (d_other < d) | ((d_other == d) & t.lower)  # the column is nearer the merge
     if t.any_join and np.count_nonzero(join := t.joins & gives & ~nearer):
         # joining the main road: wait before the zone for its vehicles due within merge_gap
         join &= ~committed.take(row)
-        vo, do = speed.take(col), np.maximum(d_other, 0.0)
-        join &= (np.sqrt(vo * vo + t.accel2.take(tr) * do) - vo) / t.accel.take(tr) < merge_gap
+        eta = _arrival_times(t, speed, d)
+        join &= eta.take(tr) < merge_gap
         if blocked_at is not None:
             join &= blocked_at.take(col) > d_other  # one held up before the zone claims nothing
         stop = _row_min(t, np.where(join, d - margin, np.inf))
@@ -398,9 +403,8 @@ def yield_gaps(
     if t.any_cross and np.count_nonzero(must := t.cross & gives):
         must &= ~committed.take(row)
         if np.count_nonzero(must):
-            # time to reach the zone accelerating from the current speed
-            vv = speed.take(row)
-            eta = (np.sqrt(vv * vv + t.accel2 * np.maximum(d, 0.0)) - vv) / t.accel
+            if eta is None:
+                eta = _arrival_times(t, speed, d)
             # one priority key per vehicle (a total order, so waits never go round in a
             # circle): the arrival time at its nearest zone ahead, less the time it has waited;
             # ties go to the lower index, so the column goes first where its (key, index)

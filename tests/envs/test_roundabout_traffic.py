@@ -17,7 +17,7 @@ def test_every_conflict_on_the_roundabout_is_a_merge() -> None:
     assert len(kinds) > 100 and (kinds == 1.0).all()
 
 
-def test_the_ring_is_driven_near_its_curve_speed() -> None:
+def test_the_ring_s_curve_speed_is_read_at_its_radius() -> None:
     # the outer radius is 20 m, the lane 3.5 m wide: the centre line's radius is 18.25 m, and
     # sqrt(2.5 m/s^2 * 18.25 m) = 6.75 m/s is its speed limit at the paths' lateral accel
     paths = procedural_map_data("roundabout").paths

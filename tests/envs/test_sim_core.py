@@ -117,34 +117,32 @@ def test_conflicts_crossing_merge_and_diverge() -> None:
     assert np.isnan(table[np.arange(4), np.arange(4)]).all()
 
 
+def _fifty_degree_table() -> np.ndarray:
+    """Conflict table of a straight road along y = 0 (path 0), a path that comes in at 50
+    degrees and joins it at x = 60 (path 1), and one that crosses it there at 50 degrees
+    (path 2)."""
+    rise = 40.0 * np.tan(np.radians(50))  # 40 m before x = 60 at 50 degrees
+    main = straight((0, 0), (100, 0))
+    joins = np.array([[20.0, -rise], [60.0, 0.0], [100.0, 0.0]])
+    crosses = straight((20.0, -rise), (100.0, rise))
+    return conflict_table(PathSet.from_polylines([main, joins, crosses]), threshold=2.5)
+
+
 def test_a_path_that_joins_at_50_degrees_merges_and_one_that_crosses_does_not() -> None:
     # a roundabout's entries meet the ring at 47 degrees where they come within 2.5 m: a merge
     # is told by the directions where the zone ends (one lane), not where it begins
-    main = straight((0, 0), (100, 0))
-    joins = np.array([[20.0, -40.0 * np.tan(np.radians(50))], [60.0, 0.0], [100.0, 0.0]])
-    joins[0, 0] = 60.0 - 40.0  # 40 m before x = 60 at 50 degrees
-    crosses = np.array([[20.0, joins[0, 1]], [100.0, -joins[0, 1]]])  # through x = 60 at 50 deg
-    table = conflict_table(PathSet.from_polylines([main, joins, crosses]), threshold=2.5)
+    table = _fifty_degree_table()
     assert table[0, 1, 2] == table[1, 0, 2] == 1.0  # a merge
     assert table[0, 2, 2] == table[2, 0, 2] == 0.0  # a crossing
 
 
-def _joining_pair() -> np.ndarray:
-    """Conflict table of a straight main road (path 0, along y = 0) and a path that comes in
-    at 50 degrees and joins it at x = 60 (path 1)."""
-    rise = 40.0 * np.tan(np.radians(50))
-    joins = np.array([[20.0, -rise], [60.0, 0.0], [100.0, 0.0]])
-    return conflict_table(PathSet.from_polylines([straight((0, 0), (100, 0)), joins]))
-
-
 def test_the_joining_path_of_a_merge_is_the_one_that_bends_into_the_lane() -> None:
-    table = _joining_pair()
-    assert table[0, 1, 2] == table[1, 0, 2] == 1.0  # a merge
+    table = _fifty_degree_table()
     assert table[1, 0, 3] == 1.0 and table[0, 1, 3] == 0.0  # path 1 joins path 0's lane
 
 
 def test_a_joining_vehicle_gives_way_to_the_main_road() -> None:
-    table = _joining_pair()
+    table = _fifty_degree_table()
     zone_main, zone_join = table[0, 1, 0], table[1, 0, 0]
     length = np.array([4.5, 4.5])
     ones = np.ones(2, dtype=bool)
@@ -162,13 +160,13 @@ def test_a_joining_vehicle_gives_way_to_the_main_road() -> None:
             max_accel=1.5,
         )
 
-    # the main road's car is due at the zone in under 3 s: the joiner stops before the zone,
-    # and the main road's car does not follow it
+    # the main road's car is due at the zone in 1.8 s (20 m from 10 m/s at 1.5 m/s^2): the
+    # joiner stops before the zone, and the main road's car does not follow it
     stop, follow, _, gives = gaps(zone_main - 20.0, 10.0, zone_join - 8.0)
     assert stop[1] == pytest.approx(8.0 - 2.25 - 1.0) and gives[1, 0]
     assert np.isinf(stop[0]) and np.isinf(follow[0]) and not gives[0, 1]
-    # due in more than 3 s (60 m at 10 m/s): the joiner goes, and the main road's car
-    # does not follow it before it reaches the zone
+    # due in 4.5 s (60 m), more than merge_gap's 3 s: the joiner goes, and the main road's
+    # car does not follow it before it reaches the zone
     stop, follow, _, gives = gaps(zone_main - 60.0, 10.0, zone_join - 8.0)
     assert np.isinf(stop).all() and np.isinf(follow).all() and not gives.any()
     # once the joiner has reached the zone the main road's car follows it
