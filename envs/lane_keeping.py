@@ -16,6 +16,10 @@ look-ahead, seconds, each uses by default (the best of 2 and 3 s for each with t
 drivers of ``docs/marl.md``)."""
 
 
+MAX_HORIZON = 3.0
+"""The longest look-ahead, seconds, a horizon may ask for: the forecasts' 30 frames."""
+
+
 LOOK_AHEAD = 6.0
 """Metres ahead along the lane of the point the lane keeper steers to. 8 m (the value before the
 eleventh session) cut the junction's right turns at 7-8 m/s: 11 % of the route-plan driver's
@@ -32,6 +36,19 @@ def check_look_ahead(
     if not 0.0 < look_ahead <= reach:
         raise ValueError(
             f"{name} must be in (0, {reach:g}] metres (the observed lane points), got {look_ahead}"
+        )
+
+
+def check_horizon(horizon: float | None, name: str = "horizon") -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``horizon`` is None (the plan's) or a
+    multiple of 0.1 s in ``(0,`` :data:`MAX_HORIZON` ``]``."""
+    if horizon is None:
+        return
+    steps = horizon / 0.1
+    if not (0.0 < horizon <= MAX_HORIZON and abs(steps - round(steps)) < 1e-6):
+        raise ValueError(
+            f"{name} must be a multiple of 0.1 in (0, {MAX_HORIZON:g}] seconds (the forecasts' "
+            f"frames), got {horizon}"
         )
 
 
@@ -91,6 +108,7 @@ def lane_keeping_policy(
     dist2 = np.maximum((target**2).sum(-1), 1e-6)
     steer = np.arctan(2.0 * target[:, 1] / dist2 * f["length"])
     check_plan(plan, "lane_keeping_policy: plan")
+    check_horizon(horizon, "lane_keeping_policy: horizon")
     steps = round((PLAN_HORIZONS[plan] if horizon is None else horizon) / 0.1)
     t = np.arange(1, steps + 1) * 0.1  # [H] seconds
     if paths is None:

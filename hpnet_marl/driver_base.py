@@ -16,6 +16,7 @@ in the next 2 s. The forecasts then reach the action through a planner's rule as
 the network. ``NetworkConfig.driver_plan`` chooses where the agent "will be": straight ahead at
 its current speed (``"straight"``, 2 s), or along its route at the speed it would reach by not
 braking (``"route"``, 3 s), which makes a waiting agent wait for a gap it could drive through.
+``NetworkConfig.driver_horizon`` replaces the plan's look-ahead (seconds), and
 ``NetworkConfig.driver_look_ahead`` is how far ahead along the lane it steers to (metres).
 """
 
@@ -24,7 +25,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from envs.lane_keeping import LOOK_AHEAD, check_look_ahead, check_plan, lane_keeping_policy
+from envs.lane_keeping import (
+    LOOK_AHEAD,
+    check_horizon,
+    check_look_ahead,
+    check_plan,
+    lane_keeping_policy,
+)
 from envs.sim.observation import ObservationLayout
 
 SATURATION = 0.99
@@ -49,6 +56,8 @@ class ScriptedDriverLocation(nn.Module):
             :data:`envs.lane_keeping.PLAN_HORIZONS` (``"route"``: along its route at the speed it
             would reach by not braking, 3 s).
         look_ahead: metres ahead along the lane of the point the lane keeper steers to.
+        horizon: seconds the braking rule looks ahead; None: the plan's
+            (:data:`envs.lane_keeping.PLAN_HORIZONS`).
     """
 
     def __init__(
@@ -60,9 +69,12 @@ class ScriptedDriverLocation(nn.Module):
         neighbours: int = 0,
         plan: str = "straight",
         look_ahead: float = LOOK_AHEAD,
+        horizon: float | None = None,
     ) -> None:
         super().__init__()
         check_plan(plan, "ScriptedDriverLocation: plan")
+        check_horizon(horizon, "ScriptedDriverLocation: horizon")
+        self.horizon = horizon
         check_look_ahead(look_ahead, layout, "ScriptedDriverLocation: look_ahead")
         self.plan = plan
         self.look_ahead = look_ahead
@@ -106,6 +118,7 @@ class ScriptedDriverLocation(nn.Module):
             neighbours=self.neighbours,
             plan=self.plan,
             look_ahead=self.look_ahead,
+            horizon=self.horizon,
         )
         action = torch.from_numpy(action).to(observation.device)
         unit = ((action - self.middle) / self.half_box).clamp(-SATURATION, SATURATION)

@@ -26,7 +26,7 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 
-from envs.lane_keeping import LOOK_AHEAD, check_look_ahead, check_plan
+from envs.lane_keeping import LOOK_AHEAD, check_horizon, check_look_ahead, check_plan
 from envs.sim.observation import EGO_FIELDS, NEIGHBOUR_FIELDS, ObservationLayout
 from hpnet_marl.driver_base import ScriptedDriverLocation
 from hpnet_marl.set_policy import POOLINGS, NeighbourTokens, SetCriticNet, SetPolicyNet
@@ -61,6 +61,8 @@ class NetworkConfig:
             :data:`envs.lane_keeping.PLAN_HORIZONS` (:mod:`hpnet_marl.driver_base`).
         driver_look_ahead: metres ahead along the lane of the point that driver steers to
             (:data:`envs.lane_keeping.LOOK_AHEAD`; policy files from before the field read as 8).
+        driver_horizon: seconds that driver's braking looks ahead; None: the plan's
+            (:data:`envs.lane_keeping.PLAN_HORIZONS`; policy files from before the field).
     """
 
     policy: str = "mlp"
@@ -77,6 +79,7 @@ class NetworkConfig:
     driver_neighbours: int = 0
     driver_plan: str = "straight"
     driver_look_ahead: float = LOOK_AHEAD
+    driver_horizon: float | None = None
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -100,6 +103,9 @@ class NetworkConfig:
         check_plan(self.driver_plan, "--driver-plan")
         # the environments' observation layout is the default one (its lane points' reach)
         check_look_ahead(self.driver_look_ahead, ObservationLayout(), "--driver-look-ahead")
+        check_horizon(self.driver_horizon, "--driver-horizon")
+        if self.driver_horizon is not None and not self.base_driver:
+            raise ValueError("--driver-horizon needs --base-driver true")
         if self.driver_plan != "straight" and not self.base_driver:
             raise ValueError(f"--driver-plan {self.driver_plan} needs --base-driver true")
         if self.driver_neighbours and self.driver_forecasts:
@@ -242,6 +248,7 @@ def build_networks(
                     neighbours=config.driver_neighbours,
                     plan=config.driver_plan,
                     look_ahead=config.driver_look_ahead,
+                    horizon=config.driver_horizon,
                 ),
                 in_keys=driver_keys,
                 out_keys=[(GROUP, "driver_loc")],

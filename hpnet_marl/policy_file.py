@@ -32,6 +32,7 @@ OLD_DEFAULTS = {
     "driver_neighbours": 0,
     "driver_plan": "straight",
     "driver_look_ahead": 8.0,
+    "driver_horizon": None,
 }
 """Settings a policy file from before they existed implies."""
 
@@ -49,10 +50,11 @@ LAYOUT_FIELDS = (
     "driver_neighbours",
     "driver_plan",
     "driver_look_ahead",
+    "driver_horizon",
 )
 """The settings that fix a policy's input layout, its weights' shapes and its actor's
 structure (``base_driver``, ``driver_forecasts``, ``driver_neighbours``, ``driver_plan``,
-``driver_look_ahead``)."""
+``driver_look_ahead``, ``driver_horizon``)."""
 
 
 class PolicyFileError(CheckpointError):
@@ -135,6 +137,7 @@ def network_config(settings: Mapping[str, Any]) -> NetworkConfig:
         driver_neighbours=s["driver_neighbours"],
         driver_plan=s["driver_plan"],
         driver_look_ahead=s["driver_look_ahead"],
+        driver_horizon=s["driver_horizon"],
     )
 
 

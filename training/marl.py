@@ -31,7 +31,9 @@ observed vehicles only (a control for the forecast drivers, which brake for the
 ``--num-neighbors`` forecast ones); ``--driver-plan route`` makes that driver check its route
 ahead at the speed it would reach instead of a line straight ahead at its current speed
 (:mod:`envs.lane_keeping`); ``--driver-look-ahead M`` is how far ahead along its lane it steers
-(6 m; policy files from before the flag drive 8 m ahead). ``--evaluate PT ...`` drives saved
+(6 m; policy files from before the flag drive 8 m ahead); ``--driver-horizon S`` how many
+seconds ahead its braking looks (default: the plan's, straight 2 s, route 3 s).
+``--evaluate PT ...`` drives saved
 policies on fresh episodes instead of training (:mod:`training.marl_evaluate`;
 ``--eval-actions deterministic`` without action noise). A bad setting or
 input file is one ``error:`` line (exit status 2) before anything is built. Training and

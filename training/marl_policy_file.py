@@ -107,16 +107,18 @@ def check_init_from(path: str | Path, args: Args) -> dict[str, Any]:
         "driver_forecasts",
         "driver_plan",
         "driver_look_ahead",
+        "driver_horizon",
     )
     if any(getattr(source, f) != getattr(args, f) for f in shape):
         raise ValueError(
             f"--init-from {path}: a {source.policy} policy of hidden width {source.hidden} "
             f"({source.heads} heads, {source.set_pooling} pooling, base driver "
             f"{source.base_driver}, driver forecasts {source.driver_forecasts}, driver plan "
-            f"{source.driver_plan}, look-ahead {source.driver_look_ahead:g} m), this run's is "
-            f"{args.policy} of {args.hidden} ({args.heads} heads, {args.set_pooling} pooling, base "
-            f"driver {args.base_driver}, driver forecasts {args.driver_forecasts}, driver plan "
-            f"{args.driver_plan}, look-ahead {args.driver_look_ahead:g} m)"
+            f"{source.driver_plan}, look-ahead {source.driver_look_ahead:g} m, horizon "
+            f"{_horizon(source)}), this run's is {args.policy} of {args.hidden} ({args.heads} "
+            f"heads, {args.set_pooling} pooling, base driver {args.base_driver}, driver forecasts "
+            f"{args.driver_forecasts}, driver plan {args.driver_plan}, look-ahead "
+            f"{args.driver_look_ahead:g} m, horizon {_horizon(args)})"
         )
     if args.policy == "mlp" and source.num_agents != args.num_agents:
         raise ValueError(
@@ -168,3 +170,8 @@ def _widen_columns(weight: torch.Tensor, columns: int, blocks: int) -> torch.Ten
     out = weight.new_zeros(weight.shape[0], blocks, new)
     out[:, :, :old] = weight.view(weight.shape[0], blocks, old)
     return out.view(weight.shape[0], columns)
+
+
+def _horizon(args: Args) -> str:
+    """A run's driver horizon as the mismatch message words it."""
+    return "the plan's" if args.driver_horizon is None else f"{args.driver_horizon:g} s"

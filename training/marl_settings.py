@@ -89,6 +89,8 @@ class Args:
             reach by not braking, 3 s; envs.lane_keeping).
         driver_look_ahead: metres ahead along the lane of the point that driver steers to
             (6; 8 before the eleventh session, which cut the junction's right turns).
+        driver_horizon: seconds that driver's braking looks ahead, a multiple of 0.1 up to 3
+            (the forecasts' frames); default: the plan's (straight 2, route 3).
     """
 
     forecasts: str = "cv"
@@ -132,6 +134,7 @@ class Args:
     driver_neighbours: int = 0
     driver_plan: str = "straight"
     driver_look_ahead: float = LOOK_AHEAD
+    driver_horizon: float | None = None
 
     @property
     def reward(self) -> RewardWeights:

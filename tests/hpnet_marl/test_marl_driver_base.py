@@ -67,6 +67,7 @@ def test_an_untrained_base_driver_policy_drives_as_the_lane_keeper(policy: str) 
 def test_a_base_driver_policy_file_keeps_its_base(tmp_path: Path, capsys) -> None:
     flags = ["--forecasts", "off", "--policy", "set", "--base-driver", "true", *tiny_marl_args()]
     more = ["--driver-neighbours", "4", "--driver-plan", "route", "--driver-look-ahead", "7"]
+    more += ["--driver-horizon", "2"]
     assert marl.main([*flags, *more, "--output", str(tmp_path)]) == 0
     saved = tmp_path / "marl_off_seed0.pt"
     actor, env, args = marl.load_policy(saved)
@@ -78,11 +79,12 @@ def test_a_base_driver_policy_file_keeps_its_base(tmp_path: Path, capsys) -> Non
         "route",
         7.0,
     )
+    assert driver.horizon == 2.0
     assert (GROUP, "driver_loc") in actor(env.reset()).keys(include_nested=True)
     env.close()
     without = ["--forecasts", "off", "--policy", "set", *tiny_marl_args()]
     assert marl.main([*without, "--init-from", str(saved), "--output", str(tmp_path / "b")]) == 2
-    assert "driver plan route, look-ahead 7 m), this run's is set of 32" in (
+    assert "driver plan route, look-ahead 7 m, horizon 2 s), this run's is set of 32" in (
         capsys.readouterr().err
     )
 
@@ -93,10 +95,12 @@ def test_a_base_driver_file_from_before_the_look_ahead_steers_8_m_ahead(tmp_path
     state = torch.load(tmp_path / "marl_off_seed0.pt", weights_only=True)
     state.pop("digest", None)
     del state["args"]["driver_look_ahead"]  # what a file of the tenth session lacks
+    del state["args"]["driver_horizon"]  # and of the twelfth
     torch.save(state, tmp_path / "old.pt")
     actor, env, args = marl.load_policy(tmp_path / "old.pt")
     driver = next(m for m in actor.modules() if isinstance(m, ScriptedDriverLocation))
     assert args.driver_look_ahead == driver.look_ahead == 8.0
+    assert args.driver_horizon is driver.horizon is None  # the plan's look-ahead
     env.close()
 
 
@@ -107,6 +111,10 @@ def test_a_base_driver_file_from_before_the_look_ahead_steers_8_m_ahead(tmp_path
         (["--base-driver", "true", "--driver-plan", "curvy"], "--driver-plan must be one of"),
         (["--base-driver", "true", "--driver-look-ahead", "0"], "--driver-look-ahead must be in"),
         (["--base-driver", "true", "--driver-look-ahead", "25"], "(0, 20] metres"),
+        (["--driver-horizon", "2"], "--driver-horizon needs --base-driver true"),
+        (["--base-driver", "true", "--driver-horizon", "3.5"], "(0, 3] seconds"),
+        (["--base-driver", "true", "--driver-horizon", "2.25"], "multiple of 0.1"),
+        (["--base-driver", "true", "--driver-horizon", "0"], "--driver-horizon must be"),
     ],
 )
 def test_a_bad_driver_plan_stops_before_training(tmp_path: Path, capsys, flags, message) -> None:
@@ -169,6 +177,24 @@ def test_the_lane_keeper_can_brake_for_its_nearest_neighbours_only() -> None:
     np.testing.assert_array_equal(every[:, 0], [-4.0, -4.0])
     # agent 1's 7th neighbour is not among the 4 nearest: it speeds up from standing
     np.testing.assert_array_equal(nearest[:, 0], [-4.0, 4.0])
+
+
+def test_the_horizon_says_how_far_ahead_the_lane_keeper_brakes() -> None:
+    layout = ObservationLayout()
+    observation = np.zeros((1, layout.size), dtype=np.float32)
+    fields = layout.split(observation)
+    fields["neighbours_valid"][:] = 0.0
+    fields["speed"][0] = 10.0
+    # a standing vehicle 27 m ahead: within 5 m of the agent's straight future after 2.2 s
+    fields["neighbours_valid"][0, 0] = 1.0
+    fields["neighbours_x"][0, 0] = 27.0
+    brakes = {
+        horizon: lane_keeping_policy(observation, layout, horizon=horizon)[0, 0]
+        for horizon in (None, 2.0, 2.1, 2.3, 3.0)
+    }
+    assert brakes == {None: -2.0, 2.0: -2.0, 2.1: -2.0, 2.3: -4.0, 3.0: -4.0}
+    with pytest.raises(ValueError, match=r"horizon must be a multiple of 0.1 in \(0, 3\]"):
+        lane_keeping_policy(observation, layout, horizon=3.1)
 
 
 def test_a_forecast_driver_brakes_for_the_most_probable_mode() -> None:
