@@ -8,16 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.scene import DT, FUTURE_FRAMES
 from envs.sim.observation import ObservationLayout
 
 PLAN_HORIZONS = {"straight": 2.0, "route": 3.0}
 """The agent's own futures the braking rule can check (:func:`lane_keeping_policy`) -> the
 look-ahead, seconds, each uses by default (the best of 2 and 3 s for each with the scripted
 drivers of ``docs/marl.md``)."""
-
-
-MAX_HORIZON = 3.0
-"""The longest look-ahead, seconds, a horizon may ask for: the forecasts' 30 frames."""
 
 
 LOOK_AHEAD = 6.0
@@ -40,15 +37,16 @@ def check_look_ahead(
 
 
 def check_horizon(horizon: float | None, name: str = "horizon") -> None:
-    """Raises ``ValueError`` naming ``name`` unless ``horizon`` is None (the plan's) or a
-    multiple of 0.1 s in ``(0,`` :data:`MAX_HORIZON` ``]``."""
+    """Raises ``ValueError`` naming ``name`` unless ``horizon`` is None (the plan's) or a whole
+    number of frames (:data:`envs.scene.DT`) from 1 to the forecasts'
+    :data:`envs.scene.FUTURE_FRAMES`."""
     if horizon is None:
         return
-    steps = horizon / 0.1
-    if not (0.0 < horizon <= MAX_HORIZON and abs(steps - round(steps)) < 1e-6):
+    frames = horizon / DT
+    if not (0 < round(frames) <= FUTURE_FRAMES and abs(frames - round(frames)) < 1e-6):
         raise ValueError(
-            f"{name} must be a multiple of 0.1 in (0, {MAX_HORIZON:g}] seconds (the forecasts' "
-            f"frames), got {horizon}"
+            f"{name} must be a multiple of {DT:g} in (0, {FUTURE_FRAMES * DT:g}] seconds (the "
+            f"forecasts' frames), got {horizon}"
         )
 
 
@@ -109,8 +107,8 @@ def lane_keeping_policy(
     steer = np.arctan(2.0 * target[:, 1] / dist2 * f["length"])
     check_plan(plan, "lane_keeping_policy: plan")
     check_horizon(horizon, "lane_keeping_policy: horizon")
-    steps = round((PLAN_HORIZONS[plan] if horizon is None else horizon) / 0.1)
-    t = np.arange(1, steps + 1) * 0.1  # [H] seconds
+    steps = round((PLAN_HORIZONS[plan] if horizon is None else horizon) / DT)
+    t = np.arange(1, steps + 1) * DT  # [H] seconds
     if paths is None:
         nx = f["neighbours_x"][..., None] + f["neighbours_vx"][..., None] * t
         ny = f["neighbours_y"][..., None] + f["neighbours_vy"][..., None] * t

@@ -74,10 +74,10 @@ class ScriptedDriverLocation(nn.Module):
         super().__init__()
         check_plan(plan, "ScriptedDriverLocation: plan")
         check_horizon(horizon, "ScriptedDriverLocation: horizon")
-        self.horizon = horizon
         check_look_ahead(look_ahead, layout, "ScriptedDriverLocation: look_ahead")
         self.plan = plan
         self.look_ahead = look_ahead
+        self.horizon = horizon
         self.layout = layout
         self.forecasts = forecasts
         self.neighbours = neighbours

@@ -112,13 +112,8 @@ def check_init_from(path: str | Path, args: Args) -> dict[str, Any]:
     if any(getattr(source, f) != getattr(args, f) for f in shape):
         raise ValueError(
             f"--init-from {path}: a {source.policy} policy of hidden width {source.hidden} "
-            f"({source.heads} heads, {source.set_pooling} pooling, base driver "
-            f"{source.base_driver}, driver forecasts {source.driver_forecasts}, driver plan "
-            f"{source.driver_plan}, look-ahead {source.driver_look_ahead:g} m, horizon "
-            f"{_horizon(source)}), this run's is {args.policy} of {args.hidden} ({args.heads} "
-            f"heads, {args.set_pooling} pooling, base driver {args.base_driver}, driver forecasts "
-            f"{args.driver_forecasts}, driver plan {args.driver_plan}, look-ahead "
-            f"{args.driver_look_ahead:g} m, horizon {_horizon(args)})"
+            f"({_structure(source)}), this run's is {args.policy} of {args.hidden} "
+            f"({_structure(args)})"
         )
     if args.policy == "mlp" and source.num_agents != args.num_agents:
         raise ValueError(
@@ -172,6 +167,11 @@ def _widen_columns(weight: torch.Tensor, columns: int, blocks: int) -> torch.Ten
     return out.view(weight.shape[0], columns)
 
 
-def _horizon(args: Args) -> str:
-    """A run's driver horizon as the mismatch message words it."""
-    return "the plan's" if args.driver_horizon is None else f"{args.driver_horizon:g} s"
+def _structure(args: Args) -> str:
+    """A run's attention and base-driver settings as the --init-from mismatch words them."""
+    horizon = "the plan's" if args.driver_horizon is None else f"{args.driver_horizon:g} s"
+    return (
+        f"{args.heads} heads, {args.set_pooling} pooling, base driver {args.base_driver}, driver "
+        f"forecasts {args.driver_forecasts}, driver plan {args.driver_plan}, look-ahead "
+        f"{args.driver_look_ahead:g} m, horizon {horizon}"
+    )
