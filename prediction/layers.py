@@ -47,9 +47,11 @@ def folded(
     """``fold()``, a function of the ``params`` only (stacked or rescaled weights), cached on
     ``owner`` while autograd is off (inference, streaming); recomputed when a parameter changes
     (an optimiser step or ``load_state_dict`` bumps its version counter, ``.to()`` moves it).
-    With autograd on it is always recomputed, so gradients flow to the parameters.
+    With autograd on it is always recomputed, so gradients flow to the parameters; under
+    ``torch.compile`` too (the fold is traced into the graph: a parameter's version counter
+    cannot be read there).
     """
-    if torch.is_grad_enabled():
+    if torch.is_grad_enabled() or torch.compiler.is_compiling():
         return fold()
     stamp = tuple((p.data_ptr(), p._version) for p in params)
     cache = owner.__dict__.setdefault("_folded_cache", {})
@@ -183,7 +185,7 @@ def _attend_without_grad(
         for letter, size in zip(pattern, key.shape, strict=False):
             sizes[letter] = max(size, sizes.get(letter, 1))
     largest = max(math.prod(key.shape[: len(pattern)]) for pattern, (key, _) in terms)
-    if math.prod(sizes.values()) > largest:
+    if math.prod(list(sizes.values())) > largest:  # a list: torch.compile traces no dict view
         scores_pattern = _scores_pattern(qp, terms[0][0])
         keys_by_pattern = [(pattern, key) for pattern, (key, _) in terms]
         scores = _summed_einsum(f"{qp}hd,{{}}hd->{scores_pattern}", q, keys_by_pattern)

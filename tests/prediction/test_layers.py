@@ -125,3 +125,22 @@ def test_attention_without_autograd_matches_the_autograd_path(
     with torch.no_grad():
         got = block(*args, **patterns)
     torch.testing.assert_close(got, expected, atol=1e-5, rtol=0)
+
+
+def test_inference_attention_traces_without_graph_breaks() -> None:
+    """``torch.compile`` traces an inference block whole (benchmarks/compiled_decode.py): the
+    folded-weight cache reads version counters, which tracing cannot, so it folds in-graph."""
+    torch.manual_seed(0)
+    block = AttentionBlock(16, 2, 0.0, 2, edges=False, self_attention=True).eval()
+    x = torch.randn(2, 1, 5, 6, 16)
+
+    def attend(x: torch.Tensor) -> torch.Tensor:
+        q, source = block.query_source(x)
+        return block(x, source, None, None, query_pattern="btnk", source_pattern="btns", q=q)
+
+    with torch.no_grad():
+        expected = attend(x)
+        explained = torch._dynamo.explain(attend)(x)
+        got = torch.compile(attend, backend="eager")(x)
+    assert explained.graph_break_count == 0, explained.break_reasons
+    torch.testing.assert_close(got, expected)
