@@ -31,12 +31,14 @@ import argparse
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch._dynamo
 import torch._inductor.config
+from tensordict import TensorDict
 
 # Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
 # stand in for the envs package: drop the folder from the path.
@@ -89,7 +91,8 @@ def measure(config: HPNetConfig, batch: int, agents: int, pairs: int, moving: in
     compiled = torch.compile(eager, dynamic=False)
     held = frames[warm - 1]
 
-    def step(decode) -> tuple[float, list[StreamOutput]]:
+    def step(decode: Callable[..., TensorDict]) -> tuple[float, list[StreamOutput]]:
+        """One timed call on the held frame with ``decode`` as the model's decode."""
         model.decode = decode
         start = time.perf_counter()
         out = step_streams(streams, held)
