@@ -1,9 +1,9 @@
 """What ``torch.compile`` (inductor, CPU) does for a streamed HPNet step: the compiled
 :meth:`prediction.HPNet.decode` against the eager one, inside :func:`step_streams`.
 
-For each ``--batch`` size ``B`` it builds ``B`` synthetic streams (``--agents`` agents each, one
-per map for ``B = 1`` as ``benchmarks/model.py``'s streamed frame, two maps otherwise as its
-batched figures), fills their caches with ``W + 2`` eager frames, then prints
+For each ``--batch`` size ``B`` it builds ``B`` synthetic streams (``--agents`` agents each, on
+the two synthetic maps of ``benchmarks/model.py``'s batched-streaming figures, alternately),
+fills their caches with ``W + 2`` eager frames (``W`` the stream's window), then prints
 
 - the first compiled call's seconds (tracing and code generation);
 - the median milliseconds of a whole :func:`step_streams` call with the compiled and with the
@@ -20,7 +20,9 @@ edge enters or leaves a radius, and every new length is a new graph. So the repe
 ratio is what compiling could give a stream with fixed edge counts, not what it gives a stream
 now. Inductor's attention pattern matcher is switched off: with it, compiling fails on the
 model's rank-6 attention tensors (``BackendCompilerFailed: Attempting to permute a tensor of
-rank 6, but received a permutation of length 4``, torch 2.13). Run::
+rank 6, but received a permutation of length 4``, torch 2.13). ``--freezing`` also sets
+``torch._inductor.config.freezing`` (the weights folded into the compiled code as constants).
+Run::
 
     python benchmarks/compiled_decode.py --config configs/model/small.yaml --threads 1
 """
@@ -28,6 +30,7 @@ rank 6, but received a permutation of length 4``, torch 2.13). Run::
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import sys
 import time
@@ -83,7 +86,7 @@ def measure(config: HPNetConfig, batch: int, agents: int, pairs: int, moving: in
     """Print the figures of one batch size (see the module docstring)."""
     torch.manual_seed(0)
     model = HPNet(config).eval().requires_grad_(False)
-    warm = model.config.temporal_span + 2
+    warm = StreamingHPNet(model).window + 2
     streams, frames = _streams(model, batch, agents, warm + moving + 1)
     for t in range(warm):
         step_streams(streams, frames[t])
@@ -104,21 +107,12 @@ def measure(config: HPNetConfig, batch: int, agents: int, pairs: int, moving: in
     for _ in range(pairs):
         for name, decode in (("compiled", compiled), ("eager", eager)):
             times[name].append(step(decode)[0])
-    # the same stream state for both: a step changes it, so compare from two equal copies
-    saved = [
-        (
-            s.time,
-            s._row_step.clone(),
-            {k: v.clone() for k, v in s._tracks.items()},
-            {k: (a.clone(), b.clone()) for k, (a, b) in s._buffers.items()},
-        )
-        for s in streams
-    ]
+    # a step changes the streams: the eager one runs on a copy of them as they were (the model
+    # shared, not copied)
+    before_step = copy.deepcopy(streams, {id(model): model})
     _, with_compiled = step(compiled)
-    for stream, (clock, rows, tracks, buffers) in zip(streams, saved, strict=True):
-        stream.time, stream._row_step = clock, rows
-        stream._tracks, stream._buffers = tracks, buffers
-    _, with_eager = step(eager)
+    model.decode = eager
+    with_eager = step_streams(before_step, held)
     ratios = [c / e for c, e in zip(times["compiled"], times["eager"], strict=True)]
     quartiles = statistics.quantiles(ratios, n=4)
     print(
@@ -154,15 +148,20 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=40, help="timed compiled / eager pairs")
     parser.add_argument("--moving-frames", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--freezing", action="store_true", help="inductor's weight freezing")
     args = parser.parse_args()
     if len(args.agents) != len(args.batch):
         parser.error("--agents needs one count per --batch value")
     keep_freed_memory()
     torch.set_num_threads(args.threads)
     torch._inductor.config.pattern_matcher = False
+    torch._inductor.config.freezing = args.freezing
     torch._dynamo.config.cache_size_limit = 64
     config = HPNetConfig.from_yaml(args.config)
-    print(f"torch {torch.__version__}, {args.threads} threads, {Path(args.config).name}")
+    print(
+        f"torch {torch.__version__}, {args.threads} threads, {Path(args.config).name}"
+        f"{', freezing' if args.freezing else ''}"
+    )
     for batch, agents in zip(args.batch, args.agents, strict=True):
         measure(config, batch, agents, args.pairs, args.moving_frames)
 
