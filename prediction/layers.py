@@ -20,6 +20,8 @@ from torch import nn
 from torch.autograd.function import once_differentiable
 from torch.nn import functional
 
+from prediction import native_attention
+
 _MASKED = -1e9
 """Score given to masked keys; its softmax weight is exactly 0 in float32."""
 
@@ -167,7 +169,9 @@ def _attend_without_grad(
     query_pattern: str,
     mask_pattern: str,
 ) -> torch.Tensor:
-    """:func:`_attend` without autograd (inference, streaming), in fewer and larger operations.
+    """:func:`_attend` without autograd (inference, streaming): by the compiled kernel of
+    :mod:`prediction.native_attention` where it runs (not while ``torch.compile`` traces),
+    otherwise in fewer and larger tensor operations than :func:`_attend`.
 
     Where summing the terms makes no tensor larger than the largest term (one term; own
     predictions, whose node keys are per mode and the edge terms shared by the modes), they are
@@ -178,6 +182,16 @@ def _attend_without_grad(
     softmax spelled out (:func:`_masked_softmax_`).
     """
     qp = query_pattern
+    if not torch.compiler.is_compiling():
+        target = qp + "shd"
+        out = native_attention.attend(
+            q,
+            [align(key, pattern + "hd", target) for pattern, (key, _) in terms],
+            [align(value, pattern + "hd", target) for pattern, (_, value) in terms],
+            None if mask is None else align(mask, mask_pattern, qp + "s"),
+        )
+        if out is not None:
+            return out
     letters = "".join(pattern for pattern, _ in terms)
     shared = "".join(letter for letter in qp if letter in letters)
     sizes: dict[str, int] = {}  # letter -> size of the summed terms

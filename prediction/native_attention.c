@@ -1,0 +1,155 @@
+/* Masked softmax attention over summed key / value terms, in one pass (float32, CPU).
+
+   The kernel of prediction/native_attention.py. For every query row o (an index over the
+   P outer dims) and head h:
+
+       score[s] = q[o, h, :] . sum_t key_t[o, s, h, :]       (s with mask[o, s] true)
+       out[o, h, :] = sum_s softmax(score)[s] * sum_t value_t[o, s, h, :]
+
+   and out[o, h, :] = 0 where no s is unmasked. Every input is addressed by element strides
+   (a stride of 0 broadcasts), so the terms are read where they lie: no summed key, score or
+   weight tensor is written. The head dim must be contiguous (stride 1) in every input; the
+   output is contiguous [outer..., H, D].
+
+   Built with -ffast-math where the compiler allows (the sums reassociated, the exponential
+   vectorised); inputs are assumed finite. */
+
+#include <float.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+
+#define MAX_TERMS 4
+#define MAX_OUTER 12
+
+/* One call's inputs. Strides are in elements: q_strides [P + 1] (outer dims, head);
+   key_strides / value_strides [terms][P + 2] (outer dims, source, head); mask_strides
+   [P + 1] (outer dims, source). */
+typedef struct {
+  int64_t outer_dims, sources, heads, head_dim, terms;
+  const int64_t *outer;
+  const float *q;
+  const int64_t *q_strides;
+  const float *const *keys;
+  const float *const *values;
+  const int64_t *key_strides;
+  const int64_t *value_strides;
+  const uint8_t *mask; /* NULL: every source attends */
+  const int64_t *mask_strides;
+  float *out;
+} Call;
+
+/* The attention of every row, with head dim D and T terms (constants where it is inlined, so
+   the loops over D vectorise). scores and keep are scratch rows of S floats. */
+static inline __attribute__((always_inline)) void attend_rows(const Call *c,
+                                                              float *restrict scores,
+                                                              float *restrict keep,
+                                                              const int64_t D, const int64_t T) {
+  const int64_t P = c->outer_dims, S = c->sources, H = c->heads;
+  const int64_t width = P + 2; /* strides per term */
+  int64_t key_source[MAX_TERMS], key_head[MAX_TERMS];
+  int64_t value_source[MAX_TERMS], value_head[MAX_TERMS];
+  for (int64_t t = 0; t < T; ++t) {
+    key_source[t] = c->key_strides[t * width + P];
+    key_head[t] = c->key_strides[t * width + P + 1];
+    value_source[t] = c->value_strides[t * width + P];
+    value_head[t] = c->value_strides[t * width + P + 1];
+  }
+  const int64_t mask_step = c->mask ? c->mask_strides[P] : 0;
+  int64_t index[MAX_OUTER] = {0};
+  int64_t rows = 1;
+  for (int64_t p = 0; p < P; ++p) rows *= c->outer[p];
+  for (int64_t o = 0; o < rows; ++o) {
+    int64_t q_at = 0, mask_at = 0, key_at[MAX_TERMS] = {0}, value_at[MAX_TERMS] = {0};
+    for (int64_t p = 0; p < P; ++p) {
+      const int64_t i = index[p];
+      if (i == 0) continue;
+      q_at += i * c->q_strides[p];
+      if (c->mask) mask_at += i * c->mask_strides[p];
+      for (int64_t t = 0; t < T; ++t) {
+        key_at[t] += i * c->key_strides[t * width + p];
+        value_at[t] += i * c->value_strides[t * width + p];
+      }
+    }
+    const uint8_t *mask = c->mask ? c->mask + mask_at : NULL;
+    for (int64_t h = 0; h < H; ++h) {
+      const float *key_base[MAX_TERMS], *value_base[MAX_TERMS];
+      for (int64_t t = 0; t < T; ++t) {
+        key_base[t] = c->keys[t] + key_at[t] + h * key_head[t];
+        value_base[t] = c->values[t] + value_at[t] + h * value_head[t];
+      }
+      const float *restrict query = c->q + q_at + h * c->q_strides[P];
+      float top = -FLT_MAX;
+      int attended = 0;
+      for (int64_t s = 0; s < S; ++s) {
+        if (mask && !mask[s * mask_step]) {
+          scores[s] = 0.f;
+          keep[s] = 0.f;
+          continue;
+        }
+        float key[D];
+        for (int64_t e = 0; e < D; ++e) key[e] = 0.f;
+        for (int64_t t = 0; t < T; ++t) {
+          const float *restrict term = key_base[t] + s * key_source[t];
+          for (int64_t e = 0; e < D; ++e) key[e] += term[e];
+        }
+        float score = 0.f;
+        for (int64_t e = 0; e < D; ++e) score += query[e] * key[e];
+        scores[s] = score;
+        keep[s] = 1.f;
+        top = score > top ? score : top;
+        attended = 1;
+      }
+      float result[D];
+      for (int64_t e = 0; e < D; ++e) result[e] = 0.f;
+      if (attended) {
+        /* a masked source weighs 0, one 87 below the top at most 1.6e-38 (the clamp keeps the
+           exponential off its slow underflow path) */
+        float total = 0.f;
+        for (int64_t s = 0; s < S; ++s) {
+          const float below = scores[s] - top;
+          const float weight = expf(below > -87.f ? below : -87.f) * keep[s];
+          scores[s] = weight;
+          total += weight;
+        }
+        const float scale = 1.f / total;
+        for (int64_t s = 0; s < S; ++s) {
+          const float weight = scores[s] * scale;
+          for (int64_t t = 0; t < T; ++t) {
+            const float *restrict term = value_base[t] + s * value_source[t];
+            for (int64_t e = 0; e < D; ++e) result[e] += weight * term[e];
+          }
+        }
+      }
+      float *out = c->out + (o * H + h) * D;
+      for (int64_t e = 0; e < D; ++e) out[e] = result[e];
+    }
+    for (int64_t p = P - 1; p >= 0; --p) { /* next row, last outer dim fastest */
+      if (++index[p] < c->outer[p]) break;
+      index[p] = 0;
+    }
+  }
+}
+
+/* Returns 0, or 1 (too many terms or outer dims), 2 (out of memory). */
+int hpnet_attend(int64_t outer_dims, const int64_t *outer, int64_t sources, int64_t heads,
+                 int64_t head_dim, const float *q, const int64_t *q_strides, int64_t terms,
+                 const float *const *keys, const int64_t *key_strides, const float *const *values,
+                 const int64_t *value_strides, const uint8_t *mask, const int64_t *mask_strides,
+                 float *out) {
+  if (terms < 1 || terms > MAX_TERMS || outer_dims > MAX_OUTER) return 1;
+  const Call call = {outer_dims, sources, heads, head_dim, terms, outer, q, q_strides, keys,
+                     values, key_strides, value_strides, mask, mask_strides, out};
+  const int64_t row = sources > 0 ? sources : 1;
+  float *scores = malloc(2 * sizeof(float) * row);
+  if (!scores) return 2;
+  float *keep = scores + row;
+  /* the head dims and term counts of the shipped configurations, then any */
+  if (head_dim == 8 && terms == 1) attend_rows(&call, scores, keep, 8, 1);
+  else if (head_dim == 8 && terms == 2) attend_rows(&call, scores, keep, 8, 2);
+  else if (head_dim == 16 && terms == 1) attend_rows(&call, scores, keep, 16, 1);
+  else if (head_dim == 16 && terms == 2) attend_rows(&call, scores, keep, 16, 2);
+  else attend_rows(&call, scores, keep, head_dim, terms);
+  free(scores);
+  return 0;
+}

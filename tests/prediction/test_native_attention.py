@@ -1,0 +1,153 @@
+"""The compiled inference attention (prediction.native_attention): the same attention as the
+PyTorch path, where it applies; the PyTorch path where it does not or cannot be built."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from prediction import HPNet, HPNetConfig, native_attention
+from prediction.layers import _attend_without_grad
+from prediction.streaming import StreamFrame, StreamingHPNet, step_streams
+from prediction.synthetic import random_lane_graph, random_scene
+
+ROOT = Path(__file__).resolve().parents[2]
+
+if not (os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")):
+    pytest.skip("no C compiler to build the kernel with", allow_module_level=True)
+
+
+@pytest.fixture(autouse=True)
+def kernel_built() -> None:
+    """Where a compiler exists the kernel must build and load (a failure is a failure)."""
+    assert native_attention.available(), "the kernel did not build or load"
+
+
+def _terms(shapes: dict[str, tuple[int, ...]], heads: int, head_dim: int) -> list:
+    return [
+        (pattern, (torch.randn(*shape, heads, head_dim), torch.randn(*shape, heads, head_dim)))
+        for pattern, shape in shapes.items()
+    ]
+
+
+@pytest.mark.parametrize(
+    ("query_pattern", "shapes", "mask_pattern"),
+    [
+        # spatial / temporal context: one dense edge term, the mode queries broadcast
+        ("btnk", {"btns": (2, 1, 5, 7)}, "btns"),
+        # agent attention: edges per agent pair plus node keys per source agent and mode
+        ("btnk", {"btns": (2, 1, 5, 5), "btsk": (2, 1, 5, 6)}, "btns"),
+        # historical prediction: edges per step plus node keys per past step and mode
+        ("btnk", {"btns": (2, 1, 5, 4), "bsnk": (2, 4, 5, 6)}, "btns"),
+        # mode attention without edges or mask
+        ("btnk", {"btns": (2, 1, 5, 6)}, ""),
+        # lane segments, a head dim the kernel does not specialise
+        ("bm", {"bms": (2, 4, 9)}, "bms"),
+    ],
+)
+@pytest.mark.parametrize("head_dim", [8, 5])
+def test_kernel_matches_the_pytorch_attention(
+    query_pattern: str, shapes: dict[str, tuple[int, ...]], mask_pattern: str, head_dim: int
+) -> None:
+    torch.manual_seed(0)
+    sizes = {"b": 2, "t": 1, "n": 5, "k": 6, "m": 4}
+    heads = 3
+    q = torch.randn(*(sizes[letter] for letter in query_pattern), heads, head_dim)
+    if query_pattern == "btnk":  # the stage-1 queries: shared by every (b, t, n)
+        q = q[:1, :1, :1].expand_as(q)
+    terms = _terms(shapes, heads, head_dim)
+    mask = None
+    if mask_pattern:
+        mask = torch.rand(shapes[mask_pattern]) < 0.6
+        mask[0, 0, 1] = False  # a query without sources: zeros
+    with native_attention.switched(False):
+        expected = _attend_without_grad(q, terms, mask, query_pattern, mask_pattern)
+    with native_attention.switched(True):
+        got = _attend_without_grad(q, terms, mask, query_pattern, mask_pattern)
+    assert got.is_contiguous()  # the kernel's own output, not the PyTorch path's view
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+    if mask is not None and query_pattern == "btnk":
+        assert torch.equal(got[0, 0, 1], torch.zeros_like(got[0, 0, 1]))
+
+
+def test_kernel_declines_what_it_does_not_compute() -> None:
+    """float64, or a head dim that is not contiguous: None, and the PyTorch path runs."""
+    q = torch.randn(2, 3, 4, dtype=torch.float64)  # [O, H, d]
+    key = torch.randn(2, 5, 3, 4, dtype=torch.float64)  # [O, S, H, d]
+    assert native_attention.attend(q, [key], [key], None) is None
+    q32, key32 = q.float(), key.float()
+    strided = torch.randn(2, 5, 3, 8)[..., ::2]
+    assert native_attention.attend(q32, [strided], [key32], None) is None
+    assert native_attention.attend(q32, [key32], [key32], None) is not None
+    assert native_attention.attend(q32, [key32] * 5, [key32] * 5, None) is None  # > MAX_TERMS
+
+
+def test_kernel_off_switch_gives_the_pytorch_path() -> None:
+    q, key = torch.randn(2, 3, 4), torch.randn(2, 5, 3, 4)
+    with native_attention.switched(False):
+        assert not native_attention.available()
+        assert native_attention.attend(q, [key], [key], None) is None
+    assert native_attention.available()
+
+
+def test_build_is_cached_and_leaves_no_partial_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(native_attention.CACHE, str(tmp_path))
+    built = native_attention.build()
+    assert built.parent == tmp_path and built.is_file()
+    assert [p.name for p in tmp_path.iterdir()] == [built.name]  # no temporary left behind
+    stamp = built.stat().st_mtime_ns
+    assert native_attention.build() == built and built.stat().st_mtime_ns == stamp  # not rebuilt
+
+
+def test_unbuildable_kernel_warns_once_and_falls_back(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(native_attention.CACHE, str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    native_attention._kernel.cache_clear()
+    try:
+        with pytest.warns(RuntimeWarning, match="no-such-compiler"):
+            assert not native_attention.available()
+        q, key = torch.randn(2, 3, 4), torch.randn(2, 5, 3, 4)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # warned once: not again
+            assert native_attention.attend(q, [key], [key], None) is None
+        with pytest.raises(RuntimeError, match="building the kernel failed"):
+            native_attention.build()
+    finally:
+        native_attention._kernel.cache_clear()
+
+
+def test_streamed_forecasts_do_not_depend_on_the_kernel() -> None:
+    """Two batched streams stepped through the same frames with and without the kernel give
+    the same forecasts to float rounding, frame after frame (the caches filled by each)."""
+    torch.manual_seed(0)
+    config = HPNetConfig.from_yaml(ROOT / "configs/model/small.yaml")
+    model = HPNet(config).eval().requires_grad_(False)
+    rng = np.random.default_rng(1)
+    graph = random_lane_graph(rng)
+    scenes = [random_scene(rng, 6, 16, lane_graph=graph) for _ in range(2)]
+    sets = {on: [StreamingHPNet(model) for _ in scenes] for on in (True, False)}
+    for streams in sets.values():
+        for stream, scene in zip(streams, scenes, strict=True):
+            stream.set_map(scene.lane_graph)
+    for t in range(16):
+        frames = [StreamFrame.at(scene, t) for scene in scenes]
+        out = {}
+        for on, streams in sets.items():
+            with native_attention.switched(on):
+                out[on] = step_streams(streams, frames)
+        for with_kernel, without in zip(out[True], out[False], strict=True):
+            assert with_kernel.track_ids == without.track_ids
+            torch.testing.assert_close(
+                with_kernel.trajectory, without.trajectory, atol=1e-4, rtol=0
+            )
+            torch.testing.assert_close(with_kernel.logits, without.logits, atol=1e-4, rtol=0)
