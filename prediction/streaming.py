@@ -429,6 +429,9 @@ def _padded(tensors: Sequence[torch.Tensor], dim: int, size: int, fill: float = 
         return tensors[0].unsqueeze(0)
     out = []
     for tensor in tensors:
+        if tensor.shape[dim] == size:  # nothing to pad (the usual case: equal agent counts)
+            out.append(tensor)
+            continue
         shape = list(tensor.shape)
         shape[dim] = size - shape[dim]
         out.append(torch.cat([tensor, tensor.new_full(shape, fill)], dim=dim))
