@@ -40,7 +40,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import torch
 import torch._dynamo
 import torch._inductor.config
@@ -51,8 +50,14 @@ from tensordict import TensorDict
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 from prediction import HPNet, HPNetConfig
 from prediction.allocator import keep_freed_memory
-from prediction.streaming import StreamFrame, StreamingHPNet, StreamOutput, step_streams
-from prediction.synthetic import random_lane_graph, random_scene
+from prediction.streaming import (
+    StreamFrame,
+    StreamingHPNet,
+    StreamOutput,
+    largest_difference,
+    step_streams,
+)
+from prediction.synthetic import two_map_scenes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,28 +66,12 @@ def _streams(
     model: HPNet, batch: int, agents: int, frames: int
 ) -> tuple[list[StreamingHPNet], list[list[StreamFrame]]]:
     """``batch`` streams with their maps set, and their frames ``[frames][batch]``."""
-    rng = np.random.default_rng(2)
-    graphs = [random_lane_graph(rng), random_lane_graph(rng, num_lanes=2, num_segments=5)]
-    scenes = [
-        random_scene(rng, agents, frames, lane_graph=graphs[b % 2], partial_fraction=0.0)
-        for b in range(batch)
-    ]
+    scenes = two_map_scenes(batch, agents, frames)
     streams = []
     for scene in scenes:
         streams.append(StreamingHPNet(model))
         streams[-1].set_map(scene.lane_graph)
     return streams, [[StreamFrame.at(scene, t) for scene in scenes] for t in range(frames)]
-
-
-def _largest_difference(one: list[StreamOutput], other: list[StreamOutput]) -> float:
-    """Largest absolute difference of the refined trajectories (metres) and the logits."""
-    return max(
-        max(
-            (a.trajectory - b.trajectory).abs().max().item(),
-            (a.logits - b.logits).abs().max().item(),
-        )
-        for a, b in zip(one, other, strict=True)
-    )
 
 
 def measure(config: HPNetConfig, batch: int, agents: int, pairs: int, moving: int) -> None:
@@ -126,7 +115,7 @@ def measure(config: HPNetConfig, batch: int, agents: int, pairs: int, moving: in
     )
     print(
         f"    largest compiled - eager difference (trajectory metres, logits): "
-        f"{_largest_difference(with_compiled, with_eager):.2e}"
+        f"{largest_difference(with_compiled, with_eager):.2e}"
     )
     model.decode = compiled
     before = torch._dynamo.utils.counters["stats"]["unique_graphs"]

@@ -53,7 +53,7 @@ from prediction.allocator import keep_freed_memory
 from prediction.data import collate_scenes, scene_to_sample
 from prediction.losses import joint_loss
 from prediction.streaming import StreamFrame, StreamingHPNet, step_streams
-from prediction.synthetic import random_lane_graph, random_scene
+from prediction.synthetic import random_lane_graph, random_scene, two_map_scenes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -222,12 +222,7 @@ def batched_streaming(config: HPNetConfig, batch: int, agents: int, frames: int)
     the same streams' steps one after another (the same frames, interleaved frame by frame)."""
     torch.manual_seed(0)
     model = HPNet(config).eval().requires_grad_(False)
-    rng = np.random.default_rng(2)
-    graphs = [random_lane_graph(rng), random_lane_graph(rng, num_lanes=2, num_segments=5)]
-    scenes = [
-        random_scene(rng, agents, frames, lane_graph=graphs[b % 2], partial_fraction=0.0)
-        for b in range(batch)
-    ]
+    scenes = two_map_scenes(batch, agents, frames)
     together, alone = [], []
     for scene in scenes:
         for streams in (together, alone):

@@ -28,7 +28,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 # Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
@@ -36,21 +35,10 @@ import torch
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 from prediction import HPNet, HPNetConfig, native_attention
 from prediction.allocator import keep_freed_memory
-from prediction.streaming import StreamFrame, StreamingHPNet, StreamOutput, step_streams
-from prediction.synthetic import random_lane_graph, random_scene
+from prediction.streaming import StreamFrame, StreamingHPNet, largest_difference, step_streams
+from prediction.synthetic import two_map_scenes
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _difference(one: list[StreamOutput], other: list[StreamOutput]) -> float:
-    """Largest absolute difference of the refined trajectories (metres) and the logits."""
-    return max(
-        max(
-            (a.trajectory - b.trajectory).abs().max().item(),
-            (a.logits - b.logits).abs().max().item(),
-        )
-        for a, b in zip(one, other, strict=True)
-    )
 
 
 @torch.no_grad()
@@ -58,12 +46,7 @@ def measure(config: HPNetConfig, batch: int, agents: int, frames: int) -> None:
     """Print the figures of one case (see the module docstring)."""
     torch.manual_seed(0)
     model = HPNet(config).eval().requires_grad_(False)
-    rng = np.random.default_rng(2)
-    graphs = [random_lane_graph(rng), random_lane_graph(rng, num_lanes=2, num_segments=5)]
-    scenes = [
-        random_scene(rng, agents, frames, lane_graph=graphs[b % 2], partial_fraction=0.0)
-        for b in range(batch)
-    ]
+    scenes = two_map_scenes(batch, agents, frames)
     sets: dict[bool, list[StreamingHPNet]] = {True: [], False: []}
     for scene in scenes:
         for streams in sets.values():
@@ -84,7 +67,7 @@ def measure(config: HPNetConfig, batch: int, agents: int, frames: int) -> None:
             if t >= warm:
                 wall[kernel].append(1e3 * elapsed)
                 cpu[kernel].append(1e3 * cpu_elapsed)
-        largest = max(largest, _difference(outputs[True], outputs[False]))
+        largest = max(largest, largest_difference(outputs[True], outputs[False]))
     ratios = [k / p for k, p in zip(wall[True], wall[False], strict=True)]
     low, middle, high = statistics.quantiles(ratios, n=4)
     print(

@@ -26,7 +26,7 @@
    key_strides / value_strides [terms][P + 2] (outer dims, source, head); mask_strides
    [P + 1] (outer dims, source). */
 typedef struct {
-  int64_t outer_dims, sources, heads, head_dim, terms;
+  int64_t outer_dims, sources, heads;
   const int64_t *outer;
   const float *q;
   const int64_t *q_strides;
@@ -138,8 +138,19 @@ int hpnet_attend(int64_t outer_dims, const int64_t *outer, int64_t sources, int6
                  const int64_t *value_strides, const uint8_t *mask, const int64_t *mask_strides,
                  float *out) {
   if (terms < 1 || terms > MAX_TERMS || outer_dims > MAX_OUTER) return 1;
-  const Call call = {outer_dims, sources, heads, head_dim, terms, outer, q, q_strides, keys,
-                     values, key_strides, value_strides, mask, mask_strides, out};
+  const Call call = {.outer_dims = outer_dims,
+                     .sources = sources,
+                     .heads = heads,
+                     .outer = outer,
+                     .q = q,
+                     .q_strides = q_strides,
+                     .keys = keys,
+                     .values = values,
+                     .key_strides = key_strides,
+                     .value_strides = value_strides,
+                     .mask = mask,
+                     .mask_strides = mask_strides,
+                     .out = out};
   const int64_t row = sources > 0 ? sources : 1;
   float *scores = malloc(2 * sizeof(float) * row);
   if (!scores) return 2;

@@ -207,7 +207,7 @@ def attend(
         or not available()
     ):
         return None
-    shapes = [t.shape for t in (q, *keys, *values)]
+    shapes = [t.shape for t in tensors]
     if mask is not None:
         shapes.append(mask.shape)
     # broadcast by hand (torch.broadcast_shapes costs tens of microseconds a call); expand()

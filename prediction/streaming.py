@@ -92,6 +92,18 @@ class StreamOutput:
     probs: torch.Tensor
 
 
+def largest_difference(one: Sequence[StreamOutput], other: Sequence[StreamOutput]) -> float:
+    """Largest absolute difference between two runs' forecasts of the same frames: refined
+    trajectories (metres) and logits, over every pair of outputs."""
+    return max(
+        max(
+            (a.trajectory - b.trajectory).abs().max().item(),
+            (a.logits - b.logits).abs().max().item(),
+        )
+        for a, b in zip(one, other, strict=True)
+    )
+
+
 def _as_tensor(value: np.ndarray | torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     return torch.as_tensor(np.asarray(value) if not torch.is_tensor(value) else value).to(dtype)
 

@@ -293,3 +293,15 @@ def random_batch(
         kwargs = {"case_id": b, **scene_kwargs}
         samples.append(scene_to_sample(random_scene(rng, n, num_frames, **kwargs)))
     return collate_scenes(samples)
+
+
+def two_map_scenes(num_scenes: int, num_agents: int, num_frames: int, seed: int = 2) -> list[Scene]:
+    """``num_scenes`` fully observed scenes of ``num_agents`` agents over ``num_frames`` frames,
+    alternately on two synthetic maps (the default road of :func:`random_lane_graph`, and one of 2
+    lanes and 5 segments): the batched-streaming scenes of the benchmarks."""
+    rng = np.random.default_rng(seed)
+    graphs = [random_lane_graph(rng), random_lane_graph(rng, num_lanes=2, num_segments=5)]
+    return [
+        random_scene(rng, num_agents, num_frames, lane_graph=graphs[b % 2], partial_fraction=0.0)
+        for b in range(num_scenes)
+    ]

@@ -12,8 +12,8 @@ import torch
 
 from envs.scene import Scene
 from prediction import HPNet, HPNetConfig
-from prediction.streaming import StreamFrame, StreamingHPNet, step_streams
-from prediction.synthetic import random_lane_graph, random_scene
+from prediction.streaming import StreamFrame, StreamingHPNet, largest_difference, step_streams
+from prediction.synthetic import random_lane_graph, random_scene, two_map_scenes
 
 FRAMES = 15
 TOLERANCE = 1e-5
@@ -152,3 +152,27 @@ def test_step_streams_refuses_bad_batches(tiny_model: HPNet, tiny_config: HPNetC
     with pytest.raises(ValueError, match="no agent"):
         step_streams([first, second], [frame, empty])
     assert first.time == second.time == 0 and not first._slots  # a refused batch changes none
+
+
+def test_largest_difference_is_the_worst_entry_over_outputs(tiny_model: HPNet) -> None:
+    scenes = two_map_scenes(2, 3, 4)
+    streams = [StreamingHPNet(tiny_model) for _ in scenes]
+    for stream, scene in zip(streams, scenes, strict=True):
+        stream.set_map(scene.lane_graph)
+    outputs = step_streams(streams, [StreamFrame.at(scene, 0) for scene in scenes])
+    assert largest_difference(outputs, outputs) == 0.0
+    moved = [dataclasses.replace(out, trajectory=out.trajectory.clone()) for out in outputs]
+    moved[1].trajectory[0, 0, 0, 0] += 0.25
+    moved[0].trajectory[0, 0, 0, 1] -= 0.125
+    assert largest_difference(outputs, moved) == pytest.approx(0.25)
+
+
+def test_two_map_scenes_alternate_two_seeded_maps() -> None:
+    scenes = two_map_scenes(3, 4, 5)
+    assert [scene.agents.position.shape[:2] for scene in scenes] == [(4, 5)] * 3
+    assert scenes[0].lane_graph is scenes[2].lane_graph
+    assert scenes[0].lane_graph is not scenes[1].lane_graph
+    again = two_map_scenes(3, 4, 5)
+    for scene, repeat in zip(scenes, again, strict=True):
+        assert np.array_equal(scene.agents.position, repeat.agents.position)
+    assert bool(scenes[0].agents.valid.all())  # fully observed
