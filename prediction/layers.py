@@ -391,6 +391,22 @@ class AttentionBlock(nn.Module):
         return self.dropout(x) if self.training else x
 
 
+COMPLETE_FRACTION = 0.5
+"""Without autograd, edge sets with at least this fraction of their mask's cells as edges get a
+row for every cell (:meth:`SparseEdges.complete`)."""
+
+
+def complete_edges(mask: torch.Tensor) -> bool:
+    """Whether the edges of ``mask`` (bool) are built for every cell: without autograd (not
+    while ``torch.compile`` traces), where at least :data:`COMPLETE_FRACTION` of the cells are
+    edges. Then the edge MLPs run on the cells the mask excludes too, and in exchange no index
+    is built, no feature gathered by index and no row scattered (a streamed frame's edge sets
+    are nearly full: every lane and agent within the radii, every cached step)."""
+    if torch.is_grad_enabled() or torch.compiler.is_compiling() or mask.numel() == 0:
+        return False
+    return int(mask.sum()) >= COMPLETE_FRACTION * mask.numel()
+
+
 class SparseEdges:
     """Edge embeddings of the True entries of a dense mask, kept as rows ``[E, D]``.
 
@@ -404,9 +420,20 @@ class SparseEdges:
 
     def __init__(self, mask: torch.Tensor, values: torch.Tensor) -> None:
         self.mask = mask
-        self.index = mask.nonzero(as_tuple=True)
+        self.index: tuple[torch.Tensor, ...] | None = mask.nonzero(as_tuple=True)
         self.values = values
         self._cells: dict[int, torch.Tensor] = {}
+
+    @classmethod
+    def complete(cls, mask: torch.Tensor, values: torch.Tensor) -> SparseEdges:
+        """Edges with a row for every cell of ``mask``, the cells it excludes too
+        (``values`` ``[mask.numel(), D]``, row-major): :meth:`dense` is then a view of the
+        rows, with no scatter and no index. The attention reads the rows at excluded cells
+        only through ``mask`` (their weight is exactly 0), so the result is that of the sparse
+        edges; worth it where most cells are edges (:func:`complete_edges`)."""
+        edges = cls.__new__(cls)
+        edges.mask, edges.index, edges.values, edges._cells = mask, None, values, {}
+        return edges
 
     def with_values(self, values: torch.Tensor) -> SparseEdges:
         """The same edges with other rows ``[E, D']`` (another MLP's embedding of them); the
@@ -418,6 +445,8 @@ class SparseEdges:
     def cells(self, heads: int) -> torch.Tensor:
         """``[E * H]`` int64: where each (edge, head) row lands in the flattened dense layout
         ``[*mask.shape[:-1], H, S]`` (heads before the source dim), edge-major."""
+        if self.index is None:
+            raise ValueError("SparseEdges.cells: complete edges have no scatter positions")
         if heads not in self._cells:
             *outer_shape, sources = self.mask.shape
             outer = torch.zeros_like(self.index[-1])
@@ -435,7 +464,8 @@ class SparseEdges:
         ``[*mask.shape, H, d]``; with ``nodes``, group ``g``'s tensor is ``nodes[g]`` (broadcast)
         plus the rows at the edges.
 
-        Each is a view whose memory puts the heads before the last (source) mask dim,
+        For :meth:`complete` edges each is a view of the rows (plus the node term, one add).
+        Otherwise each is a view whose memory puts the heads before the last (source) mask dim,
         ``[*mask.shape[:-1], H, S, d]``: the attention's batched matmuls over
         ``(*mask.shape[:-1], H)`` read it without a copy. One ``index_copy_`` (``index_add_``)
         of whole ``d``-rows at precomputed flat positions (:meth:`cells`) per group, several
@@ -448,9 +478,15 @@ class SparseEdges:
             nodes: per group, None or node terms that broadcast to the memory layout
                 ``[*mask.shape[:-1], H, S, d]`` (:func:`node_layout`).
         """
+        nodes = [None] * rows.shape[0] if nodes is None else list(nodes)
+        if self.index is None:  # a row per cell (:meth:`complete`): views of the rows
+            terms = [group.unflatten(0, self.mask.shape) for group in rows]
+            return tuple(
+                term if node is None else term + node.transpose(-3, -2)
+                for term, node in zip(terms, nodes, strict=True)
+            )
         *outer, sources = self.mask.shape
         layout = (*outer, rows.shape[2], sources, rows.shape[3])
-        nodes = [None] * rows.shape[0] if nodes is None else list(nodes)
         cells = self.cells(rows.shape[2])
         if torch.is_grad_enabled():
             terms = _DenseRows.apply(rows, cells, layout, *nodes)

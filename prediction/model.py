@@ -40,7 +40,15 @@ from prediction.geometry import (
     path_pose,
     rotate,
 )
-from prediction.layers import MLP, AttentionBlock, SparseEdges, edge_terms, folded, node_layout
+from prediction.layers import (
+    MLP,
+    AttentionBlock,
+    SparseEdges,
+    complete_edges,
+    edge_terms,
+    folded,
+    node_layout,
+)
 
 
 class SourceMemory(Protocol):
@@ -418,19 +426,37 @@ class HPNet(nn.Module):
         lane_pos, lane_head = lane["position"], lane["heading"]
         near = (pos.unsqueeze(3) - lane_pos[:, None, None]).norm(dim=-1) <= cfg.spatial_radius
         mask = near & valid.unsqueeze(-1) & lane["mask"][:, None, None]
-        b, t, n, m = mask.nonzero(as_tuple=True)
-        features = edge_features(lane_pos[b, m], lane_head[b, m], pos[b, t, n], head[b, t, n])
-        spatial = SparseEdges(mask, self.spatial_edges(features))
+        if complete_edges(mask):
+            features = edge_features(  # [B, T, N, M, EDGE_FEATURES]
+                lane_pos[:, None, None],
+                lane_head[:, None, None],
+                pos[..., None, :],
+                head[..., None],
+            )
+            spatial = SparseEdges.complete(mask, self.spatial_edges(features.flatten(0, -2)))
+        else:
+            b, t, n, m = mask.nonzero(as_tuple=True)
+            features = edge_features(lane_pos[b, m], lane_head[b, m], pos[b, t, n], head[b, t, n])
+            spatial = SparseEdges(mask, self.spatial_edges(features))
 
         # own history (temporal) and own predictions (history): [B, T, N, S]
         lag = times[-num_queries:].unsqueeze(1) - times.unsqueeze(0)  # [T, S] steps, >= 0 past
         pair_valid = valid.unsqueeze(-1) & valid_s.permute(0, 2, 1).unsqueeze(1)  # [B, T, N, S]
 
-        def history_features(span: int) -> tuple[torch.Tensor, torch.Tensor]:
-            """The mask ``[B, T, N, S]`` of own-history edges within ``span`` steps and their
-            features ``[E, TEMPORAL_EDGE_FEATURES]``."""
+        def history_edges(span: int, mlp: MLP) -> tuple[SparseEdges, torch.Tensor]:
+            """The own-history edges ``[B, T, N, S]`` within ``span`` steps, embedded by
+            ``mlp``, and their features ``[E, TEMPORAL_EDGE_FEATURES]``."""
             window = (lag >= 0) & (lag <= span)
             mask = pair_valid & window[None, :, None, :]
+            if complete_edges(mask):
+                features = edge_features(
+                    pos_s.transpose(1, 2).unsqueeze(1),  # [B, 1, N, S, 2]
+                    head_s.transpose(1, 2).unsqueeze(1),
+                    pos[..., None, :],
+                    head[..., None],
+                    -lag[None, :, None].to(pos.dtype) * DT,
+                ).flatten(0, -2)
+                return SparseEdges.complete(mask, mlp(features)), features
             b, t, n, s = mask.nonzero(as_tuple=True)
             features = edge_features(
                 pos_s[b, s, n],
@@ -439,17 +465,15 @@ class HPNet(nn.Module):
                 head[b, t, n],
                 -lag[t, s].to(pos.dtype) * DT,
             )
-            return mask, features
+            return SparseEdges(mask, mlp(features)), features
 
-        temporal_mask, features = history_features(cfg.temporal_span)
-        temporal = SparseEdges(temporal_mask, self.temporal_edges(features))
+        temporal, features = history_edges(cfg.temporal_span, self.temporal_edges)
         if self.history_edges is None:
             history = temporal
         elif cfg.hp_span == cfg.temporal_span:  # the same edges (I1 = I2), their own MLP
             history = temporal.with_values(self.history_edges(features))
         else:
-            hp_mask, hp_features = history_features(cfg.hp_span)
-            history = SparseEdges(hp_mask, self.history_edges(hp_features))
+            history, _ = history_edges(cfg.hp_span, self.history_edges)
 
         # agent -> agent within R2, same step, no self edge: [B, T, N(target), N(source)]
         if self.agent_edges is not None:
@@ -457,9 +481,15 @@ class HPNet(nn.Module):
             near = (pos.unsqueeze(3) - pos.unsqueeze(2)).norm(dim=-1) <= cfg.agent_radius
             eye = torch.eye(count, dtype=torch.bool, device=pos.device)
             mask = near & valid.unsqueeze(-1) & valid.unsqueeze(-2) & ~eye
-            b, t, n, j = mask.nonzero(as_tuple=True)
-            features = edge_features(pos[b, t, j], head[b, t, j], pos[b, t, n], head[b, t, n])
-            agent = SparseEdges(mask, self.agent_edges(features))
+            if complete_edges(mask):
+                features = edge_features(
+                    pos.unsqueeze(2), head.unsqueeze(2), pos.unsqueeze(3), head.unsqueeze(3)
+                )
+                agent = SparseEdges.complete(mask, self.agent_edges(features.flatten(0, -2)))
+            else:
+                b, t, n, j = mask.nonzero(as_tuple=True)
+                features = edge_features(pos[b, t, j], head[b, t, j], pos[b, t, n], head[b, t, n])
+                agent = SparseEdges(mask, self.agent_edges(features))
         else:
             agent = temporal
         return SceneContext(

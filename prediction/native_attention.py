@@ -6,7 +6,7 @@ normalises them in place and contracts the weights with the values, a pass over 
 :func:`attend` computes the same in one pass that reads every term where it lies (a broadcast
 term through a stride of 0), with no tensor written but the output. It is the same function to
 float rounding (the sums are taken in another order). It makes a batched streamed step about a
-fifth faster (``benchmarks/native_attention.py``: 0.81x of the step for eight streams).
+fifth faster (``benchmarks/stream_step.py --switch kernel``: 0.81x of the step for eight streams).
 
 The kernel is built on first use with the system's C compiler (``$CC``, else ``cc``; a second
 or two) into a cache folder keyed by the source, the flags and the CPU (``$HPNET_NATIVE_CACHE``,
