@@ -179,7 +179,8 @@ class HPNetStream:
         return min(self.streaming.time, self.window)
 
     def cache_shapes(self) -> dict[str, tuple[int, ...]]:
-        """Shapes ``[W, C, ...]`` of every cached tensor (``C`` track slots)."""
+        """Shapes ``[W + 1, S, ...]`` of the stream's part of every cached tensor (``S`` the
+        track slots it holds; steps ``t - W .. t``)."""
         return self.streaming.cache_sizes()
 
 

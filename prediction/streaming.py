@@ -5,8 +5,11 @@ steps: positions, headings, validity, and for each stage the projected keys / va
 temporal attention (agent embeddings) and of every Historical Prediction attention layer
 (prediction embeddings). A step then runs the model for the current step only, reading the past
 from the buffers; since everything in HPNet is causal, the result equals the batched forward's
-last-step output on the same frames. Buffers are ``[W, C, ...]`` with ``C`` slots, one per
-track seen in the last ``W`` steps, so memory stays bounded on arbitrarily long streams.
+last-step output on the same frames. Buffers are ``[W + 1, C, ...]`` (steps ``t - W .. t``)
+with ``C`` slots, one per track seen in the last ``W`` steps, so memory stays bounded on
+arbitrarily long streams. The streams of one model keep their buffers in one
+:class:`prediction.stream_store.StreamStore` (each owning some of its slots), so a step of many
+streams writes and reads them all at once.
 
 Frames are in map metres; internally the stream works in a frame translated by ``origin`` (the
 mean lane midpoint unless given), as the scene batch does.
@@ -17,6 +20,7 @@ by a frame each in one model call; :meth:`StreamingHPNet.step` is that call for 
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 
@@ -28,6 +32,7 @@ from envs.lanegraph import LaneGraph
 from envs.scene import Scene
 from prediction.data import lane_table
 from prediction.model import HPNet
+from prediction.stream_store import PADDING_SLOT, StreamStore
 
 _LANE_KEYS = ("position", "heading", "length", "type", "points", "mask", "relation")
 _BOUND_KEYS = ("left_bound", "right_bound")
@@ -138,61 +143,40 @@ class _StepInput:
         current: ``position`` ``[N, 2]`` metres, ``velocity`` ``[N, 2]`` m/s, ``heading``
             ``[N]`` radians, ``valid`` ``[N]`` bool at the current frame (what is stored).
         static: ``length``, ``width`` ``[N]`` metres, ``type`` ``[N]`` int64.
-        track: the ``current`` keys over the cached steps and now, ``[W + 1, N, ...]``
-            (``valid`` False where a slot's row is not of this track's past).
-        slots: ``[N]`` int64, each track's slot.
-        rows: ``[W]`` int64, the ring rows of steps ``t - W .. t - 1``.
+        slots: the ``N`` tracks' store slots.
+        absent: the store slots of the stream's tracks that are not in the frame.
     """
 
     track_ids: tuple[Hashable, ...]
     current: dict[str, torch.Tensor]
     static: dict[str, torch.Tensor]
-    track: dict[str, torch.Tensor]
-    slots: torch.Tensor
-    rows: torch.Tensor
+    slots: list[int]
+    absent: list[int]
 
 
 class _RingMemory:
-    """The :class:`prediction.model.SourceMemory` of one step of ``B`` streams: prepends each
-    stream's cached past ``W`` steps of its current agents' slots (zeros for the padded agents
-    of the batch's agent axis), and records per stream what the step computed."""
+    """The :class:`prediction.model.SourceMemory` of one step of ``B`` streams of one store:
+    writes what the step computed into each stream's ring row of now, then reads its agents'
+    rows of steps ``t - W .. t`` (padded agents write and read the padding slot).
 
-    def __init__(self, streams: Sequence[StreamingHPNet], inputs: Sequence[_StepInput]) -> None:
-        self.streams = streams
-        self.counts = [len(step.slots) for step in inputs]
-        # rows of each stream's flattened [W * C, ...] buffers: steps t-W .. t-1 of its slots
-        self.index = [
-            (step.rows[:, None] * stream.capacity + step.slots[None, :]).flatten()
-            for stream, step in zip(streams, inputs, strict=True)
-        ]
-        self.recorded: list[dict[str, tuple[torch.Tensor, torch.Tensor]]] = [{} for _ in streams]
+    Args:
+        store: the streams' store.
+        cells: ``[B, W + 1, N]`` int64 flat store cells (``row * C + slot``) of steps
+            ``t - W .. t`` of each stream's agents (``t`` the stream's own time).
+    """
+
+    def __init__(self, store: StreamStore, cells: torch.Tensor) -> None:
+        self.store = store
+        self.cells = cells
 
     def extend(
         self, name: str, key: torch.Tensor, value: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``key``/``value`` ``[B, 1, N, ..., H, d]`` -> ``[B, W + 1, N, ..., H, d]``."""
-        for recorded, count, k, v in zip(self.recorded, self.counts, key, value, strict=True):
-            recorded[name] = (k[0, :count], v[0, :count])
-        window = self.streams[0].window
-        if window == 0:
-            return key, value
-        buffers = [stream._buffer(name, key.shape[3:]) for stream in self.streams]
         out = []
-        for which, now in enumerate((key, value)):
-            full = now.new_empty((now.shape[0], window + 1, *now.shape[2:]))
-            for b, (pair, index, count) in enumerate(
-                zip(buffers, self.index, self.counts, strict=True)
-            ):
-                past, source = full[b, :window], pair[which].flatten(0, 1)
-                if count == now.shape[2]:  # gather the past straight into place (no copy)
-                    torch.index_select(source, 0, index, out=past.flatten(0, 1))
-                else:
-                    past[:, :count] = torch.index_select(source, 0, index).unflatten(
-                        0, (window, count)
-                    )
-                    past[:, count:] = 0.0
-            full[:, window] = now[:, 0]
-            out.append(full)
+        for buffer, now in zip(self.store.buffer(name, key.shape[3:]), (key, value), strict=True):
+            StreamStore.scatter(buffer, self.cells[:, -1], now)
+            out.append(StreamStore.gather(buffer, self.cells))
         return out[0], out[1]
 
 
@@ -200,35 +184,42 @@ class StreamingHPNet:
     """Feed HPNet one frame at a time; each step costs one time step's work.
 
     Call :meth:`set_map` once per stream (it also resets), then :meth:`step` per frame. The
-    model is used in eval mode without gradients.
+    model is used in eval mode without gradients. The stream's caches live in ``store``, by
+    default the one every stream of ``model`` shares (:meth:`StreamStore.of`): step a model's
+    streams from one thread.
 
     Args:
         model: a trained :class:`prediction.HPNet`.
+        store: where the caches live (a store of the model's window); None: the model's.
     """
 
-    def __init__(self, model: HPNet) -> None:
+    def __init__(self, model: HPNet, store: StreamStore | None = None) -> None:
         self.model = model
         cfg = model.config
         spans = [cfg.temporal_span] + ([cfg.hp_span] if cfg.use_hp_attention else [])
         self.window = max(spans)
+        if store is not None and store.window != self.window:
+            raise ValueError(
+                f"StreamingHPNet: the store keeps {store.window} steps, the model needs "
+                f"{self.window}"
+            )
+        self.store = StreamStore.of(model, self.window) if store is None else store
         self.origin: np.ndarray | None = None
         self._lane: dict[str, torch.Tensor] | None = None
         self._lane_embedding: torch.Tensor | None = None
         self._lane_sources: tuple | None = None
-        self.reset()
+        self.time = 0
+        self._slots: dict[Hashable, int] = {}  # cleared in place: the finaliser holds it
+        self._last_seen: dict[int, int] = {}
+        weakref.finalize(self, _release_slots, self.store, self._slots)
 
     # ------------------------------------------------------------------------------ state
     def reset(self) -> None:
         """Forget every agent (keeps the map): the next step is the stream's first."""
         self.time = 0
-        self.capacity = 0
-        self._slots: dict[Hashable, int] = {}
-        self._last_seen: dict[int, int] = {}
-        self._free: list[int] = []
-        window = max(self.window, 1)
-        self._row_step = torch.full((window,), -1, dtype=torch.long)
-        self._tracks: dict[str, torch.Tensor] = {}
-        self._buffers: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+        self.store.release(self._slots.values())
+        self._slots.clear()
+        self._last_seen.clear()
 
     def set_map(
         self,
@@ -284,50 +275,43 @@ class StreamingHPNet:
         self.reset()
 
     def cache_sizes(self) -> dict[str, tuple[int, ...]]:
-        """Shapes of every cached tensor (``[W, C, ...]``): for checking memory bounds."""
-        sizes = {f"track.{name}": tuple(t.shape) for name, t in self._tracks.items()}
-        for name, (key, value) in self._buffers.items():
-            sizes[f"{name}.key"], sizes[f"{name}.value"] = tuple(key.shape), tuple(value.shape)
-        return sizes
+        """Shapes of the stream's part of every cached tensor, ``[W + 1, S, ...]`` with ``S`` the
+        slots it holds (empty while it holds none): for checking memory bounds. The store's
+        whole tensors, every stream's slots and the free ones: ``self.store.sizes()``."""
+        count = len(self._slots)
+        if not count:
+            return {}
+        return {name: (size[0], count, *size[2:]) for name, size in self.store.sizes().items()}
 
-    def _buffer(self, name: str, shape: torch.Size) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """The ring buffers ``[W, C, *shape]`` of one cached quantity (None when W is 0)."""
-        if self.window == 0:
-            return None
-        if name not in self._buffers:
-            zeros = torch.zeros(self.window, self.capacity, *shape)
-            self._buffers[name] = (zeros, zeros.clone())
-        return self._buffers[name]
+    def cached(self) -> dict[Hashable, dict[str, torch.Tensor]]:
+        """Per track of the stream, its cached rows ``[W + 1, ...]`` of every cached tensor, ring
+        row ``r`` holding step ``t`` with ``t % (W + 1) == r`` (``track.valid`` says which rows are
+        the track's past; the others hold whatever the slot held)."""
+        out = {}
+        for track, slot in self._slots.items():
+            rows = {f"track.{name}": t[:, slot] for name, t in self.store.tracks.items()}
+            for name, (key, value) in self.store.buffers.items():
+                rows[f"{name}.key"], rows[f"{name}.value"] = key[:, slot], value[:, slot]
+            out[track] = rows
+        return out
 
-    def _grow(self, capacity: int) -> None:
-        """Enlarge every slot axis to ``capacity``."""
-
-        def pad(t: torch.Tensor) -> torch.Tensor:
-            extra = t.new_zeros((t.shape[0], capacity - t.shape[1], *t.shape[2:]))
-            return torch.cat([t, extra], dim=1)
-
-        self._tracks = {name: pad(t) for name, t in self._tracks.items()}
-        self._buffers = {name: (pad(k), pad(v)) for name, (k, v) in self._buffers.items()}
-        self._free.extend(range(self.capacity, capacity))
-        self.capacity = capacity
-
-    def _assign_slots(self, track_ids: Sequence[Hashable]) -> torch.Tensor:
-        """Slot index ``[N]`` of each track; new tracks take free slots (stale ones freed)."""
-        for track, slot in list(self._slots.items()):
-            if self.time - self._last_seen[slot] > self.window and track not in track_ids:
-                del self._slots[track]
-                self._free.append(slot)
+    def _assign_slots(self, track_ids: Sequence[Hashable]) -> tuple[list[int], list[int]]:
+        """Store slots of the frame's tracks (new tracks take free slots, stale ones are
+        given back), and the slots of the stream's tracks not in the frame."""
+        present = set(track_ids)
+        stale = [
+            track
+            for track, slot in self._slots.items()
+            if self.time - self._last_seen[slot] > self.window and track not in present
+        ]
+        self.store.release(self._slots.pop(track) for track in stale)
         new = [track for track in track_ids if track not in self._slots]
-        if len(new) > len(self._free):
-            self._grow(max(2 * self.capacity, self.capacity + len(new) - len(self._free), 8))
-        self._free.sort(reverse=True)
-        for track in new:
-            slot = self._free.pop()
-            self._slots[track] = slot  # its old rows are all invalid: rows are reset on write
+        self._slots.update(zip(new, self.store.allocate(len(new)), strict=True))
         slots = [self._slots[track] for track in track_ids]
         for slot in slots:
             self._last_seen[slot] = self.time
-        return torch.tensor(slots, dtype=torch.long)
+        absent = [slot for track, slot in self._slots.items() if track not in present]
+        return slots, absent
 
     # ------------------------------------------------------------------------------ step
     def step(self, frame: StreamFrame) -> StreamOutput:
@@ -376,24 +360,9 @@ class StreamingHPNet:
         current: dict[str, torch.Tensor],
         static: dict[str, torch.Tensor],
     ) -> _StepInput:
-        """Give the frame's tracks slots and read their past rows from the buffers."""
-        slots = self._assign_slots(list(frame.track_ids))
-        window = self.window
-        steps = torch.arange(self.time - window, self.time)  # [W]
-        rows = torch.remainder(steps, max(window, 1))
-        track: dict[str, torch.Tensor] = {}
-        for name, value in current.items():
-            value = value.unsqueeze(0)  # [1, N, ...]
-            if window and name in self._tracks:
-                past = self._tracks[name][rows[:, None], slots[None, :]]  # [W, N, ...]
-                if name == "valid":
-                    past = past & (self._row_step[rows] == steps)[:, None]
-                value = torch.cat([past, value], dim=0)
-            elif window:
-                past = value.new_zeros((window, *value.shape[1:]))
-                value = torch.cat([past, value], dim=0)
-            track[name] = value  # [W + 1, N, ...]
-        return _StepInput(tuple(frame.track_ids), current, static, track, slots, rows)
+        """Give the frame's tracks their store slots."""
+        slots, absent = self._assign_slots(list(frame.track_ids))
+        return _StepInput(tuple(frame.track_ids), current, static, slots, absent)
 
     def _output(self, step: _StepInput, out: TensorDict, b: int) -> StreamOutput:
         """Scene ``b`` of the model's output as this stream's forecast (padded agents dropped),
@@ -410,28 +379,6 @@ class StreamingHPNet:
             logits=logits,
             probs=torch.softmax(logits, dim=-1),
         )
-
-    def _store(
-        self,
-        current: dict[str, torch.Tensor],
-        recorded: dict[str, tuple[torch.Tensor, torch.Tensor]],
-        slots: torch.Tensor,
-    ) -> None:
-        """Write this step's track state and keys/values into ring row ``time % W``."""
-        if self.window == 0:
-            return
-        row = self.time % self.window
-        for name, value in current.items():
-            if name not in self._tracks:
-                self._tracks[name] = value.new_zeros((self.window, self.capacity, *value.shape[1:]))
-            self._tracks[name][row, slots] = value
-        self._tracks["valid"][row] = False
-        self._tracks["valid"][row, slots] = True
-        self._row_step[row] = self.time
-        for name, (key, value) in recorded.items():
-            buffers = self._buffer(name, key.shape[1:])
-            buffers[0][row, slots] = key
-            buffers[1][row, slots] = value
 
 
 def _padded(tensors: Sequence[torch.Tensor], dim: int, size: int, fill: float = 0) -> torch.Tensor:
@@ -509,31 +456,71 @@ def step_streams(
         raise ValueError("step_streams: the streams must share one model")
     if model.training:  # eval() walks every module: only when needed
         model.eval()
+    store = streams[0].store
+    if any(stream.store is not store for stream in streams):
+        raise ValueError("step_streams: the streams must share one store")
     checked = [stream._frame_tensors(frame) for stream, frame in zip(streams, frames, strict=True)]
     inputs = [  # only once every frame is checked: a refused batch changes no stream
         stream._step_input(frame, *tensors)
         for stream, frame, tensors in zip(streams, frames, checked, strict=True)
     ]
     agents = max(len(step.slots) for step in inputs)
+    current = {
+        name: _padded([step.current[name] for step in inputs], 0, agents)
+        for name in inputs[0].current
+    }  # [B, N, ...]
     track = {
-        name: _padded([step.track[name] for step in inputs], 1, agents) for name in inputs[0].track
-    }  # [B, W + 1, N, ...]
-    track.update(
-        {
-            name: _padded([step.static[name] for step in inputs], 0, agents)
-            for name in inputs[0].static
-        }
-    )  # [B, N]
+        name: _padded([step.static[name] for step in inputs], 0, agents)
+        for name in inputs[0].static
+    }  # [B, N]
+    cells = _cells(streams, inputs, agents)
+    for name, value in current.items():  # now into each stream's ring row, then its window
+        buffer = store.track(name, value)
+        StreamStore.scatter(buffer, cells[:, -1], value)
+        track[name] = StreamStore.gather(buffer, cells)  # [B, W + 1, N, ...]
+    _mark_absent(store, streams, inputs)
     window = streams[0].window
     times = torch.arange(-window, 1)  # each stream's own steps t - W .. t: only lags are read
-    memory = _RingMemory(streams, inputs)
     lane, lane_embedding, lane_sources = _batched_lanes(streams)
     context = model.context(track, times, 1, lane, lane_embedding, lane_sources)
-    out = model.decode(context, memory)
-    for stream, step, recorded in zip(streams, inputs, memory.recorded, strict=True):
-        stream._store(step.current, recorded, step.slots)
+    out = model.decode(context, _RingMemory(store, cells))
+    for stream in streams:
         stream.time += 1
     return [
         stream._output(step, out, b)
         for b, (stream, step) in enumerate(zip(streams, inputs, strict=True))
     ]
+
+
+def _release_slots(store: StreamStore, slots: dict[Hashable, int]) -> None:
+    """Give a collected stream's slots back to its store."""
+    store.release(slots.values())
+
+
+def _cells(
+    streams: Sequence[StreamingHPNet], inputs: Sequence[_StepInput], agents: int
+) -> torch.Tensor:
+    """``[B, W + 1, N]`` flat store cells (``row * C + slot``) of each stream's steps
+    ``t - W .. t`` (step ``s`` in ring row ``s % (W + 1)``), for its agents then the padding
+    slot."""
+    store = streams[0].store
+    slots = np.full((len(inputs), agents), PADDING_SLOT, dtype=np.int64)
+    for b, step in enumerate(inputs):
+        slots[b, : len(step.slots)] = step.slots
+    times = np.array([stream.time for stream in streams], dtype=np.int64)
+    rows = (times[:, None] + np.arange(-store.window, 1)) % store.rows  # [B, W + 1]
+    return torch.from_numpy(rows[:, :, None] * store.capacity + slots[:, None, :])
+
+
+def _mark_absent(
+    store: StreamStore, streams: Sequence[StreamingHPNet], inputs: Sequence[_StepInput]
+) -> None:
+    """Mark the ring row of now not valid for each stream's tracks that are not in its frame
+    (they keep their slots a while)."""
+    absent = [
+        (stream.time % store.rows) * store.capacity + slot
+        for stream, step in zip(streams, inputs, strict=True)
+        for slot in step.absent
+    ]
+    if absent:
+        store.tracks["valid"].view(-1).index_fill_(0, torch.tensor(absent), False)

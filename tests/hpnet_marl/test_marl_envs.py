@@ -191,7 +191,7 @@ def _check_cache_bounded(forecaster: HPNetForecaster, steps: int, max_cycles: in
             assert stream.cache_shapes() == {} and stream.cache_len() == 0  # cleared
         stream.step(env.unwrapped.current_scene(num_frames=1))
         shapes = stream.cache_shapes()
-        assert shapes and all(s[0] == stream.window for s in shapes.values())
+        assert shapes and all(s[0] == stream.window + 1 for s in shapes.values())
         slots = {s[1] for s in shapes.values()}
         assert len(slots) == 1 and slots.pop() <= 128, "track slots must stay bounded"
         assert stream.cache_len() <= stream.window

@@ -67,11 +67,22 @@ def _streams(model: HPNet, scenes: list[Scene]) -> list[StreamingHPNet]:
     return streams
 
 
-def _caches(stream: StreamingHPNet) -> dict[str, torch.Tensor]:
-    tensors = {f"track.{name}": t for name, t in stream._tracks.items()}
-    for name, (key, value) in stream._buffers.items():
-        tensors[f"{name}.key"], tensors[f"{name}.value"] = key, value
-    return tensors
+def _assert_same_caches(together: StreamingHPNet, single: StreamingHPNet) -> None:
+    """Each track's cached rows: the same validity, and where valid the same track state and
+    (to float rounding) the same keys and values."""
+    caches, expected = together.cached(), single.cached()
+    assert caches.keys() == expected.keys()
+    for track, rows in caches.items():
+        valid = rows["track.valid"]
+        assert rows.keys() == expected[track].keys()
+        assert torch.equal(valid, expected[track]["track.valid"]), track
+        for name, tensor in rows.items():
+            other = expected[track][name]
+            assert tensor.shape == other.shape, name
+            if name.startswith("track."):  # the frames' own values, copied
+                assert torch.equal(tensor[valid], other[valid]), name
+            elif valid.any():
+                assert _difference(tensor[valid], other[valid]) <= TOLERANCE, name
 
 
 @pytest.mark.parametrize(
@@ -107,16 +118,8 @@ def test_batched_streams_equal_each_stream_alone(
                 worst = max(worst, _difference(getattr(out, name), getattr(expected, name)))
     assert worst <= TOLERANCE
     for together, single in zip(batched, alone, strict=True):
-        assert together.time == single.time and together._slots == single._slots
-        assert torch.equal(together._row_step, single._row_step)
-        caches, expected = _caches(together), _caches(single)
-        assert caches.keys() == expected.keys()
-        for name, tensor in caches.items():
-            assert tensor.shape == expected[name].shape, name
-            if name.startswith("track."):  # the frames' own values, copied
-                assert torch.equal(tensor, expected[name]), name
-            else:
-                assert _difference(tensor, expected[name]) <= TOLERANCE, name
+        assert together.time == single.time
+        _assert_same_caches(together, single)
 
 
 def test_streams_at_different_frames_differ(tiny_model: HPNet) -> None:

@@ -146,12 +146,15 @@ def test_caches_stay_bounded_on_a_long_stream(tiny_model: HPNet) -> None:
         out = stream.step(frame)
         assert torch.isfinite(out.trajectory).all()
         sizes = stream.cache_sizes()
-        assert sizes and all(shape[0] == window for shape in sizes.values())
-        # tracks seen in the last window + 1 frames: at most window + 6; slots double from 8
-        assert all(shape[1] <= 2 * (window + 6) for shape in sizes.values())
+        assert sizes and all(shape[0] == window + 1 for shape in sizes.values())
+        # tracks seen in the last window + 1 frames: at most window + 6
+        assert all(shape[1] <= window + 6 for shape in sizes.values())
+        # the store's slots (the padding slot and free ones too) double from 8
+        store = stream.store.sizes()
+        assert all(shape[1] <= 2 * (window + 7) for shape in store.values())
         if t == 40:
-            shapes_at_40 = sizes
-    assert stream.cache_sizes() == shapes_at_40
+            shapes_at_40 = sizes, store
+    assert (stream.cache_sizes(), stream.store.sizes()) == shapes_at_40
     assert stream.time == 90
 
 
