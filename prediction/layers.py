@@ -183,13 +183,7 @@ def _attend_without_grad(
     """
     qp = query_pattern
     if not torch.compiler.is_compiling():
-        target = qp + "shd"
-        out = native_attention.attend(
-            q,
-            [align(key, pattern + "hd", target) for pattern, (key, _) in terms],
-            [align(value, pattern + "hd", target) for pattern, (_, value) in terms],
-            None if mask is None else align(mask, mask_pattern, qp + "s"),
-        )
+        out = native_attention.attend(q, terms, mask, qp, mask_pattern)
         if out is not None:
             return out
     letters = "".join(pattern for pattern, _ in terms)

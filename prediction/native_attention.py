@@ -166,40 +166,80 @@ def _pointers(tensors: Sequence[torch.Tensor]) -> ctypes.Array:
     return (ctypes.c_void_p * len(tensors))(*(t.data_ptr() for t in tensors))
 
 
-def _broadcast(sizes: Sequence[int]) -> int:
-    """The broadcast size of one dim's ``sizes`` (each 1 or the same size; 0 wins)."""
-    return 0 if 0 in sizes else max(sizes)
+def _strides(tensor: torch.Tensor, pattern: str, letters: str) -> list[int]:
+    """Element strides of ``tensor`` (dims named by ``pattern``, then more) for the dims named
+    by ``letters``: 0 for a letter it lacks or holds at size 1 (broadcast)."""
+    shape, stride = tensor.shape, tensor.stride()
+    out = []
+    for letter in letters:
+        dim = pattern.find(letter)
+        out.append(0 if dim < 0 or shape[dim] == 1 else stride[dim])
+    return out
+
+
+def _broadcast_sizes(
+    inputs: Sequence[tuple[torch.Tensor, str]], letters: str, what: str
+) -> list[int]:
+    """The broadcast size of each of ``letters`` over ``(tensor, pattern)`` inputs (1 where
+    none has the letter)."""
+    sizes = []
+    for letter in letters:
+        size = 1
+        for tensor, pattern in inputs:
+            dim = pattern.find(letter)
+            if dim < 0 or tensor.shape[dim] == 1:
+                continue
+            if size not in (1, tensor.shape[dim]):
+                raise ValueError(
+                    f"native_attention.attend: {what} dim {letter!r} has sizes {size} and "
+                    f"{tensor.shape[dim]}, which do not broadcast"
+                )
+            size = tensor.shape[dim]
+        sizes.append(size)
+    return sizes
 
 
 def attend(
     q: torch.Tensor,
-    keys: Sequence[torch.Tensor],
-    values: Sequence[torch.Tensor],
+    terms: Sequence[tuple[str, tuple[torch.Tensor, torch.Tensor]]],
     mask: torch.Tensor | None,
+    query_pattern: str,
+    mask_pattern: str,
 ) -> torch.Tensor | None:
-    """Masked softmax attention of queries over summed key / value terms, by the kernel; None
-    where the kernel does not run (not available, not float32 on the CPU, a head dim that is not
-    contiguous, no term or more than :data:`MAX_TERMS`, more than :data:`MAX_OUTER` outer dims,
-    a mask that is not bool).
+    """Masked softmax attention of queries over summed key / value terms, by the kernel, in the
+    layout of :func:`prediction.layers._attend_without_grad` (dims named by letters, ``s`` the
+    source); None where the kernel does not run (not available, not float32 on the CPU, a head
+    dim that is not contiguous, no term or more than :data:`MAX_TERMS`, more than
+    :data:`MAX_OUTER` query dims, a tensor with other dims than its pattern names, a mask that
+    is not bool).
 
-    ``out[o, h] = sum_s softmax_s(q[o, h] . sum_t keys[t][o, s, h]) * sum_t values[t][o, s, h]``
-    over the sources ``s`` where ``mask[o, s]``; zeros where no source is.
+    ``out[o, h] = sum_s softmax_s(q[o, h] . sum_t key_t[o, s, h]) * sum_t value_t[o, s, h]``
+    over the sources ``s`` where ``mask[o, s]`` (``o`` the query dims); zeros where no source
+    is. Every dim but the head dim may be broadcast (size 1); the inputs are read where they
+    lie, through their strides.
 
     Args:
-        q: queries ``[*O, H, d]`` (``O``: the outer dims).
-        keys, values: per term ``[*O, S, H, d]``; every dim but the head dim may be broadcast
-            (size 1, or a stride of 0).
-        mask: bool ``[*O, S]`` (broadcast like the terms), or None: every source attends.
+        q: queries ``[*query, H, d]`` (dims named by ``query_pattern``).
+        terms: ``(pattern, (key, value))``, each ``[*pattern, H, d]``; every letter of
+            ``pattern`` is ``s`` or one of ``query_pattern``.
+        mask: bool ``[*mask]`` (dims named by ``mask_pattern``, letters as a term's), or None:
+            every source attends.
 
     Returns:
-        ``[*O, H, d]`` contiguous, ``O`` broadcast over the inputs.
+        ``[*query, H, d]`` contiguous, the query dims broadcast over the inputs.
+
+    Raises:
+        ValueError: a pattern names a letter the queries do not have, or sizes that do not
+            broadcast.
     """
-    tensors = [q, *keys, *values]
-    outer_dims = q.dim() - 2
+    tensors = [q, *(t for _, pair in terms for t in pair)]
+    outer_dims = len(query_pattern)
     if (
-        not keys
-        or len(keys) > MAX_TERMS
-        or len(keys) != len(values)
+        not terms
+        or len(terms) > MAX_TERMS
+        or q.dim() != outer_dims + 2
+        or any(t.dim() != len(pattern) + 2 for pattern, pair in terms for t in pair)
+        or (mask is not None and mask.dim() != len(mask_pattern))
         or outer_dims > MAX_OUTER
         or any(t.dtype != torch.float32 or t.device.type != "cpu" for t in tensors)
         or any(t.stride(-1) != 1 and t.shape[-1] > 1 for t in tensors)
@@ -207,37 +247,43 @@ def attend(
         or not available()
     ):
         return None
-    shapes = [t.shape for t in tensors]
+    named = query_pattern + "s"
+    patterns = [pattern for pattern, _ in terms] + ([] if mask is None else [mask_pattern])
+    for pattern in patterns:
+        if any(letter not in named for letter in pattern):
+            raise ValueError(
+                f"native_attention.attend: pattern {pattern!r} names a dim that is neither the "
+                f"source 's' nor one of the queries' {query_pattern!r}"
+            )
+    inputs = [(q, query_pattern)]
+    inputs += [(t, pattern) for pattern, pair in terms for t in pair]
     if mask is not None:
-        shapes.append(mask.shape)
-    # broadcast by hand (torch.broadcast_shapes costs tens of microseconds a call); expand()
-    # below refuses sizes that do not broadcast
-    outer = [
-        _broadcast(sizes) for sizes in zip(*(shape[:outer_dims] for shape in shapes), strict=True)
-    ]
-    sources = _broadcast([t.shape[outer_dims] for t in (*keys, *values)])
+        inputs.append((mask, mask_pattern))
+    outer = _broadcast_sizes(inputs, query_pattern, "a query")
+    (sources,) = _broadcast_sizes(inputs[1:], "s", "the source")
     heads, head_dim = q.shape[-2:]
-    queries = q.expand(*outer, heads, head_dim)
-    keys = [t.expand(*outer, sources, heads, head_dim) for t in keys]
-    values = [t.expand(*outer, sources, heads, head_dim) for t in values]
+    key_strides, value_strides = [], []
+    for pattern, (key, value) in terms:
+        key_strides += [*_strides(key, pattern, named), key.stride(-2)]
+        value_strides += [*_strides(value, pattern, named), value.stride(-2)]
     out = q.new_empty((*outer, heads, head_dim))
     mask_pointer, mask_strides = None, None
     if mask is not None:
-        flags = mask.expand(*outer, sources).view(torch.uint8)
-        mask_pointer, mask_strides = ctypes.c_void_p(flags.data_ptr()), _longs(flags.stride())
+        mask_pointer = ctypes.c_void_p(mask.data_ptr())  # bool is one byte, 0 or 1
+        mask_strides = _longs(_strides(mask, mask_pattern, named))
     status = _kernel()(
         ctypes.c_int64(outer_dims),
         _longs(outer),
         ctypes.c_int64(sources),
         ctypes.c_int64(heads),
         ctypes.c_int64(head_dim),
-        ctypes.c_void_p(queries.data_ptr()),
-        _longs(queries.stride()[:-1]),
-        ctypes.c_int64(len(keys)),
-        _pointers(keys),
-        _longs([s for t in keys for s in t.stride()[:-1]]),
-        _pointers(values),
-        _longs([s for t in values for s in t.stride()[:-1]]),
+        ctypes.c_void_p(q.data_ptr()),
+        _longs([*_strides(q, query_pattern, query_pattern), q.stride(-2)]),
+        ctypes.c_int64(len(terms)),
+        _pointers([key for _, (key, _) in terms]),
+        _longs(key_strides),
+        _pointers([value for _, (_, value) in terms]),
+        _longs(value_strides),
         mask_pointer,
         mask_strides,
         ctypes.c_void_p(out.data_ptr()),

@@ -76,23 +76,42 @@ def test_kernel_matches_the_pytorch_attention(
         assert torch.equal(got[0, 0, 1], torch.zeros_like(got[0, 0, 1]))
 
 
+def _one_term(key: torch.Tensor, value: torch.Tensor | None = None) -> list:
+    """One ``[O, S, H, d]`` key / value term in the letters of :func:`native_attention.attend`."""
+    return [("os", (key, key if value is None else value))]
+
+
 def test_kernel_declines_what_it_does_not_compute() -> None:
-    """float64, or a head dim that is not contiguous: None, and the PyTorch path runs."""
+    """float64, a head dim that is not contiguous, too many terms, a tensor whose dims its
+    pattern does not name: None, and the PyTorch path runs."""
     q = torch.randn(2, 3, 4, dtype=torch.float64)  # [O, H, d]
     key = torch.randn(2, 5, 3, 4, dtype=torch.float64)  # [O, S, H, d]
-    assert native_attention.attend(q, [key], [key], None) is None
+    assert native_attention.attend(q, _one_term(key), None, "o", "") is None
     q32, key32 = q.float(), key.float()
     strided = torch.randn(2, 5, 3, 8)[..., ::2]
-    assert native_attention.attend(q32, [strided], [key32], None) is None
-    assert native_attention.attend(q32, [key32], [key32], None) is not None
-    assert native_attention.attend(q32, [key32] * 5, [key32] * 5, None) is None  # > MAX_TERMS
+    assert native_attention.attend(q32, _one_term(strided, key32), None, "o", "") is None
+    assert native_attention.attend(q32, _one_term(key32), None, "o", "") is not None
+    many = _one_term(key32) * 5  # > MAX_TERMS
+    assert native_attention.attend(q32, many, None, "o", "") is None
+    assert native_attention.attend(q32, [("s", (key32, key32))], None, "o", "") is None
+
+
+def test_kernel_refuses_patterns_it_cannot_place() -> None:
+    q, key = torch.randn(2, 3, 4), torch.randn(2, 5, 3, 4)
+    with pytest.raises(ValueError, match="neither the source"):
+        native_attention.attend(q, [("xs", (key, key))], None, "o", "")
+    with pytest.raises(ValueError, match="do not broadcast"):
+        native_attention.attend(q, _one_term(torch.randn(3, 5, 3, 4)), None, "o", "")
+    mask = torch.ones(2, 6, dtype=torch.bool)
+    with pytest.raises(ValueError, match="the source dim 's' has sizes 5 and 6"):
+        native_attention.attend(q, _one_term(key), mask, "o", "os")
 
 
 def test_kernel_off_switch_gives_the_pytorch_path() -> None:
     q, key = torch.randn(2, 3, 4), torch.randn(2, 5, 3, 4)
     with native_attention.switched(False):
         assert not native_attention.available()
-        assert native_attention.attend(q, [key], [key], None) is None
+        assert native_attention.attend(q, _one_term(key), None, "o", "") is None
     assert native_attention.available()
 
 
@@ -119,7 +138,7 @@ def test_unbuildable_kernel_warns_once_and_falls_back(
         q, key = torch.randn(2, 3, 4), torch.randn(2, 5, 3, 4)
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # warned once: not again
-            assert native_attention.attend(q, [key], [key], None) is None
+            assert native_attention.attend(q, _one_term(key), None, "o", "") is None
         with pytest.raises(RuntimeError, match="building the kernel failed"):
             native_attention.build()
     finally:
