@@ -40,6 +40,10 @@ class StreamStore:
         self.free: list[int] = []
         self.tracks: dict[str, torch.Tensor] = {}
         self.buffers: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+        self.lane_batch: tuple | None = None
+        """The lane batch of the last step of several of the streams, with the lane embeddings
+        it was built from (:func:`prediction.streaming._batched_lanes` reuses it while the
+        same streams step on the same maps)."""
 
     @classmethod
     def of(cls, model: torch.nn.Module, window: int) -> StreamStore:

@@ -20,6 +20,7 @@ by a frame each in one model call; :meth:`StreamingHPNet.step` is that call for 
 
 from __future__ import annotations
 
+import operator
 import weakref
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
@@ -136,22 +137,42 @@ def lane_graph_tensors(graph: LaneGraph) -> TensorDict:
 
 @dataclass(frozen=True)
 class _StepInput:
-    """One stream's part of a step, internal frame.
+    """One stream's part of a step.
 
     Attributes:
         track_ids: the frame's ``N`` track ids.
-        current: ``position`` ``[N, 2]`` metres, ``velocity`` ``[N, 2]`` m/s, ``heading``
-            ``[N]`` radians, ``valid`` ``[N]`` bool at the current frame (what is stored).
-        static: ``length``, ``width`` ``[N]`` metres, ``type`` ``[N]`` int64.
+        arrays: the frame's agents, internal frame: ``position`` ``[N, 2]`` metres,
+            ``velocity`` ``[N, 2]`` m/s, ``heading`` ``[N]`` radians (float32); ``length``,
+            ``width`` ``[N]`` metres (float32), ``type`` ``[N]`` int64.
         slots: the ``N`` tracks' store slots.
         absent: the store slots of the stream's tracks that are not in the frame.
     """
 
     track_ids: tuple[Hashable, ...]
-    current: dict[str, torch.Tensor]
-    static: dict[str, torch.Tensor]
+    arrays: dict[str, np.ndarray]
     slots: list[int]
     absent: list[int]
+
+
+_FRAME_FIELDS = (
+    ("position", "position", np.float64, (2,)),
+    ("velocity", "velocity", np.float32, (2,)),
+    ("heading", "heading", np.float32, ()),
+    ("length", "length", np.float32, ()),
+    ("width", "width", np.float32, ()),
+    ("type", "agent_type", np.int64, ()),
+)
+"""What a step reads of a :class:`StreamFrame`: its name in the model's track tensors, the
+frame's attribute, the dtype it is read as and its trailing shape per agent."""
+
+_TRACK_STATE = ("position", "velocity", "heading", "valid")
+"""The track tensors cached per step (the others are per agent: length, width, type)."""
+
+
+def _as_array(value: np.ndarray | torch.Tensor, dtype: type) -> np.ndarray:
+    if torch.is_tensor(value):
+        value = value.detach().cpu().numpy()
+    return np.asarray(value, dtype=dtype)
 
 
 class _RingMemory:
@@ -324,76 +345,41 @@ class StreamingHPNet:
         """
         return step_streams([self], [frame])[0]
 
-    def _frame_tensors(
-        self, frame: StreamFrame
-    ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
-        """``frame`` checked, as the current and static tensors of :class:`_StepInput`."""
+    def _frame_arrays(self, frame: StreamFrame) -> dict[str, np.ndarray]:
+        """``frame`` checked, as the arrays of :attr:`_StepInput.arrays`."""
         if self._lane is None or self.origin is None:
             raise ValueError("StreamingHPNet.step: call set_map(...) first")
         count = len(frame.track_ids)
         if count == 0:
             raise ValueError("StreamingHPNet.step: the frame has no agent (track_ids is empty)")
-        position = _as_tensor(frame.position, torch.float64).reshape(-1, 2)
-        current = {
-            "position": (position - torch.from_numpy(self.origin)).float(),
-            "velocity": _as_tensor(frame.velocity, torch.float32).reshape(-1, 2),
-            "heading": _as_tensor(frame.heading, torch.float32).reshape(-1),
-            "valid": torch.ones(count, dtype=torch.bool),
-        }
-        static = {
-            "length": _as_tensor(frame.length, torch.float32).reshape(-1),
-            "width": _as_tensor(frame.width, torch.float32).reshape(-1),
-            "type": _as_tensor(frame.agent_type, torch.long).reshape(-1),
-        }
-        for name, value in {**current, **static}.items():
+        arrays = {}
+        for name, attribute, dtype, trailing in _FRAME_FIELDS:
+            value = _as_array(getattr(frame, attribute), dtype).reshape(-1, *trailing)
             if value.shape[0] != count:
                 raise ValueError(
                     f"StreamingHPNet.step: {name} has {value.shape[0]} rows, track_ids has {count}"
                 )
+            arrays[name] = value
+        arrays["position"] = (arrays["position"] - self.origin).astype(np.float32)
         if len(set(frame.track_ids)) != count:
             raise ValueError(f"StreamingHPNet.step: duplicate track ids in {list(frame.track_ids)}")
-        return current, static
+        return arrays
 
-    def _step_input(
-        self,
-        frame: StreamFrame,
-        current: dict[str, torch.Tensor],
-        static: dict[str, torch.Tensor],
-    ) -> _StepInput:
+    def _step_input(self, frame: StreamFrame, arrays: dict[str, np.ndarray]) -> _StepInput:
         """Give the frame's tracks their store slots."""
         slots, absent = self._assign_slots(list(frame.track_ids))
-        return _StepInput(tuple(frame.track_ids), current, static, slots, absent)
-
-    def _output(self, step: _StepInput, out: TensorDict, b: int) -> StreamOutput:
-        """Scene ``b`` of the model's output as this stream's forecast (padded agents dropped),
-        map metres."""
-        count = len(step.track_ids)
-        origin = torch.from_numpy(self.origin)
-        logits = out["logits"][b, 0]
-        if logits.dim() == 2:  # marginal: [N, K]
-            logits = logits[:count]
-        return StreamOutput(
-            track_ids=step.track_ids,
-            trajectory=out["trajectory"][b, 0, :, :count].double() + origin,
-            proposal=out["proposal"][b, 0, :, :count].double() + origin,
-            logits=logits,
-            probs=torch.softmax(logits, dim=-1),
-        )
+        return _StepInput(tuple(frame.track_ids), arrays, slots, absent)
 
 
-def _padded(tensors: Sequence[torch.Tensor], dim: int, size: int, fill: float = 0) -> torch.Tensor:
-    """``tensors`` padded with ``fill`` to ``size`` along ``dim``, stacked on a new axis 0
-    (a lone tensor of that size is only given the new axis)."""
-    if len(tensors) == 1 and tensors[0].shape[dim] == size:
-        return tensors[0].unsqueeze(0)
+def _padded(tensors: Sequence[torch.Tensor], size: int, fill: float = 0) -> torch.Tensor:
+    """``tensors`` padded with ``fill`` to ``size`` along dim 0, stacked on a new axis 0."""
     out = []
     for tensor in tensors:
-        if tensor.shape[dim] == size:  # nothing to pad (the usual case: equal agent counts)
+        if tensor.shape[0] == size:  # nothing to pad (the usual case: one map for every stream)
             out.append(tensor)
             continue
-        shape = list(tensor.shape)
-        shape[dim] = size - shape[dim]
-        out.append(torch.cat([tensor, tensor.new_full(shape, fill)], dim=dim))
+        extra = tensor.new_full((size - tensor.shape[0], *tensor.shape[1:]), fill)
+        out.append(torch.cat([tensor, extra]))
     return torch.stack(out)
 
 
@@ -406,10 +392,15 @@ def _batched_lanes(
     if len(streams) == 1:
         (stream,) = streams
         return stream._lane, stream._lane_embedding, stream._lane_sources
+    store = streams[0].store
+    maps = tuple(stream._lane_embedding for stream in streams)  # a new tensor per set_map
+    last = store.lane_batch
+    if last is not None and len(last[0]) == len(maps) and all(map(operator.is_, last[0], maps)):
+        return last[1]  # the same streams on the same maps as last step
     lanes = max(stream._lane["mask"].shape[1] for stream in streams)
 
     def stack(tensors: Sequence[torch.Tensor], fill: float = 0) -> torch.Tensor:
-        return _padded([t[0] for t in tensors], 0, lanes, fill)
+        return _padded([t[0] for t in tensors], lanes, fill)
 
     lane = {key: stack([s._lane[key] for s in streams]) for key in ("position", "heading")}
     lane["mask"] = stack([s._lane["mask"] for s in streams], fill=False)
@@ -418,6 +409,7 @@ def _batched_lanes(
         tuple(stack([s._lane_sources[stage][i] for s in streams]) for i in range(2))
         for stage in range(2)
     )
+    store.lane_batch = (maps, (lane, embedding, sources))
     return lane, embedding, sources
 
 
@@ -459,24 +451,16 @@ def step_streams(
     store = streams[0].store
     if any(stream.store is not store for stream in streams):
         raise ValueError("step_streams: the streams must share one store")
-    checked = [stream._frame_tensors(frame) for stream, frame in zip(streams, frames, strict=True)]
+    checked = [stream._frame_arrays(frame) for stream, frame in zip(streams, frames, strict=True)]
     inputs = [  # only once every frame is checked: a refused batch changes no stream
-        stream._step_input(frame, *tensors)
-        for stream, frame, tensors in zip(streams, frames, checked, strict=True)
+        stream._step_input(frame, arrays)
+        for stream, frame, arrays in zip(streams, frames, checked, strict=True)
     ]
-    agents = max(len(step.slots) for step in inputs)
-    current = {
-        name: _padded([step.current[name] for step in inputs], 0, agents)
-        for name in inputs[0].current
-    }  # [B, N, ...]
-    track = {
-        name: _padded([step.static[name] for step in inputs], 0, agents)
-        for name in inputs[0].static
-    }  # [B, N]
-    cells = _cells(streams, inputs, agents)
-    for name, value in current.items():  # now into each stream's ring row, then its window
-        buffer = store.track(name, value)
-        StreamStore.scatter(buffer, cells[:, -1], value)
+    track = _batched_frames(inputs)  # [B, N, ...]
+    cells = _cells(streams, inputs, track["valid"].shape[1])
+    for name in _TRACK_STATE:  # now into each stream's ring row, then its window
+        buffer = store.track(name, track[name])
+        StreamStore.scatter(buffer, cells[:, -1], track[name])
         track[name] = StreamStore.gather(buffer, cells)  # [B, W + 1, N, ...]
     _mark_absent(store, streams, inputs)
     window = streams[0].window
@@ -486,10 +470,50 @@ def step_streams(
     out = model.decode(context, _RingMemory(store, cells))
     for stream in streams:
         stream.time += 1
-    return [
-        stream._output(step, out, b)
-        for b, (stream, step) in enumerate(zip(streams, inputs, strict=True))
-    ]
+    return _outputs(streams, inputs, out)
+
+
+def _batched_frames(inputs: Sequence[_StepInput]) -> dict[str, torch.Tensor]:
+    """The streams' frames as track tensors ``[B, N, ...]`` (:meth:`HPNet.context`'s keys, ``N``
+    the most agents; padded agents zero and not valid)."""
+    counts = np.array([len(step.track_ids) for step in inputs])
+    agents = int(counts.max())
+    track = {}
+    for name, array in inputs[0].arrays.items():
+        batch = np.zeros((len(inputs), agents, *array.shape[1:]), dtype=array.dtype)
+        for b, step in enumerate(inputs):
+            batch[b, : counts[b]] = step.arrays[name]
+        track[name] = torch.from_numpy(batch)
+    track["valid"] = torch.from_numpy(np.arange(agents) < counts[:, None])
+    return track
+
+
+def _outputs(
+    streams: Sequence[StreamingHPNet], inputs: Sequence[_StepInput], out: TensorDict
+) -> list[StreamOutput]:
+    """The model's output as each stream's forecast (padded agents dropped), map metres."""
+    origins = torch.from_numpy(np.stack([stream.origin for stream in streams]))
+    origins = origins[:, None, None, None]  # [B, 1, 1, 1, 2]
+    trajectory = out["trajectory"][:, 0].double() + origins  # [B, K, N, F, 2]
+    proposal = out["proposal"][:, 0].double() + origins
+    logits = out["logits"][:, 0]  # [B, K] joint, [B, N, K] marginal
+    probs = torch.softmax(logits, dim=-1)
+    outputs = []
+    for b, step in enumerate(inputs):
+        count = len(step.track_ids)
+        scene_logits, scene_probs = logits[b], probs[b]
+        if scene_logits.dim() == 2:  # marginal
+            scene_logits, scene_probs = scene_logits[:count], scene_probs[:count]
+        outputs.append(
+            StreamOutput(
+                track_ids=step.track_ids,
+                trajectory=trajectory[b, :, :count],
+                proposal=proposal[b, :, :count],
+                logits=scene_logits,
+                probs=scene_probs,
+            )
+        )
+    return outputs
 
 
 def _release_slots(store: StreamStore, slots: dict[Hashable, int]) -> None:

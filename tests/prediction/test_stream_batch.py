@@ -179,3 +179,25 @@ def test_two_map_scenes_alternate_two_seeded_maps() -> None:
     for scene, repeat in zip(scenes, again, strict=True):
         assert np.array_equal(scene.agents.position, repeat.agents.position)
     assert bool(scenes[0].agents.valid.all())  # fully observed
+
+
+def test_a_new_map_mid_stream_is_batched_anew(tiny_model: HPNet) -> None:
+    """The lane batch of the last step is reused only while the same streams step on the same
+    maps: a stream given another map is forecast on it, as alone."""
+    road, other = _scenes()[0], _scenes()[2]  # different lane graphs
+    first, second = _streams(tiny_model, [road, road])
+    for t in range(3):
+        step_streams([first, second], [StreamFrame.at(road, t)] * 2)
+    second.set_map(other.lane_graph)
+    (alone,) = _streams(tiny_model, [other])
+    for t in range(3):
+        _, together = step_streams(
+            [first, second], [StreamFrame.at(road, 3 + t), StreamFrame.at(other, t)]
+        )
+        expected = alone.step(StreamFrame.at(other, t))
+        assert _difference(together.trajectory, expected.trajectory) <= TOLERANCE
+        assert _difference(together.logits, expected.logits) <= TOLERANCE
+    swapped = step_streams([second, first], [StreamFrame.at(other, 3), StreamFrame.at(road, 6)])
+    assert _difference(swapped[0].trajectory, alone.step(StreamFrame.at(other, 3)).trajectory) <= (
+        TOLERANCE
+    )
