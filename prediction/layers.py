@@ -11,6 +11,7 @@ same as projecting the concatenation ``[node, edge]`` but never builds per-edge 
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections.abc import Callable, Sequence
 from typing import TypeVar
@@ -574,6 +575,19 @@ def node_layout(node: torch.Tensor, source_pattern: str, edge_pattern: str) -> t
     return align(node, source_pattern + "hd", edge_pattern[:-1] + "hsd")
 
 
+@functools.cache
+def _identity_affine(
+    size: int, dtype: torch.dtype, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A layer norm's weight of ones and bias of zeros: the normalisation alone, bit for bit.
+    Passed instead of none, PyTorch's CPU layer norm takes its vectorised path: about 0.6x the
+    time on ``[3072, 32]`` edge rows (2.13)."""
+    with torch.inference_mode(False), torch.no_grad():
+        return torch.ones(size, dtype=dtype, device=device), torch.zeros(
+            size, dtype=dtype, device=device
+        )
+
+
 def edge_terms(
     blocks: Sequence[AttentionBlock],
     edges: SparseEdges,
@@ -592,7 +606,11 @@ def edge_terms(
             (:func:`node_layout`) to hold at every slot, the edge terms added at the edges.
     """
     first = blocks[0].norm_edge
-    normed = functional.layer_norm(edges.values, first.normalized_shape, eps=first.eps)
+    values = edges.values
+    affine = (None, None)
+    if not torch.is_grad_enabled():  # the same result; torch's CPU kernel is faster with one
+        affine = _identity_affine(first.normalized_shape[0], values.dtype, values.device)
+    normed = functional.layer_norm(values, first.normalized_shape, *affine, eps=first.eps)
 
     def fold() -> tuple[torch.Tensor, torch.Tensor]:
         weight = torch.cat([b.to_kv_edge.weight * b.norm_edge.weight for b in blocks])  # [2DG, D]
