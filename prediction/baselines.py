@@ -15,6 +15,7 @@ from tensordict import TensorDict
 from torch import Tensor
 
 from prediction.batch import FUTURE_STEPS, HISTORY_STEPS
+from prediction.geometry import stack_xy
 
 FRAME_SECONDS = 0.1
 """Seconds between two frames (``envs.scene.DT``)."""
@@ -76,7 +77,8 @@ def constant_velocity_paths(
     cos, sin = torch.cos(start), torch.sin(start)
     dx = speed * factor * (along * cos - across * sin)
     dy = speed * factor * (along * sin + across * cos)
-    return position[..., None, None, :] + torch.stack([dx, dy], dim=-1)
+    start_at = position[..., None, None, :]
+    return stack_xy(start_at[..., 0] + dx, start_at[..., 1] + dy)
 
 
 def constant_velocity(

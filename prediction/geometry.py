@@ -26,11 +26,28 @@ def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
     return torch.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
 
 
-def rotate(vector: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """Rotate ``[..., 2]`` vectors counter-clockwise by ``[...]`` angles (radians)."""
+def stack_xy(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """``torch.stack([x, y], dim=-1)`` of two tensors of one shape, ``[..., 2]``, by two strided
+    copies: torch's stack on the last dim takes a slow path there (84 against 21 µs on
+    ``[8, 1, 16, 6, 30]`` pairs, torch 2.13)."""
+    out = x.new_empty((*x.shape, 2))
+    out[..., 0] = x
+    out[..., 1] = y
+    return out
+
+
+def rotate(
+    vector: torch.Tensor, angle: torch.Tensor, offset: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Rotate ``[..., 2]`` vectors counter-clockwise by ``[...]`` angles (radians), then add
+    ``offset`` ``[..., 2]`` (broadcast) when given: added per component, as a broadcast add onto
+    the pairs is several times slower."""
     cos, sin = torch.cos(angle), torch.sin(angle)
     x, y = vector[..., 0], vector[..., 1]
-    return torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)
+    rotated_x, rotated_y = cos * x - sin * y, sin * x + cos * y
+    if offset is not None:
+        rotated_x, rotated_y = rotated_x + offset[..., 0], rotated_y + offset[..., 1]
+    return stack_xy(rotated_x, rotated_y)
 
 
 def unit_or_zero(vector: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

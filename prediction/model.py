@@ -763,7 +763,7 @@ class HPNet(nn.Module):
 
         def to_scene(local: torch.Tensor) -> torch.Tensor:
             angle = context.heading[..., None, None]  # [B, T, N, 1, 1]
-            world = rotate(local, angle) + context.position[..., None, None, :]
+            world = rotate(local, angle, context.position[..., None, None, :])
             world = world * valid[..., None, None, None]
             return world.transpose(2, 3)  # [B, T, K, N, F, 2]
 

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from prediction.geometry import edge_features, path_pose, rotate
+from prediction.geometry import edge_features, path_pose, rotate, stack_xy
 
 
 def test_edge_features_hand_computed() -> None:
@@ -72,3 +72,20 @@ def test_path_pose_direction_of_travel_and_standing_fallback() -> None:
     torch.testing.assert_close(angles, torch.tensor([math.pi / 2, math.pi / 2 + 0.4]))
     with pytest.raises(ValueError, match="index"):
         path_pose(path, 4)
+
+
+def test_stack_xy_and_rotate_with_offset_match_their_plain_forms() -> None:
+    """``stack_xy`` is ``torch.stack(..., -1)`` bit for bit, and ``rotate`` with an offset is the
+    rotation plus the broadcast offset, with gradients through both."""
+    generator = torch.Generator().manual_seed(0)
+    x, y = torch.randn(3, 4, 5, generator=generator), torch.randn(3, 4, 5, generator=generator)
+    assert torch.equal(stack_xy(x, y), torch.stack([x, y], dim=-1))
+    vector = torch.randn(3, 4, 5, 2, generator=generator, requires_grad=True)
+    angle = torch.randn(3, 1, 1, generator=generator)
+    offset = torch.randn(3, 1, 1, 2, generator=generator)
+    moved = rotate(vector, angle, offset)
+    assert torch.equal(moved, rotate(vector, angle) + offset)
+    moved.sum().backward()
+    assert vector.grad is not None and torch.isfinite(vector.grad).all()
+    # the rotation keeps lengths; the offset moves every vector alike
+    assert torch.allclose((moved - offset).norm(dim=-1), vector.norm(dim=-1), atol=1e-5)
