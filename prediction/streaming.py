@@ -325,7 +325,10 @@ class StreamingHPNet:
             for track, slot in self._slots.items()
             if self.time - self._last_seen[slot] > self.window and track not in present
         ]
-        self.store.release(self._slots.pop(track) for track in stale)
+        released = [self._slots.pop(track) for track in stale]
+        for slot in released:
+            del self._last_seen[slot]
+        self.store.release(released)
         new = [track for track in track_ids if track not in self._slots]
         self._slots.update(zip(new, self.store.allocate(len(new)), strict=True))
         slots = [self._slots[track] for track in track_ids]
