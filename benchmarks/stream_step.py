@@ -44,7 +44,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 from prediction import HPNet, HPNetConfig, layers, native_attention
 from prediction.allocator import keep_freed_memory
 from prediction.streaming import StreamFrame, StreamingHPNet, largest_difference, step_streams
-from prediction.synthetic import two_map_scenes
+from prediction.synthetic import stream_case, two_map_scenes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -107,23 +107,11 @@ def measure(config: HPNetConfig, switch: str, batch: int, agents: int, frames: i
     )
 
 
-def _case(text: str) -> tuple[int, int]:
-    try:
-        batch, agents = (int(part) for part in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"a case is BxN (streams x agents), e.g. 8x20; got {text!r}"
-        ) from None
-    if batch < 1 or agents < 1:
-        raise argparse.ArgumentTypeError(f"a case needs B, N >= 1; got {text!r}")
-    return batch, agents
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", default=ROOT / "configs/model/small.yaml")
     parser.add_argument("--switch", choices=sorted(SWITCHES), default="kernel")
-    parser.add_argument("--cases", type=_case, nargs="+", default=[(1, 30), (8, 20)])
+    parser.add_argument("--cases", type=stream_case, nargs="+", default=[(1, 30), (8, 20)])
     parser.add_argument("--frames", type=int, default=60, help="frames a case, warm-up included")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()

@@ -28,6 +28,11 @@ from types import ModuleType
 
 import torch
 
+# Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
+# stand in for the envs package: drop the folder from the path.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+from prediction.synthetic import stream_case
+
 ROOT = Path(__file__).resolve().parents[1]
 _PACKAGES = ("prediction", "envs")
 
@@ -46,18 +51,6 @@ def _import_tree(root: Path) -> dict[str, ModuleType]:
         }
     finally:
         sys.path.remove(str(root))
-
-
-def _case(text: str) -> tuple[int, int]:
-    try:
-        batch, agents = (int(part) for part in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"a case is BxN (streams x agents), e.g. 8x16; got {text!r}"
-        ) from None
-    if batch < 1 or agents < 1:
-        raise argparse.ArgumentTypeError(f"a case needs B, N >= 1; got {text!r}")
-    return batch, agents
 
 
 @torch.no_grad()
@@ -111,17 +104,13 @@ def main() -> None:
     parser.add_argument("--old", type=Path, required=True, help="the baseline checkout")
     parser.add_argument("--new", type=Path, default=ROOT, help="the changed checkout")
     parser.add_argument("--config", type=Path, default=ROOT / "configs/model/small.yaml")
-    parser.add_argument("--cases", type=_case, nargs="+", default=[(1, 30), (8, 16)])
+    parser.add_argument("--cases", type=stream_case, nargs="+", default=[(1, 30), (8, 16)])
     parser.add_argument("--frames", type=int, default=60, help="frames a case, warm-up included")
     parser.add_argument("--warm-up", type=int, default=12, help="untimed first frames")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     if args.frames - args.warm_up < 4:
         parser.error("--frames must exceed --warm-up by at least 4 (the ratio's quartiles)")
-    # Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
-    # stand in for the envs package: drop the folder from the path.
-    here = Path(__file__).resolve().parent
-    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != here]
     torch.set_num_threads(args.threads)
     trees = {"old": _import_tree(args.old.resolve()), "new": _import_tree(args.new.resolve())}
     trees["new"]["allocator"].keep_freed_memory()  # process-wide: glibc's thresholds

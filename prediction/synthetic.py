@@ -12,6 +12,7 @@ a seed reproduces a scene exactly.
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -305,3 +306,21 @@ def two_map_scenes(num_scenes: int, num_agents: int, num_frames: int, seed: int 
         random_scene(rng, num_agents, num_frames, lane_graph=graphs[b % 2], partial_fraction=0.0)
         for b in range(num_scenes)
     ]
+
+
+def stream_case(text: str) -> tuple[int, int]:
+    """``"BxN"`` (``B`` streams of :func:`two_map_scenes` with ``N`` agents each) as ``(B, N)``:
+    the ``--cases`` type of the streaming benchmarks.
+
+    Raises:
+        argparse.ArgumentTypeError: not two positive integers joined by ``x``.
+    """
+    try:
+        batch, agents = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"a case is BxN (streams x agents), e.g. 8x16; got {text!r}"
+        ) from None
+    if batch < 1 or agents < 1:
+        raise argparse.ArgumentTypeError(f"a case needs B, N >= 1; got {text!r}")
+    return batch, agents

@@ -4,6 +4,7 @@ different and changing track sets."""
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 
 import numpy as np
@@ -13,7 +14,7 @@ import torch
 from envs.scene import Scene
 from prediction import HPNet, HPNetConfig
 from prediction.streaming import StreamFrame, StreamingHPNet, largest_difference, step_streams
-from prediction.synthetic import random_lane_graph, random_scene, two_map_scenes
+from prediction.synthetic import random_lane_graph, random_scene, stream_case, two_map_scenes
 
 FRAMES = 15
 TOLERANCE = 1e-5
@@ -201,3 +202,10 @@ def test_a_new_map_mid_stream_is_batched_anew(tiny_model: HPNet) -> None:
     assert _difference(swapped[0].trajectory, alone.step(StreamFrame.at(other, 3)).trajectory) <= (
         TOLERANCE
     )
+
+
+def test_stream_case_reads_bxn_and_refuses_the_rest() -> None:
+    assert stream_case("8x16") == (8, 16) and stream_case("1X30") == (1, 30)
+    for bad in ("8", "8x", "x16", "0x5", "2x-1", "8y16"):
+        with pytest.raises(argparse.ArgumentTypeError, match="case"):
+            stream_case(bad)
