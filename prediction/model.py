@@ -44,6 +44,7 @@ from prediction.layers import (
     MLP,
     AttentionBlock,
     SparseEdges,
+    align,
     complete_edges,
     edge_terms,
     folded,
@@ -332,6 +333,37 @@ class Stage(nn.Module):
         return x
 
 
+_EDGE_DIMS = "btns"
+"""Letters of a context edge set's mask ``[B, T, N, S]``: batch, query step, target agent,
+source (lane, step or agent)."""
+
+
+def _edge_set(
+    mask: torch.Tensor, mlp: MLP, *inputs: tuple[torch.Tensor, str]
+) -> tuple[SparseEdges, torch.Tensor]:
+    """The edges of ``mask`` ``[B, T, N, S]`` embedded by ``mlp``, and their features
+    ``[E, F]``.
+
+    ``inputs`` are :func:`prediction.geometry.edge_features`' arguments in its order, each with
+    the letters of :data:`_EDGE_DIMS` its leading dims stand for (``"bs"``: a lane's, per batch
+    and source; further dims, such as a position's 2, follow). Where
+    :func:`prediction.layers.complete_edges` says so, every cell gets a row (the inputs
+    broadcast over the mask, :meth:`SparseEdges.complete`); otherwise the inputs are gathered
+    at the mask's edges.
+    """
+    if complete_edges(mask):
+        parts = []
+        for tensor, letters in inputs:
+            extra = "".join(str(i) for i in range(tensor.dim() - len(letters)))  # trailing dims
+            parts.append(align(tensor, letters + extra, _EDGE_DIMS + extra))
+        features = edge_features(*parts).flatten(0, -2)
+        return SparseEdges.complete(mask, mlp(features)), features
+    index = dict(zip(_EDGE_DIMS, mask.nonzero(as_tuple=True), strict=True))
+    gathered = [tensor[tuple(index[letter] for letter in letters)] for tensor, letters in inputs]
+    features = edge_features(*gathered)
+    return SparseEdges(mask, mlp(features)), features
+
+
 class HPNet(nn.Module):
     """HPNet: :meth:`forward` maps a scene batch (:mod:`prediction.batch`) to forecasts.
 
@@ -426,46 +458,21 @@ class HPNet(nn.Module):
         lane_pos, lane_head = lane["position"], lane["heading"]
         near = (pos.unsqueeze(3) - lane_pos[:, None, None]).norm(dim=-1) <= cfg.spatial_radius
         mask = near & valid.unsqueeze(-1) & lane["mask"][:, None, None]
-        if complete_edges(mask):
-            features = edge_features(  # [B, T, N, M, EDGE_FEATURES]
-                lane_pos[:, None, None],
-                lane_head[:, None, None],
-                pos[..., None, :],
-                head[..., None],
-            )
-            spatial = SparseEdges.complete(mask, self.spatial_edges(features.flatten(0, -2)))
-        else:
-            b, t, n, m = mask.nonzero(as_tuple=True)
-            features = edge_features(lane_pos[b, m], lane_head[b, m], pos[b, t, n], head[b, t, n])
-            spatial = SparseEdges(mask, self.spatial_edges(features))
+        lanes, agents = ((lane_pos, "bs"), (lane_head, "bs")), ((pos, "btn"), (head, "btn"))
+        spatial, _ = _edge_set(mask, self.spatial_edges, *lanes, *agents)
 
         # own history (temporal) and own predictions (history): [B, T, N, S]
         lag = times[-num_queries:].unsqueeze(1) - times.unsqueeze(0)  # [T, S] steps, >= 0 past
         pair_valid = valid.unsqueeze(-1) & valid_s.permute(0, 2, 1).unsqueeze(1)  # [B, T, N, S]
+        delta = -lag.to(pos.dtype) * DT  # [T, S] seconds, source time minus query time
+        own_past = ((pos_s, "bsn"), (head_s, "bsn"))
 
         def history_edges(span: int, mlp: MLP) -> tuple[SparseEdges, torch.Tensor]:
             """The own-history edges ``[B, T, N, S]`` within ``span`` steps, embedded by
             ``mlp``, and their features ``[E, TEMPORAL_EDGE_FEATURES]``."""
             window = (lag >= 0) & (lag <= span)
             mask = pair_valid & window[None, :, None, :]
-            if complete_edges(mask):
-                features = edge_features(
-                    pos_s.transpose(1, 2).unsqueeze(1),  # [B, 1, N, S, 2]
-                    head_s.transpose(1, 2).unsqueeze(1),
-                    pos[..., None, :],
-                    head[..., None],
-                    -lag[None, :, None].to(pos.dtype) * DT,
-                ).flatten(0, -2)
-                return SparseEdges.complete(mask, mlp(features)), features
-            b, t, n, s = mask.nonzero(as_tuple=True)
-            features = edge_features(
-                pos_s[b, s, n],
-                head_s[b, s, n],
-                pos[b, t, n],
-                head[b, t, n],
-                -lag[t, s].to(pos.dtype) * DT,
-            )
-            return SparseEdges(mask, mlp(features)), features
+            return _edge_set(mask, mlp, *own_past, *agents, (delta, "ts"))
 
         temporal, features = history_edges(cfg.temporal_span, self.temporal_edges)
         if self.history_edges is None:
@@ -481,15 +488,8 @@ class HPNet(nn.Module):
             near = (pos.unsqueeze(3) - pos.unsqueeze(2)).norm(dim=-1) <= cfg.agent_radius
             eye = torch.eye(count, dtype=torch.bool, device=pos.device)
             mask = near & valid.unsqueeze(-1) & valid.unsqueeze(-2) & ~eye
-            if complete_edges(mask):
-                features = edge_features(
-                    pos.unsqueeze(2), head.unsqueeze(2), pos.unsqueeze(3), head.unsqueeze(3)
-                )
-                agent = SparseEdges.complete(mask, self.agent_edges(features.flatten(0, -2)))
-            else:
-                b, t, n, j = mask.nonzero(as_tuple=True)
-                features = edge_features(pos[b, t, j], head[b, t, j], pos[b, t, n], head[b, t, n])
-                agent = SparseEdges(mask, self.agent_edges(features))
+            others = ((pos, "bts"), (head, "bts"))  # the source agent on the source axis
+            agent, _ = _edge_set(mask, self.agent_edges, *others, *agents)
         else:
             agent = temporal
         return SceneContext(
