@@ -35,7 +35,6 @@ class StreamStore:
 
     def __init__(self, window: int) -> None:
         self.window = window
-        self.rows = window + 1
         self.capacity = PADDING_SLOT + 1
         self.free: list[int] = []
         self.tracks: dict[str, torch.Tensor] = {}
@@ -45,14 +44,18 @@ class StreamStore:
         it was built from (:func:`prediction.streaming._batched_lanes` reuses it while the
         same streams step on the same maps)."""
 
+    @property
+    def rows(self) -> int:
+        """Ring rows, ``W + 1``: steps ``t - W .. t``."""
+        return self.window + 1
+
     @classmethod
     def of(cls, model: torch.nn.Module, window: int) -> StreamStore:
-        """The store every stream of ``model`` shares unless given its own (created on first
-        use, dropped with the model)."""
-        store = _STORES.get(model)
-        if store is None or store.window != window:
-            store = _STORES[model] = cls(window)
-        return store
+        """The store every stream of ``model`` shares unless given its own (created with
+        ``window``, the model's, on first use; dropped with the model)."""
+        if model not in _STORES:
+            _STORES[model] = cls(window)
+        return _STORES[model]
 
     def sizes(self) -> dict[str, tuple[int, ...]]:
         """Shapes of every cached tensor (``[W + 1, C, ...]``): for checking memory bounds."""

@@ -189,6 +189,7 @@ class _RingMemory:
     def __init__(self, store: StreamStore, cells: torch.Tensor) -> None:
         self.store = store
         self.cells = cells
+        self.now = cells[:, -1].contiguous()  # [B, N]: the cells of step t
 
     def extend(
         self, name: str, key: torch.Tensor, value: torch.Tensor
@@ -196,7 +197,7 @@ class _RingMemory:
         """``key``/``value`` ``[B, 1, N, ..., H, d]`` -> ``[B, W + 1, N, ..., H, d]``."""
         out = []
         for buffer, now in zip(self.store.buffer(name, key.shape[3:]), (key, value), strict=True):
-            StreamStore.scatter(buffer, self.cells[:, -1], now)
+            StreamStore.scatter(buffer, self.now, now)
             out.append(StreamStore.gather(buffer, self.cells))
         return out[0], out[1]
 
@@ -425,8 +426,10 @@ def step_streams(
     The streams keep their own maps, slots, times and origins: their frames are padded to the
     most agents and their maps to the most lanes (padded agents invalid, padded lanes masked
     out), source steps counted relative to now (``-W .. 0``), and each stream's past is read
-    from its own buffers. Each stream's forecast equals its :meth:`StreamingHPNet.step` alone
-    to float rounding (batched matmuls may round differently); one stream gives exactly that.
+    from its own slots and ring rows of the store they share (one scatter and one gather per
+    cached tensor for all of them). Each stream's forecast equals its
+    :meth:`StreamingHPNet.step` alone to float rounding (batched matmuls may round
+    differently); one stream gives exactly that.
 
     Args:
         streams: ``B`` distinct streams of the same model, each with a map set.
@@ -437,7 +440,7 @@ def step_streams(
 
     Raises:
         ValueError: no stream, counts that differ, a stream given twice, streams of different
-            models, or a frame :meth:`StreamingHPNet.step` refuses.
+            models or stores, or a frame :meth:`StreamingHPNet.step` refuses.
     """
     if not streams or len(streams) != len(frames):
         raise ValueError(
@@ -460,17 +463,17 @@ def step_streams(
         for stream, frame, arrays in zip(streams, frames, checked, strict=True)
     ]
     track = _batched_frames(inputs)  # [B, N, ...]
-    cells = _cells(streams, inputs, track["valid"].shape[1])
+    memory = _RingMemory(store, _cells(streams, inputs, track["valid"].shape[1]))
     for name in _TRACK_STATE:  # now into each stream's ring row, then its window
         buffer = store.track(name, track[name])
-        StreamStore.scatter(buffer, cells[:, -1], track[name])
-        track[name] = StreamStore.gather(buffer, cells)  # [B, W + 1, N, ...]
+        StreamStore.scatter(buffer, memory.now, track[name])
+        track[name] = StreamStore.gather(buffer, memory.cells)  # [B, W + 1, N, ...]
     _mark_absent(store, streams, inputs)
     window = streams[0].window
     times = torch.arange(-window, 1)  # each stream's own steps t - W .. t: only lags are read
     lane, lane_embedding, lane_sources = _batched_lanes(streams)
     context = model.context(track, times, 1, lane, lane_embedding, lane_sources)
-    out = model.decode(context, _RingMemory(store, cells))
+    out = model.decode(context, memory)
     for stream in streams:
         stream.time += 1
     return _outputs(streams, inputs, out)
