@@ -31,6 +31,7 @@ import torch
 # Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
 # stand in for the envs package: drop the folder from the path.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+from prediction.streaming import largest_difference
 from prediction.synthetic import stream_case
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,12 +84,7 @@ def measure(
             outputs[name] = streaming.step_streams(streams, step)
             if t >= warm_up:
                 wall[name].append(1e3 * (time.perf_counter() - start))
-        for one, other in zip(outputs["old"], outputs["new"], strict=True):
-            largest = max(
-                largest,
-                (one.trajectory - other.trajectory).abs().max().item(),
-                (one.logits - other.logits).abs().max().item(),
-            )
+        largest = max(largest, largest_difference(outputs["old"], outputs["new"]))
     ratios = [n / o for n, o in zip(wall["new"], wall["old"], strict=True)]
     low, middle, high = statistics.quantiles(ratios, n=4)
     print(
