@@ -1,7 +1,8 @@
 """MAPPO: the collect / learn loop of one seeded run and the figures of each batch's CSV row.
 
 Read top to bottom: the batch's outcome figures, the PPO health figures, the advantage
-normalisation, then :func:`train` (environment, networks, loss, the loop, the log).
+normalisation, then :class:`MappoRun` (environment, networks, loss; one batch collected and
+learnt from at a time) and :func:`train` (a run to its end, the CSV and the policy file).
 
 The CSV (``<output>/marl_<forecasts>_seed<seed>.csv``) has one row per collected batch, its
 columns :data:`CSV_FIELDS`: ``episodes`` counts agent-episodes that ended in the batch; the rates
@@ -180,32 +181,89 @@ def ppo_loss(policy: ProbabilisticActor, critic: nn.Module, args: Args) -> ClipP
     return loss_module
 
 
+class MappoRun:
+    """One seeded MAPPO run, advanced one collected batch at a time (:meth:`next_batch`).
+
+    Building it seeds torch and numpy, then builds the environment, the networks (warm-started
+    from ``args.init_from``), the collector, the replay buffer, the PPO loss and the optimiser.
+    :func:`train` drives one to the end and logs it; ``benchmarks/training_wall.py`` steps
+    several in one process, interleaved, to time them against each other.
+
+    Args:
+        args: the run's settings (paths already checked by :func:`check_paths`).
+    """
+
+    def __init__(self, args: Args) -> None:
+        self.args = args
+        torch.manual_seed(args.seed)
+        np.random.seed(args.seed)
+        self.env = build_env(args)
+        self.env.set_seed(args.seed)
+        self.policy, self.critic = build_networks(self.env, args)
+        if args.init_from is not None:
+            warm_start(self.policy, self.critic, args.init_from, args)
+        self.collector = Collector(
+            self.env,
+            self.policy,
+            frames_per_batch=args.frames_per_batch,
+            total_frames=args.total_frames,
+        )
+        self.buffer = ReplayBuffer(
+            storage=LazyTensorStorage(args.frames_per_batch),
+            sampler=SamplerWithoutReplacement(),
+            batch_size=args.minibatch_size,
+        )
+        self.loss_module = ppo_loss(self.policy, self.critic, args)
+        self.optimizer = torch.optim.Adam(self.loss_module.parameters(), args.lr)
+        self._batches = iter(self.collector)
+
+    def next_batch(self) -> tuple[int, dict[str, float]] | None:
+        """Collect one batch and learn from it: its frame count and its figures (every
+        :data:`CSV_FIELDS` entry but ``iteration``, ``frames`` and ``seconds``, unrounded);
+        None once ``args.total_frames`` have been collected."""
+        data = next(self._batches, None)
+        if data is None:
+            return None
+        args, loss_module = self.args, self.loss_module
+        keys = loss_module.tensor_keys
+        stats = batch_stats(data)
+        with torch.no_grad():
+            loss_module.value_estimator(
+                data,
+                params=loss_module.critic_network_params,
+                target_params=loss_module.target_critic_network_params,
+            )
+        stats["explained_variance"] = explained_variance(
+            data[keys.value], data[keys.value_target], data[GROUP, "mask"]
+        )
+        normalize_advantage(data, keys.advantage)
+        self.buffer.extend(data.reshape(-1))
+        losses: dict[str, list[float]] = {key: [] for key in LOSS_FIELDS}
+        for _ in range(args.epochs):
+            for _ in range(args.frames_per_batch // args.minibatch_size):
+                loss = loss_module(self.buffer.sample())
+                total = loss["loss_objective"] + loss["loss_critic"] + loss["loss_entropy"]
+                total.backward()
+                nn.utils.clip_grad_norm_(loss_module.parameters(), args.max_grad_norm)
+                self.optimizer.step()
+                self.optimizer.zero_grad()
+                for key in losses:
+                    losses[key].append(loss[key].item())
+        stats |= policy_shift(data, self.policy, keys.sample_log_prob, args.clip_epsilon)
+        self.collector.update_policy_weights_()
+        stats |= {key: float(np.mean(values)) for key, values in losses.items()}
+        return data.numel(), stats
+
+    def close(self) -> None:
+        """Shut the collector down and close the environment."""
+        self.collector.shutdown()
+        self.env.close(raise_if_closed=False)  # the collector closes a batched env itself
+
+
 def train(args: Args) -> Path:
     """One seeded MAPPO run; returns the CSV path (the policy file lies beside it)."""
     check_paths(args)  # before anything is built
-    torch.manual_seed(args.seed)
-    np.random.seed(args.seed)
-    env = build_env(args)
-    env.set_seed(args.seed)
-    policy, critic = build_networks(env, args)
-    if args.init_from is not None:
-        warm_start(policy, critic, args.init_from, args)
-
-    collector = Collector(
-        env,
-        policy,
-        frames_per_batch=args.frames_per_batch,
-        total_frames=args.total_frames,
-    )
-    buffer = ReplayBuffer(
-        storage=LazyTensorStorage(args.frames_per_batch),
-        sampler=SamplerWithoutReplacement(),
-        batch_size=args.minibatch_size,
-    )
-    loss_module = ppo_loss(policy, critic, args)
-    keys = loss_module.tensor_keys
-    optimizer = torch.optim.Adam(loss_module.parameters(), args.lr)
-
+    run = MappoRun(args)
     output = Path(args.output)
     output.mkdir(parents=True, exist_ok=True)
     csv_path = output / f"marl_{args.forecasts}_seed{args.seed}.csv"
@@ -216,49 +274,25 @@ def train(args: Args) -> Path:
         writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS)
         writer.writeheader()
         progress = tqdm(total=args.total_frames, desc=f"mappo {args.forecasts} seed {args.seed}")
-        for iteration, data in enumerate(collector):
-            frames += data.numel()
-            stats = batch_stats(data)
-            with torch.no_grad():
-                loss_module.value_estimator(
-                    data,
-                    params=loss_module.critic_network_params,
-                    target_params=loss_module.target_critic_network_params,
-                )
-            stats["explained_variance"] = explained_variance(
-                data[keys.value], data[keys.value_target], data[GROUP, "mask"]
-            )
-            normalize_advantage(data, keys.advantage)
-            buffer.extend(data.reshape(-1))
-            losses: dict[str, list[float]] = {key: [] for key in LOSS_FIELDS}
-            for _ in range(args.epochs):
-                for _ in range(args.frames_per_batch // args.minibatch_size):
-                    loss = loss_module(buffer.sample())
-                    total = loss["loss_objective"] + loss["loss_critic"] + loss["loss_entropy"]
-                    total.backward()
-                    nn.utils.clip_grad_norm_(loss_module.parameters(), args.max_grad_norm)
-                    optimizer.step()
-                    optimizer.zero_grad()
-                    for key in losses:
-                        losses[key].append(loss[key].item())
-            stats |= policy_shift(data, policy, keys.sample_log_prob, args.clip_epsilon)
-            collector.update_policy_weights_()
-            save_policy(policy_path, policy, critic, args)
+        iteration = 0
+        while (batch := run.next_batch()) is not None:
+            count, stats = batch
+            frames += count
+            save_policy(policy_path, run.policy, run.critic, args)
             row = {
                 "iteration": iteration,
                 "frames": frames,
                 "seconds": round(time.perf_counter() - start, 2),
-                **{k: round(v, 4) for k, v in stats.items() if k not in HEALTH_FIELDS},
-                **{k: round(float(np.mean(v)), 4) for k, v in losses.items()},
+                **{k: round(stats[k], 4) for k in (*BATCH_FIELDS, *LOSS_FIELDS)},
                 **{k: round(stats[k], 6) for k in HEALTH_FIELDS},  # a KL is often ~1e-4
             }
             writer.writerow(row)
             handle.flush()
-            progress.update(data.numel())
+            progress.update(count)
             progress.set_postfix(
                 ret=row["episode_return"], col=row["collision_rate"], goal=row["goal_rate"]
             )
+            iteration += 1
         progress.close()
-    collector.shutdown()
-    env.close(raise_if_closed=False)  # the collector closes a batched env itself
+    run.close()
     return csv_path

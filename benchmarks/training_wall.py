@@ -1,0 +1,141 @@
+"""The training wall time of MAPPO runs against each other, in one process: what a setting such
+as ``--forecasts hpnet`` costs over ``--forecasts off`` for the same frames.
+
+Runs timed one after another differ by more than a setting's cost on a shared machine (the same
+command took 1.35x to 1.71x of its ``off`` run in the seventeenth session, ``docs/marl.md``),
+because the machine's speed drifts over minutes. Here every ``--run`` is built in this process
+(:class:`training.mappo.MappoRun`: the settings of ``training/marl.py``, the shared ones first,
+then the run's own), and they are advanced one collected batch at a time, in turn, the order
+reversed every round, so neighbouring batches share the machine's speed. It prints, for each
+run, the seconds it took to build and the median seconds of a batch (collecting it and
+learning from it), and against the first run: the ratio of the summed batch seconds, the
+quartiles of the per-round ratio, and the ratio of the whole runs (building included).
+
+The runs share the process's random number generators, so their episodes are not those a run
+alone would draw; each still collects and learns from ``--total-frames`` frames of its own
+settings. Nothing is written. Run, for the issue-14 roundabout runs::
+
+    OMP_NUM_THREADS=1 python benchmarks/training_wall.py --threads 1 \\
+        --run "--forecasts off" --run "--forecasts hpnet --driver-forecasts true" -- \\
+        --policy set --env roundabout_v0 --task roundabout_entry --base-driver true \\
+        --driver-plan route --driver-horizon 2 --seed 0 --total-frames 12000 --num-envs 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+# Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
+# stand in for the envs package: drop the folder from the path.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+from prediction.allocator import keep_freed_memory
+from training.checkpoint import CheckpointError
+from training.mappo import MappoRun
+from training.marl import parse_args
+from training.marl_policy_file import check_paths
+from training.marl_settings import Args
+
+
+def run_settings(shared: list[str], runs: list[str]) -> list[Args]:
+    """Each run's :class:`Args`: ``training/marl.py``'s flags ``shared``, then the run's own.
+
+    Raises:
+        SystemExit: a run whose flags ``training/marl.py`` refuses (its message names the run).
+    """
+    settings = []
+    for run in runs:
+        argv = [*shared, *shlex.split(run)]
+        try:
+            args, namespace = parse_args(argv)
+            if namespace.plot or namespace.summary or namespace.evaluate:
+                raise ValueError("a report mode (--plot, --summary, --evaluate) is not a run")
+            check_paths(args)
+        except (ValueError, FileNotFoundError, CheckpointError) as error:
+            sys.exit(f"training_wall: --run {run!r}: {error}")
+        settings.append(args)
+    return settings
+
+
+def _quartiles(values: list[float]) -> tuple[float, float, float]:
+    if len(values) < 2:
+        return values[0], values[0], values[0]
+    low, median, high = statistics.quantiles(values, n=4)
+    return low, median, high
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--run",
+        action="append",
+        required=True,
+        help="one run's own training/marl.py flags, quoted (give --run twice or more; the "
+        "first is the baseline)",
+    )
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    parser.add_argument(
+        "shared", nargs="*", help="training/marl.py flags every run shares (after --)"
+    )
+    options = parser.parse_args(argv)
+    if len(options.run) < 2:
+        parser.error("give --run at least twice: the baseline and a run to time against it")
+    settings = run_settings(options.shared, options.run)
+    if options.threads is not None:
+        torch.set_num_threads(options.threads)
+    keep_freed_memory()  # as training/marl.py does
+    print(f"torch threads {torch.get_num_threads()}; shared flags: {shlex.join(options.shared)}")
+
+    runs, build_seconds = [], []
+    for args in settings:
+        start = time.perf_counter()
+        runs.append(MappoRun(args))
+        build_seconds.append(time.perf_counter() - start)
+    batch_seconds: list[list[float]] = [[] for _ in runs]
+    order = list(range(len(runs)))
+    finished = [False] * len(runs)
+    while not all(finished):
+        for index in order:
+            if finished[index]:
+                continue
+            start = time.perf_counter()
+            batch = runs[index].next_batch()
+            if batch is None:
+                finished[index] = True
+                continue
+            batch_seconds[index].append(time.perf_counter() - start)
+        order.reverse()
+        done = min(len(seconds) for seconds in batch_seconds)
+        print(
+            f"  round {done}: "
+            + ", ".join(f"{seconds[-1]:.2f} s" for seconds in batch_seconds if seconds),
+            flush=True,
+        )
+    for run in runs:
+        run.close()
+
+    base_batches, base_total = batch_seconds[0], build_seconds[0] + sum(batch_seconds[0])
+    print()
+    print(
+        "| run | build s | batches | median batch s | batches / first's | per-round ratio "
+        "(quartiles) | whole run / first's |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for run, build, seconds in zip(options.run, build_seconds, batch_seconds, strict=True):
+        rounds = min(len(seconds), len(base_batches))
+        low, median, high = _quartiles([seconds[i] / base_batches[i] for i in range(rounds)])
+        print(
+            f"| {run} | {build:.1f} | {len(seconds)} | {statistics.median(seconds):.2f} | "
+            f"{sum(seconds) / sum(base_batches):.3f} | {median:.3f} ({low:.3f}-{high:.3f}) | "
+            f"{(build + sum(seconds)) / base_total:.3f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
