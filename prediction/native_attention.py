@@ -31,6 +31,7 @@ import subprocess
 import tempfile
 import warnings
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -199,39 +200,57 @@ def _broadcast_sizes(
     return sizes
 
 
-def attend(
+@dataclass(frozen=True)
+class _Layout:
+    """What a call of the kernel takes besides the data pointers, for one layout of inputs
+    (patterns, shapes, strides): the sizes and element strides, as ctypes values."""
+
+    outer_dims: ctypes.c_int64
+    outer: ctypes.Array
+    sources: ctypes.c_int64
+    heads: ctypes.c_int64
+    head_dim: ctypes.c_int64
+    q_strides: ctypes.Array
+    terms: ctypes.c_int64
+    key_strides: ctypes.Array
+    value_strides: ctypes.Array
+    mask_strides: ctypes.Array | None
+    out_shape: tuple[int, ...]
+
+
+_LAYOUTS: dict[tuple, _Layout | None] = {}
+"""The layouts seen so far (None: one the kernel does not compute), keyed by
+:func:`_layout_key`; cleared when it holds :data:`_MAX_LAYOUTS`."""
+
+_MAX_LAYOUTS = 1024
+
+
+def _layout_key(
+    tensors: Sequence[torch.Tensor],
+    patterns: Sequence[str],
+    mask: torch.Tensor | None,
+    query_pattern: str,
+    mask_pattern: str,
+) -> tuple:
+    """Everything a :class:`_Layout` depends on: the patterns and each input's shape, strides,
+    dtype and whether it lies on the CPU."""
+    key: list = [query_pattern, mask_pattern, *patterns]
+    for tensor in tensors:
+        key += (tensor.shape, tensor.stride(), tensor.dtype, tensor.is_cpu)
+    if mask is not None:
+        key += (mask.shape, mask.stride(), mask.dtype)
+    return tuple(key)
+
+
+def _plan(
     q: torch.Tensor,
     terms: Sequence[tuple[str, tuple[torch.Tensor, torch.Tensor]]],
     mask: torch.Tensor | None,
     query_pattern: str,
     mask_pattern: str,
-) -> torch.Tensor | None:
-    """Masked softmax attention of queries over summed key / value terms, by the kernel, in the
-    layout of :func:`prediction.layers._attend_without_grad` (dims named by letters, ``s`` the
-    source); None where the kernel does not run (not available, not float32 on the CPU, a head
-    dim that is not contiguous, no term or more than :data:`MAX_TERMS`, more than
-    :data:`MAX_OUTER` query dims, a tensor with other dims than its pattern names, a mask that
-    is not bool).
-
-    ``out[o, h] = sum_s softmax_s(q[o, h] . sum_t key_t[o, s, h]) * sum_t value_t[o, s, h]``
-    over the sources ``s`` where ``mask[o, s]`` (``o`` the query dims); zeros where no source
-    is. Every dim but the head dim may be broadcast (size 1); the inputs are read where they
-    lie, through their strides.
-
-    Args:
-        q: queries ``[*query, H, d]`` (dims named by ``query_pattern``).
-        terms: ``(pattern, (key, value))``, each ``[*pattern, H, d]``; every letter of
-            ``pattern`` is ``s`` or one of ``query_pattern``.
-        mask: bool ``[*mask]`` (dims named by ``mask_pattern``, letters as a term's), or None:
-            every source attends.
-
-    Returns:
-        ``[*query, H, d]`` contiguous, the query dims broadcast over the inputs.
-
-    Raises:
-        ValueError: a pattern names a letter the queries do not have, or sizes that do not
-            broadcast.
-    """
+) -> _Layout | None:
+    """The kernel's sizes and strides for these inputs, or None where it does not run them (see
+    :func:`attend`)."""
     tensors = [q, *(t for _, pair in terms for t in pair)]
     outer_dims = len(query_pattern)
     if (
@@ -244,7 +263,6 @@ def attend(
         or any(t.dtype != torch.float32 or t.device.type != "cpu" for t in tensors)
         or any(t.stride(-1) != 1 and t.shape[-1] > 1 for t in tensors)
         or (mask is not None and mask.dtype != torch.bool)
-        or not available()
     ):
         return None
     named = query_pattern + "s"
@@ -266,26 +284,87 @@ def attend(
     for pattern, (key, value) in terms:
         key_strides += [*_strides(key, pattern, named), key.stride(-2)]
         value_strides += [*_strides(value, pattern, named), value.stride(-2)]
-    out = q.new_empty((*outer, heads, head_dim))
-    mask_pointer, mask_strides = None, None
-    if mask is not None:
-        mask_pointer = ctypes.c_void_p(mask.data_ptr())  # bool is one byte, 0 or 1
-        mask_strides = _longs(_strides(mask, mask_pattern, named))
+    return _Layout(
+        outer_dims=ctypes.c_int64(outer_dims),
+        outer=_longs(outer),
+        sources=ctypes.c_int64(sources),
+        heads=ctypes.c_int64(heads),
+        head_dim=ctypes.c_int64(head_dim),
+        q_strides=_longs([*_strides(q, query_pattern, query_pattern), q.stride(-2)]),
+        terms=ctypes.c_int64(len(terms)),
+        key_strides=_longs(key_strides),
+        value_strides=_longs(value_strides),
+        mask_strides=None if mask is None else _longs(_strides(mask, mask_pattern, named)),
+        out_shape=(*outer, heads, head_dim),
+    )
+
+
+def attend(
+    q: torch.Tensor,
+    terms: Sequence[tuple[str, tuple[torch.Tensor, torch.Tensor]]],
+    mask: torch.Tensor | None,
+    query_pattern: str,
+    mask_pattern: str,
+) -> torch.Tensor | None:
+    """Masked softmax attention of queries over summed key / value terms, by the kernel, in the
+    layout of :func:`prediction.layers._attend_without_grad` (dims named by letters, ``s`` the
+    source); None where the kernel does not run (not available, not float32 on the CPU, a head
+    dim that is not contiguous, no term or more than :data:`MAX_TERMS`, more than
+    :data:`MAX_OUTER` query dims, a tensor with other dims than its pattern names, a mask that
+    is not bool).
+
+    ``out[o, h] = sum_s softmax_s(q[o, h] . sum_t key_t[o, s, h]) * sum_t value_t[o, s, h]``
+    over the sources ``s`` where ``mask[o, s]`` (``o`` the query dims); zeros where no source
+    is. Every dim but the head dim may be broadcast (size 1); the inputs are read where they
+    lie, through their strides. The sizes and strides of a layout are worked out once
+    (:class:`_Layout`): a streamed frame makes the same ten calls every step.
+
+    Args:
+        q: queries ``[*query, H, d]`` (dims named by ``query_pattern``).
+        terms: ``(pattern, (key, value))``, each ``[*pattern, H, d]``; every letter of
+            ``pattern`` is ``s`` or one of ``query_pattern``.
+        mask: bool ``[*mask]`` (dims named by ``mask_pattern``, letters as a term's), or None:
+            every source attends.
+
+    Returns:
+        ``[*query, H, d]`` contiguous, the query dims broadcast over the inputs.
+
+    Raises:
+        ValueError: a pattern names a letter the queries do not have, or sizes that do not
+            broadcast.
+    """
+    if not available():
+        return None
+    keys = [key for _, (key, _) in terms]
+    values = [value for _, (_, value) in terms]
+    cache_key = _layout_key(
+        [q, *keys, *values], [pattern for pattern, _ in terms], mask, query_pattern, mask_pattern
+    )
+    if cache_key in _LAYOUTS:
+        layout = _LAYOUTS[cache_key]
+    else:
+        layout = _plan(q, terms, mask, query_pattern, mask_pattern)
+        if len(_LAYOUTS) >= _MAX_LAYOUTS:
+            _LAYOUTS.clear()
+        _LAYOUTS[cache_key] = layout
+    if layout is None:
+        return None
+    out = q.new_empty(layout.out_shape)
     status = _kernel()(
-        ctypes.c_int64(outer_dims),
-        _longs(outer),
-        ctypes.c_int64(sources),
-        ctypes.c_int64(heads),
-        ctypes.c_int64(head_dim),
+        layout.outer_dims,
+        layout.outer,
+        layout.sources,
+        layout.heads,
+        layout.head_dim,
         ctypes.c_void_p(q.data_ptr()),
-        _longs([*_strides(q, query_pattern, query_pattern), q.stride(-2)]),
-        ctypes.c_int64(len(terms)),
-        _pointers([key for _, (key, _) in terms]),
-        _longs(key_strides),
-        _pointers([value for _, (_, value) in terms]),
-        _longs(value_strides),
-        mask_pointer,
-        mask_strides,
+        layout.q_strides,
+        layout.terms,
+        _pointers(keys),
+        layout.key_strides,
+        _pointers(values),
+        layout.value_strides,
+        None if mask is None else ctypes.c_void_p(mask.data_ptr()),  # bool: one byte, 0 or 1
+        layout.mask_strides,
         ctypes.c_void_p(out.data_ptr()),
     )
     if status != 0:

@@ -96,6 +96,22 @@ def test_kernel_declines_what_it_does_not_compute() -> None:
     assert native_attention.attend(q32, [("s", (key32, key32))], None, "o", "") is None
 
 
+def test_a_layout_seen_before_is_not_reused_for_other_strides_or_a_mask() -> None:
+    """The sizes and strides of a layout are kept between calls: inputs of the same shapes but
+    other strides (a key read through a transposed view), or with a mask, get their own."""
+    torch.manual_seed(0)
+    q = torch.randn(2, 3, 4)  # [O, H, d]
+    key = torch.randn(2, 5, 3, 4)  # [O, S, H, d]
+    transposed = torch.randn(5, 2, 3, 4).transpose(0, 1)  # same shape, other strides
+    mask = torch.rand(2, 5) < 0.5
+    mask[:, 0] = True
+    for term, layout_mask in ((key, None), (transposed, None), (key, mask), (key, None)):
+        with native_attention.switched(False):
+            expected = _attend_without_grad(q, _one_term(term), layout_mask, "o", "os")
+        got = native_attention.attend(q, _one_term(term), layout_mask, "o", "os")
+        torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+
+
 def test_kernel_refuses_patterns_it_cannot_place() -> None:
     q, key = torch.randn(2, 3, 4), torch.randn(2, 5, 3, 4)
     with pytest.raises(ValueError, match="neither the source"):
