@@ -22,6 +22,7 @@ from torch.autograd.function import once_differentiable
 from torch.nn import functional
 
 from prediction import native_attention
+from prediction.stream_store import Operand, RingRows
 
 _MASKED = -1e9
 """Score given to masked keys; its softmax weight is exactly 0 in float32."""
@@ -165,7 +166,7 @@ def _attend(
 
 def _attend_without_grad(
     q: torch.Tensor,
-    terms: Sequence[tuple[str, tuple[torch.Tensor, torch.Tensor]]],
+    terms: Sequence[tuple[str, tuple[Operand, Operand]]],
     mask: torch.Tensor | None,
     query_pattern: str,
     mask_pattern: str,
@@ -180,13 +181,16 @@ def _attend_without_grad(
     terms have), and the scores and the output are one batched matmul each. Otherwise (agent
     attention: edges per agent pair, node keys per source agent and mode) each term is
     contracted on its own, as :func:`_attend` does. The mask and the softmax work in place, the
-    softmax spelled out (:func:`_masked_softmax_`).
+    softmax spelled out (:func:`_masked_softmax_`). A streamed step's past keys and values may
+    come as :class:`prediction.stream_store.RingRows`: the kernel reads them where they lie, the
+    PyTorch path gathers them first.
     """
     qp = query_pattern
     if not torch.compiler.is_compiling():
         out = native_attention.attend(q, terms, mask, qp, mask_pattern)
         if out is not None:
             return out
+    terms = gathered(terms)
     letters = "".join(pattern for pattern, _ in terms)
     shared = "".join(letter for letter in qp if letter in letters)
     sizes: dict[str, int] = {}  # letter -> size of the summed terms
@@ -220,6 +224,17 @@ def _attend_without_grad(
     out = torch.matmul(full.view(scores.shape), value)  # [*shared, H, R, d]
     out = out.view(*out.shape[:-2], *rest_sizes, out.shape[-1])
     return align(out, scores_pattern[:-1] + "d", qp + "hd")
+
+
+def gathered(
+    terms: Sequence[tuple[str, tuple[Operand, Operand]]],
+) -> list[tuple[str, tuple[torch.Tensor, torch.Tensor]]]:
+    """Attention terms with every :class:`prediction.stream_store.RingRows` key or value
+    gathered into a tensor (the PyTorch paths read tensors)."""
+    return [
+        (pattern, tuple(t.gathered() if isinstance(t, RingRows) else t for t in pair))
+        for pattern, pair in terms
+    ]
 
 
 def _summed_terms(terms: Sequence[tuple[str, torch.Tensor]], target: str) -> torch.Tensor:
@@ -346,7 +361,7 @@ class AttentionBlock(nn.Module):
     def forward(
         self,
         x: torch.Tensor,
-        source: tuple[torch.Tensor, torch.Tensor] | None,
+        source: tuple[Operand, Operand] | None,
         edge: tuple[torch.Tensor, torch.Tensor] | None,
         mask: torch.Tensor | None,
         *,
@@ -361,7 +376,7 @@ class AttentionBlock(nn.Module):
         Args:
             x: queries.
             source: keys and values of :meth:`source` (None when :meth:`HPNet.stage_terms` has
-                added them to ``edge``).
+                added them to ``edge``), tensors or a streamed step's ring-buffer rows.
             edge: key and value terms of :func:`edge_terms` (None for a block without edges).
             mask: bool, True where a query attends a source; None: every pair attends.
             q: :meth:`query` of ``x`` when already computed (``[*query, H, d]``, or any shape
@@ -375,7 +390,7 @@ class AttentionBlock(nn.Module):
         if not torch.is_grad_enabled():  # inference, streaming
             out = _attend_without_grad(q, terms, mask, qp, mask_pattern)
         else:
-            out = _attend(q, terms, mask, qp, mask_pattern)
+            out = _attend(q, gathered(terms), mask, qp, mask_pattern)
         x = x + self._drop(linear(self.to_out, out.flatten(-2)))
         ff_in, _, ff_out = self.ff
         hidden = functional.relu_(linear(ff_in, layer_norm(self.norm_ff, x)))

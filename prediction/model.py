@@ -50,6 +50,7 @@ from prediction.layers import (
     folded,
     node_layout,
 )
+from prediction.stream_store import Operand
 
 
 class SourceMemory(Protocol):
@@ -64,6 +65,13 @@ class SourceMemory(Protocol):
         self, name: str, key: torch.Tensor, value: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]: ...
 
+    def extend_sources(
+        self, name: str, key: torch.Tensor, value: torch.Tensor
+    ) -> tuple[Operand, Operand]:
+        """:meth:`extend` for an attention's source keys and values: they may come as
+        :class:`prediction.stream_store.RingRows`, which the attention reads where they lie."""
+        ...
+
 
 class _NoMemory:
     """The batched forward's memory: the query steps are all the source steps."""
@@ -72,6 +80,8 @@ class _NoMemory:
         self, name: str, key: torch.Tensor, value: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         return key, value
+
+    extend_sources = extend
 
 
 @dataclass
@@ -221,7 +231,7 @@ class TFALayer(nn.Module):
             q, source = self.history.query_source(x)
             x = self.history(
                 x,
-                memory.extend(name, *source),
+                memory.extend_sources(name, *source),
                 history_edge,
                 context.history.mask,
                 source_pattern="bsnk",
@@ -292,7 +302,7 @@ class Stage(nn.Module):
             # the edge sets have a mode axis: the node keys/values stay a contraction of their
             # own (added into the edge terms they would be copied K times, their gradient
             # summed back)
-            history = memory.extend(
+            history = memory.extend_sources(
                 f"{name}.temporal", *self.temporal.source(context.agent_embedding)
             )
             sources = (edges.lane, history)

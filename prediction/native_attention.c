@@ -8,8 +8,11 @@
 
    and out[o, h, :] = 0 where no s is unmasked. Every input is addressed by element strides
    (a stride of 0 broadcasts), so the terms are read where they lie: no summed key, score or
-   weight tensor is written. The head dim must be contiguous (stride 1) in every input; the
-   output is contiguous [outer..., H, D].
+   weight tensor is written. A term may instead be read through a table of cells (int64, its
+   own strides over the outer dims and the source): source s of row o of such a term starts at
+   cell cells[o, s] times the term's row stride, plus its strides over the outer dims the
+   table does not index (the rows of a ring buffer, never gathered into a tensor). The head dim
+   must be contiguous (stride 1) in every input; the output is contiguous [outer..., H, D].
 
    Built with -ffast-math where the compiler allows (the sums reassociated, the exponential
    vectorised); inputs are assumed finite. */
@@ -24,7 +27,9 @@
 
 /* One call's inputs. Strides are in elements: q_strides [P + 1] (outer dims, head);
    key_strides / value_strides [terms][P + 2] (outer dims, source, head); mask_strides
-   [P + 1] (outer dims, source). */
+   [P + 1] (outer dims, source). cells [terms]: NULL for a term read through its strides,
+   else its table of cells, with cell_strides [terms][P + 1] (outer dims, source) and
+   key_rows / value_rows [terms] the elements from one cell to the next. */
 typedef struct {
   int64_t outer_dims, sources, heads;
   const int64_t *outer;
@@ -36,24 +41,31 @@ typedef struct {
   const int64_t *value_strides;
   const uint8_t *mask; /* NULL: every source attends */
   const int64_t *mask_strides;
+  const int64_t *const *cells;
+  const int64_t *cell_strides;
+  const int64_t *key_rows;
+  const int64_t *value_rows;
   float *out;
 } Call;
 
-/* The attention of every row, with head dim D and T terms (constants where it is inlined, so
-   the loops over D vectorise). scores and keep are scratch rows of S floats. */
+/* The attention of every row, with head dim D, T terms and the terms read through cells in
+   bit mask I (constants where it is inlined, so the loops over D vectorise and the tests of I
+   fold away). scores and keep are scratch rows of S floats. */
 static inline __attribute__((always_inline)) void attend_rows(const Call *c,
                                                               float *restrict scores,
                                                               float *restrict keep,
-                                                              const int64_t D, const int64_t T) {
+                                                              const int64_t D, const int64_t T,
+                                                              const int64_t I) {
   const int64_t P = c->outer_dims, S = c->sources, H = c->heads;
   const int64_t width = P + 2; /* strides per term */
   int64_t key_source[MAX_TERMS], key_head[MAX_TERMS];
-  int64_t value_source[MAX_TERMS], value_head[MAX_TERMS];
+  int64_t value_source[MAX_TERMS], value_head[MAX_TERMS], cell_source[MAX_TERMS];
   for (int64_t t = 0; t < T; ++t) {
     key_source[t] = c->key_strides[t * width + P];
     key_head[t] = c->key_strides[t * width + P + 1];
     value_source[t] = c->value_strides[t * width + P];
     value_head[t] = c->value_strides[t * width + P + 1];
+    cell_source[t] = (I >> t) & 1 ? c->cell_strides[t * (P + 1) + P] : 0;
   }
   const int64_t mask_step = c->mask ? c->mask_strides[P] : 0;
   int64_t index[MAX_OUTER] = {0};
@@ -61,6 +73,7 @@ static inline __attribute__((always_inline)) void attend_rows(const Call *c,
   for (int64_t p = 0; p < P; ++p) rows *= c->outer[p];
   for (int64_t o = 0; o < rows; ++o) {
     int64_t q_at = 0, mask_at = 0, key_at[MAX_TERMS] = {0}, value_at[MAX_TERMS] = {0};
+    int64_t cell_at[MAX_TERMS] = {0};
     for (int64_t p = 0; p < P; ++p) {
       const int64_t i = index[p];
       if (i == 0) continue;
@@ -69,8 +82,11 @@ static inline __attribute__((always_inline)) void attend_rows(const Call *c,
       for (int64_t t = 0; t < T; ++t) {
         key_at[t] += i * c->key_strides[t * width + p];
         value_at[t] += i * c->value_strides[t * width + p];
+        if ((I >> t) & 1) cell_at[t] += i * c->cell_strides[t * (P + 1) + p];
       }
     }
+    const int64_t *cell_row[MAX_TERMS];
+    for (int64_t t = 0; t < T; ++t) cell_row[t] = (I >> t) & 1 ? c->cells[t] + cell_at[t] : NULL;
     const uint8_t *mask = c->mask ? c->mask + mask_at : NULL;
     for (int64_t h = 0; h < H; ++h) {
       const float *key_base[MAX_TERMS], *value_base[MAX_TERMS];
@@ -90,7 +106,9 @@ static inline __attribute__((always_inline)) void attend_rows(const Call *c,
         float key[D];
         for (int64_t e = 0; e < D; ++e) key[e] = 0.f;
         for (int64_t t = 0; t < T; ++t) {
-          const float *restrict term = key_base[t] + s * key_source[t];
+          const float *restrict term =
+              key_base[t] + ((I >> t) & 1 ? cell_row[t][s * cell_source[t]] * c->key_rows[t]
+                                          : s * key_source[t]);
           for (int64_t e = 0; e < D; ++e) key[e] += term[e];
         }
         float score = 0.f;
@@ -116,7 +134,9 @@ static inline __attribute__((always_inline)) void attend_rows(const Call *c,
         for (int64_t s = 0; s < S; ++s) {
           const float weight = scores[s] * scale;
           for (int64_t t = 0; t < T; ++t) {
-            const float *restrict term = value_base[t] + s * value_source[t];
+            const float *restrict term =
+                value_base[t] + ((I >> t) & 1 ? cell_row[t][s * cell_source[t]] * c->value_rows[t]
+                                              : s * value_source[t]);
             for (int64_t e = 0; e < D; ++e) result[e] += weight * term[e];
           }
         }
@@ -136,7 +156,8 @@ int hpnet_attend(int64_t outer_dims, const int64_t *outer, int64_t sources, int6
                  int64_t head_dim, const float *q, const int64_t *q_strides, int64_t terms,
                  const float *const *keys, const int64_t *key_strides, const float *const *values,
                  const int64_t *value_strides, const uint8_t *mask, const int64_t *mask_strides,
-                 float *out) {
+                 const int64_t *const *cells, const int64_t *cell_strides,
+                 const int64_t *key_rows, const int64_t *value_rows, float *out) {
   if (terms < 1 || terms > MAX_TERMS || outer_dims > MAX_OUTER) return 1;
   const Call call = {.outer_dims = outer_dims,
                      .sources = sources,
@@ -150,17 +171,29 @@ int hpnet_attend(int64_t outer_dims, const int64_t *outer, int64_t sources, int6
                      .value_strides = value_strides,
                      .mask = mask,
                      .mask_strides = mask_strides,
+                     .cells = cells,
+                     .cell_strides = cell_strides,
+                     .key_rows = key_rows,
+                     .value_rows = value_rows,
                      .out = out};
+  int64_t indirect = 0; /* bit t: term t is read through cells */
+  for (int64_t t = 0; t < terms; ++t)
+    if (cells[t]) indirect |= (int64_t)1 << t;
   const int64_t row = sources > 0 ? sources : 1;
   float *scores = malloc(2 * sizeof(float) * row);
   if (!scores) return 2;
   float *keep = scores + row;
-  /* the head dims and term counts of the shipped configurations, then any */
-  if (head_dim == 8 && terms == 1) attend_rows(&call, scores, keep, 8, 1);
-  else if (head_dim == 8 && terms == 2) attend_rows(&call, scores, keep, 8, 2);
-  else if (head_dim == 16 && terms == 1) attend_rows(&call, scores, keep, 16, 1);
-  else if (head_dim == 16 && terms == 2) attend_rows(&call, scores, keep, 16, 2);
-  else attend_rows(&call, scores, keep, head_dim, terms);
+  /* the head dims and terms of the shipped configurations (the historical prediction
+     attention's node term read from the ring buffers), then any */
+  if (head_dim == 8 && terms == 1 && !indirect) attend_rows(&call, scores, keep, 8, 1, 0);
+  else if (head_dim == 8 && terms == 2 && !indirect) attend_rows(&call, scores, keep, 8, 2, 0);
+  else if (head_dim == 8 && terms == 2 && indirect == 2)
+    attend_rows(&call, scores, keep, 8, 2, 2);
+  else if (head_dim == 16 && terms == 1 && !indirect) attend_rows(&call, scores, keep, 16, 1, 0);
+  else if (head_dim == 16 && terms == 2 && !indirect) attend_rows(&call, scores, keep, 16, 2, 0);
+  else if (head_dim == 16 && terms == 2 && indirect == 2)
+    attend_rows(&call, scores, keep, 16, 2, 2);
+  else attend_rows(&call, scores, keep, head_dim, terms, indirect);
   free(scores);
   return 0;
 }

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import torch
 
+from prediction.stream_store import Operand, RingRows
+
 SWITCH = "HPNET_NATIVE_ATTENTION"
 """Environment variable; ``0`` switches the kernel off."""
 
@@ -163,8 +165,15 @@ def _longs(values: Sequence[int]) -> ctypes.Array:
     return (ctypes.c_int64 * len(values))(*values)
 
 
-def _pointers(tensors: Sequence[torch.Tensor]) -> ctypes.Array:
-    return (ctypes.c_void_p * len(tensors))(*(t.data_ptr() for t in tensors))
+def _data(operand: Operand) -> torch.Tensor:
+    """The tensor whose data the kernel reads (a ring buffer for :class:`RingRows`)."""
+    return operand.buffer if isinstance(operand, RingRows) else operand
+
+
+def _pointers(operands: Sequence[Operand | None]) -> ctypes.Array:
+    return (ctypes.c_void_p * len(operands))(
+        *(None if t is None else _data(t).data_ptr() for t in operands)
+    )
 
 
 def _strides(tensor: torch.Tensor, pattern: str, letters: str) -> list[int]:
@@ -178,24 +187,35 @@ def _strides(tensor: torch.Tensor, pattern: str, letters: str) -> list[int]:
     return out
 
 
+def _operand_strides(operand: Operand, pattern: str, letters: str) -> list[int]:
+    """:func:`_strides` of a term's data for ``letters``, then its head stride; for
+    :class:`RingRows` those of the buffer's dims after the cell (the letters of ``pattern``
+    after the cells' own, 0 for those of the cells)."""
+    if not isinstance(operand, RingRows):
+        return [*_strides(operand, pattern, letters), operand.stride(-2)]
+    cell_dims = operand.cells.dim()
+    row = operand.buffer[0, 0]  # [..., H, d]: the dims after the cell
+    return [*_strides(row, pattern[cell_dims:], letters), row.stride(-2)]
+
+
 def _broadcast_sizes(
-    inputs: Sequence[tuple[torch.Tensor, str]], letters: str, what: str
+    inputs: Sequence[tuple[tuple[int, ...], str]], letters: str, what: str
 ) -> list[int]:
-    """The broadcast size of each of ``letters`` over ``(tensor, pattern)`` inputs (1 where
-    none has the letter)."""
+    """The broadcast size of each of ``letters`` over ``(shape, pattern)`` inputs (1 where none
+    has the letter)."""
     sizes = []
     for letter in letters:
         size = 1
-        for tensor, pattern in inputs:
+        for shape, pattern in inputs:
             dim = pattern.find(letter)
-            if dim < 0 or tensor.shape[dim] == 1:
+            if dim < 0 or shape[dim] == 1:
                 continue
-            if size not in (1, tensor.shape[dim]):
+            if size not in (1, shape[dim]):
                 raise ValueError(
                     f"native_attention.attend: {what} dim {letter!r} has sizes {size} and "
-                    f"{tensor.shape[dim]}, which do not broadcast"
+                    f"{shape[dim]}, which do not broadcast"
                 )
-            size = tensor.shape[dim]
+            size = shape[dim]
         sizes.append(size)
     return sizes
 
@@ -215,6 +235,9 @@ class _Layout:
     key_strides: ctypes.Array
     value_strides: ctypes.Array
     mask_strides: ctypes.Array | None
+    cell_strides: ctypes.Array
+    key_rows: ctypes.Array
+    value_rows: ctypes.Array
     out_shape: tuple[int, ...]
 
 
@@ -226,44 +249,74 @@ _MAX_LAYOUTS = 1024
 
 
 def _layout_key(
-    tensors: Sequence[torch.Tensor],
+    operands: Sequence[Operand],
     patterns: Sequence[str],
     mask: torch.Tensor | None,
     query_pattern: str,
     mask_pattern: str,
 ) -> tuple:
     """Everything a :class:`_Layout` depends on: the patterns and each input's shape, strides,
-    dtype and whether it lies on the CPU."""
+    dtype and whether it lies on the CPU (for :class:`RingRows`, those of the buffer and the
+    cells)."""
     key: list = [query_pattern, mask_pattern, *patterns]
-    for tensor in tensors:
-        key += (tensor.shape, tensor.stride(), tensor.dtype, tensor.is_cpu)
+    for operand in operands:
+        if isinstance(operand, RingRows):
+            operand, cells = operand.buffer, operand.cells
+            key += (cells.shape, cells.stride(), cells.dtype)
+        key += (operand.shape, operand.stride(), operand.dtype, operand.is_cpu)
     if mask is not None:
         key += (mask.shape, mask.stride(), mask.dtype)
     return tuple(key)
 
 
+def _declines(
+    q: torch.Tensor,
+    terms: Sequence[tuple[str, tuple[Operand, Operand]]],
+    mask: torch.Tensor | None,
+    query_pattern: str,
+    mask_pattern: str,
+) -> bool:
+    """Whether the kernel does not compute these inputs (see :func:`attend`)."""
+    outer_dims = len(query_pattern)
+    if (
+        not terms
+        or len(terms) > MAX_TERMS
+        or outer_dims > MAX_OUTER
+        or q.dim() != outer_dims + 2
+        or (mask is not None and (mask.dim() != len(mask_pattern) or mask.dtype != torch.bool))
+    ):
+        return True
+    for pattern, (key, value) in terms:
+        if isinstance(key, RingRows) != isinstance(value, RingRows):
+            return True
+        if isinstance(key, RingRows):
+            if key.cells.dtype != torch.int64:
+                return True
+            for rows in (key, value):  # a flat cell must step whole slots
+                buffer = rows.buffer
+                if buffer.stride(0) != buffer.shape[1] * buffer.stride(1):
+                    return True
+        if any(len(t.shape) != len(pattern) + 2 for t in (key, value)):
+            return True
+    tensors = [q, *(_data(t) for _, pair in terms for t in pair)]
+    return any(
+        t.dtype != torch.float32
+        or t.device.type != "cpu"
+        or (t.stride(-1) != 1 and t.shape[-1] > 1)
+        for t in tensors
+    )
+
+
 def _plan(
     q: torch.Tensor,
-    terms: Sequence[tuple[str, tuple[torch.Tensor, torch.Tensor]]],
+    terms: Sequence[tuple[str, tuple[Operand, Operand]]],
     mask: torch.Tensor | None,
     query_pattern: str,
     mask_pattern: str,
 ) -> _Layout | None:
     """The kernel's sizes and strides for these inputs, or None where it does not run them (see
     :func:`attend`)."""
-    tensors = [q, *(t for _, pair in terms for t in pair)]
-    outer_dims = len(query_pattern)
-    if (
-        not terms
-        or len(terms) > MAX_TERMS
-        or q.dim() != outer_dims + 2
-        or any(t.dim() != len(pattern) + 2 for pattern, pair in terms for t in pair)
-        or (mask is not None and mask.dim() != len(mask_pattern))
-        or outer_dims > MAX_OUTER
-        or any(t.dtype != torch.float32 or t.device.type != "cpu" for t in tensors)
-        or any(t.stride(-1) != 1 and t.shape[-1] > 1 for t in tensors)
-        or (mask is not None and mask.dtype != torch.bool)
-    ):
+    if _declines(q, terms, mask, query_pattern, mask_pattern):
         return None
     named = query_pattern + "s"
     patterns = [pattern for pattern, _ in terms] + ([] if mask is None else [mask_pattern])
@@ -273,19 +326,27 @@ def _plan(
                 f"native_attention.attend: pattern {pattern!r} names a dim that is neither the "
                 f"source 's' nor one of the queries' {query_pattern!r}"
             )
-    inputs = [(q, query_pattern)]
-    inputs += [(t, pattern) for pattern, pair in terms for t in pair]
+    inputs = [(tuple(q.shape), query_pattern)]
+    inputs += [(tuple(t.shape), pattern) for pattern, pair in terms for t in pair]
     if mask is not None:
-        inputs.append((mask, mask_pattern))
+        inputs.append((tuple(mask.shape), mask_pattern))
     outer = _broadcast_sizes(inputs, query_pattern, "a query")
     (sources,) = _broadcast_sizes(inputs[1:], "s", "the source")
     heads, head_dim = q.shape[-2:]
-    key_strides, value_strides = [], []
+    key_strides, value_strides, cell_strides, key_rows, value_rows = [], [], [], [], []
     for pattern, (key, value) in terms:
-        key_strides += [*_strides(key, pattern, named), key.stride(-2)]
-        value_strides += [*_strides(value, pattern, named), value.stride(-2)]
+        key_strides += _operand_strides(key, pattern, named)
+        value_strides += _operand_strides(value, pattern, named)
+        if isinstance(key, RingRows):
+            cell_strides += _strides(key.cells, pattern[: key.cells.dim()], named)
+            key_rows.append(key.buffer.stride(1))
+            value_rows.append(value.buffer.stride(1))
+        else:
+            cell_strides += [0] * len(named)
+            key_rows.append(0)
+            value_rows.append(0)
     return _Layout(
-        outer_dims=ctypes.c_int64(outer_dims),
+        outer_dims=ctypes.c_int64(len(query_pattern)),
         outer=_longs(outer),
         sources=ctypes.c_int64(sources),
         heads=ctypes.c_int64(heads),
@@ -295,13 +356,16 @@ def _plan(
         key_strides=_longs(key_strides),
         value_strides=_longs(value_strides),
         mask_strides=None if mask is None else _longs(_strides(mask, mask_pattern, named)),
+        cell_strides=_longs(cell_strides),
+        key_rows=_longs(key_rows),
+        value_rows=_longs(value_rows),
         out_shape=(*outer, heads, head_dim),
     )
 
 
 def attend(
     q: torch.Tensor,
-    terms: Sequence[tuple[str, tuple[torch.Tensor, torch.Tensor]]],
+    terms: Sequence[tuple[str, tuple[Operand, Operand]]],
     mask: torch.Tensor | None,
     query_pattern: str,
     mask_pattern: str,
@@ -311,13 +375,16 @@ def attend(
     source); None where the kernel does not run (not available, not float32 on the CPU, a head
     dim that is not contiguous, no term or more than :data:`MAX_TERMS`, more than
     :data:`MAX_OUTER` query dims, a tensor with other dims than its pattern names, a mask that
-    is not bool).
+    is not bool, a term's key and value not both :class:`RingRows` of the same cells or both
+    tensors).
 
     ``out[o, h] = sum_s softmax_s(q[o, h] . sum_t key_t[o, s, h]) * sum_t value_t[o, s, h]``
     over the sources ``s`` where ``mask[o, s]`` (``o`` the query dims); zeros where no source
     is. Every dim but the head dim may be broadcast (size 1); the inputs are read where they
-    lie, through their strides. The sizes and strides of a layout are worked out once
-    (:class:`_Layout`): a streamed frame makes the same ten calls every step.
+    lie, through their strides, and :class:`RingRows` through their cells (the letters of the
+    term's pattern name the cells' dims, then the buffer's after the cell). The sizes and
+    strides of a layout are worked out once (:class:`_Layout`): a streamed frame makes the
+    same ten calls every step.
 
     Args:
         q: queries ``[*query, H, d]`` (dims named by ``query_pattern``).
@@ -337,6 +404,12 @@ def attend(
         return None
     keys = [key for _, (key, _) in terms]
     values = [value for _, (_, value) in terms]
+    if any(
+        isinstance(key, RingRows)
+        and (not isinstance(value, RingRows) or key.cells is not value.cells)
+        for key, value in zip(keys, values, strict=True)
+    ):
+        return None  # the kernel reads a term's key and value through the same cells
     cache_key = _layout_key(
         [q, *keys, *values], [pattern for pattern, _ in terms], mask, query_pattern, mask_pattern
     )
@@ -350,6 +423,7 @@ def attend(
     if layout is None:
         return None
     out = q.new_empty(layout.out_shape)
+    cells = [key.cells if isinstance(key, RingRows) else None for key in keys]
     status = _kernel()(
         layout.outer_dims,
         layout.outer,
@@ -365,6 +439,10 @@ def attend(
         layout.value_strides,
         None if mask is None else ctypes.c_void_p(mask.data_ptr()),  # bool: one byte, 0 or 1
         layout.mask_strides,
+        _pointers(cells),
+        layout.cell_strides,
+        layout.key_rows,
+        layout.value_rows,
         ctypes.c_void_p(out.data_ptr()),
     )
     if status != 0:

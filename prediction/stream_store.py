@@ -17,11 +17,41 @@ from __future__ import annotations
 
 import weakref
 from collections.abc import Iterable
+from dataclasses import dataclass
 
 import torch
 
 PADDING_SLOT = 0
 """The slot padded agents read and write (never valid)."""
+
+
+@dataclass(frozen=True, eq=False)
+class RingRows:
+    """The rows of a ring buffer at some of its cells, not gathered: what an attention of a
+    streamed step reads of its past. :func:`prediction.native_attention.attend` reads them
+    where they lie; anything else takes :meth:`gathered`.
+
+    Attributes:
+        buffer: a :class:`StreamStore` ring buffer ``[W + 1, C, ...]``.
+        cells: int64 flat cells ``row * C + slot`` ``[*cells]``.
+    """
+
+    buffer: torch.Tensor
+    cells: torch.Tensor
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """The shape of :meth:`gathered`: ``[*cells, ...]``."""
+        return (*self.cells.shape, *self.buffer.shape[2:])
+
+    def gathered(self) -> torch.Tensor:
+        """The rows as one tensor ``[*cells, ...]`` (:meth:`StreamStore.gather`)."""
+        return StreamStore.gather(self.buffer, self.cells)
+
+
+Operand = torch.Tensor | RingRows
+"""A source key or value of an attention: a tensor, or ring-buffer rows read through their
+cells."""
 
 _STORES: weakref.WeakKeyDictionary[torch.nn.Module, StreamStore] = weakref.WeakKeyDictionary()
 

@@ -33,7 +33,7 @@ from envs.lanegraph import LaneGraph
 from envs.scene import Scene
 from prediction.data import lane_table
 from prediction.model import HPNet
-from prediction.stream_store import PADDING_SLOT, StreamStore
+from prediction.stream_store import PADDING_SLOT, RingRows, StreamStore
 
 _LANE_KEYS = ("position", "heading", "length", "type", "points", "mask", "relation")
 _BOUND_KEYS = ("left_bound", "right_bound")
@@ -195,11 +195,18 @@ class _RingMemory:
         self, name: str, key: torch.Tensor, value: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``key``/``value`` ``[B, 1, N, ..., H, d]`` -> ``[B, W + 1, N, ..., H, d]``."""
-        out = []
-        for buffer, now in zip(self.store.buffer(name, key.shape[3:]), (key, value), strict=True):
+        key_rows, value_rows = self.extend_sources(name, key, value)
+        return key_rows.gathered(), value_rows.gathered()
+
+    def extend_sources(
+        self, name: str, key: torch.Tensor, value: torch.Tensor
+    ) -> tuple[RingRows, RingRows]:
+        """:meth:`extend`, the window left in the ring buffers (``[B, W + 1, N, ..., H, d]``
+        once gathered): the attention kernel reads it there."""
+        buffers = self.store.buffer(name, key.shape[3:])
+        for buffer, now in zip(buffers, (key, value), strict=True):
             StreamStore.scatter(buffer, self.now, now)
-            out.append(StreamStore.gather(buffer, self.cells))
-        return out[0], out[1]
+        return RingRows(buffers[0], self.cells), RingRows(buffers[1], self.cells)
 
 
 class StreamingHPNet:

@@ -14,6 +14,7 @@ import torch
 
 from prediction import HPNet, HPNetConfig, native_attention
 from prediction.layers import _attend_without_grad
+from prediction.stream_store import RingRows
 from prediction.streaming import StreamFrame, StreamingHPNet, step_streams
 from prediction.synthetic import random_lane_graph, random_scene
 
@@ -110,6 +111,57 @@ def test_a_layout_seen_before_is_not_reused_for_other_strides_or_a_mask() -> Non
             expected = _attend_without_grad(q, _one_term(term), layout_mask, "o", "os")
         got = native_attention.attend(q, _one_term(term), layout_mask, "o", "os")
         torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+
+
+def _ring_rows(cells: torch.Tensor) -> tuple[RingRows, RingRows]:
+    """Key and value rows of two ``[W + 1 = 4, C = 7, K = 6, H = 3, d = 8]`` ring buffers."""
+    key, value = torch.randn(2, 4, 7, 6, 3, 8).unbind(0)
+    return RingRows(key.contiguous(), cells), RingRows(value.contiguous(), cells)
+
+
+def test_ring_rows_are_read_through_their_cells() -> None:
+    """The historical prediction attention's past keys / values read from the ring buffers
+    equal the same rows gathered first, for two tables of cells of the same layout (the second
+    call reuses the first's layout), padding cells and cells given twice included."""
+    torch.manual_seed(0)
+    q = torch.randn(2, 1, 5, 6, 3, 8)  # [B, T, N, K, H, d]
+    edge = torch.randn(2, 1, 5, 4, 3, 8)  # [B, T, N, S, H, d]
+    mask = torch.rand(2, 1, 5, 4) < 0.7
+    for seed in (1, 2):
+        generator = torch.Generator().manual_seed(seed)
+        cells = torch.randint(0, 4 * 7, (2, 4, 5), generator=generator)  # [B, S, N]
+        cells[1, :, 4] = 0  # a padded agent: the padding slot of every row
+        cells[0, 0, 0] = cells[0, 1, 0]  # a cell read twice
+        key, value = _ring_rows(cells)
+        rows = [("btns", (edge, edge * 0.5)), ("bsnk", (key, value))]
+        gathered = [("btns", (edge, edge * 0.5)), ("bsnk", (key.gathered(), value.gathered()))]
+        got = native_attention.attend(q, rows, mask, "btnk", "btns")
+        assert got is not None
+        torch.testing.assert_close(
+            got, native_attention.attend(q, gathered, mask, "btnk", "btns"), atol=1e-6, rtol=1e-6
+        )
+        with native_attention.switched(False):
+            expected = _attend_without_grad(q, gathered, mask, "btnk", "btns")
+            assert torch.equal(_attend_without_grad(q, rows, mask, "btnk", "btns"), expected)
+        torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+
+
+def test_ring_rows_of_other_cells_or_beside_a_tensor_are_gathered() -> None:
+    """A term whose key and value are read through different cells, or whose value is a tensor,
+    is left to the PyTorch path, which gathers the rows: the same attention."""
+    torch.manual_seed(0)
+    q = torch.randn(2, 1, 5, 6, 3, 8)
+    cells = torch.randint(0, 28, (2, 4, 5))
+    key, value = _ring_rows(cells)
+    other = RingRows(value.buffer, cells.clone())
+    for pair in ((key, other), (key, value.gathered())):
+        assert native_attention.attend(q, [("bsnk", pair)], None, "btnk", "") is None
+        reference = [("bsnk", tuple(t.gathered() if isinstance(t, RingRows) else t for t in pair))]
+        with native_attention.switched(False):
+            expected = _attend_without_grad(q, reference, None, "btnk", "")
+        torch.testing.assert_close(
+            _attend_without_grad(q, [("bsnk", pair)], None, "btnk", ""), expected
+        )
 
 
 def test_kernel_refuses_patterns_it_cannot_place() -> None:
