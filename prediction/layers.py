@@ -36,7 +36,12 @@ _Folded = TypeVar("_Folded")
 def layer_norm(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
     """``norm(x)`` without the module-call machinery (hooks are not run): a streamed frame makes
     a few hundred such calls, and at the small configuration's size their overhead is a sizeable
-    part of the frame."""
+    part of the frame. Without autograd, by :func:`prediction.native_attention.layer_norm`
+    where it runs."""
+    if not torch.is_grad_enabled() and not torch.compiler.is_compiling():
+        out = native_attention.layer_norm(x, norm.weight, norm.bias, norm.eps)
+        if out is not None:
+            return out
     return functional.layer_norm(x, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
 
 
@@ -622,10 +627,14 @@ def edge_terms(
     """
     first = blocks[0].norm_edge
     values = edges.values
-    affine = (None, None)
-    if not torch.is_grad_enabled():  # the same result; torch's CPU kernel is faster with one
-        affine = _identity_affine(first.normalized_shape[0], values.dtype, values.device)
-    normed = functional.layer_norm(values, first.normalized_shape, *affine, eps=first.eps)
+    normed = None
+    if not torch.is_grad_enabled() and not torch.compiler.is_compiling():
+        normed = native_attention.layer_norm(values, None, None, first.eps)
+    if normed is None:
+        affine = (None, None)
+        if not torch.is_grad_enabled():  # the same result; torch's CPU kernel is faster with one
+            affine = _identity_affine(first.normalized_shape[0], values.dtype, values.device)
+        normed = functional.layer_norm(values, first.normalized_shape, *affine, eps=first.eps)
 
     def fold() -> tuple[torch.Tensor, torch.Tensor]:
         weight = torch.cat([b.to_kv_edge.weight * b.norm_edge.weight for b in blocks])  # [2DG, D]

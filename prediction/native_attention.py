@@ -7,6 +7,8 @@ normalises them in place and contracts the weights with the values, a pass over 
 term through a stride of 0), with no tensor written but the output. It is the same function to
 float rounding (the sums are taken in another order). It makes a batched streamed step about a
 fifth faster (``benchmarks/stream_step.py --switch kernel``: 0.81x of the step for eight streams).
+The same library holds the inference layer norm (:func:`layer_norm`): PyTorch's CPU kernel spends
+about 50 ns a row on the small configuration's rows of 32, the library's loop about a quarter.
 
 The kernel is built on first use with the system's C compiler (``$CC``, else ``cc``; a second
 or two) into a cache folder keyed by the source, the flags and the CPU (``$HPNET_NATIVE_CACHE``,
@@ -14,7 +16,7 @@ else ``$XDG_CACHE_HOME/hpnet-marl/native``, else ``~/.cache/hpnet-marl/native``)
 atomically; the fastest of :data:`_BUILDS` that the compiler accepts is kept. Where none
 builds or the library does not load, a warning says why, once, and the PyTorch path runs:
 results do not depend on the kernel beyond float rounding. ``HPNET_NATIVE_ATTENTION=0``
-switches it off.
+switches it off (the attention and the layer norm).
 """
 
 from __future__ import annotations
@@ -138,8 +140,8 @@ def switched(on: bool) -> Iterator[None]:
 
 
 @functools.cache
-def _kernel() -> ctypes._CFuncPtr | None:
-    """The loaded kernel function, or None (not buildable or loadable: warned once)."""
+def _library() -> ctypes.CDLL | None:
+    """The loaded library, or None (not buildable or loadable: warned once)."""
     try:
         library = ctypes.CDLL(str(build()))
     except (OSError, RuntimeError) as error:
@@ -147,12 +149,27 @@ def _kernel() -> ctypes._CFuncPtr | None:
             f"prediction.native_attention: the compiled attention is not available, the PyTorch "
             f"path runs instead ({error}); set {SWITCH}=0 to silence this",
             RuntimeWarning,
-            stacklevel=3,
+            stacklevel=4,
         )
         return None
-    function = library.hpnet_attend
-    function.restype = ctypes.c_int
-    return function
+    for function in (library.hpnet_attend, library.hpnet_layer_norm):
+        function.restype = ctypes.c_int
+    library.hpnet_layer_norm.argtypes = [
+        ctypes.c_int64,
+        ctypes.c_int64,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+        ctypes.c_float,
+        ctypes.c_void_p,
+    ]
+    return library
+
+
+def _kernel() -> ctypes._CFuncPtr | None:
+    """The loaded attention kernel, or None (see :func:`_library`)."""
+    library = _library()
+    return None if library is None else library.hpnet_attend
 
 
 def available() -> bool:
@@ -447,4 +464,42 @@ def attend(
     )
     if status != 0:
         raise RuntimeError(f"prediction.native_attention: the kernel returned {status}")
+    return out
+
+
+def layer_norm(
+    x: torch.Tensor, weight: torch.Tensor | None, bias: torch.Tensor | None, eps: float
+) -> torch.Tensor | None:
+    """``functional.layer_norm`` over the last dim by the library's loop, or None where it does
+    not run (not available, ``x`` not contiguous float32 on the CPU, an affine that is not
+    float32 of the last dim's size, contiguous): the same function to float rounding, about a
+    quarter of the time on the small configuration's rows of 32 (PyTorch's CPU kernel spends
+    about 50 ns a row).
+
+    Args:
+        x: ``[..., D]``.
+        weight, bias: ``[D]``, or both None: the normalisation alone.
+
+    Returns:
+        ``[..., D]`` contiguous.
+    """
+    if not available() or x.dtype != torch.float32 or not x.is_cpu or not x.is_contiguous():
+        return None
+    dim = x.shape[-1]
+    affine = [t for t in (weight, bias) if t is not None]
+    if len(affine) not in (0, 2) or any(
+        t.dtype != torch.float32 or not t.is_cpu or t.shape != (dim,) or not t.is_contiguous()
+        for t in affine
+    ):
+        return None
+    out = torch.empty_like(x)
+    _library().hpnet_layer_norm(
+        x.numel() // dim if dim else 0,
+        dim,
+        x.data_ptr(),
+        None if weight is None else weight.data_ptr(),
+        None if bias is None else bias.data_ptr(),
+        eps,
+        out.data_ptr(),
+    )
     return out

@@ -23,7 +23,10 @@ def assert_output_probe(
         proposal: ``[4, 2]`` metres, scene 0's proposal of agent 4, mode 3, the first four
             future frames, at step 14.
     """
-    torch.testing.assert_close(out["logits"][1, -1], torch.tensor(logits), atol=1e-6, rtol=0)
+    # 1e-5: float rounding of another kernel (the compiled layer norm and attention of
+    # prediction.native_attention) moves logits of about 3 by a few 1e-6; a changed model moves
+    # them far more
+    torch.testing.assert_close(out["logits"][1, -1], torch.tensor(logits), atol=1e-5, rtol=0)
     torch.testing.assert_close(
         out["trajectory"][1, -1, 0, :, -1], torch.tensor(trajectory), atol=1e-5, rtol=0
     )
