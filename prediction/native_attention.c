@@ -235,3 +235,46 @@ int hpnet_layer_norm(int64_t rows, int64_t dim, const float *x, const float *wei
   else norm_rows(rows, x, weight, bias, eps, out, dim);
   return 0;
 }
+
+/* The relative edge features of prediction.geometry.edge_features (float32): for every index o
+   over the P broadcast dims (last fastest), with the source position (sx, sy) and heading
+   cosine / sine (cs, ss), the target's (tx, ty, ct, st) and the time difference (optional):
+
+       (lx, ly) = the offset (sx - tx, sy - ty) rotated by minus the target heading
+       out[o] = (|l|, l / |l| or (0, 0) where |l| <= 1e-6, cos, sin of the relative heading
+                 (cs ct + ss st, ss ct - cs st), [time difference])
+
+   fields [9]: sx, sy, cs, ss, tx, ty, ct, st, time (NULL: 5 features, else 6), each read
+   through its strides [9][P] (0: broadcast). out: [outer..., 5 or 6] contiguous. */
+int hpnet_edge_features(int64_t outer_dims, const int64_t *outer, const float *const *fields,
+                        const int64_t *strides, float *out) {
+  if (outer_dims > MAX_OUTER) return 1;
+  const int64_t P = outer_dims, F = fields[8] ? 6 : 5;
+  int64_t index[MAX_OUTER] = {0};
+  int64_t rows = 1;
+  for (int64_t p = 0; p < P; ++p) rows *= outer[p];
+  int64_t at[9] = {0};
+  for (int64_t o = 0; o < rows; ++o) {
+    const float ox = fields[0][at[0]] - fields[4][at[4]];
+    const float oy = fields[1][at[1]] - fields[5][at[5]];
+    const float cs = fields[2][at[2]], ss = fields[3][at[3]];
+    const float ct = fields[6][at[6]], st = fields[7][at[7]];
+    const float lx = ct * ox + st * oy, ly = ct * oy - st * ox;
+    const float distance = sqrtf(lx * lx + ly * ly);
+    const float inverse = distance > 1e-6f ? 1.f / distance : 0.f;
+    float *row = out + o * F;
+    row[0] = distance;
+    row[1] = lx * inverse;
+    row[2] = ly * inverse;
+    row[3] = cs * ct + ss * st;
+    row[4] = ss * ct - cs * st;
+    if (F == 6) row[5] = fields[8][at[8]];
+    for (int64_t p = P - 1; p >= 0; --p) { /* next index, last dim fastest */
+      for (int64_t f = 0; f < 9; ++f) at[f] += strides[f * P + p];
+      if (++index[p] < outer[p]) break;
+      for (int64_t f = 0; f < 9; ++f) at[f] -= index[p] * strides[f * P + p];
+      index[p] = 0;
+    }
+  }
+  return 0;
+}
