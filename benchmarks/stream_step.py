@@ -3,8 +3,8 @@ step_streams` with the switch on against off, in one process.
 
 The switches (``--switch``):
 
-- ``kernel``: the compiled attention kernel (:mod:`prediction.native_attention`) against the
-  PyTorch attention;
+- ``kernel``: the compiled inference kernels (:mod:`prediction.native`: the attention, the layer
+  norm, the edge features) against the PyTorch paths;
 - ``complete-edges``: edge sets with a row for every cell where most cells are edges
   (:func:`prediction.layers.complete_edges`) against sparse edge sets always.
 
@@ -41,7 +41,7 @@ import torch
 # Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
 # stand in for the envs package: drop the folder from the path.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-from prediction import HPNet, HPNetConfig, layers, native_attention
+from prediction import HPNet, HPNetConfig, layers, native
 from prediction.allocator import keep_freed_memory
 from prediction.streaming import StreamFrame, StreamingHPNet, largest_difference, step_streams
 from prediction.synthetic import stream_case, two_map_scenes
@@ -61,7 +61,7 @@ def _complete_edges(on: bool) -> Iterator[None]:
 
 
 SWITCHES: dict[str, Callable[[bool], contextlib.AbstractContextManager]] = {
-    "kernel": native_attention.switched,
+    "kernel": native.switched,
     "complete-edges": _complete_edges,
 }
 
@@ -117,10 +117,10 @@ def main() -> None:
     args = parser.parse_args()
     keep_freed_memory()
     torch.set_num_threads(args.threads)
-    if args.switch == "kernel" and not native_attention.available():
-        sys.exit("native_attention: the kernel is not available here (see the warning above)")
+    if args.switch == "kernel" and not native.available():
+        sys.exit("prediction.native: the kernels are not available here (see the warning above)")
     config = HPNetConfig.from_yaml(args.config)
-    kernel = native_attention.build().name if native_attention.available() else "none"
+    kernel = native.build().name if native.available() else "none"
     print(
         f"torch {torch.__version__}, {args.threads} threads, {Path(args.config).name}, "
         f"kernel {kernel}, switch {args.switch}"

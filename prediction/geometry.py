@@ -11,7 +11,7 @@ import math
 
 import torch
 
-from prediction import native_attention
+from prediction import native_ops
 
 _EPS = 1e-6
 """Metres (or m/s) below which a vector counts as zero and has no direction."""
@@ -80,11 +80,11 @@ def edge_features(
         direction of the edge in the target's frame ``phi_e`` as a unit vector (zero when
         ``d_e`` is 0); the relative heading ``psi_e`` as ``(cos, sin)``; then ``delta_e``.
 
-    Without autograd, by :func:`prediction.native_attention.edge_features` where it runs (one
+    Without autograd, by :func:`prediction.native_ops.edge_features` where it runs (one
     pass instead of some thirty tensor operations).
     """
     if not torch.is_grad_enabled() and not torch.compiler.is_compiling():
-        native = native_attention.edge_features(
+        native = native_ops.edge_features(
             src_position, src_heading, dst_position, dst_heading, time_delta
         )
         if native is not None:
