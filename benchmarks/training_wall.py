@@ -11,9 +11,10 @@ run, the seconds it took to build and the median seconds of a batch (collecting 
 learning from it), and against the first run: the ratio of the summed batch seconds, the
 quartiles of the per-round ratio, and the ratio of the whole runs (building included).
 
-The runs share the process's random number generators, so their episodes are not those a run
-alone would draw; each still collects and learns from ``--total-frames`` frames of its own
-settings. Nothing is written. Run, for the issue-14 roundabout runs::
+Each run keeps random number generators of its own (torch's, numpy's and Python's global ones
+are swapped in around each of its batches), so it draws the episodes it would draw alone,
+whatever the other runs do: a run's batches are the same in every invocation of the same code,
+and only the machine's speed varies. Nothing is written. Run, for the issue-14 roundabout runs::
 
     OMP_NUM_THREADS=1 python benchmarks/training_wall.py --threads 1 \\
         --run "--forecasts off" --run "--forecasts hpnet --driver-forecasts true" -- \\
@@ -24,12 +25,14 @@ settings. Nothing is written. Run, for the issue-14 roundabout runs::
 from __future__ import annotations
 
 import argparse
+import random
 import shlex
 import statistics
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 # Run as a file, this script's folder comes first on sys.path, and benchmarks/envs.py would
@@ -63,6 +66,33 @@ def run_settings(shared: list[str], runs: list[str]) -> list[Args]:
     return settings
 
 
+class OwnRandomness:
+    """The global random number generators of one run (torch's CPU, numpy's, Python's): taken
+    from the process when created (just after the run seeded and built itself), swapped in for
+    each ``with`` block and out again after it."""
+
+    def __init__(self) -> None:
+        self._states = self._current()
+
+    @staticmethod
+    def _current() -> tuple:
+        return torch.get_rng_state(), np.random.get_state(), random.getstate()
+
+    def __enter__(self) -> None:
+        self._outside = self._current()
+        self._set(self._states)
+
+    def __exit__(self, *exc: object) -> None:
+        self._states = self._current()
+        self._set(self._outside)
+
+    @staticmethod
+    def _set(states: tuple) -> None:
+        torch.set_rng_state(states[0])
+        np.random.set_state(states[1])
+        random.setstate(states[2])
+
+
 def _quartiles(values: list[float]) -> tuple[float, float, float]:
     if len(values) < 2:
         return values[0], values[0], values[0]
@@ -92,11 +122,12 @@ def main(argv: list[str] | None = None) -> None:
     keep_freed_memory()  # as training/marl.py does
     print(f"torch threads {torch.get_num_threads()}; shared flags: {shlex.join(options.shared)}")
 
-    runs, build_seconds = [], []
+    runs, randomness, build_seconds = [], [], []
     for args in settings:
         start = time.perf_counter()
         runs.append(MappoRun(args))
         build_seconds.append(time.perf_counter() - start)
+        randomness.append(OwnRandomness())
     batch_seconds: list[list[float]] = [[] for _ in runs]
     order = list(range(len(runs)))
     finished = [False] * len(runs)
@@ -105,7 +136,8 @@ def main(argv: list[str] | None = None) -> None:
             if finished[index]:
                 continue
             start = time.perf_counter()
-            batch = runs[index].next_batch()
+            with randomness[index]:
+                batch = runs[index].next_batch()
             if batch is None:
                 finished[index] = True
                 continue
