@@ -27,8 +27,9 @@ import shutil
 import subprocess
 import tempfile
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import TypeVar
 
 SWITCH = "HPNET_NATIVE_ATTENTION"
 """Environment variable; ``0`` switches the kernels off."""
@@ -170,3 +171,19 @@ def longs(values: Sequence[int]) -> ctypes.Array:
 MAX_LAYOUTS = 1024
 """Layouts each kernel's wrapper keeps (its sizes and strides per input layout); it forgets
 them all when it holds this many."""
+
+_LayoutT = TypeVar("_LayoutT")
+
+
+def cached_layout(
+    layouts: dict[tuple, _LayoutT | None], key: tuple, plan: Callable[[], _LayoutT | None]
+) -> _LayoutT | None:
+    """``layouts[key]``, made by ``plan()`` the first time (None: inputs the kernel does not
+    compute); ``layouts`` is emptied when it holds :data:`MAX_LAYOUTS`."""
+    if key in layouts:
+        return layouts[key]
+    layout = plan()
+    if len(layouts) >= MAX_LAYOUTS:
+        layouts.clear()
+    layouts[key] = layout
+    return layout

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import torch
 
 from prediction import native
-from prediction.native import MAX_LAYOUTS, MAX_OUTER, longs
+from prediction.native import MAX_OUTER, longs
 from prediction.stream_store import Operand, RingRows
 
 MAX_TERMS = 4
@@ -105,7 +105,7 @@ class _Layout:
 
 _LAYOUTS: dict[tuple, _Layout | None] = {}
 """The layouts seen so far (None: one the kernel does not compute), keyed by
-:func:`_layout_key`; cleared when it holds :data:`prediction.native.MAX_LAYOUTS`."""
+:func:`_layout_key` (:func:`prediction.native.cached_layout`)."""
 
 
 def _layout_key(
@@ -273,13 +273,9 @@ def attend(
     cache_key = _layout_key(
         [q, *keys, *values], [pattern for pattern, _ in terms], mask, query_pattern, mask_pattern
     )
-    if cache_key in _LAYOUTS:
-        layout = _LAYOUTS[cache_key]
-    else:
-        layout = _plan(q, terms, mask, query_pattern, mask_pattern)
-        if len(_LAYOUTS) >= MAX_LAYOUTS:
-            _LAYOUTS.clear()
-        _LAYOUTS[cache_key] = layout
+    layout = native.cached_layout(
+        _LAYOUTS, cache_key, lambda: _plan(q, terms, mask, query_pattern, mask_pattern)
+    )
     if layout is None:
         return None
     out = q.new_empty(layout.out_shape)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 
 from prediction import native
-from prediction.native import MAX_LAYOUTS, MAX_OUTER, longs
+from prediction.native import MAX_OUTER, longs
 
 
 def layer_norm(
@@ -70,6 +70,7 @@ class _FeatureLayout:
 
 
 _FEATURE_LAYOUTS: dict[tuple, _FeatureLayout | None] = {}
+"""The layouts seen so far (:func:`prediction.native.cached_layout`)."""
 
 
 def _field_strides(shape: Sequence[int], stride: Sequence[int], outer: Sequence[int]) -> list[int]:
@@ -137,13 +138,9 @@ def edge_features(
     positions = (src_position, dst_position)
     key = tuple((t.shape, t.stride()) for t in (*positions, *angles))
     key += () if time_delta is None else ((time_delta.shape, time_delta.stride()),)
-    if key in _FEATURE_LAYOUTS:
-        layout = _FEATURE_LAYOUTS[key]
-    else:
-        layout = _feature_layout(positions, angles, time_delta)
-        if len(_FEATURE_LAYOUTS) >= MAX_LAYOUTS:
-            _FEATURE_LAYOUTS.clear()
-        _FEATURE_LAYOUTS[key] = layout
+    layout = native.cached_layout(
+        _FEATURE_LAYOUTS, key, lambda: _feature_layout(positions, angles, time_delta)
+    )
     if layout is None:
         return None
     out = src_position.new_empty(layout.out_shape)
