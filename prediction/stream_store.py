@@ -6,7 +6,8 @@ caches: each track's state (``tracks``: position, velocity, heading, validity) a
 attention's projected keys and values (``buffers``), all ``[W + 1, C, ...]``. Every stream of a
 model owns some of the slots, so one step of many streams writes every stream's present with
 one scatter per cached tensor into the row of now (which held step ``t - W - 1``, no longer
-read) and reads its window ``t - W .. t`` with one gather, however many streams there are.
+read) and reads its window ``t - W .. t`` with one gather, however many streams there are (or
+leaves it in place, :class:`RingRows`, for the attention kernel to read through its cells).
 
 Slot 0 belongs to no stream: the padded agents of a batch read and write it, and since they
 write only "not valid" there, it never reads as valid. A slot's rows are marked not valid when
