@@ -100,6 +100,62 @@ def _quartiles(values: list[float]) -> tuple[float, float, float]:
     return low, median, high
 
 
+def time_runs(settings: list[Args]) -> tuple[list[float], list[list[float]]]:
+    """Build every run, then advance them a batch at a time in turn, the order reversed every
+    round, each with its own generators: each run's build seconds and batch seconds."""
+    runs, randomness, build_seconds = [], [], []
+    for args in settings:
+        start = time.perf_counter()
+        runs.append(MappoRun(args))
+        build_seconds.append(time.perf_counter() - start)
+        randomness.append(OwnRandomness())
+    batch_seconds: list[list[float]] = [[] for _ in runs]
+    order = list(range(len(runs)))
+    finished = [False] * len(runs)
+    while not all(finished):
+        stepped = []
+        for index in order:
+            if finished[index]:
+                continue
+            start = time.perf_counter()
+            with randomness[index]:
+                batch = runs[index].next_batch()
+            if batch is None:
+                finished[index] = True
+                continue
+            batch_seconds[index].append(time.perf_counter() - start)
+            stepped.append(index)
+        order.reverse()
+        if stepped:
+            done = max(len(batch_seconds[index]) for index in stepped)
+            lasts = ", ".join(f"{batch_seconds[index][-1]:.2f} s" for index in sorted(stepped))
+            print(f"  round {done}: {lasts}", flush=True)
+    for run in runs:
+        run.close()
+    return build_seconds, batch_seconds
+
+
+def print_table(
+    names: list[str], build_seconds: list[float], batch_seconds: list[list[float]]
+) -> None:
+    """Each run's figures against the first run's (see the module docstring)."""
+    base_batches, base_total = batch_seconds[0], build_seconds[0] + sum(batch_seconds[0])
+    print()
+    print(
+        "| run | build s | batches | median batch s | batches / first's | per-round ratio "
+        "(quartiles) | whole run / first's |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for name, build, seconds in zip(names, build_seconds, batch_seconds, strict=True):
+        rounds = min(len(seconds), len(base_batches))
+        low, median, high = _quartiles([seconds[i] / base_batches[i] for i in range(rounds)])
+        print(
+            f"| {name} | {build:.1f} | {len(seconds)} | {statistics.median(seconds):.2f} | "
+            f"{sum(seconds) / sum(base_batches):.3f} | {median:.3f} ({low:.3f}-{high:.3f}) | "
+            f"{(build + sum(seconds)) / base_total:.3f} |"
+        )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -121,52 +177,7 @@ def main(argv: list[str] | None = None) -> None:
         torch.set_num_threads(options.threads)
     keep_freed_memory()  # as training/marl.py does
     print(f"torch threads {torch.get_num_threads()}; shared flags: {shlex.join(options.shared)}")
-
-    runs, randomness, build_seconds = [], [], []
-    for args in settings:
-        start = time.perf_counter()
-        runs.append(MappoRun(args))
-        build_seconds.append(time.perf_counter() - start)
-        randomness.append(OwnRandomness())
-    batch_seconds: list[list[float]] = [[] for _ in runs]
-    order = list(range(len(runs)))
-    finished = [False] * len(runs)
-    while not all(finished):
-        for index in order:
-            if finished[index]:
-                continue
-            start = time.perf_counter()
-            with randomness[index]:
-                batch = runs[index].next_batch()
-            if batch is None:
-                finished[index] = True
-                continue
-            batch_seconds[index].append(time.perf_counter() - start)
-        order.reverse()
-        done = min(len(seconds) for seconds in batch_seconds)
-        print(
-            f"  round {done}: "
-            + ", ".join(f"{seconds[-1]:.2f} s" for seconds in batch_seconds if seconds),
-            flush=True,
-        )
-    for run in runs:
-        run.close()
-
-    base_batches, base_total = batch_seconds[0], build_seconds[0] + sum(batch_seconds[0])
-    print()
-    print(
-        "| run | build s | batches | median batch s | batches / first's | per-round ratio "
-        "(quartiles) | whole run / first's |"
-    )
-    print("|---|---|---|---|---|---|---|")
-    for run, build, seconds in zip(options.run, build_seconds, batch_seconds, strict=True):
-        rounds = min(len(seconds), len(base_batches))
-        low, median, high = _quartiles([seconds[i] / base_batches[i] for i in range(rounds)])
-        print(
-            f"| {run} | {build:.1f} | {len(seconds)} | {statistics.median(seconds):.2f} | "
-            f"{sum(seconds) / sum(base_batches):.3f} | {median:.3f} ({low:.3f}-{high:.3f}) | "
-            f"{(build + sum(seconds)) / base_total:.3f} |"
-        )
+    print_table(options.run, *time_runs(settings))
 
 
 if __name__ == "__main__":
