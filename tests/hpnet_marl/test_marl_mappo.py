@@ -190,6 +190,24 @@ def test_a_tiny_run_is_seeded_and_logs_every_batch(tmp_path: Path) -> None:
     assert action.shape == (2, 2) and (action >= low).all() and (action <= high).all()
 
 
+def test_a_run_advanced_batch_by_batch_gives_the_rows_train_logs(tmp_path: Path) -> None:
+    """A ``MappoRun`` seeds itself when built: built again from the settings ``train`` ran, it
+    gives the figures ``train`` logged, batch by batch (``benchmarks/training_wall.py`` steps
+    runs this way), and None once the frames are collected."""
+    flags = ["--forecasts", "cv", *tiny_marl_args(total_frames=40), "--seed", "3"]
+    assert marl.main([*flags, "--output", str(tmp_path)]) == 0
+    logged = _rows(tmp_path / "marl_cv_seed3.csv")
+    args, _ = marl.parse_args(flags)
+    run = mappo.MappoRun(args)
+    batches = [run.next_batch() for _ in range(3)]
+    run.close()
+    assert batches[2] is None
+    for (count, stats), row in zip(batches[:2], logged, strict=True):
+        assert count == 20
+        for field in (*mappo.BATCH_FIELDS, *mappo.LOSS_FIELDS):
+            assert f"{stats[field]:.4f}" == f"{float(row[field]):.4f}", field
+
+
 def test_load_policy_rejects_other_files(tmp_path: Path) -> None:
     save_checkpoint(tmp_path / "model.pt", {"model": {}})
     with pytest.raises(CheckpointError, match="not a MAPPO policy checkpoint"):
