@@ -202,7 +202,8 @@ int hpnet_attend(int64_t outer_dims, const int64_t *outer, int64_t sources, int6
 /* Layer norm over the last dim D of contiguous rows (float32): out = (x - mean) / sqrt(var +
    eps) * weight + bias, the variance biased (over D), weight and bias NULL for the
    normalisation alone. PyTorch's CPU layer norm spends about 50 ns a row on rows as short as
-   the small configuration's (D = 32); this loop, with D a constant, about a quarter of that. */
+   the small configuration's (D = 32); this loop, with D a constant, a quarter to two fifths of
+   that. */
 static inline __attribute__((always_inline)) void norm_rows(int64_t rows, const float *x,
                                                             const float *weight,
                                                             const float *bias, float eps,

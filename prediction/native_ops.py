@@ -3,8 +3,8 @@
 
 Both are small arithmetic done in many small tensor operations on the PyTorch path: PyTorch's
 CPU layer norm spends about 50 ns a row on rows as short as the small configuration's 32 (the
-loop about a quarter of that), and :func:`prediction.geometry.edge_features` takes some thirty
-operations an edge set. Each is the same function as the PyTorch path to float rounding;
+loop a quarter to two fifths of that), and :func:`prediction.geometry.edge_features` takes
+some thirty operations an edge set. Each is the same function as the PyTorch path to float rounding;
 :func:`prediction.layers.layer_norm`, the edge norms of :func:`prediction.layers.edge_terms`
 and :func:`prediction.geometry.edge_features` call them without autograd.
 """
@@ -26,9 +26,9 @@ def layer_norm(
 ) -> torch.Tensor | None:
     """``functional.layer_norm`` over the last dim by the library's loop, or None where it does
     not run (not available, ``x`` not contiguous float32 on the CPU, an affine that is not
-    float32 of the last dim's size, contiguous): the same function to float rounding, about a
-    quarter of the time on the small configuration's rows of 32 (PyTorch's CPU kernel spends
-    about 50 ns a row).
+    float32 of the last dim's size, contiguous): the same function to float rounding, a quarter
+    to two fifths of the time on the small configuration's rows of 32 (9.7 against 25.6 µs on
+    ``[768, 32]``, 26.5 against 96.3 µs on ``[3072, 32]``).
 
     Args:
         x: ``[..., D]``.
