@@ -16,6 +16,7 @@ from __future__ import annotations
 import ctypes
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
@@ -103,23 +104,28 @@ class _Layout:
     out_shape: tuple[int, ...]
 
 
+class _Inputs(NamedTuple):
+    """One call's inputs, as :func:`attend` takes them."""
+
+    q: torch.Tensor
+    terms: Sequence[tuple[str, tuple[Operand, Operand]]]
+    mask: torch.Tensor | None
+    query_pattern: str
+    mask_pattern: str
+
+
 _LAYOUTS: dict[tuple, _Layout | None] = {}
 """The layouts seen so far (None: one the kernel does not compute), keyed by
 :func:`_layout_key` (:func:`prediction.native.cached_layout`)."""
 
 
-def _layout_key(
-    operands: Sequence[Operand],
-    patterns: Sequence[str],
-    mask: torch.Tensor | None,
-    query_pattern: str,
-    mask_pattern: str,
-) -> tuple:
+def _layout_key(inputs: _Inputs) -> tuple:
     """Everything a :class:`_Layout` depends on: the patterns and each input's shape, strides,
     dtype and whether it lies on the CPU (for :class:`RingRows`, those of the buffer and the
     cells)."""
-    key: list = [query_pattern, mask_pattern, *patterns]
-    for operand in operands:
+    q, terms, mask, query_pattern, mask_pattern = inputs
+    key: list = [query_pattern, mask_pattern, *(pattern for pattern, _ in terms)]
+    for operand in (q, *(t for _, pair in terms for t in pair)):
         if isinstance(operand, RingRows):
             operand, cells = operand.buffer, operand.cells
             key += (cells.shape, cells.stride(), cells.dtype)
@@ -129,14 +135,10 @@ def _layout_key(
     return tuple(key)
 
 
-def _declines(
-    q: torch.Tensor,
-    terms: Sequence[tuple[str, tuple[Operand, Operand]]],
-    mask: torch.Tensor | None,
-    query_pattern: str,
-    mask_pattern: str,
-) -> bool:
-    """Whether the kernel does not compute these inputs (see :func:`attend`)."""
+def _declines(inputs: _Inputs) -> bool:
+    """Whether the kernel does not compute these inputs (see :func:`attend`; a term's key and
+    value are both tensors or both rows of the same cells, as :func:`attend` checks)."""
+    q, terms, mask, query_pattern, mask_pattern = inputs
     outer_dims = len(query_pattern)
     if (
         not terms
@@ -147,8 +149,6 @@ def _declines(
     ):
         return True
     for pattern, (key, value) in terms:
-        if isinstance(key, RingRows) != isinstance(value, RingRows):
-            return True
         if isinstance(key, RingRows):
             if key.cells.dtype != torch.int64:
                 return True
@@ -167,17 +167,12 @@ def _declines(
     )
 
 
-def _plan(
-    q: torch.Tensor,
-    terms: Sequence[tuple[str, tuple[Operand, Operand]]],
-    mask: torch.Tensor | None,
-    query_pattern: str,
-    mask_pattern: str,
-) -> _Layout | None:
+def _plan(inputs: _Inputs) -> _Layout | None:
     """The kernel's sizes and strides for these inputs, or None where it does not run them (see
     :func:`attend`)."""
-    if _declines(q, terms, mask, query_pattern, mask_pattern):
+    if _declines(inputs):
         return None
+    q, terms, mask, query_pattern, mask_pattern = inputs
     named = query_pattern + "s"
     patterns = [pattern for pattern, _ in terms] + ([] if mask is None else [mask_pattern])
     for pattern in patterns:
@@ -270,12 +265,8 @@ def attend(
         for key, value in zip(keys, values, strict=True)
     ):
         return None  # the kernel reads a term's key and value through the same cells
-    cache_key = _layout_key(
-        [q, *keys, *values], [pattern for pattern, _ in terms], mask, query_pattern, mask_pattern
-    )
-    layout = native.cached_layout(
-        _LAYOUTS, cache_key, lambda: _plan(q, terms, mask, query_pattern, mask_pattern)
-    )
+    inputs = _Inputs(q, terms, mask, query_pattern, mask_pattern)
+    layout = native.cached_layout(_LAYOUTS, _layout_key(inputs), lambda: _plan(inputs))
     if layout is None:
         return None
     out = q.new_empty(layout.out_shape)
