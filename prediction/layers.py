@@ -381,7 +381,8 @@ class AttentionBlock(nn.Module):
         Args:
             x: queries.
             source: keys and values of :meth:`source` (None when :meth:`HPNet.stage_terms` has
-                added them to ``edge``), tensors or a streamed step's ring-buffer rows.
+                added them to ``edge``); without autograd also a streamed step's ring-buffer
+                rows (a step runs under inference mode; with autograd they are tensors).
             edge: key and value terms of :func:`edge_terms` (None for a block without edges).
             mask: bool, True where a query attends a source; None: every pair attends.
             q: :meth:`query` of ``x`` when already computed (``[*query, H, d]``, or any shape
@@ -395,7 +396,7 @@ class AttentionBlock(nn.Module):
         if not torch.is_grad_enabled():  # inference, streaming
             out = _attend_without_grad(q, terms, mask, qp, mask_pattern)
         else:
-            out = _attend(q, gathered(terms), mask, qp, mask_pattern)
+            out = _attend(q, terms, mask, qp, mask_pattern)
         x = x + self._drop(linear(self.to_out, out.flatten(-2)))
         ff_in, _, ff_out = self.ff
         hidden = functional.relu_(linear(ff_in, layer_norm(self.norm_ff, x)))
