@@ -22,8 +22,8 @@ now. Inductor's attention pattern matcher is switched off: with it, compiling fa
 model's rank-6 attention tensors (``BackendCompilerFailed: Attempting to permute a tensor of
 rank 6, but received a permutation of length 4``, torch 2.13). ``--freezing`` also sets
 ``torch._inductor.config.freezing`` (the weights folded into the compiled code as constants).
-The eager decode runs the C kernels of :mod:`prediction.native` (attention, layer norm, edge
-features) where they are available; the compiled one traces the PyTorch paths.
+The eager decode runs the C kernels of :mod:`prediction.native` (attention, layer norm) where
+they are available; the compiled one traces the PyTorch paths.
 ``HPNET_NATIVE_ATTENTION=0`` compares PyTorch with PyTorch, as the figures in ``docs/model.md``
 (measured before the kernels) did.
 Run::

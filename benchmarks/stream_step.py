@@ -3,8 +3,8 @@ step_streams` with the switch on against off, in one process.
 
 The switches (``--switch``):
 
-- ``kernel``: the compiled inference kernels (:mod:`prediction.native`: the attention, the layer
-  norm, the edge features) against the PyTorch paths;
+- ``kernel``: the compiled inference kernels (:mod:`prediction.native`: the attention and the
+  layer norm) against the PyTorch paths;
 - ``complete-edges``: edge sets with a row for every cell where most cells are edges
   (:func:`prediction.layers.complete_edges`) against sparse edge sets always.
 

@@ -11,8 +11,6 @@ import math
 
 import torch
 
-from prediction import native_ops
-
 _EPS = 1e-6
 """Metres (or m/s) below which a vector counts as zero and has no direction."""
 
@@ -79,16 +77,7 @@ def edge_features(
         ``[..., 5]`` (or ``[..., 6]`` with ``time_delta``): the distance ``d_e`` (metres); the
         direction of the edge in the target's frame ``phi_e`` as a unit vector (zero when
         ``d_e`` is 0); the relative heading ``psi_e`` as ``(cos, sin)``; then ``delta_e``.
-
-    Without autograd, by :func:`prediction.native_ops.edge_features` where it runs (one
-    pass instead of some thirty tensor operations).
     """
-    if not torch.is_grad_enabled() and not torch.compiler.is_compiling():
-        native = native_ops.edge_features(
-            src_position, src_heading, dst_position, dst_heading, time_delta
-        )
-        if native is not None:
-            return native
     offset = src_position - dst_position
     local = rotate(offset, -dst_heading)
     distance, direction = unit_or_zero(local)

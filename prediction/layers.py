@@ -21,7 +21,7 @@ from torch import nn
 from torch.autograd.function import once_differentiable
 from torch.nn import functional
 
-from prediction import native_attention, native_ops
+from prediction import native_attention, native_layer_norm
 from prediction.stream_store import Operand, RingRows
 
 _MASKED = -1e9
@@ -36,10 +36,10 @@ _Folded = TypeVar("_Folded")
 def layer_norm(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
     """``norm(x)`` without the module-call machinery (hooks are not run): a streamed frame makes
     a few hundred such calls, and at the small configuration's size their overhead is a sizeable
-    part of the frame. Without autograd, by :func:`prediction.native_ops.layer_norm`
+    part of the frame. Without autograd, by :func:`prediction.native_layer_norm.layer_norm`
     where it runs."""
     if not torch.is_grad_enabled() and not torch.compiler.is_compiling():
-        out = native_ops.layer_norm(x, norm.weight, norm.bias, norm.eps)
+        out = native_layer_norm.layer_norm(x, norm.weight, norm.bias, norm.eps)
         if out is not None:
             return out
     return functional.layer_norm(x, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
@@ -630,7 +630,7 @@ def edge_terms(
     values = edges.values
     normed = None
     if not torch.is_grad_enabled() and not torch.compiler.is_compiling():
-        normed = native_ops.layer_norm(values, None, None, first.eps)
+        normed = native_layer_norm.layer_norm(values, None, None, first.eps)
     if normed is None:
         affine = (None, None)
         if not torch.is_grad_enabled():  # the same result; torch's CPU kernel is faster with one

@@ -1,9 +1,9 @@
 """The compiled inference kernels (``native.c``): built on first use, cached, loaded.
 
-Three kernels make a streamed HPNet step cheaper without autograd, each the same function as
-the PyTorch path to float rounding: the attention over summed key / value terms
-(:mod:`prediction.native_attention`), the layer norm of short rows and the relative edge
-features (:mod:`prediction.native_ops`). Training never uses them.
+Two kernels make a streamed HPNet step cheaper without autograd, each the same function as the
+PyTorch path to float rounding: the attention over summed key / value terms
+(:mod:`prediction.native_attention`) and the layer norm of short rows
+(:mod:`prediction.native_layer_norm`). Training never uses them.
 
 The library is built on first use with the system's C compiler (``$CC``, else ``cc``; a second
 or two) into a cache folder keyed by the source, the flags and the CPU (``$HPNET_NATIVE_CACHE``,
@@ -39,10 +39,6 @@ CACHE = "HPNET_NATIVE_CACHE"
 
 SOURCE = Path(__file__).with_suffix(".c")
 """The library's C source."""
-
-MAX_OUTER = 12
-"""Broadcast dims the attention and the edge features iterate over (``MAX_OUTER`` in the C
-source)."""
 
 _BUILDS = (
     # fast-math: the head-dim sums reassociated and the exponential vectorised (glibc's libmvec).
@@ -143,7 +139,7 @@ def library() -> ctypes.CDLL | None:
             stacklevel=4,
         )
         return None
-    for function in (loaded.hpnet_attend, loaded.hpnet_layer_norm, loaded.hpnet_edge_features):
+    for function in (loaded.hpnet_attend, loaded.hpnet_layer_norm):
         function.restype = ctypes.c_int
     loaded.hpnet_layer_norm.argtypes = [
         ctypes.c_int64,

@@ -21,11 +21,14 @@ from typing import NamedTuple
 import torch
 
 from prediction import native
-from prediction.native import MAX_OUTER, longs
+from prediction.native import longs
 from prediction.stream_store import Operand, RingRows
 
 MAX_TERMS = 4
 """Key / value terms the kernel sums (``MAX_TERMS`` in the C source)."""
+
+MAX_OUTER = 12
+"""Query dims the kernel iterates over (``MAX_OUTER`` in the C source)."""
 
 
 def _data(operand: Operand) -> torch.Tensor:

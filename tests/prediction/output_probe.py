@@ -23,9 +23,9 @@ def assert_output_probe(
         proposal: ``[4, 2]`` metres, scene 0's proposal of agent 4, mode 3, the first four
             future frames, at step 14.
     """
-    # 1e-5: float rounding of other kernels (the compiled layer norm, edge features and
-    # attention of prediction.native) moves logits of about 3 by a few 1e-6; a changed model moves
-    # them far more
+    # 1e-5: float rounding of other kernels (the compiled layer norm and attention of
+    # prediction.native) moves logits of about 3 by a few 1e-6; a changed model moves them far
+    # more
     torch.testing.assert_close(out["logits"][1, -1], torch.tensor(logits), atol=1e-5, rtol=0)
     torch.testing.assert_close(
         out["trajectory"][1, -1, 0, :, -1], torch.tensor(trajectory), atol=1e-5, rtol=0
