@@ -14,6 +14,7 @@ Two architectures, the same for every forecast setting (``off``, ``cv``, ``hpnet
 observation layout, action spec and, with forecasts, its forecast keys). With
 ``NetworkConfig.base_driver`` the actor's location is the scripted lane keeper's plus the
 network's output (:mod:`hpnet_marl.driver_base`), so either architecture starts as that driver.
+:func:`build_run_networks` also gives the views a PPO loss runs (:class:`Networks`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
 from torch import nn
+from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 
@@ -213,10 +215,38 @@ def observation_layout(env: EnvBase) -> ObservationLayout:
     return pettingzoo_envs(env)[0].unwrapped.config.observation
 
 
+@dataclass(frozen=True)
+class Networks:
+    """A run's networks, two views of the same modules and parameters.
+
+    ``policy`` and ``critic`` read the environment's keys: they collect, evaluate and go into
+    the policy file. ``loss_policy`` and ``loss_critic`` are the same networks less the
+    parameter-free modules in front of them (``features``, and the scripted driver's location
+    with ``base_driver``): they read those modules' outputs from the tensordict, where ``policy``
+    wrote them while collecting, so the PPO loss does not compute them again in every minibatch
+    (the outputs are functions of the step's observation and forecasts alone). A batch's
+    ``"next"`` entries hold no such outputs: ``features`` writes them there before the value
+    estimator reads them.
+    """
+
+    policy: ProbabilisticActor
+    critic: TensorDictSequential
+    loss_policy: ProbabilisticActor
+    loss_critic: TensorDictModule
+    features: TensorDictModule
+
+
 def build_networks(
     env: EnvBase, config: NetworkConfig
 ) -> tuple[ProbabilisticActor, TensorDictSequential]:
     """The shared policy (``TanhNormal`` over the action box) and the centralised critic."""
+    networks = build_run_networks(env, config)
+    return networks.policy, networks.critic
+
+
+def build_run_networks(env: EnvBase, config: NetworkConfig) -> Networks:
+    """The policy and critic of :func:`build_networks` and their views for the loss
+    (:class:`Networks`)."""
     action_spec = env.full_action_spec_unbatched[GROUP, "action"]
     layout = observation_layout(env)
     if config.policy == "set":
@@ -232,36 +262,49 @@ def build_networks(
         in_keys=feature_keys,
         out_keys=[(GROUP, "correction" if config.base_driver else "loc"), (GROUP, "scale")],
     )
-    layers = [features, head]
+    driver: list[TensorDictModule] = []  # parameter-free: a collected batch holds its output
+    add_driver: list[TensorDictModule] = []
     if config.base_driver:
         space = action_spec.space
         driver_keys = [(GROUP, "observation")]
         if config.driver_forecasts:
             driver_keys += [(GROUP, "forecast"), (GROUP, "forecast_mask")]
-        layers += [
-            TensorDictModule(
-                ScriptedDriverLocation(
-                    layout,
-                    space.low,
-                    space.high,
-                    forecasts=config.driver_forecasts,
-                    neighbours=config.driver_neighbours,
-                    plan=config.driver_plan,
-                    look_ahead=config.driver_look_ahead,
-                    horizon=config.driver_horizon,
-                ),
-                in_keys=driver_keys,
-                out_keys=[(GROUP, "driver_loc")],
-            ),
+        driver_location = ScriptedDriverLocation(
+            layout,
+            space.low,
+            space.high,
+            forecasts=config.driver_forecasts,
+            neighbours=config.driver_neighbours,
+            plan=config.driver_plan,
+            look_ahead=config.driver_look_ahead,
+            horizon=config.driver_horizon,
+        )
+        driver = [
+            TensorDictModule(driver_location, in_keys=driver_keys, out_keys=[(GROUP, "driver_loc")])
+        ]
+        add_driver = [
             TensorDictModule(
                 torch.add,
                 in_keys=[(GROUP, "driver_loc"), (GROUP, "correction")],
                 out_keys=[(GROUP, "loc")],
-            ),
+            )
         ]
-    policy_module = TensorDictSequential(*layers)
-    policy = ProbabilisticActor(
-        module=policy_module,
+    critic_head = TensorDictModule(
+        critic_net, in_keys=feature_keys, out_keys=[(GROUP, "state_value")]
+    )
+    return Networks(
+        policy=_actor(TensorDictSequential(features, head, *driver, *add_driver), action_spec),
+        critic=TensorDictSequential(features, critic_head),
+        loss_policy=_actor(TensorDictSequential(head, *add_driver), action_spec),
+        loss_critic=critic_head,
+        features=features,
+    )
+
+
+def _actor(module: TensorDictSequential, action_spec: TensorSpec) -> ProbabilisticActor:
+    """``module``'s location and scale as a ``TanhNormal`` over the action box."""
+    return ProbabilisticActor(
+        module=module,
         spec=action_spec,
         in_keys=[(GROUP, "loc"), (GROUP, "scale")],
         out_keys=[(GROUP, "action")],
@@ -269,11 +312,6 @@ def build_networks(
         distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
         return_log_prob=True,
     )
-    critic = TensorDictSequential(
-        features,
-        TensorDictModule(critic_net, in_keys=feature_keys, out_keys=[(GROUP, "state_value")]),
-    )
-    return policy, critic
 
 
 _Heads = tuple[nn.Module, nn.Module, list]

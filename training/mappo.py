@@ -36,8 +36,9 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm import tqdm
 
 from envs.sim.observation import EGO_FIELDS
+from hpnet_marl.policy import build_run_networks
 from training.marl_policy_file import check_paths, save_policy, warm_start
-from training.marl_settings import GROUP, Args, build_env, build_networks
+from training.marl_settings import GROUP, Args, build_env, network_config
 
 LOSS_FIELDS = ("loss_objective", "loss_critic", "loss_entropy")
 HEALTH_FIELDS = ("approx_kl", "clip_fraction", "explained_variance")
@@ -186,6 +187,9 @@ class MappoRun:
 
     Building it seeds torch and numpy, then builds the environment, the networks (warm-started
     from ``args.init_from``), the collector, the replay buffer, the PPO loss and the optimiser.
+    The loss runs the networks' loss views (:class:`hpnet_marl.policy.Networks`): the tokens or
+    flat inputs, and the scripted driver's location, are read from the batch, where the policy
+    wrote them while collecting, not computed again in each minibatch.
     :func:`train` drives one to the end and logs it; ``benchmarks/training_wall.py`` steps
     several in one process, interleaved, to time them against each other.
 
@@ -199,7 +203,9 @@ class MappoRun:
         np.random.seed(args.seed)
         self.env = build_env(args)
         self.env.set_seed(args.seed)
-        self.policy, self.critic = build_networks(self.env, args)
+        networks = build_run_networks(self.env, network_config(args))
+        self.policy, self.critic = networks.policy, networks.critic
+        self.features = networks.features
         if args.init_from is not None:
             warm_start(self.policy, self.critic, args.init_from, args)
         self.collector = Collector(
@@ -213,7 +219,10 @@ class MappoRun:
             sampler=SamplerWithoutReplacement(),
             batch_size=args.minibatch_size,
         )
-        self.loss_module = ppo_loss(self.policy, self.critic, args)
+        # the loss reads the features (and the scripted driver's location) the policy wrote
+        # while collecting, instead of computing them again in every minibatch
+        self.loss_policy = networks.loss_policy
+        self.loss_module = ppo_loss(networks.loss_policy, networks.loss_critic, args)
         self.optimizer = torch.optim.Adam(self.loss_module.parameters(), args.lr)
         self._batches = iter(self.collector)
 
@@ -228,6 +237,7 @@ class MappoRun:
         keys = loss_module.tensor_keys
         stats = batch_stats(data)
         with torch.no_grad():
+            self.features(data["next"])  # the collector wrote them at the root only
             loss_module.value_estimator(
                 data,
                 params=loss_module.critic_network_params,
@@ -249,7 +259,7 @@ class MappoRun:
                 self.optimizer.zero_grad()
                 for key in losses:
                     losses[key].append(loss[key].item())
-        stats |= policy_shift(data, self.policy, keys.sample_log_prob, args.clip_epsilon)
+        stats |= policy_shift(data, self.loss_policy, keys.sample_log_prob, args.clip_epsilon)
         self.collector.update_policy_weights_()
         stats |= {key: float(np.mean(values)) for key, values in losses.items()}
         return data.numel(), stats

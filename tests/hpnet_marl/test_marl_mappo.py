@@ -13,8 +13,10 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torchrl.modules import ProbabilisticActor, TanhNormal
+from torchrl.objectives import ClipPPOLoss
 
 from envs.sim.observation import ObservationLayout
+from hpnet_marl.policy import build_run_networks
 from tests.hpnet_marl.tiny_runs import tiny_marl_args
 from tests.hpnet_marl.warm_start_check import warm_started_like_its_source
 from training import mappo, marl
@@ -374,6 +376,67 @@ def test_gae_runs_over_each_envs_time_dim(tmp_path: Path) -> None:
             torch.testing.assert_close(together[keys.advantage][b], alone[keys.advantage])
     assert not torch.equal(together[keys.advantage][0], together[keys.advantage][1])
     env.close()
+
+
+def _loss_and_gradients(
+    loss_module: ClipPPOLoss, sample: TensorDict
+) -> tuple[dict[str, torch.Tensor], dict[int, torch.Tensor]]:
+    """The loss terms of ``sample`` and the gradient each parameter gets, keyed by where the
+    parameter's data lies (the entropy term samples the ``TanhNormal``: the same seed each
+    call)."""
+    torch.manual_seed(0)
+    loss = loss_module(sample.clone())
+    terms = {key: loss[key].detach() for key in mappo.LOSS_FIELDS}
+    sum(loss[key] for key in mappo.LOSS_FIELDS).backward()
+    gradients = {
+        parameter.data_ptr(): parameter.grad.clone()
+        for parameter in loss_module.parameters()
+        if parameter.grad is not None
+    }
+    loss_module.zero_grad()
+    return terms, gradients
+
+
+@pytest.mark.parametrize("policy", ["set", "mlp"])
+def test_the_loss_views_give_the_losses_and_gradients_of_the_full_networks(policy) -> None:
+    """The PPO loss runs the networks less their parameter-free inputs (the tokens, the
+    scripted driver's location), read from the collected batch: on a minibatch it gives the
+    losses and gradients of the networks that compute those inputs again."""
+    flags = ["--forecasts", "cv", "--policy", policy, "--base-driver", "true"]
+    args, _ = marl.parse_args([*flags, "--driver-forecasts", "true", *tiny_marl_args()])
+    env = marl.build_env(args)
+    networks = build_run_networks(env, marl.network_config(args))
+    env.set_seed(0)
+    with torch.no_grad():  # as the collector does
+        data = env.rollout(20, networks.policy, break_when_any_done=False)
+    full = mappo.ppo_loss(networks.policy, networks.critic, args)
+    views = mappo.ppo_loss(networks.loss_policy, networks.loss_critic, args)
+    with torch.no_grad():
+        full.value_estimator(data)
+    sample = data[3:13]
+    full_terms, full_gradients = _loss_and_gradients(full, sample)
+    terms, gradients = _loss_and_gradients(views, sample)
+    for key, value in full_terms.items():
+        torch.testing.assert_close(terms[key], value, rtol=0, atol=0)
+    assert gradients.keys() == full_gradients.keys() and len(gradients) > 4
+    for where, gradient in full_gradients.items():  # summed in another order: float rounding
+        torch.testing.assert_close(gradients[where], gradient)
+    env.close()
+
+
+def test_a_run_learns_into_the_networks_it_collects_with() -> None:
+    """The loss views share their parameters with the policy and critic that collect: after a
+    batch those have moved, and the loss module holds the very tensors."""
+    args, _ = marl.parse_args(["--forecasts", "cv", "--policy", "set", *tiny_marl_args()])
+    run = mappo.MappoRun(args)
+    before = [parameter.detach().clone() for parameter in run.policy.parameters()]
+    run.next_batch()
+    after = list(run.policy.parameters())
+    assert any(not torch.equal(old, new) for old, new in zip(before, after, strict=True))
+    learnt = {parameter.data_ptr() for parameter in run.loss_module.parameters()}
+    assert {parameter.data_ptr() for parameter in after} <= learnt
+    assert {parameter.data_ptr() for parameter in run.critic.parameters()} <= learnt
+    run.close()
 
 
 @pytest.mark.parametrize("forecasts", ["off", "cv", "oracle"])
