@@ -21,7 +21,9 @@ ratio is what compiling could give a stream with fixed edge counts, not what it 
 now. Inductor's attention pattern matcher is switched off: with it, compiling fails on the
 model's rank-6 attention tensors (``BackendCompilerFailed: Attempting to permute a tensor of
 rank 6, but received a permutation of length 4``, torch 2.13). ``--freezing`` also sets
-``torch._inductor.config.freezing`` (the weights folded into the compiled code as constants).
+``torch._inductor.config.freezing`` (the weights folded into the compiled code as constants);
+``--cpp-wrapper`` sets ``torch._inductor.config.cpp_wrapper`` (the compiled graph's calls made
+from generated C++ instead of Python).
 The eager decode runs the C kernels of :mod:`prediction.native` (attention, layer norm) where
 they are available; the compiled one traces the PyTorch paths.
 ``HPNET_NATIVE_ATTENTION=0`` compares PyTorch with PyTorch, as the figures in ``docs/model.md``
@@ -142,6 +144,9 @@ def main() -> None:
     parser.add_argument("--moving-frames", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--freezing", action="store_true", help="inductor's weight freezing")
+    parser.add_argument(
+        "--cpp-wrapper", action="store_true", help="inductor's C++ wrapper of the compiled graph"
+    )
     args = parser.parse_args()
     if len(args.agents) != len(args.batch):
         parser.error("--agents needs one count per --batch value")
@@ -149,11 +154,12 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch._inductor.config.pattern_matcher = False
     torch._inductor.config.freezing = args.freezing
+    torch._inductor.config.cpp_wrapper = args.cpp_wrapper
     torch._dynamo.config.cache_size_limit = 64
     config = HPNetConfig.from_yaml(args.config)
     print(
         f"torch {torch.__version__}, {args.threads} threads, {Path(args.config).name}"
-        f"{', freezing' if args.freezing else ''}"
+        f"{', freezing' if args.freezing else ''}{', C++ wrapper' if args.cpp_wrapper else ''}"
     )
     for batch, agents in zip(args.batch, args.agents, strict=True):
         measure(config, batch, agents, args.pairs, args.moving_frames)
