@@ -33,16 +33,21 @@ _SHORT_SOFTMAX = 16
 _Folded = TypeVar("_Folded")
 
 
-def layer_norm(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
+def layer_norm(norm: nn.LayerNorm, x: torch.Tensor, *, affine: bool = True) -> torch.Tensor:
     """``norm(x)`` without the module-call machinery (hooks are not run): a streamed frame makes
     a few hundred such calls, and at the small configuration's size their overhead is a sizeable
     part of the frame. Without autograd, by :func:`prediction.native_layer_norm.layer_norm`
-    where it runs."""
-    if not torch.is_grad_enabled() and not torch.compiler.is_compiling():
-        out = native_layer_norm.layer_norm(x, norm.weight, norm.bias, norm.eps)
-        if out is not None:
-            return out
-    return functional.layer_norm(x, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
+    where it runs. ``affine=False``: the normalisation alone (``norm``'s shape and eps, not its
+    weight and bias)."""
+    weight, bias = (norm.weight, norm.bias) if affine else (None, None)
+    if not torch.is_grad_enabled():
+        if not torch.compiler.is_compiling():
+            out = native_layer_norm.layer_norm(x, weight, bias, norm.eps)
+            if out is not None:
+                return out
+        if not affine:  # the same result; torch's CPU kernel is faster with an affine
+            weight, bias = _identity_affine(norm.normalized_shape[0], x.dtype, x.device)
+    return functional.layer_norm(x, norm.normalized_shape, weight, bias, norm.eps)
 
 
 def linear(layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
@@ -626,16 +631,7 @@ def edge_terms(
         nodes: per block, source keys and values in the dense memory layout
             (:func:`node_layout`) to hold at every slot, the edge terms added at the edges.
     """
-    first = blocks[0].norm_edge
-    values = edges.values
-    normed = None
-    if not torch.is_grad_enabled() and not torch.compiler.is_compiling():
-        normed = native_layer_norm.layer_norm(values, None, None, first.eps)
-    if normed is None:
-        affine = (None, None)
-        if not torch.is_grad_enabled():  # the same result; torch's CPU kernel is faster with one
-            affine = _identity_affine(first.normalized_shape[0], values.dtype, values.device)
-        normed = functional.layer_norm(values, first.normalized_shape, *affine, eps=first.eps)
+    normed = layer_norm(blocks[0].norm_edge, edges.values, affine=False)  # affines folded below
 
     def fold() -> tuple[torch.Tensor, torch.Tensor]:
         weight = torch.cat([b.to_kv_edge.weight * b.norm_edge.weight for b in blocks])  # [2DG, D]
