@@ -115,8 +115,8 @@ _switched_on = os.environ.get(SWITCH, "1") != "0"
 
 @contextlib.contextmanager
 def switched(on: bool) -> Iterator[None]:
-    """Within the block :func:`attend` runs the kernel (``on``, where it is available) or
-    returns None (``not on``, the PyTorch path): for comparisons in one process."""
+    """Within the block the kernels run (``on``, where the library is available) or their
+    wrappers return None (``not on``: the PyTorch paths run), for comparisons in one process."""
     global _switched_on
     before, _switched_on = _switched_on, on
     try:

@@ -36,6 +36,11 @@ def _data(operand: Operand) -> torch.Tensor:
     return operand.buffer if isinstance(operand, RingRows) else operand
 
 
+def _cells(operand: Operand) -> torch.Tensor | None:
+    """The table of cells a term is read through, or None for a tensor."""
+    return operand.cells if isinstance(operand, RingRows) else None
+
+
 def _pointers(operands: Sequence[Operand | None]) -> ctypes.Array:
     return (ctypes.c_void_p * len(operands))(
         *(None if t is None else _data(t).data_ptr() for t in operands)
@@ -262,18 +267,14 @@ def attend(
         return None
     keys = [key for _, (key, _) in terms]
     values = [value for _, (_, value) in terms]
-    if any(
-        isinstance(key, RingRows)
-        and (not isinstance(value, RingRows) or key.cells is not value.cells)
-        for key, value in zip(keys, values, strict=True)
-    ):
-        return None  # the kernel reads a term's key and value through the same cells
+    if any(_cells(key) is not _cells(value) for key, value in zip(keys, values, strict=True)):
+        return None  # the kernel reads a term's key and value through the same cells, or none
     inputs = _Inputs(q, terms, mask, query_pattern, mask_pattern)
     layout = native.cached_layout(_LAYOUTS, _layout_key(inputs), lambda: _plan(inputs))
     if layout is None:
         return None
     out = q.new_empty(layout.out_shape)
-    cells = [key.cells if isinstance(key, RingRows) else None for key in keys]
+    cells = [_cells(key) for key in keys]
     status = native.library().hpnet_attend(
         layout.outer_dims,
         layout.outer,

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from prediction import native, native_attention
-from prediction.layers import _attend_without_grad
+from prediction.layers import _attend_without_grad, gathered
 from prediction.stream_store import RingRows
 from tests.prediction.native_support import require_library
 
@@ -131,18 +131,17 @@ def test_ring_rows_are_read_through_their_cells() -> None:
 
 
 def test_ring_rows_of_other_cells_or_beside_a_tensor_are_gathered() -> None:
-    """A term whose key and value are read through different cells, or whose value is a tensor,
-    is left to the PyTorch path, which gathers the rows: the same attention."""
+    """A term whose key and value are read through different cells, or whose key or value is
+    a tensor, is left to the PyTorch path, which gathers the rows: the same attention."""
     torch.manual_seed(0)
     q = torch.randn(2, 1, 5, 6, 3, 8)
     cells = torch.randint(0, 28, (2, 4, 5))
     key, value = _ring_rows(cells)
     other = RingRows(value.buffer, cells.clone())
-    for pair in ((key, other), (key, value.gathered())):
+    for pair in ((key, other), (key, value.gathered()), (key.gathered(), value)):
         assert native_attention.attend(q, [("bsnk", pair)], None, "btnk", "") is None
-        reference = [("bsnk", tuple(t.gathered() if isinstance(t, RingRows) else t for t in pair))]
         with native.switched(False):
-            expected = _attend_without_grad(q, reference, None, "btnk", "")
+            expected = _attend_without_grad(q, gathered([("bsnk", pair)]), None, "btnk", "")
         torch.testing.assert_close(
             _attend_without_grad(q, [("bsnk", pair)], None, "btnk", ""), expected
         )
