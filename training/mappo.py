@@ -284,9 +284,7 @@ def train(args: Args) -> Path:
         writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS)
         writer.writeheader()
         progress = tqdm(total=args.total_frames, desc=f"mappo {args.forecasts} seed {args.seed}")
-        iteration = 0
-        while (batch := run.next_batch()) is not None:
-            count, stats = batch
+        for iteration, (count, stats) in enumerate(iter(run.next_batch, None)):
             frames += count
             save_policy(policy_path, run.policy, run.critic, args)
             row = {
@@ -302,7 +300,6 @@ def train(args: Args) -> Path:
             progress.set_postfix(
                 ret=row["episode_return"], col=row["collision_rate"], goal=row["goal_rate"]
             )
-            iteration += 1
         progress.close()
     run.close()
     return csv_path
